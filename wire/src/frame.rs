@@ -1,0 +1,297 @@
+//! UDP datagram framing.
+//!
+//! ```text
+//! offset  size  field
+//! 0       2     magic "PH"
+//! 2       1     protocol version (PROTOCOL_VERSION)
+//! 3       1     kind (Kind)
+//! 4       2     team number, little-endian
+//! 6       4     session id, little-endian (random, chosen when the sender started)
+//! 10      4     sequence number, little-endian (per session, +1 per datagram)
+//! 14      n     body: one or more postcard-encoded `Message`s, back to back
+//! 14+n    4     CRC-32 (ISO-HDLC) of bytes 0..14+n, little-endian
+//! ```
+//!
+//! The header is fixed-layout (not postcard) so that a receiver can check the version before it
+//! tries to understand the body. Encoding and decoding never allocate.
+
+use crate::messages::{Kind, Message};
+
+pub const MAGIC: [u8; 2] = *b"PH";
+pub const PROTOCOL_VERSION: u8 = 1;
+/// Datagrams stay under a typical path MTU, fragment-free on the robot network.
+pub const MAX_DATAGRAM_BYTES: usize = 1200;
+pub const HEADER_BYTES: usize = 14;
+pub const CRC_BYTES: usize = 4;
+
+const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// The fixed datagram header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Header {
+    pub version: u8,
+    pub kind: Kind,
+    pub team: u16,
+    pub session_id: u32,
+    pub seq: u32,
+}
+
+/// Why a datagram was rejected. Every rejection is counted by reason; see [`RejectCounters`].
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reject {
+    /// Shorter than a header plus CRC.
+    Truncated = 0,
+    /// Longer than [`MAX_DATAGRAM_BYTES`].
+    Oversized = 1,
+    /// Does not start with "PH": not ours.
+    BadMagic = 2,
+    /// A protocol version we do not speak.
+    BadVersion = 3,
+    /// Sent by (or to) a different team.
+    WrongTeam = 4,
+    /// CRC mismatch: corrupted in transit.
+    BadCrc = 5,
+    /// Unknown kind byte.
+    UnknownKind = 6,
+    /// The body is not a sequence of valid messages, is empty, or holds a message of another kind.
+    Malformed = 7,
+}
+
+impl Reject {
+    pub const COUNT: usize = 8;
+    pub const ALL: [Reject; Reject::COUNT] = [
+        Reject::Truncated,
+        Reject::Oversized,
+        Reject::BadMagic,
+        Reject::BadVersion,
+        Reject::WrongTeam,
+        Reject::BadCrc,
+        Reject::UnknownKind,
+        Reject::Malformed,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Reject::Truncated => "truncated",
+            Reject::Oversized => "oversized",
+            Reject::BadMagic => "bad_magic",
+            Reject::BadVersion => "bad_version",
+            Reject::WrongTeam => "wrong_team",
+            Reject::BadCrc => "bad_crc",
+            Reject::UnknownKind => "unknown_kind",
+            Reject::Malformed => "malformed",
+        }
+    }
+}
+
+impl core::fmt::Display for Reject {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Rejections counted by reason.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct RejectCounters {
+    pub by_reason: [u32; Reject::COUNT],
+}
+
+impl RejectCounters {
+    pub fn record(&mut self, reason: Reject) {
+        let c = &mut self.by_reason[reason as usize];
+        *c = c.saturating_add(1);
+    }
+    pub fn get(&self, reason: Reject) -> u32 {
+        self.by_reason[reason as usize]
+    }
+    pub fn total(&self) -> u64 {
+        self.by_reason.iter().map(|&c| c as u64).sum()
+    }
+}
+
+/// Why [`DatagramWriter::push`] refused a message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PushError {
+    /// No room left: send this datagram and start a new one.
+    Full,
+    /// The message belongs in a datagram of another [`Kind`].
+    WrongKind,
+}
+
+/// Builds one datagram in a caller-owned buffer, without allocating.
+pub struct DatagramWriter<'a> {
+    buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+    len: usize,
+    kind: Kind,
+    messages: usize,
+}
+
+impl<'a> DatagramWriter<'a> {
+    pub fn new(buf: &'a mut [u8; MAX_DATAGRAM_BYTES], header: Header) -> Self {
+        buf[0..2].copy_from_slice(&MAGIC);
+        buf[2] = header.version;
+        buf[3] = header.kind as u8;
+        buf[4..6].copy_from_slice(&header.team.to_le_bytes());
+        buf[6..10].copy_from_slice(&header.session_id.to_le_bytes());
+        buf[10..14].copy_from_slice(&header.seq.to_le_bytes());
+        Self {
+            buf,
+            len: HEADER_BYTES,
+            kind: header.kind,
+            messages: 0,
+        }
+    }
+
+    /// Appends a message, or refuses it and leaves the datagram as it was.
+    pub fn push(&mut self, msg: &Message) -> Result<(), PushError> {
+        if msg.kind() != self.kind {
+            return Err(PushError::WrongKind);
+        }
+        let room = MAX_DATAGRAM_BYTES - CRC_BYTES;
+        match postcard::to_slice(msg, &mut self.buf[self.len..room]) {
+            Ok(written) => {
+                self.len += written.len();
+                self.messages += 1;
+                Ok(())
+            }
+            Err(_) => Err(PushError::Full),
+        }
+    }
+
+    pub fn message_count(&self) -> usize {
+        self.messages
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.messages == 0
+    }
+
+    /// Bytes the next message can use.
+    pub fn remaining(&self) -> usize {
+        MAX_DATAGRAM_BYTES - CRC_BYTES - self.len
+    }
+
+    /// Appends the CRC and returns the finished datagram.
+    pub fn finish(self) -> &'a [u8] {
+        let crc = CRC32.checksum(&self.buf[..self.len]);
+        self.buf[self.len..self.len + CRC_BYTES].copy_from_slice(&crc.to_le_bytes());
+        &self.buf[..self.len + CRC_BYTES]
+    }
+}
+
+/// Encodes a datagram holding a single message.
+pub fn encode_one<'a>(
+    buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+    team: u16,
+    session_id: u32,
+    seq: u32,
+    msg: &Message,
+) -> Result<&'a [u8], PushError> {
+    let mut w = DatagramWriter::new(
+        buf,
+        Header {
+            version: PROTOCOL_VERSION,
+            kind: msg.kind(),
+            team,
+            session_id,
+            seq,
+        },
+    );
+    w.push(msg)?;
+    Ok(w.finish())
+}
+
+/// A validated datagram, borrowing the received bytes.
+#[derive(Clone, Copy, Debug)]
+pub struct Datagram<'a> {
+    pub header: Header,
+    body: &'a [u8],
+}
+
+impl<'a> Datagram<'a> {
+    /// The messages, in the order they were pushed. The body was fully checked by [`decode`],
+    /// so this yields every message.
+    pub fn messages(&self) -> Messages<'a> {
+        Messages { rest: self.body }
+    }
+}
+
+/// Iterator over the messages of a [`Datagram`].
+pub struct Messages<'a> {
+    rest: &'a [u8],
+}
+
+impl Iterator for Messages<'_> {
+    type Item = Message;
+    fn next(&mut self) -> Option<Message> {
+        if self.rest.is_empty() {
+            return None;
+        }
+        match postcard::take_from_bytes::<Message>(self.rest) {
+            Ok((msg, rest)) => {
+                self.rest = rest;
+                Some(msg)
+            }
+            Err(_) => {
+                self.rest = &[];
+                None
+            }
+        }
+    }
+}
+
+/// Which team's datagrams to accept.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TeamFilter {
+    Any,
+    Only(u16),
+}
+
+/// Validates a received datagram: size, magic, version, CRC, team, kind, and that the body is a
+/// non-empty sequence of messages of the header's kind. Never panics, for any input.
+pub fn decode(bytes: &[u8], team: TeamFilter) -> Result<Datagram<'_>, Reject> {
+    if bytes.len() > MAX_DATAGRAM_BYTES {
+        return Err(Reject::Oversized);
+    }
+    if bytes.len() < HEADER_BYTES + CRC_BYTES {
+        return Err(Reject::Truncated);
+    }
+    if bytes[0..2] != MAGIC {
+        return Err(Reject::BadMagic);
+    }
+    if bytes[2] != PROTOCOL_VERSION {
+        return Err(Reject::BadVersion);
+    }
+    let (payload, crc_bytes) = bytes.split_at(bytes.len() - CRC_BYTES);
+    let crc = u32::from_le_bytes([crc_bytes[0], crc_bytes[1], crc_bytes[2], crc_bytes[3]]);
+    if CRC32.checksum(payload) != crc {
+        return Err(Reject::BadCrc);
+    }
+    let team_no = u16::from_le_bytes([bytes[4], bytes[5]]);
+    if let TeamFilter::Only(t) = team
+        && t != team_no
+    {
+        return Err(Reject::WrongTeam);
+    }
+    let kind = Kind::from_u8(bytes[3]).ok_or(Reject::UnknownKind)?;
+    let header = Header {
+        version: bytes[2],
+        kind,
+        team: team_no,
+        session_id: u32::from_le_bytes([bytes[6], bytes[7], bytes[8], bytes[9]]),
+        seq: u32::from_le_bytes([bytes[10], bytes[11], bytes[12], bytes[13]]),
+    };
+    let body = &payload[HEADER_BYTES..];
+    if body.is_empty() {
+        return Err(Reject::Malformed);
+    }
+    let mut rest = body;
+    while !rest.is_empty() {
+        match postcard::take_from_bytes::<Message>(rest) {
+            Ok((msg, r)) if msg.kind() == kind => rest = r,
+            _ => return Err(Reject::Malformed),
+        }
+    }
+    Ok(Datagram { header, body })
+}

@@ -1,0 +1,24 @@
+//! # phil-wire
+//!
+//! The one definition of every message phil sends, and the UDP framing around them.
+//!
+//! - [`messages`]: sensor samples (IMU, drive), pose resets, time sync, the fused pose, health.
+//!   Every type is `#[repr(C)]` and `Copy`, so with the `iceoryx2` feature the very same types are
+//!   zero-copy iceoryx2 payloads on the co-processor.
+//! - [`frame`]: a fixed 14-byte header (magic, version, kind, team, session, sequence), a body of
+//!   postcard-encoded messages, and a CRC-32. [`frame::decode`] never panics and names why it
+//!   rejected a datagram.
+//! - [`frc`]: FRC network conventions (team addresses, the default port).
+//!
+//! `no_std` and allocation-free, so the roboRIO client can encode in its hot path.
+#![no_std]
+
+pub mod frame;
+pub mod frc;
+pub mod messages;
+
+pub use frame::{
+    DatagramWriter, Header, MAX_DATAGRAM_BYTES, PROTOCOL_VERSION, PushError, Reject,
+    RejectCounters, TeamFilter, decode, encode_one,
+};
+pub use messages::*;

@@ -1,0 +1,351 @@
+//! Every message phil sends, over UDP (postcard-encoded) or iceoryx2 (zero-copy, `#[repr(C)]`).
+//!
+//! Conventions, everywhere:
+//! - SI units, named in the field: `_m`, `_rad`, `_mps`, `_rad_s`, `_m_s2`, `_us` (microseconds).
+//! - Field frame as in WPILib: blue-alliance origin, x along the field, y to the left, yaw
+//!   counter-clockwise positive. Robot frame: x forward, y left, z up.
+//! - Each sample carries the time it was *measured*, not sent, together with the [`Clock`] it is on.
+
+use serde::{Deserialize, Serialize};
+
+#[cfg(feature = "iceoryx2")]
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Which clock a timestamp is on. Both are monotonic microsecond clocks.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub enum Clock {
+    /// The robot process's monotonic clock (what `rio-client` calls "robot time").
+    #[default]
+    Robot,
+    /// The co-processor's `CLOCK_MONOTONIC`.
+    Coproc,
+}
+
+/// A time on a named clock.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct Stamp {
+    pub t_us: u64,
+    pub clock: Clock,
+}
+
+impl Stamp {
+    pub const fn robot(t_us: u64) -> Self {
+        Self { t_us, clock: Clock::Robot }
+    }
+    pub const fn coproc(t_us: u64) -> Self {
+        Self { t_us, clock: Clock::Coproc }
+    }
+}
+
+/// A planar pose in the field frame (WPILib `Pose2d`).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct Pose2d {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub yaw_rad: f64,
+}
+
+impl Pose2d {
+    pub const fn new(x_m: f64, y_m: f64, yaw_rad: f64) -> Self {
+        Self { x_m, y_m, yaw_rad }
+    }
+    pub fn is_finite(&self) -> bool {
+        self.x_m.is_finite() && self.y_m.is_finite() && self.yaw_rad.is_finite()
+    }
+}
+
+/// Bits of [`ImuSample::valid`]: which readings the IMU actually provided.
+pub mod imu_valid {
+    pub const YAW: u8 = 1 << 0;
+    pub const RATE: u8 = 1 << 1;
+    pub const ACCEL: u8 = 1 << 2;
+    pub const TEMPERATURE: u8 = 1 << 3;
+}
+
+/// One IMU reading. Fields whose bit is not set in `valid` are ignored (and should be 0).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct ImuSample {
+    /// When the reading was measured.
+    pub stamp: Stamp,
+    /// Which fields are present: see [`imu_valid`].
+    pub valid: u8,
+    /// Continuous (unwrapped) gyro yaw, CCW positive, as the IMU reports it: its zero is wherever
+    /// the IMU was zeroed, not necessarily the field's.
+    pub yaw_rad: f64,
+    /// Angular rate about robot x, y, z (z = yaw rate, CCW positive).
+    pub rate_rad_s: [f64; 3],
+    /// Specific force along robot x, y, z, including gravity (a still, level robot reads +9.81 z).
+    pub accel_m_s2: [f64; 3],
+    pub temperature_c: f64,
+}
+
+impl ImuSample {
+    pub fn has(&self, bit: u8) -> bool {
+        self.valid & bit != 0
+    }
+
+    /// True when every reading the sample claims to have is a finite number.
+    pub fn is_finite(&self) -> bool {
+        (!self.has(imu_valid::YAW) || self.yaw_rad.is_finite())
+            && (!self.has(imu_valid::RATE) || self.rate_rad_s.iter().all(|v| v.is_finite()))
+            && (!self.has(imu_valid::ACCEL) || self.accel_m_s2.iter().all(|v| v.is_finite()))
+            && (!self.has(imu_valid::TEMPERATURE) || self.temperature_c.is_finite())
+    }
+}
+
+/// Most swerve / mecanum drivetrains have four modules.
+pub const MAX_MODULES: usize = 4;
+
+/// One swerve or mecanum module: distance driven (integrated, signed) and steering angle.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct ModuleState {
+    pub distance_m: f64,
+    /// Module angle, robot frame, CCW positive (mecanum: the roller's effective drive direction).
+    pub angle_rad: f64,
+    pub speed_mps: f64,
+}
+
+/// What the drivetrain measured, in whichever form the robot has.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub enum DriveReading {
+    /// Differential ("tank") drive: integrated wheel distances and wheel velocities.
+    Differential {
+        left_m: f64,
+        right_m: f64,
+        left_mps: f64,
+        right_mps: f64,
+    },
+    /// Swerve or mecanum module states; `count` of `modules` are used, in the order of the
+    /// module positions in the co-processor's config.
+    Modules {
+        count: u8,
+        modules: [ModuleState; MAX_MODULES],
+    },
+    /// Robot-relative chassis speeds (WPILib `ChassisSpeeds`).
+    ChassisSpeeds {
+        vx_mps: f64,
+        vy_mps: f64,
+        omega_rad_s: f64,
+    },
+}
+
+impl Default for DriveReading {
+    fn default() -> Self {
+        DriveReading::ChassisSpeeds {
+            vx_mps: 0.0,
+            vy_mps: 0.0,
+            omega_rad_s: 0.0,
+        }
+    }
+}
+
+/// One drivetrain reading.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct DriveSample {
+    pub stamp: Stamp,
+    pub reading: DriveReading,
+}
+
+impl DriveSample {
+    pub fn is_finite(&self) -> bool {
+        match self.reading {
+            DriveReading::Differential {
+                left_m,
+                right_m,
+                left_mps,
+                right_mps,
+            } => [left_m, right_m, left_mps, right_mps].iter().all(|v| v.is_finite()),
+            DriveReading::Modules { count, modules } => {
+                (count as usize) <= MAX_MODULES
+                    && modules[..count as usize].iter().all(|m| {
+                        m.distance_m.is_finite() && m.angle_rad.is_finite() && m.speed_mps.is_finite()
+                    })
+            }
+            DriveReading::ChassisSpeeds {
+                vx_mps,
+                vy_mps,
+                omega_rad_s,
+            } => vx_mps.is_finite() && vy_mps.is_finite() && omega_rad_s.is_finite(),
+        }
+    }
+}
+
+/// "The robot is here now" (WPILib `resetPosition`): sets the fused pose at `stamp`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct SetPose {
+    pub stamp: Stamp,
+    pub pose: Pose2d,
+}
+
+/// The client's current estimate of its clock against the co-processor's, sent with each batch of
+/// samples so the gateway can move sample times onto the co-processor clock:
+/// `t_coproc_us = t_robot_us + offset_us`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct ClockReport {
+    pub offset_us: i64,
+    pub uncertainty_us: u32,
+    /// The co-processor session this estimate was made against (see [`TimeSyncReply`]).
+    pub server_session: u32,
+    pub synced: bool,
+}
+
+/// Time-sync request (Cristian / NTP style two-way exchange).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimeSyncRequest {
+    pub exchange: u32,
+    /// Client send time, robot clock ("t1").
+    pub t1_robot_us: u64,
+}
+
+/// Time-sync reply: the request's fields echoed, plus the server's receive and send times.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimeSyncReply {
+    pub exchange: u32,
+    pub t1_robot_us: u64,
+    /// Server receive time, co-processor clock ("t2").
+    pub t2_coproc_us: u64,
+    /// Server send time, co-processor clock ("t3").
+    pub t3_coproc_us: u64,
+    /// Random id chosen when the server started: a new one means a restarted peer.
+    pub server_session: u32,
+}
+
+/// Bits of [`PoseEstimate::flags`].
+pub mod pose_flags {
+    /// At least one absolute fix (camera) has been applied since start or the last reset.
+    pub const ABSOLUTE: u8 = 1 << 0;
+    /// The pose was explicitly set (SetPose) and has not moved since.
+    pub const RESET: u8 = 1 << 1;
+}
+
+/// The fused pose.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct PoseEstimate {
+    /// The instant the pose describes (the measurement time of the newest input it contains).
+    pub stamp: Stamp,
+    pub pose: Pose2d,
+    /// Row-major 3×3 covariance of (x_m, y_m, yaw_rad).
+    pub covariance: [f64; 9],
+    /// Field-frame velocity.
+    pub vx_mps: f64,
+    pub vy_mps: f64,
+    pub omega_rad_s: f64,
+    /// When the fusion process published it, co-processor clock.
+    pub published_coproc_us: u64,
+    /// Counts poses since the fusion process started (gaps show drops).
+    pub seq: u32,
+    pub flags: u8,
+}
+
+/// Bits of [`ServiceHealth::flags`].
+pub mod health_flags {
+    pub const CLIENT_CLOCK_SYNCED: u8 = 1 << 0;
+}
+
+/// Health of the co-processor service as the gateway sees it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct ServiceHealth {
+    pub stamp: Stamp,
+    pub uptime_ms: u64,
+    pub datagrams_in: u64,
+    pub samples_in: u64,
+    /// Datagrams rejected, per [`crate::Reject`] reason (indexed by `Reject as usize`).
+    pub rejected: [u32; crate::Reject::COUNT],
+    /// Samples rejected for non-finite values.
+    pub samples_rejected: u32,
+    /// Samples dropped because the client's clock was not yet synced.
+    pub samples_unsynced: u32,
+    pub process_restarts: u32,
+    pub flags: u8,
+}
+
+/// Where the robot is, for the publish process (co-processor internal, iceoryx2 only).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct ClientEndpoint {
+    pub team: u16,
+    pub session_id: u32,
+    /// IPv4 in the first 4 bytes when `is_ipv6` is false.
+    pub ip: [u8; 16],
+    pub is_ipv6: bool,
+    pub port: u16,
+    pub last_seen: Stamp,
+}
+
+/// One message inside a datagram. A datagram batches several of them.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    Imu(ImuSample),
+    Drive(DriveSample),
+    SetPose(SetPose),
+    Clock(ClockReport),
+    TimeSyncRequest(TimeSyncRequest),
+    TimeSyncReply(TimeSyncReply),
+    Pose(PoseEstimate),
+    Health(ServiceHealth),
+}
+
+impl Message {
+    /// The datagram kind this message travels in.
+    pub fn kind(&self) -> Kind {
+        match self {
+            Message::Imu(_) | Message::Drive(_) | Message::SetPose(_) | Message::Clock(_) => {
+                Kind::Samples
+            }
+            Message::TimeSyncRequest(_) => Kind::TimeSyncRequest,
+            Message::TimeSyncReply(_) => Kind::TimeSyncReply,
+            Message::Pose(_) => Kind::Pose,
+            Message::Health(_) => Kind::Health,
+        }
+    }
+}
+
+/// What a datagram carries; written in its header so receivers can route before decoding.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// Robot → co-processor: sensor samples, pose resets and the clock report.
+    Samples = 1,
+    TimeSyncRequest = 2,
+    TimeSyncReply = 3,
+    /// Co-processor → robot: fused poses.
+    Pose = 4,
+    /// Co-processor → robot: service health.
+    Health = 5,
+}
+
+impl Kind {
+    pub fn from_u8(v: u8) -> Option<Kind> {
+        Some(match v {
+            1 => Kind::Samples,
+            2 => Kind::TimeSyncRequest,
+            3 => Kind::TimeSyncReply,
+            4 => Kind::Pose,
+            5 => Kind::Health,
+            _ => return None,
+        })
+    }
+}
