@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The whole test suite. Installs what the tests need, then: fmt, clippy, build, test.
+set -euo pipefail
+cd "$(dirname "$0")"
+
+echo "== toolchain components"
+rustup component add rustfmt clippy >/dev/null 2>&1 || true
+
+echo "== cargo fmt --check"
+cargo fmt --all -- --check
+
+echo "== cargo clippy"
+cargo clippy --workspace --all-targets --release -- -D warnings
+
+echo "== cargo build --release (binaries the end-to-end tests start)"
+cargo build --workspace --release --bins
+
+echo "== cargo test"
+cargo test --workspace --release -- --test-threads=2
