@@ -34,10 +34,16 @@ pub struct Stamp {
 
 impl Stamp {
     pub const fn robot(t_us: u64) -> Self {
-        Self { t_us, clock: Clock::Robot }
+        Self {
+            t_us,
+            clock: Clock::Robot,
+        }
     }
     pub const fn coproc(t_us: u64) -> Self {
-        Self { t_us, clock: Clock::Coproc }
+        Self {
+            t_us,
+            clock: Clock::Coproc,
+        }
     }
 }
 
@@ -168,11 +174,15 @@ impl DriveSample {
                 right_m,
                 left_mps,
                 right_mps,
-            } => [left_m, right_m, left_mps, right_mps].iter().all(|v| v.is_finite()),
+            } => [left_m, right_m, left_mps, right_mps]
+                .iter()
+                .all(|v| v.is_finite()),
             DriveReading::Modules { count, modules } => {
                 (count as usize) <= MAX_MODULES
                     && modules[..count as usize].iter().all(|m| {
-                        m.distance_m.is_finite() && m.angle_rad.is_finite() && m.speed_mps.is_finite()
+                        m.distance_m.is_finite()
+                            && m.angle_rad.is_finite()
+                            && m.speed_mps.is_finite()
                     })
             }
             DriveReading::ChassisSpeeds {
@@ -191,6 +201,34 @@ impl DriveSample {
 pub struct SetPose {
     pub stamp: Stamp,
     pub pose: Pose2d,
+}
+
+/// An absolute pose fix of the robot, e.g. from a camera seeing field tags (WPILib
+/// `addVisionMeasurement(pose, timestamp, stdDevs)`, with a full covariance).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct VisionFix {
+    /// When the image was exposed (not when the fix was computed).
+    pub stamp: Stamp,
+    /// Which camera (config order); lets the filter gate and count per source.
+    pub camera_id: u8,
+    /// How many tags the solve used (1 = single-tag, which can be ambiguous).
+    pub tags_used: u8,
+    /// The robot's field pose.
+    pub pose: Pose2d,
+    /// Row-major 3×3 covariance of (x_m, y_m, yaw_rad).
+    pub covariance: [f64; 9],
+    /// Single-tag ambiguity ratio (best / second-best reprojection error; 0 when multi-tag).
+    pub ambiguity: f64,
+}
+
+impl VisionFix {
+    pub fn is_finite(&self) -> bool {
+        self.pose.is_finite()
+            && self.covariance.iter().all(|v| v.is_finite())
+            && self.ambiguity.is_finite()
+    }
 }
 
 /// The client's current estimate of its clock against the co-processor's, sent with each batch of
@@ -301,6 +339,7 @@ pub enum Message {
     Imu(ImuSample),
     Drive(DriveSample),
     SetPose(SetPose),
+    Vision(VisionFix),
     Clock(ClockReport),
     TimeSyncRequest(TimeSyncRequest),
     TimeSyncReply(TimeSyncReply),
@@ -312,9 +351,11 @@ impl Message {
     /// The datagram kind this message travels in.
     pub fn kind(&self) -> Kind {
         match self {
-            Message::Imu(_) | Message::Drive(_) | Message::SetPose(_) | Message::Clock(_) => {
-                Kind::Samples
-            }
+            Message::Imu(_)
+            | Message::Drive(_)
+            | Message::SetPose(_)
+            | Message::Vision(_)
+            | Message::Clock(_) => Kind::Samples,
             Message::TimeSyncRequest(_) => Kind::TimeSyncRequest,
             Message::TimeSyncReply(_) => Kind::TimeSyncReply,
             Message::Pose(_) => Kind::Pose,

@@ -85,7 +85,10 @@ fn batches_fill_but_never_exceed_the_datagram_limit() {
     assert!(n >= 10, "only {n} IMU samples fit");
     let bytes = w.finish();
     assert!(bytes.len() <= MAX_DATAGRAM_BYTES);
-    assert_eq!(decode(bytes, TeamFilter::Any).unwrap().messages().count(), n);
+    assert_eq!(
+        decode(bytes, TeamFilter::Any).unwrap().messages().count(),
+        n
+    );
 }
 
 #[test]
@@ -108,8 +111,14 @@ fn each_rejection_reason_is_reported() {
     let mut buf = [0u8; MAX_DATAGRAM_BYTES];
     let good = encode_samples(&mut buf, 1234);
 
-    assert_eq!(decode(&good[..10], TeamFilter::Any).unwrap_err(), Reject::Truncated);
-    assert_eq!(decode(&[0u8; 1300], TeamFilter::Any).unwrap_err(), Reject::Oversized);
+    assert_eq!(
+        decode(&good[..10], TeamFilter::Any).unwrap_err(),
+        Reject::Truncated
+    );
+    assert_eq!(
+        decode(&[0u8; 1300], TeamFilter::Any).unwrap_err(),
+        Reject::Oversized
+    );
 
     let mut bad = good.clone();
     bad[0] = b'X';
@@ -117,9 +126,15 @@ fn each_rejection_reason_is_reported() {
 
     let mut bad = good.clone();
     bad[2] = PROTOCOL_VERSION + 1;
-    assert_eq!(decode(&bad, TeamFilter::Any).unwrap_err(), Reject::BadVersion);
+    assert_eq!(
+        decode(&bad, TeamFilter::Any).unwrap_err(),
+        Reject::BadVersion
+    );
 
-    assert_eq!(decode(&good, TeamFilter::Only(254)).unwrap_err(), Reject::WrongTeam);
+    assert_eq!(
+        decode(&good, TeamFilter::Only(254)).unwrap_err(),
+        Reject::WrongTeam
+    );
 
     let mut bad = good.clone();
     bad[20] ^= 0x40;
@@ -127,23 +142,42 @@ fn each_rejection_reason_is_reported() {
 
     // A well-formed frame whose body is garbage (CRC recomputed) is malformed, not a panic.
     let garbage = reframe(&good[..HEADER], &[0xFF; 40]);
-    assert_eq!(decode(&garbage, TeamFilter::Any).unwrap_err(), Reject::Malformed);
+    assert_eq!(
+        decode(&garbage, TeamFilter::Any).unwrap_err(),
+        Reject::Malformed
+    );
 
     // Kind byte unknown.
     let mut hdr = good[..HEADER].to_vec();
     hdr[3] = 77;
     let unknown = reframe(&hdr, &good[HEADER..good.len() - 4]);
-    assert_eq!(decode(&unknown, TeamFilter::Any).unwrap_err(), Reject::UnknownKind);
+    assert_eq!(
+        decode(&unknown, TeamFilter::Any).unwrap_err(),
+        Reject::UnknownKind
+    );
 
     // A Samples header over a Pose body: kind mismatch is malformed.
     let mut pbuf = [0u8; MAX_DATAGRAM_BYTES];
-    let pose = encode_one(&mut pbuf, 1234, 1, 1, &Message::Pose(PoseEstimate::default())).unwrap();
+    let pose = encode_one(
+        &mut pbuf,
+        1234,
+        1,
+        1,
+        &Message::Pose(PoseEstimate::default()),
+    )
+    .unwrap();
     let mismatched = reframe(&good[..HEADER], &pose[HEADER..pose.len() - 4]);
-    assert_eq!(decode(&mismatched, TeamFilter::Any).unwrap_err(), Reject::Malformed);
+    assert_eq!(
+        decode(&mismatched, TeamFilter::Any).unwrap_err(),
+        Reject::Malformed
+    );
 
     // Empty body.
     let empty = reframe(&good[..HEADER], &[]);
-    assert_eq!(decode(&empty, TeamFilter::Any).unwrap_err(), Reject::Malformed);
+    assert_eq!(
+        decode(&empty, TeamFilter::Any).unwrap_err(),
+        Reject::Malformed
+    );
 }
 
 const HEADER: usize = phil_wire::frame::HEADER_BYTES;
@@ -187,7 +221,10 @@ fn non_finite_readings_are_detected() {
             modules: [ModuleState::default(); MAX_MODULES],
         },
     };
-    assert!(!drive.is_finite(), "module count above MAX_MODULES must be refused");
+    assert!(
+        !drive.is_finite(),
+        "module count above MAX_MODULES must be refused"
+    );
 }
 
 proptest! {
