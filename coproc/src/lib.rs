@@ -1,1 +1,22 @@
-//! placeholder
+//! # phil-coproc
+//!
+//! phil's co-processor service. One binary, four processes talking only over iceoryx2:
+//!
+//! - [`supervisor`]: starts the others, restarts what dies, stops everything on SIGINT/SIGTERM;
+//! - [`gateway`]: the robot's UDP datagrams in, typed samples out, time-sync replies;
+//! - [`fusion`]: samples in, one pose per drive sample out;
+//! - [`publish`]: poses and health out to the robot.
+//!
+//! Every timestamp inside the service is on the co-processor clock ([`clock`]).
+
+pub mod cli;
+pub mod clock;
+pub mod config;
+pub mod ekf;
+pub mod fusion;
+pub mod gateway;
+pub mod ipc;
+pub mod logging;
+pub mod publish;
+pub mod signals;
+pub mod supervisor;

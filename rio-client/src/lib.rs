@@ -1,1 +1,458 @@
-//! placeholder
+//! # phil-rio
+//!
+//! The roboRIO side of phil: feed each loop's sensor reads, get the fused pose back.
+//!
+//! ```no_run
+//! use phil_rio::{Client, Config, DriveReading, ImuReading};
+//! let client = Client::start(Config::for_team(1234)?)?;
+//! // In the robot loop:
+//! let imu = ImuReading { yaw_rad: Some(0.1), ..ImuReading::default() };
+//! let drive = DriveReading::ChassisSpeeds { vx_mps: 1.0, vy_mps: 0.0, omega_rad_s: 0.0 };
+//! client.feed(None, Some(&imu), Some(&drive));
+//! if let Some(p) = client.latest_pose() {
+//!     println!("{:?}, {} µs old", p.pose, p.age_us);
+//! }
+//! # Ok::<(), phil_rio::Error>(())
+//! ```
+//!
+//! [`Client::feed`] only converts and enqueues: no lock, no allocation, no syscall, so a missing
+//! or rebooting co-processor can never stall the robot loop. Two threads do the I/O (see
+//! [`io`](crate::io) internals in the source): one batches samples into datagrams and runs time
+//! sync, one receives poses. All robot-clock times are [`monotonic_us`].
+
+pub mod clock_sync;
+mod config;
+mod io;
+mod reading;
+
+use std::io::Read;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{Ordering, fence};
+use std::thread::{JoinHandle, Thread};
+
+use socket2::{Domain, Protocol, Socket, Type};
+
+pub use config::{Config, Error, MAX_QUEUE_CAPACITY};
+pub use phil_wire::{DriveReading, Pose2d, RejectCounters, ServiceHealth};
+pub use reading::ImuReading;
+
+use crate::clock_sync::OffsetEstimate;
+use crate::io::{Receiver, Sender, Shared};
+use crate::reading::Sample;
+
+/// The robot clock: `CLOCK_MONOTONIC` in µs. It is what every robot-side timestamp in phil is
+/// on, the same for every `Client` in the process, and never steps. Read through the vDSO, so
+/// normally no syscall.
+#[cfg(unix)]
+pub fn monotonic_us() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    (ts.tv_sec as u64) * 1_000_000 + (ts.tv_nsec as u64) / 1_000
+}
+
+/// The robot clock (non-Unix fallback: µs since the first call, still monotonic).
+#[cfg(not(unix))]
+pub fn monotonic_us() -> u64 {
+    use std::sync::OnceLock;
+    use std::time::Instant;
+    static EPOCH: OnceLock<Instant> = OnceLock::new();
+    EPOCH.get_or_init(Instant::now).elapsed().as_micros() as u64
+}
+
+/// What became of a [`Client::feed`] or [`Client::set_pose`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FeedOutcome {
+    Queued,
+    /// Queued, but the queue was full, so the oldest samples were dropped (and counted): the
+    /// sender is not keeping up.
+    QueueFullDroppedOldest,
+    /// At least one reading was refused (non-finite values, nothing to feed); it is counted in
+    /// [`Status::samples_rejected`] and never sent. Valid readings of the same call are still
+    /// queued, so one bad sensor does not blind the other.
+    Rejected(&'static str),
+}
+
+/// The newest fused pose, with its time moved onto the robot clock.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FusedPose {
+    pub pose: Pose2d,
+    /// Row-major 3×3 covariance of (x_m, y_m, yaw_rad).
+    pub covariance: [f64; 9],
+    /// The instant the pose describes, robot clock (converted from the co-processor clock with
+    /// the clock estimate current when it arrived; never later than `received_robot_us`).
+    pub t_robot_us: u64,
+    /// `now − t_robot_us` when [`Client::latest_pose`] returned it.
+    pub age_us: u64,
+    /// Field-frame velocity.
+    pub vx_mps: f64,
+    pub vy_mps: f64,
+    pub omega_rad_s: f64,
+    /// The fusion process's pose counter.
+    pub seq: u32,
+    /// [`phil_wire::pose_flags`].
+    pub flags: u8,
+    /// When the datagram arrived, robot clock.
+    pub received_robot_us: u64,
+}
+
+/// Health and counters. Every count is cumulative since [`Client::start`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Status {
+    /// A pose or sync reply arrived within [`Config::pose_timeout`].
+    pub connected: bool,
+    /// Enough time-sync exchanges since the last reset; the gateway drops samples until then.
+    pub clock_synced: bool,
+    /// Current clock offset, `t_coproc = t_robot + offset_us` (0 before any exchange).
+    pub offset_us: i64,
+    /// About one standard deviation of `offset_us` (`u32::MAX` before any exchange).
+    pub offset_uncertainty_us: u32,
+    pub drift_ppm: f64,
+    /// Best round trip among recent sync exchanges.
+    pub rtt_us: Option<u32>,
+    /// Samples accepted into the queue.
+    pub samples_queued: u64,
+    /// Samples dropped because the queue was full.
+    pub samples_dropped: u64,
+    /// Samples refused: non-finite readings at `feed`, or (at send time) timestamps more than
+    /// 1 s ahead of or 10 s behind the robot clock, which usually means the wrong clock.
+    pub samples_rejected: u64,
+    /// Datagrams sent (samples and sync requests).
+    pub datagrams_sent: u64,
+    /// Failed sends (network unreachable, cable out, socket buffer full). An absent co-processor
+    /// is not a send error for UDP: watch `connected`.
+    pub send_errors: u64,
+    pub poses_received: u64,
+    /// Gaps in `PoseEstimate::seq`: poses the co-processor published that never arrived.
+    pub poses_lost: u64,
+    /// Clock-sync resets (co-processor restarts, clock steps).
+    pub clock_resets: u32,
+    /// Received datagrams rejected, by reason (kinds a client never receives count as
+    /// `UnknownKind`).
+    pub rejected: RejectCounters,
+    /// The newest health report from the co-processor.
+    pub health: Option<ServiceHealth>,
+}
+
+/// Refusal reasons, as [`FeedOutcome::Rejected`] reports them.
+const REJECT_IMU: &str = "IMU reading is not finite (NaN or infinity)";
+const REJECT_DRIVE: &str = "drive reading is not finite or has more than MAX_MODULES modules";
+const REJECT_POSE: &str = "pose is not finite (NaN or infinity)";
+const REJECT_EMPTY: &str = "nothing to feed: both imu and drive are None";
+
+/// A running phil client. `Send + Sync`: share it (e.g. in an `Arc`) between robot threads.
+/// Dropping it stops the I/O threads.
+pub struct Client {
+    shared: Arc<Shared>,
+    sender: Thread,
+    threads: [Option<JoinHandle<()>>; 2],
+    local_addr: SocketAddr,
+    config: Config,
+}
+
+impl Client {
+    /// Binds the socket, preallocates the queue and buffers, and starts the I/O threads.
+    pub fn start(config: Config) -> Result<Client, Error> {
+        config.validate()?;
+        let sock = bind(config.bind)?;
+        let local_addr = sock.local_addr()?;
+        let recv_sock = sock.try_clone()?;
+        let shared = Arc::new(Shared::new(
+            config.team,
+            random_session_id(),
+            config.queue_capacity,
+        ));
+
+        let sender = Sender::new(
+            Arc::clone(&shared),
+            sock,
+            config.coproc,
+            config.sync_interval,
+        );
+        let send_thread = std::thread::Builder::new()
+            .name("phil-rio-send".into())
+            .spawn(move || sender.run())?;
+        let receiver = Receiver::new(Arc::clone(&shared), recv_sock);
+        let recv_thread = match std::thread::Builder::new()
+            .name("phil-rio-recv".into())
+            .spawn(move || receiver.run())
+        {
+            Ok(t) => t,
+            Err(e) => {
+                shared.stop.store(true, Ordering::Release);
+                send_thread.thread().unpark();
+                let _ = send_thread.join();
+                return Err(e.into());
+            }
+        };
+        Ok(Client {
+            shared,
+            sender: send_thread.thread().clone(),
+            threads: [Some(send_thread), Some(recv_thread)],
+            local_addr,
+            config,
+        })
+    }
+
+    /// The robot clock ([`monotonic_us`]).
+    pub fn now_us(&self) -> u64 {
+        monotonic_us()
+    }
+
+    /// Queue this loop's reads. `t_us`: when they were measured, robot clock (`None`: now).
+    /// Never blocks, allocates or makes a syscall (except reading the clock for `None`, which
+    /// the vDSO serves without one).
+    pub fn feed(
+        &self,
+        t_us: Option<u64>,
+        imu: Option<&ImuReading>,
+        drive: Option<&DriveReading>,
+    ) -> FeedOutcome {
+        if imu.is_none() && drive.is_none() {
+            return FeedOutcome::Rejected(REJECT_EMPTY);
+        }
+        let t_us = t_us.unwrap_or_else(monotonic_us);
+        let mut tally = Tally::default();
+        if let Some(r) = imu {
+            tally.offer(&self.shared, Sample::Imu(r.to_sample(t_us)), REJECT_IMU);
+        }
+        if let Some(d) = drive {
+            tally.offer(&self.shared, Sample::drive(t_us, d), REJECT_DRIVE);
+        }
+        self.finish(tally)
+    }
+
+    /// "The robot is here now" (WPILib `resetPosition`), at `t_us` on the robot clock
+    /// (`None`: now). Queued in order with the samples.
+    pub fn set_pose(&self, pose: Pose2d, t_us: Option<u64>) -> FeedOutcome {
+        let t_us = t_us.unwrap_or_else(monotonic_us);
+        let mut tally = Tally::default();
+        tally.offer(&self.shared, Sample::set_pose(t_us, pose), REJECT_POSE);
+        self.finish(tally)
+    }
+
+    fn finish(&self, tally: Tally) -> FeedOutcome {
+        let feed = &self.shared.feed;
+        if tally.queued > 0 {
+            feed.queued.fetch_add(tally.queued, Ordering::Relaxed);
+            self.wake();
+        }
+        if tally.dropped > 0 {
+            feed.dropped.fetch_add(tally.dropped, Ordering::Relaxed);
+        }
+        if tally.rejected > 0 {
+            feed.rejected.fetch_add(tally.rejected, Ordering::Relaxed);
+        }
+        match tally.reject_reason {
+            Some(reason) => FeedOutcome::Rejected(reason),
+            None if tally.dropped > 0 => FeedOutcome::QueueFullDroppedOldest,
+            None => FeedOutcome::Queued,
+        }
+    }
+
+    /// Unparks the sender only if it is in a sleep that nothing else ends soon. While samples
+    /// flow it polls instead, so this is a fence and a load: no syscall.
+    fn wake(&self) {
+        // Pairs with the fence in the sender's sleep: it sees our sample, or we see `sleeping`.
+        fence(Ordering::SeqCst);
+        let sleeping = &self.shared.sleeping;
+        if sleeping.load(Ordering::Relaxed) && sleeping.swap(false, Ordering::AcqRel) {
+            self.sender.unpark();
+            self.shared.feed.unparks.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// The newest fused pose, if any arrived. Lock-free; never waits on the I/O threads.
+    pub fn latest_pose(&self) -> Option<FusedPose> {
+        self.shared.pose.load().map(|mut p| {
+            p.age_us = monotonic_us().saturating_sub(p.t_robot_us);
+            p
+        })
+    }
+
+    pub fn status(&self) -> Status {
+        let now = monotonic_us();
+        let s = &*self.shared;
+        let clock = s.clock.load();
+        let last_contact = s.io.last_contact_us.load(Ordering::Acquire);
+        let timeout_us = u64::try_from(self.config.pose_timeout.as_micros()).unwrap_or(u64::MAX);
+        let report = clock.report(now);
+        Status {
+            connected: last_contact != 0 && now.saturating_sub(last_contact) <= timeout_us,
+            clock_synced: clock.synced,
+            offset_us: report.offset_us,
+            offset_uncertainty_us: report.uncertainty_us,
+            drift_ppm: clock.estimate.map_or(0.0, |e| e.drift_ppm),
+            rtt_us: clock
+                .estimate
+                .map(|e| e.best_rtt_us.round().min(u32::MAX as f64) as u32),
+            samples_queued: s.feed.queued.load(Ordering::Relaxed),
+            samples_dropped: s.feed.dropped.load(Ordering::Relaxed),
+            samples_rejected: s.feed.rejected.load(Ordering::Relaxed)
+                + s.io.samples_rejected.load(Ordering::Relaxed),
+            datagrams_sent: s.io.datagrams_sent.load(Ordering::Relaxed),
+            send_errors: s.io.send_errors.load(Ordering::Relaxed),
+            poses_received: s.io.poses_received.load(Ordering::Relaxed),
+            poses_lost: s.io.poses_lost.load(Ordering::Relaxed),
+            clock_resets: clock.resets,
+            rejected: s.io.rejects(),
+            health: s.health.load(),
+        }
+    }
+
+    /// The current clock estimate (robot = local, co-processor = remote), for tools that need
+    /// more than [`Status`].
+    pub fn clock_estimate(&self) -> Option<OffsetEstimate> {
+        self.shared.clock.load().estimate
+    }
+
+    /// Robot time → co-processor time with the current estimate (`None` before any exchange).
+    pub fn robot_to_coproc_us(&self, t_robot_us: u64) -> Option<u64> {
+        self.clock_estimate()?.local_to_remote(t_robot_us)
+    }
+
+    /// Co-processor time → robot time with the current estimate (`None` before any exchange).
+    pub fn coproc_to_robot_us(&self, t_coproc_us: u64) -> Option<u64> {
+        self.clock_estimate()?.remote_to_local(t_coproc_us)
+    }
+
+    /// The address the socket is bound to (what the co-processor sees as the source).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// This client's random datagram session id.
+    pub fn session_id(&self) -> u32 {
+        self.shared.session_id
+    }
+
+    /// How often `feed`/`set_pose` had to wake the sender with a syscall (the rare slow path):
+    /// for benchmarks and diagnostics.
+    pub fn feed_wakeups(&self) -> u64 {
+        self.shared.feed.unparks.load(Ordering::Relaxed)
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// Stops and joins the I/O threads (also done on drop). Takes at most about the receive
+    /// timeout (20 ms).
+    pub fn close(self) {}
+
+    fn shutdown(&mut self) {
+        self.shared.stop.store(true, Ordering::Release);
+        self.sender.unpark();
+        for t in self.threads.iter_mut().filter_map(Option::take) {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Client {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+impl std::fmt::Debug for Client {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Client")
+            .field("local_addr", &self.local_addr)
+            .field("coproc", &self.config.coproc)
+            .field("team", &self.config.team)
+            .field("session_id", &self.shared.session_id)
+            .finish()
+    }
+}
+
+/// Counts of one feed call, published with one atomic add each.
+#[derive(Default)]
+struct Tally {
+    queued: u64,
+    dropped: u64,
+    rejected: u64,
+    reject_reason: Option<&'static str>,
+}
+
+impl Tally {
+    fn offer(&mut self, shared: &Shared, sample: Sample, reason: &'static str) {
+        if !sample.is_finite() {
+            self.rejected += 1;
+            self.reject_reason.get_or_insert(reason);
+            return;
+        }
+        self.queued += 1;
+        if shared.queue.force_push(sample).is_some() {
+            self.dropped += 1;
+        }
+    }
+}
+
+fn bind(addr: SocketAddr) -> Result<UdpSocket, Error> {
+    let context = |e: std::io::Error| {
+        Error::Io(std::io::Error::new(
+            e.kind(),
+            format!("binding UDP socket to {addr}: {e}"),
+        ))
+    };
+    let sock = Socket::new(Domain::for_address(addr), Type::DGRAM, Some(Protocol::UDP))
+        .map_err(context)?;
+    sock.bind(&addr.into()).map_err(context)?;
+    // Blocking with timeouts: the receiver wakes up to check for shutdown, and a full send
+    // buffer cannot hold the sender forever.
+    sock.set_read_timeout(Some(io::RECV_TIMEOUT))?;
+    sock.set_write_timeout(Some(io::SEND_TIMEOUT))?;
+    Ok(sock.into())
+}
+
+/// A random session id, so the gateway can tell a restarted client from a late datagram.
+fn random_session_id() -> u32 {
+    let mut b = [0u8; 4];
+    let random = std::fs::File::open("/dev/urandom").and_then(|mut f| f.read_exact(&mut b));
+    let id = match random {
+        Ok(()) => u32::from_le_bytes(b),
+        Err(_) => {
+            // Fallback: mix the clock and the pid, good enough to differ between restarts.
+            let t = monotonic_us()
+                ^ std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64);
+            let x = (t ^ u64::from(std::process::id()) << 32).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            (x >> 32) as u32
+        }
+    };
+    id.max(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn assert_send_sync<T: Send + Sync>() {}
+
+    #[test]
+    fn client_is_send_and_sync() {
+        assert_send_sync::<Client>();
+    }
+
+    #[test]
+    fn monotonic_clock_moves_forward() {
+        let a = monotonic_us();
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        let b = monotonic_us();
+        assert!(b >= a + 2_000 && b < a + 1_000_000, "{a} {b}");
+    }
+
+    #[test]
+    fn session_ids_differ() {
+        assert_ne!(random_session_id(), random_session_id());
+    }
+}

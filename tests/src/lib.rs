@@ -1,1 +1,104 @@
-//! End-to-end test helpers.
+//! Helpers for phil's end-to-end tests: start the real service, find its processes, drive a
+//! real client against it.
+
+use std::time::{Duration, Instant};
+
+use phil_rio::{Client, Config, ImuReading};
+use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
+use phil_wire::DriveReading;
+
+pub const TEAM: u16 = 9999;
+
+/// Starts a service instance with a unique name on a free loopback port.
+pub fn start_service(prefix: &str) -> CoprocService {
+    let binary = find_coproc_binary().expect("phil-coproc binary (run `cargo build --release` first)");
+    let options = ServiceOptions::unique(prefix, TEAM).expect("options");
+    CoprocService::start(&binary, options).expect("start phil-coproc")
+}
+
+pub fn start_client(service: &CoprocService) -> Client {
+    Client::start(Config::for_team(TEAM as u32).unwrap().with_coproc(service.addr)).expect("client")
+}
+
+/// Waits until `cond` holds, polling; false on timeout.
+pub fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if cond() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    cond()
+}
+
+/// A robot driving straight along +x at `speed_mps`, fed at 100 Hz for `ticks` ticks starting at
+/// distance `start_m`. Returns the distance reached.
+pub fn drive_straight(client: &Client, start_m: f64, speed_mps: f64, ticks: u32) -> f64 {
+    let mut d = start_m;
+    for _ in 0..ticks {
+        d += speed_mps * 0.01;
+        let imu = ImuReading {
+            yaw_rad: Some(0.0),
+            rate_rad_s: Some([0.0; 3]),
+            accel_m_s2: Some([0.0, 0.0, 9.81]),
+            temperature_c: None,
+        };
+        let drive = DriveReading::Differential {
+            left_m: d,
+            right_m: d,
+            left_mps: speed_mps,
+            right_mps: speed_mps,
+        };
+        client.feed(None, Some(&imu), Some(&drive));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    d
+}
+
+/// Direct children of `pid` with their command lines (from /proc).
+pub fn children_of(pid: u32) -> Vec<(u32, String)> {
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for entry in dir.flatten() {
+        let Some(child) = entry.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
+            continue;
+        };
+        // Fields after the parenthesised command: state ppid ...
+        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
+            continue;
+        };
+        let ppid = rest.split_whitespace().nth(1).and_then(|s| s.parse::<u32>().ok());
+        if ppid == Some(pid) {
+            let cmd = std::fs::read(format!("/proc/{child}/cmdline"))
+                .map(|b| String::from_utf8_lossy(&b).replace('\0', " "))
+                .unwrap_or_default();
+            out.push((child, cmd));
+        }
+    }
+    out
+}
+
+/// The pid of the service's child process running `role` (gateway, fusion, publish).
+pub fn role_pid(service: &CoprocService, role: &str) -> Option<u32> {
+    let sup = service.pid()?;
+    children_of(sup)
+        .into_iter()
+        .find(|(_, cmd)| cmd.split_whitespace().any(|w| w == role))
+        .map(|(pid, _)| pid)
+}
+
+/// Is the process alive (and not a zombie)?
+pub fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            let state = s.rsplit_once(')').and_then(|(_, r)| r.split_whitespace().next());
+            !matches!(state, Some("Z") | Some("X"))
+        })
+        .unwrap_or(false)
+}

@@ -1,1 +1,7 @@
-//! placeholder
+//! phil's tools: the simulator and the pieces the command-line tools share.
+//!
+//! Binaries: `phil-demo` (the live demo: simulator → rio-client → co-processor service → pose back).
+
+pub mod coproc_process;
+pub mod sim;
+pub mod stats;

@@ -40,6 +40,15 @@ pub struct SimConfig {
     pub accel_noise_m_s2: f64,
     /// Physics sub-steps per sensor tick.
     pub substeps: u32,
+    /// Collisions: at `t_s` the robot is shoved sideways (robot-frame y) by `lateral_m` over
+    /// 0.3 s. The wheels don't see it; the accelerometer does.
+    pub collisions: Vec<Collision>,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct Collision {
+    pub t_s: f64,
+    pub lateral_m: f64,
 }
 
 impl Default for SimConfig {
@@ -59,6 +68,10 @@ impl Default for SimConfig {
             gyro_rate_noise_rad_s: 0.005,
             accel_noise_m_s2: 0.05,
             substeps: 10,
+            collisions: vec![
+                Collision { t_s: 47.0, lateral_m: 0.35 },
+                Collision { t_s: 112.0, lateral_m: -0.25 },
+            ],
         }
     }
 }
@@ -120,6 +133,8 @@ pub struct Simulator {
     /// What the IMU's own yaw integrator holds (true yaw + integrated bias).
     gyro_yaw_rad: f64,
     accel_mps2: f64,
+    /// Lateral (robot-frame y) acceleration from a shove, for the accelerometer.
+    shove_accel_mps2: f64,
     t_s: f64,
 }
 
@@ -146,6 +161,7 @@ impl Simulator {
             right_meas_m: 0.0,
             gyro_yaw_rad: 0.0,
             accel_mps2: 0.0,
+            shove_accel_mps2: 0.0,
             t_s: 0.0,
         }
     }
@@ -218,6 +234,23 @@ impl Simulator {
             (p.y_m + v * h * mid_yaw.sin()).clamp(0.0, FIELD_WIDTH_M),
             p.yaw_rad + omega * h,
         );
+        // A shove: a smooth sideways displacement the wheels never register.
+        let mut pose = pose;
+        self.shove_accel_mps2 = 0.0;
+        const SHOVE_S: f64 = 0.3;
+        for c in &self.cfg.collisions {
+            let tau = self.t_s - c.t_s;
+            if (0.0..SHOVE_S).contains(&tau) {
+                // Displacement profile (1 − cos)/2 over the shove: velocity and accel follow.
+                let w = core::f64::consts::PI / SHOVE_S;
+                let vel = c.lateral_m * 0.5 * w * (w * tau).sin();
+                self.shove_accel_mps2 += c.lateral_m * 0.5 * w * w * (w * tau).cos();
+                pose.x_m -= vel * h * pose.yaw_rad.sin();
+                pose.y_m += vel * h * pose.yaw_rad.cos();
+            }
+        }
+        pose.x_m = pose.x_m.clamp(0.0, FIELD_LENGTH_M);
+        pose.y_m = pose.y_m.clamp(0.0, FIELD_WIDTH_M);
         self.truth = Truth {
             pose,
             v_mps: v,
@@ -258,7 +291,7 @@ impl Simulator {
             ],
             accel_m_s2: [
                 self.accel_mps2 + acc_n.sample(&mut self.rng),
-                t.v_mps * t.omega_rad_s + acc_n.sample(&mut self.rng),
+                t.v_mps * t.omega_rad_s + self.shove_accel_mps2 + acc_n.sample(&mut self.rng),
                 9.81 + acc_n.sample(&mut self.rng),
             ],
             drive: DriveReading::Differential {
@@ -268,6 +301,117 @@ impl Simulator {
                 right_mps: (t.v_mps + t.omega_rad_s * half) * scale + self.rng.random_range(-0.01..0.01),
             },
         }
+    }
+}
+
+/// Camera pose fixes as an AprilTag camera on the robot would deliver them: taken from ground
+/// truth at the exposure instant, noisy (more so far from the tags), delivered 30–120 ms late,
+/// sometimes wrong (a misread or flipped single-tag solve), and absent for seconds at a time
+/// (no tag in view).
+#[derive(Clone, Debug)]
+pub struct VisionConfig {
+    pub seed: u64,
+    pub fps: f64,
+    pub latency_min_s: f64,
+    pub latency_max_s: f64,
+    /// Position noise: σ = base + per_m × distance to the nearest field wall's tags (approximated
+    /// by the distance to the nearer alliance wall).
+    pub sigma_base_m: f64,
+    pub sigma_per_m: f64,
+    pub sigma_yaw_rad: f64,
+    /// Share of fixes that are wrong by 0.5–2 m.
+    pub outlier_ratio: f64,
+    /// Gaps: on average every `gap_every_s` seconds, no fixes for `gap_min_s`–`gap_max_s`.
+    pub gap_every_s: f64,
+    pub gap_min_s: f64,
+    pub gap_max_s: f64,
+}
+
+impl Default for VisionConfig {
+    fn default() -> Self {
+        Self {
+            seed: 7,
+            fps: 30.0,
+            latency_min_s: 0.030,
+            latency_max_s: 0.120,
+            sigma_base_m: 0.02,
+            sigma_per_m: 0.01,
+            sigma_yaw_rad: 0.02,
+            outlier_ratio: 0.03,
+            gap_every_s: 15.0,
+            gap_min_s: 1.0,
+            gap_max_s: 4.0,
+        }
+    }
+}
+
+/// A fix waiting to be delivered.
+#[derive(Clone, Copy, Debug)]
+pub struct SimFix {
+    pub exposure_s: f64,
+    pub deliver_at_s: f64,
+    pub pose: Pose2d,
+    /// The σ the "camera pipeline" reports (honest for good fixes; outliers don't know they are).
+    pub sigma_xy_m: f64,
+    pub sigma_yaw_rad: f64,
+    pub is_outlier: bool,
+}
+
+pub struct VisionSim {
+    cfg: VisionConfig,
+    rng: StdRng,
+    next_frame_s: f64,
+    gap_until_s: f64,
+}
+
+impl VisionSim {
+    pub fn new(cfg: VisionConfig) -> Self {
+        Self {
+            rng: StdRng::seed_from_u64(cfg.seed),
+            cfg,
+            next_frame_s: 0.0,
+            gap_until_s: 0.0,
+        }
+    }
+
+    /// Called every tick with the current truth; returns a fix if a frame was exposed now.
+    pub fn capture(&mut self, t_s: f64, truth: Pose2d) -> Option<SimFix> {
+        if t_s < self.next_frame_s {
+            return None;
+        }
+        self.next_frame_s = t_s + 1.0 / self.cfg.fps;
+        if t_s < self.gap_until_s {
+            return None;
+        }
+        if self.rng.random::<f64>() < 1.0 / (self.cfg.gap_every_s * self.cfg.fps) {
+            self.gap_until_s = t_s + self.rng.random_range(self.cfg.gap_min_s..self.cfg.gap_max_s);
+            return None;
+        }
+        let wall_dist = truth.x_m.min(FIELD_LENGTH_M - truth.x_m).max(0.5);
+        let sigma = self.cfg.sigma_base_m + self.cfg.sigma_per_m * wall_dist;
+        let n = Normal::new(0.0, 1.0).unwrap();
+        let mut pose = Pose2d::new(
+            truth.x_m + sigma * n.sample(&mut self.rng),
+            truth.y_m + sigma * n.sample(&mut self.rng),
+            truth.yaw_rad + self.cfg.sigma_yaw_rad * n.sample(&mut self.rng),
+        );
+        let is_outlier = self.rng.random::<f64>() < self.cfg.outlier_ratio;
+        if is_outlier {
+            let r = self.rng.random_range(0.5..2.0);
+            let a = self.rng.random_range(0.0..core::f64::consts::TAU);
+            pose.x_m += r * a.cos();
+            pose.y_m += r * a.sin();
+            pose.yaw_rad += self.rng.random_range(-0.5..0.5);
+        }
+        let latency = self.rng.random_range(self.cfg.latency_min_s..self.cfg.latency_max_s);
+        Some(SimFix {
+            exposure_s: t_s,
+            deliver_at_s: t_s + latency,
+            pose,
+            sigma_xy_m: sigma,
+            sigma_yaw_rad: self.cfg.sigma_yaw_rad,
+            is_outlier,
+        })
     }
 }
 
@@ -327,6 +471,58 @@ mod tests {
         assert!(ratio > 1.0 && ratio < 1.05, "encoder/true distance ratio {ratio}");
         let yaw_err = wrap_angle(r.yaw_rad - sim.truth().pose.yaw_rad);
         assert!(yaw_err.abs() < 0.2, "gyro drifted {yaw_err} rad in 20 s");
+    }
+
+    #[test]
+    fn collisions_move_the_robot_without_the_wheels_seeing_it() {
+        let cfg = SimConfig {
+            collisions: vec![Collision { t_s: 1.0, lateral_m: 0.4 }],
+            ..SimConfig::default()
+        };
+        // Parked: a route that is a single long dwell where the robot already is.
+        let start = Simulator::new(cfg.clone()).start_pose();
+        let route = vec![Waypoint { x_m: start.x_m, y_m: start.y_m, dwell_s: 100.0 }];
+        let mut sim = Simulator::with_route(cfg, route);
+        let mut peak_lateral_accel: f64 = 0.0;
+        let mut last = None;
+        for _ in 0..200 {
+            let r = sim.step(0.01);
+            peak_lateral_accel = peak_lateral_accel.max(r.accel_m_s2[1].abs());
+            last = Some(r);
+        }
+        let p = sim.truth().pose;
+        // Start heading is 0, so robot-frame +y is field +y.
+        assert!((p.y_m - start.y_m - 0.4).abs() < 0.01, "moved to {p:?}");
+        let DriveReading::Differential { left_m, right_m, .. } = last.unwrap().drive else {
+            panic!()
+        };
+        assert!(left_m.abs() < 1e-3 && right_m.abs() < 1e-3, "wheels saw {left_m} {right_m}");
+        assert!(peak_lateral_accel > 5.0, "accelerometer saw only {peak_lateral_accel} m/s²");
+    }
+
+    #[test]
+    fn vision_fixes_are_late_noisy_sometimes_wrong_and_gappy() {
+        let mut v = VisionSim::new(VisionConfig::default());
+        let truth = Pose2d::new(4.0, 4.0, 0.3);
+        let mut fixes = Vec::new();
+        let mut t = 0.0;
+        while t < 150.0 {
+            if let Some(f) = v.capture(t, truth) {
+                fixes.push(f);
+            }
+            t += 0.01;
+        }
+        let expected = 150.0 * 30.0;
+        assert!(fixes.len() > (0.5 * expected) as usize && fixes.len() < expected as usize);
+        let outliers = fixes.iter().filter(|f| f.is_outlier).count();
+        assert!(outliers > 0 && outliers < fixes.len() / 10);
+        for f in &fixes {
+            let lat = f.deliver_at_s - f.exposure_s;
+            assert!((0.03..=0.12).contains(&lat));
+        }
+        // Gaps of ≥ 1 s exist.
+        let longest = fixes.windows(2).map(|w| w[1].exposure_s - w[0].exposure_s).fold(0.0, f64::max);
+        assert!(longest >= 1.0, "longest gap {longest} s");
     }
 
     #[test]

@@ -1,0 +1,113 @@
+//! The `phil-coproc` command line: one binary, the supervisor by default, a child role otherwise.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+use crate::config::Config;
+use crate::logging::Log;
+use crate::signals::Signals;
+
+/// Exit code for a bad command line or config: the same clap uses for usage errors.
+pub const EXIT_CONFIG: u8 = 2;
+/// Exit code for a failure while running.
+pub const EXIT_RUNTIME: u8 = 1;
+
+/// phil co-processor service: fuses the robot's sensor samples and sends the pose back.
+#[derive(Debug, Parser)]
+#[command(name = "phil-coproc", version)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Role>,
+    /// TOML config file (defaults for everything when absent).
+    #[arg(long, global = true, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Service instance name; overrides `instance` from the config.
+    #[arg(long, global = true, value_name = "NAME")]
+    pub instance: Option<String>,
+    /// UDP address to listen on; overrides `gateway.bind` from the config.
+    #[arg(long, global = true, value_name = "ADDR:PORT")]
+    pub bind: Option<SocketAddr>,
+    /// Accept this team's datagrams only (0 = any); overrides `team` from the config.
+    #[arg(long, global = true, value_name = "N")]
+    pub team: Option<u16>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Subcommand)]
+pub enum Role {
+    /// Supervise gateway, fusion and publish (the default).
+    Run,
+    /// Child: robot UDP in, samples on iceoryx2 out, time-sync replies.
+    Gateway,
+    /// Child: samples in, poses out.
+    Fusion,
+    /// Child: poses and health out to the robot over UDP.
+    Publish,
+}
+
+impl Role {
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Run => "supervisor",
+            Role::Gateway => "gateway",
+            Role::Fusion => "fusion",
+            Role::Publish => "publish",
+        }
+    }
+}
+
+impl Cli {
+    /// The config file (or defaults) with the command-line overrides applied, validated.
+    pub fn effective_config(&self) -> Result<Config> {
+        let mut config = match &self.config {
+            Some(path) => Config::from_file(path)?,
+            None => Config::default(),
+        };
+        if let Some(i) = &self.instance {
+            config.instance = i.clone();
+        }
+        if let Some(b) = self.bind {
+            config.gateway.bind = b;
+        }
+        if let Some(t) = self.team {
+            config.team = t;
+        }
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+/// Parses the command line and runs the chosen role.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let role = cli.command.unwrap_or(Role::Run);
+    let config = match cli.effective_config() {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("phil-coproc: error: {e:#}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    let log = Log::new(&config.instance, role.name());
+    match run(role, &config, &log) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            log.say(format_args!("error: {e:#}"));
+            ExitCode::from(EXIT_RUNTIME)
+        }
+    }
+}
+
+fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
+    crate::ipc::init_logging();
+    let signals = Signals::install(role == Role::Run)?;
+    match role {
+        Role::Run => crate::supervisor::run(config, &signals, log),
+        Role::Gateway => crate::gateway::run(config, &signals, log),
+        Role::Fusion => crate::fusion::process::run(config, &signals, log),
+        Role::Publish => crate::publish::run(config, &signals, log),
+    }
+}

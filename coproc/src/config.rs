@@ -1,0 +1,323 @@
+//! The one TOML config file of the co-processor service, with documented defaults.
+//!
+//! Every field has a default, so an empty file (or no file at all) is a working config; unknown
+//! keys are errors, so a typo never silently falls back to a default. See `config/phil.toml`
+//! for an annotated example that parses to exactly [`Config::default()`].
+
+use std::net::SocketAddr;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+/// The whole service config. Every process of one service instance reads the same file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Names this service instance: prefixes every iceoryx2 service and node name, so two
+    /// instances on one machine never see each other. Letters, digits, `_`, `-` and `.`.
+    pub instance: String,
+    /// Accept datagrams of this FRC team only; 0 accepts any team.
+    pub team: u16,
+    pub gateway: GatewayConfig,
+    pub supervisor: SupervisorConfig,
+    pub drive: DriveConfig,
+    pub fusion: FusionConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            instance: "default".into(),
+            team: 0,
+            gateway: GatewayConfig::default(),
+            supervisor: SupervisorConfig::default(),
+            drive: DriveConfig::default(),
+            fusion: FusionConfig::default(),
+        }
+    }
+}
+
+/// The UDP side facing the robot.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GatewayConfig {
+    /// Where the gateway listens for the robot's datagrams.
+    pub bind: SocketAddr,
+    /// Socket receive buffer: a burst after a network hiccup should queue, not drop.
+    pub recv_buffer_bytes: usize,
+    /// How often health and the client endpoint are re-published.
+    pub health_period_ms: u64,
+}
+
+impl Default for GatewayConfig {
+    fn default() -> Self {
+        Self {
+            bind: SocketAddr::from(([0, 0, 0, 0], phil_wire::frc::DEFAULT_PORT)),
+            recv_buffer_bytes: 1 << 20,
+            health_period_ms: 1000,
+        }
+    }
+}
+
+/// How the supervisor restarts and stops its children.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupervisorConfig {
+    /// Delay before the first restart of a crashed child; doubles on each further crash.
+    pub restart_backoff_initial_ms: u64,
+    /// Upper bound of the restart delay.
+    pub restart_backoff_max_ms: u64,
+    /// A child that ran at least this long before dying is restarted after the initial delay.
+    pub restart_stable_after_ms: u64,
+    /// On shutdown, children still running this long after SIGTERM get SIGKILL.
+    pub stop_timeout_ms: u64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            restart_backoff_initial_ms: 100,
+            restart_backoff_max_ms: 5000,
+            restart_stable_after_ms: 10_000,
+            stop_timeout_ms: 3000,
+        }
+    }
+}
+
+/// Drivetrain geometry, robot frame (x forward, y left), metres.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DriveConfig {
+    /// Differential drive: distance between the left and right wheel contact lines.
+    pub track_width_m: f64,
+    /// Swerve / mecanum: each module's position `[x, y]`, in the order the robot reports them.
+    pub module_positions_m: Vec<[f64; 2]>,
+}
+
+impl Default for DriveConfig {
+    fn default() -> Self {
+        Self {
+            track_width_m: 0.6,
+            module_positions_m: vec![[0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]],
+        }
+    }
+}
+
+/// Dead-reckoning parameters: gyro handling and the covariance growth model.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FusionConfig {
+    /// A drive sample newer than the last IMU sample extrapolates the gyro yaw with the last
+    /// yaw rate for at most this long.
+    pub gyro_extrapolate_max_ms: u64,
+    /// A gyro silent for longer than this is ignored and heading comes from the wheels.
+    pub gyro_timeout_ms: u64,
+    /// How many recent IMU samples are kept to interpolate the yaw at a drive sample's time.
+    pub imu_history_len: usize,
+    /// Chassis-speeds gaps longer than this are not integrated (the robot may have done
+    /// anything meanwhile); the next sample only re-initialises.
+    pub chassis_max_dt_ms: u64,
+    /// Position noise: per step, σ_x² and σ_y² grow by `(pos_noise_per_m · |Δd|)²`.
+    pub pos_noise_per_m: f64,
+    /// Gyro heading noise: per step, σ_yaw² grows by `(yaw_noise_rad_per_s · dt)²`.
+    pub yaw_noise_rad_per_s: f64,
+    /// Wheel heading noise: per step, σ_yaw² grows by `(wheel_yaw_noise_per_rad · |Δθ|)²`.
+    pub wheel_yaw_noise_per_rad: f64,
+    /// σ of x and y right after a SetPose.
+    pub set_pose_sigma_m: f64,
+    /// σ of yaw right after a SetPose.
+    pub set_pose_sigma_rad: f64,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        Self {
+            gyro_extrapolate_max_ms: 50,
+            gyro_timeout_ms: 500,
+            imu_history_len: 64,
+            chassis_max_dt_ms: 250,
+            pos_noise_per_m: 0.05,
+            yaw_noise_rad_per_s: 0.01,
+            wheel_yaw_noise_per_rad: 0.1,
+            set_pose_sigma_m: 0.01,
+            set_pose_sigma_rad: 0.01,
+        }
+    }
+}
+
+impl Config {
+    /// Reads, parses and validates a config file. Errors name the file and the offending key.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Config> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config file {}", path.display()))?;
+        Self::from_toml_str(&text).with_context(|| format!("config file {}", path.display()))
+    }
+
+    /// Parses and validates config text; errors name the offending key.
+    pub fn from_toml_str(text: &str) -> Result<Config> {
+        let de = match toml::Deserializer::parse(text) {
+            Ok(de) => de,
+            Err(e) => bail!("{}", describe_toml_error(text, &e)),
+        };
+        let config: Config = match serde_path_to_error::deserialize(de) {
+            Ok(c) => c,
+            Err(e) => {
+                let key = e.path().to_string();
+                let inner = describe_toml_error(text, e.inner());
+                if key.is_empty() || key == "." {
+                    bail!("{inner}");
+                }
+                bail!("key `{key}`: {inner}");
+            }
+        };
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The config as TOML, e.g. to hand the effective config to child processes.
+    pub fn to_toml_string(&self) -> String {
+        // Serialising plain structs of numbers, strings and arrays cannot fail.
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// Semantic checks serde cannot do; each error names its key.
+    pub fn validate(&self) -> Result<()> {
+        check_instance(&self.instance)?;
+        if self.team != 0 && phil_wire::frc::check_team(self.team as u32).is_err() {
+            bail!(
+                "key `team`: {} is not a team number (1..={}, or 0 for any team)",
+                self.team,
+                phil_wire::frc::MAX_TEAM
+            );
+        }
+        let s = &self.supervisor;
+        if s.restart_backoff_initial_ms == 0 {
+            bail!("key `supervisor.restart_backoff_initial_ms`: must be at least 1");
+        }
+        if s.restart_backoff_max_ms < s.restart_backoff_initial_ms {
+            bail!(
+                "key `supervisor.restart_backoff_max_ms`: {} is less than restart_backoff_initial_ms ({})",
+                s.restart_backoff_max_ms,
+                s.restart_backoff_initial_ms
+            );
+        }
+        if self.gateway.health_period_ms == 0 {
+            bail!("key `gateway.health_period_ms`: must be at least 1");
+        }
+        let d = &self.drive;
+        if !(d.track_width_m.is_finite() && d.track_width_m > 0.0) {
+            bail!("key `drive.track_width_m`: must be a positive number of metres");
+        }
+        let n = d.module_positions_m.len();
+        if !(2..=phil_wire::MAX_MODULES).contains(&n) {
+            bail!(
+                "key `drive.module_positions_m`: {n} modules given, need 2..={}",
+                phil_wire::MAX_MODULES
+            );
+        }
+        if d.module_positions_m.iter().flatten().any(|v| !v.is_finite()) {
+            bail!("key `drive.module_positions_m`: positions must be finite numbers");
+        }
+        let f = &self.fusion;
+        if f.imu_history_len < 2 {
+            bail!("key `fusion.imu_history_len`: must be at least 2");
+        }
+        for (key, v) in [
+            ("pos_noise_per_m", f.pos_noise_per_m),
+            ("yaw_noise_rad_per_s", f.yaw_noise_rad_per_s),
+            ("wheel_yaw_noise_per_rad", f.wheel_yaw_noise_per_rad),
+            ("set_pose_sigma_m", f.set_pose_sigma_m),
+            ("set_pose_sigma_rad", f.set_pose_sigma_rad),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                bail!("key `fusion.{key}`: must be a non-negative number");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Instance names end up in iceoryx2 service names, node names and file names.
+fn check_instance(name: &str) -> Result<()> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.');
+    if name.is_empty() || name.len() > 64 || !name.chars().all(ok_char) || name.starts_with('.') {
+        bail!(
+            "key `instance`: {name:?} is not a valid instance name (1..=64 letters, digits, '_', '-', '.', not starting with '.')"
+        );
+    }
+    Ok(())
+}
+
+/// toml's message plus the line it points at.
+fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
+    let msg = e.message().trim();
+    match e.span() {
+        Some(span) => {
+            let line = text[..span.start.min(text.len())].matches('\n').count() + 1;
+            format!("line {line}: {msg}")
+        }
+        None => msg.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EXAMPLE: &str = include_str!("../config/phil.toml");
+
+    #[test]
+    fn example_file_parses_to_defaults() {
+        assert_eq!(Config::from_toml_str(EXAMPLE).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn empty_file_is_defaults() {
+        assert_eq!(Config::from_toml_str("").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn round_trips_through_toml() {
+        let mut c = Config {
+            instance: "t-1".into(),
+            team: 254,
+            ..Default::default()
+        };
+        c.gateway.bind = "127.0.0.1:6000".parse().unwrap();
+        c.drive.track_width_m = 0.55;
+        assert_eq!(Config::from_toml_str(&c.to_toml_string()).unwrap(), c);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = Config::from_toml_str("[drive]\ntrack_widht_m = 0.5\n").unwrap_err();
+        let s = format!("{e:#}");
+        assert!(s.contains("track_widht_m"), "{s}");
+    }
+
+    #[test]
+    fn bad_value_names_key_and_line() {
+        let e = Config::from_toml_str("team = 1\n[gateway]\nbind = \"nope\"\n").unwrap_err();
+        let s = format!("{e:#}");
+        assert!(s.contains("gateway.bind"), "{s}");
+        assert!(s.contains("line 3"), "{s}");
+    }
+
+    #[test]
+    fn semantic_errors_name_key() {
+        let e = Config::from_toml_str("[drive]\ntrack_width_m = -1.0\n").unwrap_err();
+        assert!(format!("{e:#}").contains("drive.track_width_m"));
+        let e = Config::from_toml_str("instance = \"a/b\"\n").unwrap_err();
+        assert!(format!("{e:#}").contains("instance"));
+        let e = Config::from_toml_str("team = 30000\n").unwrap_err();
+        assert!(format!("{e:#}").contains("team"));
+    }
+
+    #[test]
+    fn missing_file_names_file() {
+        let e = Config::from_file("/nonexistent/phil.toml").unwrap_err();
+        assert!(format!("{e:#}").contains("/nonexistent/phil.toml"));
+    }
+}

@@ -1,0 +1,298 @@
+//! Every tunable of the EKF, with the reason for its default.
+//!
+//! The defaults are physical statements about FRC-class drivetrains, MEMS IMUs and tag cameras,
+//! not values fitted to any recording. This struct is meant to become the `[fusion]` section of
+//! the service's TOML: every field has a default (`#[serde(default)]`).
+
+use serde::{Deserialize, Serialize};
+
+/// EKF parameters. Units are in the names; `_psd` values are continuous-time power spectral
+/// densities of white noise driving a random walk (variance grows by `psd · dt`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EkfConfig {
+    // ---------------------------------------------------------------- geometry
+    /// Differential drive: distance between the wheel contact lines (the service copies
+    /// `[drive].track_width_m` here). The effective track is learned (state `k_track`).
+    pub track_width_m: f64,
+    /// Swerve / mecanum module positions `[x, y]` (robot frame) in the order the robot reports
+    /// them (the service copies `[drive].module_positions_m`).
+    pub module_positions_m: Vec<[f64; 2]>,
+
+    // ---------------------------------------------------------------- history
+    /// How far back a late measurement may be applied. Cameras deliver 20–150 ms late; WPILib
+    /// keeps 1.5 s of pose history for the same reason. Older inputs are counted and dropped.
+    pub history_s: f64,
+    /// Longest single propagation step; long gaps are split so the mid-point heading stays
+    /// accurate while turning.
+    pub max_step_s: f64,
+
+    // ---------------------------------------------------------------- process noise
+    /// Body-frame acceleration noise driving the velocity random walk: a robot can change speed
+    /// by several m/s within a second, so the velocity prior must not resist the wheels.
+    pub accel_psd_m2_s3: f64,
+    /// Angular-acceleration noise driving the yaw-rate random walk (rad²/s³).
+    pub yaw_accel_psd_rad2_s3: f64,
+    /// Gyro z-bias random walk: MEMS bias instability of ~1e-3 rad/s over a minute.
+    pub gyro_bias_psd_rad2_s3: f64,
+    /// Drift of the IMU's own fused yaw relative to the field (random walk of the yaw offset):
+    /// about 1°/√min for MEMS yaw outputs such as the navX or Pigeon.
+    pub imu_yaw_drift_psd_rad2_s: f64,
+    /// Drift of the effective-track scale (tyre wear, carpet changes): very slow.
+    pub track_scale_psd_1_s: f64,
+
+    // ---------------------------------------------------------------- initial / reset
+    /// σ of x and y before any SetPose or vision fix: anywhere on an FRC field.
+    pub initial_sigma_m: f64,
+    /// σ of yaw before any SetPose or vision fix.
+    pub initial_sigma_rad: f64,
+    /// σ of x and y right after a SetPose ("the robot is here" is usually known to ~1 cm).
+    pub set_pose_sigma_m: f64,
+    /// σ of yaw right after a SetPose.
+    pub set_pose_sigma_rad: f64,
+    /// σ of the effective-track scale before it is learned: skid-steer drivetrains turn as if
+    /// their track were 5–50 % wider than the geometric one.
+    pub track_scale_sigma: f64,
+    /// σ of the gyro bias at start (the IMU's own calibration is usually good to this).
+    pub gyro_bias_sigma_rad_s: f64,
+
+    // ---------------------------------------------------------------- wheels
+    /// Wheel-speed noise floor per odometry interval (encoder quantisation, stamp jitter).
+    pub wheel_speed_sigma_mps: f64,
+    /// Wheel-speed noise proportional to speed: wheel radius and tread wear are known to 1–2 %.
+    pub wheel_speed_sigma_frac: f64,
+    /// Differential drive: σ of the sideways speed (a tank drive does not slide sideways).
+    pub wheel_lateral_sigma_mps: f64,
+    /// Wheel yaw-rate noise floor.
+    pub wheel_yaw_rate_sigma_rad_s: f64,
+    /// Wheel yaw-rate noise proportional to the rate (scrub, uneven contact).
+    pub wheel_yaw_rate_sigma_frac: f64,
+    /// Below this wheel speed (each wheel) the wheels count as standing still.
+    pub wheel_still_mps: f64,
+
+    // ---------------------------------------------------------------- IMU
+    /// Gyro rate white noise per sample (MEMS gyros: ~0.005 rad/s at 50–200 Hz, plus vibration).
+    pub gyro_rate_sigma_rad_s: f64,
+    /// IMU fused-yaw noise per sample (quantisation and filter jitter).
+    pub gyro_yaw_sigma_rad: f64,
+    /// IMU stamp uncertainty: the yaw reading's error grows by `rate · σ_t`.
+    pub imu_time_sigma_s: f64,
+    /// Consecutive rejected yaw readings after which the yaw offset is re-learned (the robot
+    /// code re-zeroed its gyro; being stuck rejecting a good gyro would be worse).
+    pub yaw_reinit_after: u32,
+    /// Local gravity magnitude (m/s²).
+    pub gravity_m_s2: f64,
+
+    // ---------------------------------------------------------------- static detector / ZUPT
+    /// Window of the accelerometer (and gyro) variance of the static detector.
+    pub static_window_s: f64,
+    /// Length of the known-still interval (robot disabled before a match, wheels not moving)
+    /// from which the detector learns its noise floor, the mounting tilt and the accel bias.
+    pub static_learn_s: f64,
+    /// Static threshold = this × the variance learned while known still (Tedaldi et al. 2014
+    /// use a multiple of the initial static variance; 6 keeps 1 % false "moving" at χ² tails).
+    pub static_threshold_factor: f64,
+    /// Lower bound of the accelerometer-variance threshold (quantised sensors can read ~0).
+    pub static_min_accel_var_m2_s4: f64,
+    /// Lower bound of the gyro-variance threshold.
+    pub static_min_gyro_var_rad2_s2: f64,
+    /// A static robot's mean gyro rate (bias removed) must stay below this.
+    pub static_max_rate_rad_s: f64,
+    /// σ of the zero-velocity pseudo-measurement.
+    pub zupt_sigma_mps: f64,
+    /// σ of the zero-yaw-rate pseudo-measurement (what teaches the gyro bias).
+    pub zupt_sigma_rad_s: f64,
+
+    // ---------------------------------------------------------------- slip / collision
+    /// Wheel and gyro yaw rates disagreeing by more than `abs + frac·|rate|` means slip.
+    pub slip_yaw_rate_abs_rad_s: f64,
+    pub slip_yaw_rate_frac: f64,
+    /// Time constant of the accelerometer/wheel complementary velocity used for slip detection.
+    pub slip_cf_tau_s: f64,
+    /// Wheel velocity disagreeing with the accelerometer-propagated one by more than this means
+    /// slip or a collision.
+    pub slip_speed_mismatch_mps: f64,
+    /// A slip flag lasts at least this long after the last disagreement.
+    pub slip_hold_s: f64,
+    /// Wheel-speed σ while slipping: of the order of the robot's speed, i.e. barely trusted.
+    pub slip_wheel_sigma_mps: f64,
+    /// Wheel yaw-rate σ while slipping.
+    pub slip_wheel_yaw_rate_sigma_rad_s: f64,
+
+    // ---------------------------------------------------------------- vision
+    /// χ² gate of a 3-DOF fix (16.27 = 99.9 %): a fix this unlikely under the prediction and its
+    /// own covariance is an outlier.
+    pub vision_gate_chi2: f64,
+    /// Exposure-stamp uncertainty: adds `σ_t² · v vᵀ` to the fix covariance.
+    pub vision_time_sigma_s: f64,
+    /// How long one camera's errors stay correlated (same tags, same viewpoint, mount error).
+    /// A camera sending `rate` fixes/s has its update covariance multiplied by `rate · τ` (≥ 1)
+    /// so one correlation time of fixes carries the information of one fix, not hundreds.
+    pub vision_correlation_s: f64,
+    /// Number of fixes over which a camera's consistency (mean NIS / 3) is averaged; a camera
+    /// whose fixes scatter more than their covariance says gets its covariance scaled up
+    /// (covariance matching, Mehra 1972).
+    pub vision_consistency_fixes: f64,
+    /// Upper bound of that scale.
+    pub vision_max_scale: f64,
+    /// Relocalisation: this many consecutive gated-out fixes that agree with each other...
+    pub reloc_min_fixes: u32,
+    /// ...spanning at least this long, with the robot's heading consistent with them, move the
+    /// position to them (the robot was picked up and put down elsewhere).
+    pub reloc_min_span_s: f64,
+    /// A relocalisation that also changes the heading needs the fixes to span this long...
+    pub reloc_heading_min_span_s: f64,
+    /// ...and either a multi-tag fix or robot motion of this much (flipped single-tag poses do
+    /// not stay consistent when the viewpoint changes).
+    pub reloc_heading_min_motion_m: f64,
+    pub reloc_heading_min_turn_rad: f64,
+}
+
+impl Default for EkfConfig {
+    fn default() -> Self {
+        Self {
+            track_width_m: 0.6,
+            module_positions_m: vec![[0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]],
+            history_s: 1.5,
+            max_step_s: 0.01,
+            accel_psd_m2_s3: 4.0,
+            yaw_accel_psd_rad2_s3: 20.0,
+            gyro_bias_psd_rad2_s3: 1e-8,
+            imu_yaw_drift_psd_rad2_s: 5e-6,
+            track_scale_psd_1_s: 1e-6,
+            initial_sigma_m: 10.0,
+            initial_sigma_rad: std::f64::consts::PI,
+            set_pose_sigma_m: 0.01,
+            set_pose_sigma_rad: 0.01,
+            track_scale_sigma: 0.2,
+            gyro_bias_sigma_rad_s: 0.01,
+            wheel_speed_sigma_mps: 0.01,
+            wheel_speed_sigma_frac: 0.02,
+            wheel_lateral_sigma_mps: 0.02,
+            wheel_yaw_rate_sigma_rad_s: 0.02,
+            wheel_yaw_rate_sigma_frac: 0.1,
+            wheel_still_mps: 0.005,
+            gyro_rate_sigma_rad_s: 0.01,
+            gyro_yaw_sigma_rad: 0.002,
+            imu_time_sigma_s: 0.01,
+            yaw_reinit_after: 10,
+            gravity_m_s2: 9.80665,
+            static_window_s: 0.25,
+            static_learn_s: 1.0,
+            static_threshold_factor: 6.0,
+            static_min_accel_var_m2_s4: 1e-4,
+            static_min_gyro_var_rad2_s2: 1e-7,
+            static_max_rate_rad_s: 0.01,
+            zupt_sigma_mps: 0.005,
+            zupt_sigma_rad_s: 0.002,
+            slip_yaw_rate_abs_rad_s: 0.3,
+            slip_yaw_rate_frac: 0.3,
+            slip_cf_tau_s: 0.5,
+            slip_speed_mismatch_mps: 0.4,
+            slip_hold_s: 0.3,
+            slip_wheel_sigma_mps: 1.0,
+            slip_wheel_yaw_rate_sigma_rad_s: 1.0,
+            vision_gate_chi2: 16.27,
+            vision_time_sigma_s: 0.02,
+            vision_correlation_s: 0.5,
+            vision_consistency_fixes: 50.0,
+            vision_max_scale: 10.0,
+            reloc_min_fixes: 8,
+            reloc_min_span_s: 0.5,
+            reloc_heading_min_span_s: 1.0,
+            reloc_heading_min_motion_m: 0.3,
+            reloc_heading_min_turn_rad: 0.35,
+        }
+    }
+}
+
+impl EkfConfig {
+    /// Checks what serde cannot; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("track_width_m", self.track_width_m),
+            ("history_s", self.history_s),
+            ("max_step_s", self.max_step_s),
+            ("initial_sigma_m", self.initial_sigma_m),
+            ("initial_sigma_rad", self.initial_sigma_rad),
+            ("set_pose_sigma_m", self.set_pose_sigma_m),
+            ("set_pose_sigma_rad", self.set_pose_sigma_rad),
+            ("wheel_speed_sigma_mps", self.wheel_speed_sigma_mps),
+            ("wheel_lateral_sigma_mps", self.wheel_lateral_sigma_mps),
+            ("wheel_yaw_rate_sigma_rad_s", self.wheel_yaw_rate_sigma_rad_s),
+            ("gyro_rate_sigma_rad_s", self.gyro_rate_sigma_rad_s),
+            ("gyro_yaw_sigma_rad", self.gyro_yaw_sigma_rad),
+            ("gravity_m_s2", self.gravity_m_s2),
+            ("static_window_s", self.static_window_s),
+            ("static_learn_s", self.static_learn_s),
+            ("static_threshold_factor", self.static_threshold_factor),
+            ("zupt_sigma_mps", self.zupt_sigma_mps),
+            ("zupt_sigma_rad_s", self.zupt_sigma_rad_s),
+            ("slip_cf_tau_s", self.slip_cf_tau_s),
+            ("slip_wheel_sigma_mps", self.slip_wheel_sigma_mps),
+            (
+                "slip_wheel_yaw_rate_sigma_rad_s",
+                self.slip_wheel_yaw_rate_sigma_rad_s,
+            ),
+            ("vision_gate_chi2", self.vision_gate_chi2),
+            ("vision_consistency_fixes", self.vision_consistency_fixes),
+            ("vision_max_scale", self.vision_max_scale),
+        ];
+        for (key, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("fusion.{key}: must be a positive number, got {v}"));
+            }
+        }
+        let non_negative = [
+            ("accel_psd_m2_s3", self.accel_psd_m2_s3),
+            ("yaw_accel_psd_rad2_s3", self.yaw_accel_psd_rad2_s3),
+            ("gyro_bias_psd_rad2_s3", self.gyro_bias_psd_rad2_s3),
+            ("imu_yaw_drift_psd_rad2_s", self.imu_yaw_drift_psd_rad2_s),
+            ("track_scale_psd_1_s", self.track_scale_psd_1_s),
+            ("track_scale_sigma", self.track_scale_sigma),
+            ("gyro_bias_sigma_rad_s", self.gyro_bias_sigma_rad_s),
+            ("wheel_speed_sigma_frac", self.wheel_speed_sigma_frac),
+            ("wheel_yaw_rate_sigma_frac", self.wheel_yaw_rate_sigma_frac),
+            ("wheel_still_mps", self.wheel_still_mps),
+            ("imu_time_sigma_s", self.imu_time_sigma_s),
+            ("static_min_accel_var_m2_s4", self.static_min_accel_var_m2_s4),
+            ("static_min_gyro_var_rad2_s2", self.static_min_gyro_var_rad2_s2),
+            ("static_max_rate_rad_s", self.static_max_rate_rad_s),
+            ("slip_yaw_rate_abs_rad_s", self.slip_yaw_rate_abs_rad_s),
+            ("slip_yaw_rate_frac", self.slip_yaw_rate_frac),
+            ("slip_speed_mismatch_mps", self.slip_speed_mismatch_mps),
+            ("slip_hold_s", self.slip_hold_s),
+            ("vision_time_sigma_s", self.vision_time_sigma_s),
+            ("vision_correlation_s", self.vision_correlation_s),
+            ("reloc_min_span_s", self.reloc_min_span_s),
+            ("reloc_heading_min_span_s", self.reloc_heading_min_span_s),
+            ("reloc_heading_min_motion_m", self.reloc_heading_min_motion_m),
+            ("reloc_heading_min_turn_rad", self.reloc_heading_min_turn_rad),
+        ];
+        for (key, v) in non_negative {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("fusion.{key}: must be a non-negative number, got {v}"));
+            }
+        }
+        if self.history_s > 10.0 {
+            return Err("fusion.history_s: at most 10 s (memory and replay cost)".into());
+        }
+        if self.reloc_min_fixes < 2 || self.reloc_min_fixes as usize > super::vision::RELOC_CAPACITY {
+            return Err(format!(
+                "fusion.reloc_min_fixes: must be in 2..={}",
+                super::vision::RELOC_CAPACITY
+            ));
+        }
+        let n = self.module_positions_m.len();
+        if n > phil_wire::MAX_MODULES {
+            return Err(format!(
+                "fusion.module_positions_m: {n} modules, at most {}",
+                phil_wire::MAX_MODULES
+            ));
+        }
+        if self.module_positions_m.iter().flatten().any(|v| !v.is_finite()) {
+            return Err("fusion.module_positions_m: positions must be finite".into());
+        }
+        Ok(())
+    }
+}

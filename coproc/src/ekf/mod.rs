@@ -1,0 +1,886 @@
+//! The fusion filter: wheel odometry, gyro yaw and rate, accelerometer and absolute pose fixes
+//! (cameras) → the robot's field pose with its covariance.
+//!
+//! # Why an EKF
+//! The motion is planar: one rotation angle, so there is no attitude manifold for an
+//! error-state formulation to protect, and wrapping the yaw residual is all the "manifold" care
+//! needed. The models are mildly non-linear (rotation by the heading) and the state is small
+//! (9), so analytic Jacobians are exact enough and cheap — cheap matters, because a late camera
+//! fix makes the filter rewind and re-run everything after it. A UKF would cost 19 sigma points
+//! per step for no accuracy gain at these nonlinearities.
+//!
+//! # State
+//! `x, y, yaw` (field pose), `vx, vy` (body velocity), `w` (yaw rate), `bg` (gyro z bias),
+//! `psi` (IMU yaw offset: the IMU's zero is not the field's), `kt` (effective-track scale of a
+//! differential drive: skid-steer robots turn as if their track were wider). See [`state`].
+//!
+//! # Models
+//! * Process: constant body velocity and yaw rate between inputs, driven by white
+//!   acceleration noise; biases and offsets are random walks.
+//! * Wheels: each odometry interval `(t_k, t_k+1]` gives the robot's *mean* body twist from the
+//!   integrated distances, applied as a velocity measurement at the interval's start; with the
+//!   constant-velocity model the position then advances by exactly the wheel distance, which is
+//!   what makes wheel odometry good (a velocity read at the end would lag). Because that twist
+//!   is only known when the next reading arrives, every drive sample rewinds to the previous
+//!   one (usually one or two IMU samples of replay).
+//! * Gyro: rate `= w + bg`; yaw `= yaw + psi`, with the stamp uncertainty as extra noise.
+//! * Vision: `(x, y, yaw)` with the fix's own covariance (full 3×3, so a fix whose heading is
+//!   off also moves its position the way a rotated single-tag solve does), plus stamp
+//!   uncertainty, scaled by the camera's observed consistency, and — for the update only — by
+//!   `rate · τ` so that hundreds of time-correlated fixes do not count as independent.
+//! * ZUPT: `vx = vy = w = 0` while the static detector says the robot is still.
+//!
+//! # Robustness
+//! * Every measurement is χ²-gated against the prediction; rejections are counted per source.
+//! * Relocalisation ([`vision::RelocBuffer::decide`]): consecutive gated-out fixes that agree
+//!   with each other under one rigid correction move the filter to them (a robot picked up and
+//!   put down elsewhere); a heading change needs more evidence than a position change.
+//! * Slip/collision ([`Core::check_slip`]): wheel yaw rate vs gyro, wheel velocity vs an
+//!   accelerometer-propagated velocity, swerve modules disagreeing with one rigid motion; while
+//!   flagged (plus a hold time) the wheels' noise is raised to the order of the speed.
+//! * IMU yaw rejected many times in a row (re-zeroed gyro) re-learns the yaw offset.
+//!
+//! # Time
+//! All inputs must carry stamps on one clock (the first input's clock; others are counted and
+//! dropped). Inputs may arrive late and out of order: the filter keeps `history_s` of inputs
+//! with the state after each, inserts a late one at its stamp and replays what came after.
+//! Inputs older than the history are counted (`too_old`) and dropped.
+
+pub mod config;
+pub mod drive;
+pub mod imu;
+pub mod state;
+pub mod vision;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::VecDeque;
+
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+use phil_wire::{
+    Clock, DriveReading, DriveSample, ImuSample, Pose2d, PoseEstimate, SetPose, Stamp, VisionFix,
+    imu_valid, pose_flags,
+};
+use serde::Serialize;
+
+pub use config::EkfConfig;
+use drive::{DriveKind, Twist};
+use imu::ImuPre;
+use state::{BG, Filter, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y, wrap};
+use vision::{CHI2_1DOF_999, CHI2_3DOF_999, CameraStats, MAX_CAMERAS, Reloc, RelocBuffer};
+
+/// Measurements rejected by the χ² gate (or unusable), per source.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct RejectedCounts {
+    pub wheels: u64,
+    pub gyro_rate: u64,
+    pub gyro_yaw: u64,
+    pub zupt: u64,
+    /// Per `VisionFix::camera_id`.
+    pub vision: [u64; MAX_CAMERAS],
+}
+
+/// What the filter did with its inputs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct EkfCounters {
+    pub imu_accepted: u64,
+    pub drive_accepted: u64,
+    pub vision_accepted: u64,
+    pub set_pose_accepted: u64,
+    pub rejected: RejectedCounts,
+    /// Inputs older than the history (cannot be applied at their stamp): dropped.
+    pub too_old: u64,
+    /// Of those, vision fixes.
+    pub too_old_vision: u64,
+    /// Non-finite values, non-positive-definite covariances, unknown camera ids, module counts
+    /// the config does not describe, drive kinds changing between samples.
+    pub invalid: u64,
+    /// Inputs on a different clock than the first one.
+    pub wrong_clock: u64,
+    /// Exact duplicates (same stamp, same content) ignored.
+    pub duplicates: u64,
+    pub relocalizations: u64,
+    /// Rising edges of the slip/collision flag.
+    pub slip_events: u64,
+    /// Zero-velocity updates applied.
+    pub zupts: u64,
+    pub static_intervals: u64,
+    /// IMU yaw offset re-learned after consecutive rejections.
+    pub yaw_reinits: u64,
+    /// Drive samples whose predecessor was already out of the history (gap > `history_s`).
+    pub drive_gaps: u64,
+    /// Late inputs that made the filter rewind, and entries re-run for them.
+    pub rewinds: u64,
+    pub replayed: u64,
+}
+
+/// Counters that depend on the order of processing live in the replayed state.
+#[derive(Clone, Copy, Debug, Default)]
+struct ReplayCounters {
+    imu_accepted: u64,
+    drive_accepted: u64,
+    vision_accepted: u64,
+    set_pose_accepted: u64,
+    rejected: RejectedCounts,
+    invalid: u64,
+    relocalizations: u64,
+    slip_events: u64,
+    zupts: u64,
+    static_intervals: u64,
+    yaw_reinits: u64,
+    drive_gaps: u64,
+}
+
+/// Everything that evolves with the inputs; one copy is kept after each input in the history.
+#[derive(Clone, Debug)]
+struct Core {
+    t_us: Option<u64>,
+    f: Filter,
+    psi_known: bool,
+    imu: ImuPre,
+    /// Twist of the current odometry interval (known when the next drive sample is in).
+    twist: Option<Twist>,
+    last_drive: Option<(u64, DriveReading)>,
+    last_gyro_us: Option<u64>,
+    last_accel_us: Option<u64>,
+    /// Accelerometer-propagated body velocity pulled toward the wheels (slip detector).
+    v_cf: [f64; 2],
+    slip_until_us: u64,
+    slipping: bool,
+    yaw_reject_run: u32,
+    is_static: bool,
+    cams: [CameraStats; MAX_CAMERAS],
+    reloc: RelocBuffer,
+    odo_dist_m: f64,
+    odo_turn_rad: f64,
+    flags: u8,
+    counters: ReplayCounters,
+}
+
+#[derive(Clone, Debug)]
+enum Input {
+    SetPose(Pose2d),
+    Drive(DriveReading),
+    Imu(ImuSample),
+    Vision(VisionFix),
+}
+
+impl Input {
+    /// Order of inputs with equal stamps: a reset first, then the wheels (they define the motion
+    /// up to that instant), then the IMU, then fixes.
+    fn rank(&self) -> u8 {
+        match self {
+            Input::SetPose(_) => 0,
+            Input::Drive(_) => 1,
+            Input::Imu(_) => 2,
+            Input::Vision(_) => 3,
+        }
+    }
+    fn same(&self, other: &Input) -> bool {
+        match (self, other) {
+            (Input::SetPose(a), Input::SetPose(b)) => a == b,
+            (Input::Drive(a), Input::Drive(b)) => a == b,
+            (Input::Imu(a), Input::Imu(b)) => a == b,
+            (Input::Vision(a), Input::Vision(b)) => a == b,
+            _ => false,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Entry {
+    t_us: u64,
+    rank: u8,
+    seq: u64,
+    input: Input,
+    after: Core,
+}
+
+/// The fusion filter. Feed it inputs as they arrive (any order within `history_s`); it returns a
+/// pose for every drive sample.
+pub struct Ekf {
+    cfg: EkfConfig,
+    /// The state before the oldest entry of `entries`.
+    base: Core,
+    entries: VecDeque<Entry>,
+    next_seq: u64,
+    clock: Option<Clock>,
+    newest_us: u64,
+    external: EkfCounters,
+    counters: EkfCounters,
+}
+
+impl Ekf {
+    /// A filter with `cfg`; an invalid config (see [`EkfConfig::validate`]) is an error naming
+    /// the offending key.
+    pub fn new(cfg: EkfConfig) -> Result<Self, String> {
+        cfg.validate()?;
+        let base = Core::new(&cfg);
+        Ok(Self {
+            cfg,
+            base,
+            entries: VecDeque::new(),
+            next_seq: 0,
+            clock: None,
+            newest_us: 0,
+            external: EkfCounters::default(),
+            counters: EkfCounters::default(),
+        })
+    }
+
+    pub fn config(&self) -> &EkfConfig {
+        &self.cfg
+    }
+
+    /// An IMU reading (any of yaw, rate, accel, per its `valid` bits).
+    pub fn on_imu(&mut self, imu: &ImuSample) {
+        if !imu.is_finite() || imu.valid & (imu_valid::YAW | imu_valid::RATE | imu_valid::ACCEL) == 0 {
+            self.external.invalid += 1;
+        } else if self.clock_ok(imu.stamp) {
+            self.insert(imu.stamp.t_us, Input::Imu(*imu));
+        }
+        self.finish();
+    }
+
+    /// A drivetrain reading; returns the fused pose at its stamp (`None` if it was unusable).
+    /// `seq` and `published_coproc_us` are left 0 for the publisher.
+    pub fn on_drive(&mut self, drive: &DriveSample) -> Option<PoseEstimate> {
+        let mut out = None;
+        if !drive.is_finite() || !drive::reading_ok(&self.cfg, &drive.reading) {
+            self.external.invalid += 1;
+        } else if self.clock_ok(drive.stamp) {
+            if let Some(seq) = self.insert(drive.stamp.t_us, Input::Drive(drive.reading)) {
+                out = self
+                    .entries
+                    .iter()
+                    .find(|e| e.seq == seq)
+                    .map(|e| e.after.estimate(self.clock.unwrap_or_default()));
+            }
+        }
+        self.finish();
+        out
+    }
+
+    /// An absolute pose fix (camera). Applied at its exposure stamp, however late it arrives
+    /// within the history.
+    pub fn on_vision(&mut self, fix: &VisionFix) {
+        if !fix.is_finite() || fix.camera_id as usize >= MAX_CAMERAS || !cov_ok(&fix.covariance) {
+            self.external.invalid += 1;
+        } else if self.clock_ok(fix.stamp) {
+            let t = fix.stamp.t_us;
+            if self.is_too_old(t) {
+                self.external.too_old_vision += 1;
+            }
+            self.insert(t, Input::Vision(*fix));
+        }
+        self.finish();
+    }
+
+    /// "The robot is here" at the stamp: replaces the pose (and forgets its correlations).
+    pub fn on_set_pose(&mut self, set_pose: &SetPose) {
+        if !set_pose.pose.is_finite() {
+            self.external.invalid += 1;
+        } else if self.clock_ok(set_pose.stamp) {
+            self.insert(set_pose.stamp.t_us, Input::SetPose(set_pose.pose));
+        }
+        self.finish();
+    }
+
+    /// The newest estimate (at the newest input's stamp).
+    pub fn estimate(&self) -> PoseEstimate {
+        self.latest().estimate(self.clock.unwrap_or_default())
+    }
+
+    pub fn counters(&self) -> &EkfCounters {
+        &self.counters
+    }
+
+    /// Full state mean and covariance at the newest input (diagnostics and tests).
+    pub fn state(&self) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
+        let c = self.latest();
+        (c.f.x, c.f.p)
+    }
+
+    /// Accelerometer bias (levelled robot frame, m/s²) and mounting tilt (rad) as last
+    /// estimated by the IMU pre-processor.
+    pub fn accel_calibration(&self) -> ([f64; 3], f64) {
+        let c = self.latest();
+        (c.imu.accel_bias_m_s2, c.imu.tilt_rad())
+    }
+
+    /// Whether the static detector currently says the robot stands still.
+    pub fn is_static(&self) -> bool {
+        self.latest().is_static
+    }
+
+    // ------------------------------------------------------------------ history machinery
+
+    fn latest(&self) -> &Core {
+        self.entries.back().map(|e| &e.after).unwrap_or(&self.base)
+    }
+
+    fn clock_ok(&mut self, stamp: Stamp) -> bool {
+        match self.clock {
+            None => {
+                self.clock = Some(stamp.clock);
+                true
+            }
+            Some(c) if c == stamp.clock => true,
+            Some(_) => {
+                self.external.wrong_clock += 1;
+                false
+            }
+        }
+    }
+
+    fn is_too_old(&self, t_us: u64) -> bool {
+        matches!(self.base.t_us, Some(b) if t_us < b)
+    }
+
+    /// Inserts an input at its stamp and replays everything after it. Returns its sequence
+    /// number, or `None` if it was dropped.
+    fn insert(&mut self, t_us: u64, input: Input) -> Option<u64> {
+        if self.is_too_old(t_us) {
+            self.external.too_old += 1;
+            return None;
+        }
+        let rank = input.rank();
+        let pos = self
+            .entries
+            .partition_point(|e| (e.t_us, e.rank) <= (t_us, rank));
+        // Exact duplicate (re-sent datagram)?
+        if self.entries.iter().rev().take_while(|e| e.t_us >= t_us).any(|e| {
+            e.t_us == t_us && e.rank == rank && e.input.same(&input)
+        }) {
+            self.external.duplicates += 1;
+            return None;
+        }
+        let mut start = pos;
+        if matches!(input, Input::Drive(_)) {
+            // The previous drive sample's interval now ends here: re-run from it.
+            if let Some(prev) = (0..pos).rev().find(|&i| matches!(self.entries[i].input, Input::Drive(_))) {
+                start = prev;
+            }
+        }
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        let placeholder = if pos == 0 {
+            self.base.clone()
+        } else {
+            self.entries[pos - 1].after.clone()
+        };
+        self.entries.insert(
+            pos,
+            Entry {
+                t_us,
+                rank,
+                seq,
+                input,
+                after: placeholder,
+            },
+        );
+        if start + 1 < self.entries.len() {
+            self.external.rewinds += 1;
+            self.external.replayed += (self.entries.len() - start - 1) as u64;
+        }
+        self.replay_from(start);
+        self.newest_us = self.newest_us.max(t_us);
+        Some(seq)
+    }
+
+    fn replay_from(&mut self, start: usize) {
+        let mut core = if start == 0 {
+            self.base.clone()
+        } else {
+            self.entries[start - 1].after.clone()
+        };
+        for i in start..self.entries.len() {
+            let next_drive = match self.entries[i].input {
+                Input::Drive(_) => self
+                    .entries
+                    .range(i + 1..)
+                    .find_map(|e| match &e.input {
+                        Input::Drive(r) => Some((e.t_us, *r)),
+                        _ => None,
+                    }),
+                _ => None,
+            };
+            let prev_in_history = matches!(self.entries[i].input, Input::Drive(_))
+                && (0..i).any(|k| matches!(self.entries[k].input, Input::Drive(_)));
+            let t = self.entries[i].t_us;
+            core.apply(&self.cfg, t, &self.entries[i].input, next_drive, prev_in_history);
+            self.entries[i].after = core.clone();
+        }
+    }
+
+    fn finish(&mut self) {
+        let horizon = (self.cfg.history_s * 1e6) as u64;
+        while let Some(front) = self.entries.front() {
+            if front.t_us.saturating_add(horizon) >= self.newest_us {
+                break;
+            }
+            if let Some(e) = self.entries.pop_front() {
+                self.base = e.after;
+            }
+        }
+        let rc = self.latest().counters;
+        let ex = &self.external;
+        self.counters = EkfCounters {
+            imu_accepted: rc.imu_accepted,
+            drive_accepted: rc.drive_accepted,
+            vision_accepted: rc.vision_accepted,
+            set_pose_accepted: rc.set_pose_accepted,
+            rejected: rc.rejected,
+            too_old: ex.too_old,
+            too_old_vision: ex.too_old_vision,
+            invalid: ex.invalid + rc.invalid,
+            wrong_clock: ex.wrong_clock,
+            duplicates: ex.duplicates,
+            relocalizations: rc.relocalizations,
+            slip_events: rc.slip_events,
+            zupts: rc.zupts,
+            static_intervals: rc.static_intervals,
+            yaw_reinits: rc.yaw_reinits,
+            drive_gaps: rc.drive_gaps,
+            rewinds: ex.rewinds,
+            replayed: ex.replayed,
+        };
+    }
+}
+
+/// Symmetric (to rounding) and positive definite.
+fn cov_ok(c: &[f64; 9]) -> bool {
+    let m = Matrix3::from_row_slice(c);
+    let asym = (m - m.transpose()).abs().max();
+    asym <= 1e-9 * m.abs().max().max(1e-12) + 1e-15 && ((m + m.transpose()) * 0.5).cholesky().is_some()
+}
+
+impl Core {
+    fn new(cfg: &EkfConfig) -> Self {
+        Self {
+            t_us: None,
+            f: Filter::new(cfg),
+            psi_known: false,
+            imu: ImuPre::default(),
+            twist: None,
+            last_drive: None,
+            last_gyro_us: None,
+            last_accel_us: None,
+            v_cf: [0.0; 2],
+            slip_until_us: 0,
+            slipping: false,
+            yaw_reject_run: 0,
+            is_static: false,
+            cams: [CameraStats::new(cfg); MAX_CAMERAS],
+            reloc: RelocBuffer::default(),
+            odo_dist_m: 0.0,
+            odo_turn_rad: 0.0,
+            flags: 0,
+            counters: ReplayCounters::default(),
+        }
+    }
+
+    fn estimate(&self, clock: Clock) -> PoseEstimate {
+        let x = &self.f.x;
+        let p = &self.f.p;
+        let (s, c) = x[TH].sin_cos();
+        let mut cov = [0.0; 9];
+        for i in 0..3 {
+            for j in 0..3 {
+                cov[i * 3 + j] = p[(i, j)];
+            }
+        }
+        PoseEstimate {
+            stamp: Stamp {
+                t_us: self.t_us.unwrap_or(0),
+                clock,
+            },
+            pose: Pose2d::new(x[X], x[Y], wrap(x[TH])),
+            covariance: cov,
+            vx_mps: c * x[VX] - s * x[VY],
+            vy_mps: s * x[VX] + c * x[VY],
+            omega_rad_s: x[W],
+            published_coproc_us: 0,
+            seq: 0,
+            flags: self.flags,
+        }
+    }
+
+    /// Propagates to `t_us` in steps of at most `max_step_s` (at most 200 steps).
+    fn predict_to(&mut self, cfg: &EkfConfig, t_us: u64) {
+        let Some(t0) = self.t_us else {
+            self.t_us = Some(t_us);
+            return;
+        };
+        if t_us <= t0 {
+            return;
+        }
+        let dt = (t_us - t0) as f64 * 1e-6;
+        let steps = (dt / cfg.max_step_s).ceil().clamp(1.0, 200.0) as usize;
+        let h = dt / steps as f64;
+        for _ in 0..steps {
+            let before = (self.f.x[X], self.f.x[Y]);
+            self.f.predict_step(cfg, h);
+            self.odo_dist_m += (self.f.x[X] - before.0).hypot(self.f.x[Y] - before.1);
+            self.odo_turn_rad += (self.f.x[W] * h).abs();
+        }
+        self.t_us = Some(t_us);
+    }
+
+    fn apply(
+        &mut self,
+        cfg: &EkfConfig,
+        t_us: u64,
+        input: &Input,
+        next_drive: Option<(u64, DriveReading)>,
+        prev_in_history: bool,
+    ) {
+        self.predict_to(cfg, t_us);
+        match input {
+            Input::SetPose(p) => self.apply_set_pose(cfg, p),
+            Input::Drive(r) => self.apply_drive(cfg, t_us, r, next_drive, prev_in_history),
+            Input::Imu(s) => self.apply_imu(cfg, t_us, s),
+            Input::Vision(v) => self.apply_vision(cfg, t_us, v),
+        }
+        self.slipping = t_us < self.slip_until_us;
+    }
+
+    fn apply_set_pose(&mut self, cfg: &EkfConfig, p: &Pose2d) {
+        let sm = cfg.set_pose_sigma_m.powi(2);
+        self.f.reset_state(X, p.x_m, sm);
+        self.f.reset_state(Y, p.y_m, sm);
+        self.f.reset_state(TH, wrap(p.yaw_rad), cfg.set_pose_sigma_rad.powi(2));
+        // The IMU's zero relative to the field must be re-learned from the next yaw reading.
+        self.f.reset_state(PSI, 0.0, cfg.initial_sigma_rad.powi(2));
+        self.psi_known = false;
+        self.reloc.clear();
+        for c in self.cams.iter_mut() {
+            c.reset_consistency();
+        }
+        self.flags = pose_flags::RESET;
+        self.counters.set_pose_accepted += 1;
+    }
+
+    fn apply_drive(
+        &mut self,
+        cfg: &EkfConfig,
+        t_us: u64,
+        r: &DriveReading,
+        next: Option<(u64, DriveReading)>,
+        prev_in_history: bool,
+    ) {
+        if let Some((_, last)) = &self.last_drive
+            && std::mem::discriminant(last) != std::mem::discriminant(r)
+        {
+            // Drive kind changed: restart the interval chain from this sample.
+            self.counters.invalid += 1;
+        }
+        if self.last_drive.is_some() && !prev_in_history {
+            self.counters.drive_gaps += 1;
+        }
+        self.last_drive = Some((t_us, *r));
+        self.counters.drive_accepted += 1;
+        let twist = match r {
+            DriveReading::ChassisSpeeds { .. } => Some(drive::chassis_twist(cfg, r)),
+            _ => next.and_then(|(t_next, rn)| {
+                let dt = t_next.saturating_sub(t_us) as f64 * 1e-6;
+                drive::interval_twist(cfg, r, &rn, dt).ok()
+            }),
+        };
+        let Some(tw) = twist else {
+            // The interval after this sample is not known yet: keep extrapolating.
+            return;
+        };
+        self.twist = Some(tw);
+        if tw.moving {
+            self.flags &= !pose_flags::RESET;
+        }
+        if tw.module_residual_mps > cfg.slip_speed_mismatch_mps {
+            self.flag_slip(cfg, t_us);
+        }
+        self.slipping = t_us < self.slip_until_us;
+        self.wheel_update(cfg, &tw);
+    }
+
+    fn wheel_update(&mut self, cfg: &EkfConfig, tw: &Twist) {
+        let (sv, sl, sw) = if self.slipping {
+            (
+                cfg.slip_wheel_sigma_mps,
+                cfg.slip_wheel_sigma_mps,
+                cfg.slip_wheel_yaw_rate_sigma_rad_s,
+            )
+        } else {
+            let sv2 = |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
+            let sl = match tw.kind {
+                DriveKind::Differential => cfg.wheel_lateral_sigma_mps,
+                _ => sv2(tw.vy_mps).sqrt(),
+            };
+            let sw = (cfg.wheel_yaw_rate_sigma_rad_s.powi(2)
+                + (cfg.wheel_yaw_rate_sigma_frac * tw.w_rad_s).powi(2))
+            .sqrt();
+            (sv2(tw.vx_mps).sqrt(), sl, sw)
+        };
+        let x = &self.f.x;
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h[(0, VX)] = 1.0;
+        h[(1, VY)] = 1.0;
+        let pred_w = if tw.kind == DriveKind::Differential {
+            h[(2, W)] = x[KT];
+            h[(2, KT)] = x[W];
+            x[KT] * x[W]
+        } else {
+            h[(2, W)] = 1.0;
+            x[W]
+        };
+        let nu = Vector3::new(tw.vx_mps - x[VX], tw.vy_mps - x[VY], tw.w_rad_s - pred_w);
+        let r = Matrix3::from_diagonal(&Vector3::new(sv * sv, sl * sl, sw * sw));
+        match self.f.update(&h, &nu, &r, Some((CHI2_3DOF_999, &r))) {
+            Ok(_) => {}
+            Err(_) => self.counters.rejected.wheels += 1,
+        }
+    }
+
+    fn flag_slip(&mut self, cfg: &EkfConfig, t_us: u64) {
+        if t_us >= self.slip_until_us {
+            self.counters.slip_events += 1;
+        }
+        self.slip_until_us = t_us + (cfg.slip_hold_s * 1e6) as u64;
+        self.slipping = true;
+    }
+
+    fn apply_imu(&mut self, cfg: &EkfConfig, t_us: u64, s: &ImuSample) {
+        self.counters.imu_accepted += 1;
+        let accel = s.has(imu_valid::ACCEL).then_some(s.accel_m_s2);
+        let rate = s.has(imu_valid::RATE).then_some(s.rate_rad_s);
+        let wheels_still = match (&self.last_drive, &self.twist) {
+            (Some((t_d, _)), Some(tw)) if t_us.saturating_sub(*t_d) < 500_000 => Some(!tw.moving),
+            (Some((t_d, _)), None) if t_us.saturating_sub(*t_d) < 500_000 => Some(true),
+            _ => None,
+        };
+        let frame = self
+            .imu
+            .push(cfg, t_us, accel, rate, wheels_still, self.f.x[BG]);
+        self.is_static = frame.is_static;
+        if frame.static_started {
+            self.counters.static_intervals += 1;
+        }
+
+        // Gyro rate (levelled robot z).
+        if let Some(g) = rate {
+            let gz = (self.imu.r_level * Vector3::from(g))[2];
+            self.last_gyro_us = Some(t_us);
+            let mut h = SMatrix::<f64, 1, N>::zeros();
+            h[(0, W)] = 1.0;
+            h[(0, BG)] = 1.0;
+            let nu = SVector::<f64, 1>::new(gz - self.f.x[W] - self.f.x[BG]);
+            let r = SMatrix::<f64, 1, 1>::new(cfg.gyro_rate_sigma_rad_s.powi(2));
+            if self.f.update(&h, &nu, &r, Some((CHI2_1DOF_999, &r))).is_err() {
+                self.counters.rejected.gyro_rate += 1;
+            }
+            self.check_slip_yaw(cfg, t_us, gz - self.f.x[BG]);
+        }
+
+        // Gyro yaw.
+        if s.has(imu_valid::YAW) {
+            self.last_gyro_us = Some(t_us);
+            let w = self.f.x[W];
+            let r_yaw = cfg.gyro_yaw_sigma_rad.powi(2) + (cfg.imu_time_sigma_s * w).powi(2);
+            if !self.psi_known {
+                // Exact limit of an update with an infinite prior on the offset.
+                let psi = wrap(s.yaw_rad - self.f.x[TH]);
+                let p = &mut self.f.p;
+                let p_th = p[(TH, TH)];
+                for j in 0..N {
+                    if j != PSI {
+                        let v = -p[(TH, j)];
+                        p[(PSI, j)] = v;
+                        p[(j, PSI)] = v;
+                    }
+                }
+                p[(PSI, PSI)] = p_th + r_yaw;
+                self.f.x[PSI] = psi;
+                self.psi_known = true;
+                self.yaw_reject_run = 0;
+            } else {
+                let mut h = SMatrix::<f64, 1, N>::zeros();
+                h[(0, TH)] = 1.0;
+                h[(0, PSI)] = 1.0;
+                let nu = SVector::<f64, 1>::new(wrap(s.yaw_rad - self.f.x[TH] - self.f.x[PSI]));
+                let r = SMatrix::<f64, 1, 1>::new(r_yaw);
+                match self.f.update(&h, &nu, &r, Some((CHI2_1DOF_999, &r))) {
+                    Ok(_) => self.yaw_reject_run = 0,
+                    Err(_) => {
+                        self.counters.rejected.gyro_yaw += 1;
+                        self.yaw_reject_run += 1;
+                        if self.yaw_reject_run >= cfg.yaw_reinit_after {
+                            self.psi_known = false;
+                            self.counters.yaw_reinits += 1;
+                        }
+                    }
+                }
+            }
+        }
+
+        // Accelerometer: slip/collision check and ZUPT.
+        if let Some(lin) = frame.accel_level_m_s2 {
+            let dt = self
+                .last_accel_us
+                .map(|t0| (t_us.saturating_sub(t0) as f64 * 1e-6).min(0.1))
+                .unwrap_or(0.0);
+            self.last_accel_us = Some(t_us);
+            self.check_slip_accel(cfg, t_us, lin, dt);
+        }
+        if frame.is_static {
+            let mut h = SMatrix::<f64, 3, N>::zeros();
+            h[(0, VX)] = 1.0;
+            h[(1, VY)] = 1.0;
+            h[(2, W)] = 1.0;
+            let x = &self.f.x;
+            let nu = Vector3::new(-x[VX], -x[VY], -x[W]);
+            let r = Matrix3::from_diagonal(&Vector3::new(
+                cfg.zupt_sigma_mps.powi(2),
+                cfg.zupt_sigma_mps.powi(2),
+                cfg.zupt_sigma_rad_s.powi(2),
+            ));
+            match self.f.update(&h, &nu, &r, Some((CHI2_3DOF_999, &r))) {
+                Ok(_) => self.counters.zupts += 1,
+                Err(_) => self.counters.rejected.zupt += 1,
+            }
+        }
+    }
+
+    /// Wheels turning the robot at a different rate than the gyro measures → slip.
+    fn check_slip_yaw(&mut self, cfg: &EkfConfig, t_us: u64, gyro_w: f64) {
+        let Some(tw) = self.twist else { return };
+        let pred = if tw.kind == DriveKind::Differential {
+            self.f.x[KT] * gyro_w
+        } else {
+            gyro_w
+        };
+        if (tw.w_rad_s - pred).abs() > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs() {
+            self.flag_slip(cfg, t_us);
+        }
+    }
+
+    /// Wheel velocity vs the accelerometer: a velocity propagated with the measured
+    /// acceleration and pulled toward the wheels with time constant τ stays within noise of
+    /// the wheels unless they spin, lock, or the robot is hit.
+    fn check_slip_accel(&mut self, cfg: &EkfConfig, t_us: u64, lin: [f64; 3], dt: f64) {
+        let Some(tw) = self.twist else {
+            self.v_cf = [self.f.x[VX], self.f.x[VY]];
+            return;
+        };
+        if dt <= 0.0 {
+            self.v_cf = [tw.vx_mps, tw.vy_mps];
+            return;
+        }
+        let w = self.f.x[W];
+        // Body-frame dv/dt = a − ω × v.
+        let ax = lin[0] + w * self.v_cf[1];
+        let ay = lin[1] - w * self.v_cf[0];
+        let k = (dt / cfg.slip_cf_tau_s).min(1.0);
+        self.v_cf[0] += ax * dt + (tw.vx_mps - self.v_cf[0]) * k;
+        self.v_cf[1] += ay * dt + (tw.vy_mps - self.v_cf[1]) * k;
+        let mismatch = (tw.vx_mps - self.v_cf[0]).hypot(tw.vy_mps - self.v_cf[1]);
+        if self.imu.learned && mismatch > cfg.slip_speed_mismatch_mps {
+            self.flag_slip(cfg, t_us);
+        }
+    }
+
+    fn apply_vision(&mut self, cfg: &EkfConfig, t_us: u64, v: &VisionFix) {
+        let cam = v.camera_id as usize;
+        self.cams[cam].observe_time(t_us);
+        let x = self.f.x;
+        let (s, c) = x[TH].sin_cos();
+        // Stamp uncertainty: the pose moves by v·δt.
+        let vel = Vector3::new(c * x[VX] - s * x[VY], s * x[VX] + c * x[VY], x[W]);
+        let r_fix = Matrix3::from_row_slice(&v.covariance);
+        let r_fix = (r_fix + r_fix.transpose()) * 0.5;
+        let r_base = r_fix + vel * vel.transpose() * cfg.vision_time_sigma_s.powi(2);
+        let mut h = SMatrix::<f64, 3, N>::zeros();
+        h[(0, X)] = 1.0;
+        h[(1, Y)] = 1.0;
+        h[(2, TH)] = 1.0;
+        let nu = Vector3::new(v.pose.x_m - x[X], v.pose.y_m - x[Y], wrap(v.pose.yaw_rad - x[TH]));
+        // Consistency statistics use the unscaled covariance.
+        match self.f.mahalanobis(&h, &nu, &r_base) {
+            Ok(d2) => self.cams[cam].observe_nis(cfg, d2),
+            Err(_) => {
+                self.counters.invalid += 1;
+                return;
+            }
+        }
+        let r_gate = r_base * self.cams[cam].scale(cfg);
+        let r_upd = r_gate * self.cams[cam].correlation_inflation(cfg);
+        match self.f.update(&h, &nu, &r_upd, Some((cfg.vision_gate_chi2, &r_gate))) {
+            Ok(_) => {
+                self.counters.vision_accepted += 1;
+                self.flags |= pose_flags::ABSOLUTE;
+                self.reloc.clear();
+            }
+            Err(UpdateError::Gated(_)) => {
+                self.counters.rejected.vision[cam] += 1;
+                let mut cov = [0.0; 9];
+                cov.copy_from_slice(r_gate.transpose().as_slice());
+                self.reloc.push(
+                    vision::RelocSample {
+                        t_us,
+                        fix: [v.pose.x_m, v.pose.y_m, v.pose.yaw_rad],
+                        est: [x[X], x[Y], x[TH]],
+                        cov,
+                        multi_tag: v.tags_used >= 2,
+                        odo_dist_m: self.odo_dist_m,
+                        odo_turn_rad: self.odo_turn_rad,
+                    },
+                    (cfg.reloc_min_span_s * 1e6 / cfg.reloc_min_fixes as f64) as u64,
+                );
+                if let Some(rl) = self.reloc.decide(cfg) {
+                    self.relocalize(&rl);
+                }
+            }
+            Err(UpdateError::Singular) => self.counters.invalid += 1,
+        }
+    }
+
+    fn relocalize(&mut self, rl: &Reloc) {
+        let x = self.f.x;
+        match *rl {
+            Reloc::Position { dx_m, dy_m, cov } => {
+                self.f.reset_state(X, x[X] + dx_m, cov[0]);
+                self.f.reset_state(Y, x[Y] + dy_m, cov[4]);
+                self.f.p[(X, Y)] = cov[1];
+                self.f.p[(Y, X)] = cov[1];
+            }
+            Reloc::Full {
+                dyaw_rad,
+                tx_m,
+                ty_m,
+                cov,
+            } => {
+                let (s, c) = dyaw_rad.sin_cos();
+                let nx = c * x[X] - s * x[Y] + tx_m;
+                let ny = s * x[X] + c * x[Y] + ty_m;
+                self.f.reset_state(X, nx, cov[0]);
+                self.f.reset_state(Y, ny, cov[4]);
+                self.f.reset_state(TH, wrap(x[TH] + dyaw_rad), cov[8]);
+                for (i, j) in [(X, Y), (X, TH), (Y, TH)] {
+                    let v = cov[i * 3 + j];
+                    self.f.p[(i, j)] = v;
+                    self.f.p[(j, i)] = v;
+                }
+                // Keep the IMU yaw consistent with the corrected heading.
+                let p_psi = self.f.p[(PSI, PSI)] + cov[8];
+                self.f.reset_state(PSI, wrap(x[PSI] - dyaw_rad), p_psi);
+                // Body velocities were expressed against the old heading only through the
+                // pose, so they stay.
+            }
+        }
+        self.reloc.clear();
+        for c in self.cams.iter_mut() {
+            c.reset_consistency();
+        }
+        self.flags |= pose_flags::ABSOLUTE;
+        self.counters.relocalizations += 1;
+    }
+}

@@ -1,0 +1,223 @@
+//! Absolute pose fixes: per-camera consistency, correlation inflation, relocalisation.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::config::EkfConfig;
+use super::state::wrap;
+
+/// Cameras tracked separately (by `VisionFix::camera_id`); fixes from higher ids are invalid.
+pub const MAX_CAMERAS: usize = 8;
+/// Gated-out fixes kept as relocalisation evidence.
+pub const RELOC_CAPACITY: usize = 32;
+
+/// χ² with 1 degree of freedom at 99.9 %.
+pub const CHI2_1DOF_999: f64 = 10.83;
+/// χ² with 3 degrees of freedom at 99.9 %.
+pub const CHI2_3DOF_999: f64 = 16.27;
+
+/// What the filter has learned about one camera.
+#[derive(Clone, Copy, Debug)]
+pub struct CameraStats {
+    last_t_us: Option<u64>,
+    /// Mean time between this camera's fixes (several tags in one frame count as 0 s apart).
+    mean_dt_s: f64,
+    /// Mean NIS / 3 over recent fixes (1 = as consistent as its covariances claim).
+    consistency: f64,
+}
+
+impl CameraStats {
+    pub fn new(cfg: &EkfConfig) -> Self {
+        Self {
+            last_t_us: None,
+            mean_dt_s: cfg.vision_correlation_s.max(1e-3),
+            consistency: 1.0,
+        }
+    }
+
+    pub fn observe_time(&mut self, t_us: u64) {
+        if let Some(last) = self.last_t_us {
+            let dt = (t_us.saturating_sub(last) as f64 * 1e-6).min(1.0);
+            self.mean_dt_s += 0.05 * (dt - self.mean_dt_s);
+        }
+        self.last_t_us = Some(t_us);
+    }
+
+    /// Covariance scale for gating and updating: how much worse than claimed the camera is.
+    pub fn scale(&self, cfg: &EkfConfig) -> f64 {
+        self.consistency.clamp(1.0, cfg.vision_max_scale)
+    }
+
+    /// Update-covariance multiplier for time-correlated errors: `max(1, rate · τ)`.
+    pub fn correlation_inflation(&self, cfg: &EkfConfig) -> f64 {
+        (cfg.vision_correlation_s / self.mean_dt_s.max(1e-4)).max(1.0)
+    }
+
+    /// Feeds the normalised innovation of one fix (capped at the gate, so one wild outlier
+    /// cannot dominate; gated-out fixes count at the cap: they are evidence against the camera).
+    pub fn observe_nis(&mut self, cfg: &EkfConfig, d2: f64) {
+        let x = d2.min(cfg.vision_gate_chi2) / 3.0;
+        self.consistency += (x - self.consistency) / cfg.vision_consistency_fixes;
+    }
+
+    pub fn reset_consistency(&mut self) {
+        self.consistency = 1.0;
+    }
+}
+
+/// One gated-out fix, kept to decide whether the filter (not the camera) is wrong.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RelocSample {
+    pub t_us: u64,
+    pub fix: [f64; 3],
+    pub est: [f64; 3],
+    /// Fix covariance as gated (scaled, with the timing term).
+    pub cov: [f64; 9],
+    pub multi_tag: bool,
+    /// Filter's cumulative travelled distance / turned angle at the fix (viewpoint diversity).
+    pub odo_dist_m: f64,
+    pub odo_turn_rad: f64,
+}
+
+/// The relocalisation decision.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Reloc {
+    /// Shift the position by (dx, dy).
+    Position { dx_m: f64, dy_m: f64, cov: [f64; 9] },
+    /// Rigid correction: rotate by `dyaw` about the field origin, then translate.
+    Full {
+        dyaw_rad: f64,
+        tx_m: f64,
+        ty_m: f64,
+        cov: [f64; 9],
+    },
+}
+
+/// Consecutive gated-out fixes (any camera) since the last accepted one.
+#[derive(Clone, Copy, Debug)]
+pub struct RelocBuffer {
+    items: [RelocSample; RELOC_CAPACITY],
+    len: usize,
+    head: usize,
+}
+
+impl Default for RelocBuffer {
+    fn default() -> Self {
+        Self {
+            items: [RelocSample::default(); RELOC_CAPACITY],
+            len: 0,
+            head: 0,
+        }
+    }
+}
+
+impl RelocBuffer {
+    pub fn clear(&mut self) {
+        self.len = 0;
+        self.head = 0;
+    }
+
+    /// Keeps samples at least `spacing_us` apart, so a camera sending hundreds of fixes a second
+    /// still fills the buffer with evidence spanning time, not one burst.
+    pub fn push(&mut self, s: RelocSample, spacing_us: u64) {
+        if let Some(last) = self.iter().last()
+            && s.t_us < last.t_us.saturating_add(spacing_us)
+        {
+            return;
+        }
+        let idx = (self.head + self.len) % RELOC_CAPACITY;
+        self.items[idx] = s;
+        if self.len < RELOC_CAPACITY {
+            self.len += 1;
+        } else {
+            self.head = (self.head + 1) % RELOC_CAPACITY;
+        }
+    }
+
+    fn iter(&self) -> impl Iterator<Item = &RelocSample> {
+        (0..self.len).map(move |k| &self.items[(self.head + k) % RELOC_CAPACITY])
+    }
+
+    /// Decides whether the buffered fixes prove the filter wrong. They must be numerous, span
+    /// enough time and agree with each other under one correction; a heading change needs more
+    /// (a longer span and a changing viewpoint, or multi-tag fixes), because a single tag's
+    /// flipped pose is self-consistent only while the viewpoint stays put.
+    pub fn decide(&self, cfg: &EkfConfig) -> Option<Reloc> {
+        if self.len < cfg.reloc_min_fixes as usize {
+            return None;
+        }
+        let first = self.iter().next()?;
+        let last = self.iter().last()?;
+        let span_s = last.t_us.saturating_sub(first.t_us) as f64 * 1e-6;
+        if span_s < cfg.reloc_min_span_s {
+            return None;
+        }
+        let n = self.len as f64;
+        let mean_cov = {
+            let mut c = [0.0; 9];
+            for s in self.iter() {
+                for (ci, si) in c.iter_mut().zip(s.cov.iter()) {
+                    *ci += si / n;
+                }
+            }
+            c
+        };
+        // 1. Pure translation (heading agrees).
+        let (mut dx, mut dy) = (0.0, 0.0);
+        for s in self.iter() {
+            dx += (s.fix[0] - s.est[0]) / n;
+            dy += (s.fix[1] - s.est[1]) / n;
+        }
+        let consistent = |dyaw: f64, tx: f64, ty: f64| {
+            self.iter().all(|s| {
+                let (sn, cs) = dyaw.sin_cos();
+                let px = cs * s.est[0] - sn * s.est[1] + tx;
+                let py = sn * s.est[0] + cs * s.est[1] + ty;
+                let nu = Vector3::new(s.fix[0] - px, s.fix[1] - py, wrap(s.fix[2] - s.est[2] - dyaw));
+                let r = Matrix3::from_row_slice(&s.cov);
+                match r.cholesky() {
+                    Some(ch) => nu.dot(&ch.solve(&nu)) <= cfg.vision_gate_chi2,
+                    None => false,
+                }
+            })
+        };
+        if consistent(0.0, dx, dy) {
+            return Some(Reloc::Position {
+                dx_m: dx,
+                dy_m: dy,
+                cov: mean_cov,
+            });
+        }
+        // 2. Rigid correction including heading.
+        if span_s < cfg.reloc_heading_min_span_s {
+            return None;
+        }
+        let moved = (last.odo_dist_m - first.odo_dist_m).abs() >= cfg.reloc_heading_min_motion_m
+            || (last.odo_turn_rad - first.odo_turn_rad).abs() >= cfg.reloc_heading_min_turn_rad;
+        let multi = self.iter().any(|s| s.multi_tag);
+        if !(moved || multi) {
+            return None;
+        }
+        let (mut sn, mut cs) = (0.0, 0.0);
+        for s in self.iter() {
+            let d = wrap(s.fix[2] - s.est[2]);
+            sn += d.sin();
+            cs += d.cos();
+        }
+        let dyaw = sn.atan2(cs);
+        let (s_, c_) = dyaw.sin_cos();
+        let (mut tx, mut ty) = (0.0, 0.0);
+        for s in self.iter() {
+            tx += (s.fix[0] - (c_ * s.est[0] - s_ * s.est[1])) / n;
+            ty += (s.fix[1] - (s_ * s.est[0] + c_ * s.est[1])) / n;
+        }
+        if consistent(dyaw, tx, ty) {
+            return Some(Reloc::Full {
+                dyaw_rad: dyaw,
+                tx_m: tx,
+                ty_m: ty,
+                cov: mean_cov,
+            });
+        }
+        None
+    }
+}

@@ -1,0 +1,51 @@
+//! Sensor fusion: IMU, drive and SetPose samples (all on the co-processor clock) in, poses out.
+//!
+//! The estimator is pure library code behind [`Estimator`], so it is unit tested without any
+//! IPC, and the EKF can replace [`DeadReckoning`] without touching the process around it
+//! ([`process`]).
+
+mod dead_reckoning;
+pub mod gyro;
+pub mod kinematics;
+pub mod process;
+
+pub use dead_reckoning::{DeadReckoning, DeadReckoningParams};
+
+use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
+
+/// A pose estimator fed with time-ordered samples.
+///
+/// Samples may still arrive late, duplicated or out of order; implementations ignore (and count)
+/// what they cannot use instead of panicking.
+pub trait Estimator {
+    fn on_imu(&mut self, imu: &ImuSample);
+    /// Returns the pose at the drive sample's stamp, or `None` if the sample was ignored.
+    /// `seq` and `published_coproc_us` are left for the publisher to fill in.
+    fn on_drive(&mut self, drive: &DriveSample) -> Option<PoseEstimate>;
+    fn on_set_pose(&mut self, set_pose: &SetPose);
+    /// An absolute fix (camera). Dead reckoning has no use for it; the EKF will.
+    fn on_vision(&mut self, _fix: &VisionFix) {}
+    /// What was ignored and why, for health reporting.
+    fn counters(&self) -> EstimatorCounters;
+}
+
+/// Counts of what an [`Estimator`] accepted and ignored.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct EstimatorCounters {
+    pub imu_accepted: u64,
+    /// IMU samples not newer than the newest one seen (late or duplicate).
+    pub imu_out_of_order: u64,
+    /// IMU samples without a yaw reading: they cannot steer the heading.
+    pub imu_without_yaw: u64,
+    pub drive_accepted: u64,
+    /// Drive samples not newer than the newest one integrated (late or duplicate).
+    pub drive_out_of_order: u64,
+    /// Drive samples that could not be used: non-finite, or a module count the config does not
+    /// describe.
+    pub drive_rejected: u64,
+    /// Times integration restarted from a drive sample instead of continuing (first sample,
+    /// drive kind changed, or a too-long chassis-speeds gap).
+    pub drive_reinitialised: u64,
+    pub set_pose_accepted: u64,
+    pub set_pose_rejected: u64,
+}

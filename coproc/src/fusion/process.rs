@@ -1,0 +1,124 @@
+//! The fusion process: samples from the gateway in, one pose per drive sample out.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use iceoryx2::prelude::*;
+use phil_wire::{DriveSample, ImuSample, SetPose, VisionFix};
+
+use super::{DeadReckoning, Estimator};
+use crate::clock::monotonic_us;
+use crate::config::Config;
+use crate::ipc::{self, Ipc};
+use crate::logging::Log;
+use crate::signals::Signals;
+
+/// Even without a wake-up, look at the inputs this often: samples published while this process
+/// was (re)starting arrive before its listener existed.
+const HOUSEKEEPING: Duration = Duration::from_secs(1);
+
+/// One input, for ordering a batch by measurement time.
+#[derive(Clone, Copy, Debug)]
+enum Input {
+    Imu(ImuSample),
+    SetPose(SetPose),
+    Vision(VisionFix),
+    Drive(DriveSample),
+}
+
+impl Input {
+    /// Time first; at equal stamps the gyro is known before a reset, and a reset before the drive
+    /// sample it applies to.
+    fn order_key(&self) -> (u64, u8) {
+        match self {
+            Input::Imu(s) => (s.stamp.t_us, 0),
+            Input::SetPose(s) => (s.stamp.t_us, 1),
+            Input::Vision(s) => (s.stamp.t_us, 2),
+            Input::Drive(s) => (s.stamp.t_us, 3),
+        }
+    }
+}
+
+/// Runs the fusion process until SIGINT/SIGTERM.
+pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
+    let inst = config.instance.as_str();
+    let node = ipc::create_node(inst, "fusion")?;
+    let imu = ipc::subscriber(&node, inst, &ipc::IMU)?;
+    let drive = ipc::subscriber(&node, inst, &ipc::DRIVE)?;
+    let set_pose = ipc::subscriber(&node, inst, &ipc::SET_POSE)?;
+    let vision = ipc::subscriber(&node, inst, &ipc::VISION)?;
+    let wake = ipc::listener(&node, inst, ipc::FUSION_WAKE)?;
+    let poses = ipc::publisher(&node, inst, &ipc::POSE)?;
+    let wake_publish = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .context("cannot create iceoryx2 WaitSet")?;
+    let _wake_guard = waitset
+        .attach_notification(&wake)
+        .context("cannot attach listener to WaitSet")?;
+    let _signal_guard = waitset
+        .attach_notification(signals.wake_fd())
+        .context("cannot attach signal pipe to WaitSet")?;
+
+    let mut estimator: Box<dyn Estimator> = Box::new(DeadReckoning::from_config(config));
+    let mut batch: Vec<Input> = Vec::with_capacity(1024);
+    let mut seq: u32 = 0;
+    let mut errors: u64 = 0;
+    log.say(format_args!("ready (dead reckoning)"));
+
+    while !signals.terminate_requested() {
+        // Any attachment firing (or the timeout) means: look at all inputs.
+        waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, HOUSEKEEPING)
+            .context("iceoryx2 WaitSet failed")?;
+        ipc::drain_listener(&wake);
+        signals.drain();
+
+        batch.clear();
+        while let Some(s) = imu.receive().context("receiving imu")? {
+            batch.push(Input::Imu(*s));
+        }
+        while let Some(s) = set_pose.receive().context("receiving set_pose")? {
+            batch.push(Input::SetPose(*s));
+        }
+        while let Some(s) = vision.receive().context("receiving vision")? {
+            batch.push(Input::Vision(*s));
+        }
+        while let Some(s) = drive.receive().context("receiving drive")? {
+            batch.push(Input::Drive(*s));
+        }
+        if batch.is_empty() {
+            continue;
+        }
+        batch.sort_by_key(Input::order_key);
+        let mut published = 0;
+        for input in &batch {
+            match input {
+                Input::Imu(s) => estimator.on_imu(s),
+                Input::SetPose(s) => estimator.on_set_pose(s),
+                Input::Vision(s) => estimator.on_vision(s),
+                Input::Drive(s) => {
+                    if let Some(mut pose) = estimator.on_drive(s) {
+                        pose.seq = seq;
+                        seq = seq.wrapping_add(1);
+                        pose.published_coproc_us = monotonic_us();
+                        match poses.send_copy(pose) {
+                            Ok(_) => published += 1,
+                            Err(_) => errors += 1,
+                        }
+                    }
+                }
+            }
+        }
+        if published > 0 && wake_publish.notify().is_err() {
+            errors += 1;
+        }
+    }
+    let c = estimator.counters();
+    log.say(format_args!(
+        "stopping: {seq} poses, {} drive samples out of order, {} rejected, {errors} send errors",
+        c.drive_out_of_order, c.drive_rejected
+    ));
+    Ok(())
+}

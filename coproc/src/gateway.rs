@@ -1,0 +1,231 @@
+//! The gateway process: the robot's UDP datagrams in, typed samples on iceoryx2 out.
+//!
+//! It also answers time-sync requests on the spot (the reply's timing is the whole point, so it
+//! never waits for another process) and publishes where the robot is and how the service is doing.
+
+pub mod ingest;
+
+use std::net::{SocketAddr, UdpSocket};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use phil_wire::{
+    DriveSample, ImuSample, MAX_DATAGRAM_BYTES, Message, ServiceHealth, SetPose, Stamp,
+    TimeSyncReply, TimeSyncRequest, VisionFix, encode_one, health_flags,
+};
+use socket2::{Domain, Protocol, Socket, Type};
+
+use crate::clock::monotonic_us;
+use crate::config::Config;
+use crate::ipc::{self, Ipc};
+use crate::logging::Log;
+use crate::signals::Signals;
+use ingest::{Ingest, Sink};
+
+/// Longest the socket wait may block, so a signal that lands between the shutdown check and the
+/// `recv` still stops the process promptly. (A signal during `recv` interrupts it at once.)
+const MAX_RECV_WAIT: Duration = Duration::from_millis(250);
+
+/// Environment variable through which the supervisor tells children when the service started
+/// (co-processor clock, µs), so health reports service uptime across child restarts.
+pub const STARTED_ENV: &str = "PHIL_COPROC_STARTED_US";
+
+/// Binds the robot-facing socket: address reuse so a restarted gateway rebinds at once, and a big
+/// receive buffer so bursts queue instead of dropping.
+pub fn bind_socket(addr: SocketAddr, recv_buffer_bytes: usize) -> Result<UdpSocket> {
+    let socket = Socket::new(Domain::for_address(addr), Type::DGRAM, Some(Protocol::UDP))
+        .context("cannot create UDP socket")?;
+    socket
+        .set_reuse_address(true)
+        .context("cannot set SO_REUSEADDR")?;
+    // The kernel may cap the buffer (net.core.rmem_max); a smaller one still works.
+    let _ = socket.set_recv_buffer_size(recv_buffer_bytes);
+    socket
+        .bind(&addr.into())
+        .with_context(|| format!("cannot bind UDP {addr}"))?;
+    Ok(socket.into())
+}
+
+/// Publishes what [`Ingest`] accepts and answers time sync.
+struct Outputs<'a> {
+    socket: &'a UdpSocket,
+    server_session: u32,
+    reply_seq: u32,
+    imu: Publisher<Ipc, ImuSample, ()>,
+    drive: Publisher<Ipc, DriveSample, ()>,
+    set_pose: Publisher<Ipc, SetPose, ()>,
+    vision: Publisher<Ipc, VisionFix, ()>,
+    /// iceoryx2 or socket failures; reported at the health period, never fatal.
+    errors: u64,
+}
+
+impl Sink for Outputs<'_> {
+    fn time_sync(&mut self, to: SocketAddr, team: u16, req: TimeSyncRequest, t2_coproc_us: u64) {
+        let mut buf = [0u8; MAX_DATAGRAM_BYTES];
+        let mut reply = TimeSyncReply {
+            exchange: req.exchange,
+            t1_robot_us: req.t1_robot_us,
+            t2_coproc_us,
+            t3_coproc_us: 0,
+            server_session: self.server_session,
+        };
+        reply.t3_coproc_us = monotonic_us();
+        let msg = Message::TimeSyncReply(reply);
+        let seq = self.reply_seq;
+        self.reply_seq = self.reply_seq.wrapping_add(1);
+        match encode_one(&mut buf, team, self.server_session, seq, &msg) {
+            Ok(bytes) => {
+                if self.socket.send_to(bytes, to).is_err() {
+                    self.errors += 1;
+                }
+            }
+            Err(_) => self.errors += 1,
+        }
+    }
+    fn imu(&mut self, s: ImuSample) {
+        self.errors += self.imu.send_copy(s).is_err() as u64;
+    }
+    fn drive(&mut self, s: DriveSample) {
+        self.errors += self.drive.send_copy(s).is_err() as u64;
+    }
+    fn set_pose(&mut self, s: SetPose) {
+        self.errors += self.set_pose.send_copy(s).is_err() as u64;
+    }
+    fn vision(&mut self, s: VisionFix) {
+        self.errors += self.vision.send_copy(s).is_err() as u64;
+    }
+}
+
+/// Runs the gateway until SIGINT/SIGTERM.
+pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
+    let started_us = std::env::var(STARTED_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(monotonic_us);
+    let socket = bind_socket(config.gateway.bind, config.gateway.recv_buffer_bytes)?;
+    let inst = config.instance.as_str();
+    let node = ipc::create_node(inst, "gateway")?;
+    let endpoint_pub = ipc::publisher(&node, inst, &ipc::CLIENT_ENDPOINT)?;
+    let health_pub = ipc::publisher(&node, inst, &ipc::HEALTH)?;
+    let restarts_sub = ipc::subscriber(&node, inst, &ipc::RESTARTS)?;
+    let wake_fusion: Notifier<Ipc> = ipc::notifier(&node, inst, ipc::FUSION_WAKE)?;
+    let wake_publish: Notifier<Ipc> = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
+    let server_session = loop {
+        let s: u32 = rand::random();
+        if s != 0 {
+            break s;
+        }
+    };
+    let mut out = Outputs {
+        socket: &socket,
+        server_session,
+        reply_seq: 0,
+        imu: ipc::publisher(&node, inst, &ipc::IMU)?,
+        drive: ipc::publisher(&node, inst, &ipc::DRIVE)?,
+        set_pose: ipc::publisher(&node, inst, &ipc::SET_POSE)?,
+        vision: ipc::publisher(&node, inst, &ipc::VISION)?,
+        errors: 0,
+    };
+    let mut ingest = Ingest::new(config.team);
+    let period_us = config.gateway.health_period_ms.saturating_mul(1000);
+    let mut next_tick_us = monotonic_us();
+    let mut restarts: u64 = 0;
+    let mut reported_errors = 0;
+    log.say(format_args!(
+        "listening on udp {} (team filter {}, server session {server_session:08x})",
+        socket.local_addr().unwrap_or(config.gateway.bind),
+        match config.team {
+            0 => "any".to_string(),
+            t => t.to_string(),
+        }
+    ));
+
+    // Longer than any valid datagram, so oversized ones are seen as such rather than truncated.
+    let mut buf = [0u8; 2 * MAX_DATAGRAM_BYTES];
+    while !signals.terminate_requested() {
+        let now_us = monotonic_us();
+        if now_us >= next_tick_us {
+            while let Ok(Some(s)) = restarts_sub.receive() {
+                restarts = *s;
+            }
+            let c = ingest.counters();
+            let health = ServiceHealth {
+                stamp: Stamp::coproc(now_us),
+                uptime_ms: now_us.saturating_sub(started_us) / 1000,
+                datagrams_in: c.datagrams_in,
+                samples_in: c.samples_in,
+                rejected: c.rejects.by_reason,
+                samples_rejected: c.samples_rejected,
+                samples_unsynced: c.samples_unsynced,
+                process_restarts: restarts.min(u32::MAX as u64) as u32,
+                flags: if ingest.client_synced() {
+                    health_flags::CLIENT_CLOCK_SYNCED
+                } else {
+                    0
+                },
+            };
+            out.errors += health_pub.send_copy(health).is_err() as u64;
+            if let Some(e) = ingest.client() {
+                out.errors += endpoint_pub.send_copy(e).is_err() as u64;
+            }
+            out.errors += wake_publish.notify().is_err() as u64;
+            if out.errors != reported_errors {
+                log.say(format_args!(
+                    "{} send errors so far (iceoryx2 or UDP)",
+                    out.errors
+                ));
+                reported_errors = out.errors;
+            }
+            // Skip missed ticks instead of bursting after a stall.
+            next_tick_us = next_tick_us.saturating_add(period_us).max(now_us);
+        }
+        let wait_us = next_tick_us.saturating_sub(monotonic_us()).max(1000);
+        let wait = Duration::from_micros(wait_us).min(MAX_RECV_WAIT);
+        if socket.set_read_timeout(Some(wait)).is_err() {
+            out.errors += 1;
+        }
+        match socket.recv_from(&mut buf) {
+            Ok((n, from)) => {
+                let t_recv_us = monotonic_us();
+                let handled = ingest.handle(&buf[..n], from, t_recv_us, &mut out);
+                if handled.samples > 0 {
+                    out.errors += wake_fusion.notify().is_err() as u64;
+                }
+                if handled.endpoint_changed
+                    && let Some(e) = ingest.client()
+                {
+                    log.say(format_args!(
+                        "client team {} session {:08x} at {}",
+                        e.team,
+                        e.session_id,
+                        ingest::endpoint_addr(&e)
+                    ));
+                    out.errors += endpoint_pub.send_copy(e).is_err() as u64;
+                    out.errors += wake_publish.notify().is_err() as u64;
+                }
+            }
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock
+                        | std::io::ErrorKind::TimedOut
+                        | std::io::ErrorKind::Interrupted
+                ) => {}
+            Err(_) => {
+                // Unexpected socket error: do not spin on it.
+                out.errors += 1;
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+    }
+    let c = ingest.counters();
+    log.say(format_args!(
+        "stopping: {} datagrams, {} samples, {} rejected datagrams",
+        c.datagrams_in,
+        c.samples_in,
+        c.rejects.total()
+    ));
+    Ok(())
+}

@@ -1,0 +1,380 @@
+//! What the gateway does with one received datagram, without sockets or IPC.
+//!
+//! Kept apart from the process so every decision (reject, drop unsynced, convert clocks, track the
+//! client) is unit tested with plain bytes.
+
+use std::net::{IpAddr, SocketAddr};
+
+use phil_wire::{
+    Clock, ClientEndpoint, ClockReport, DriveSample, ImuSample, Kind, Message, Reject,
+    RejectCounters, SetPose, Stamp, TeamFilter, TimeSyncRequest, VisionFix, decode,
+};
+
+/// Where [`Ingest`] sends what it accepted.
+pub trait Sink {
+    /// Answer this request now (the reply's t3 is taken by the sink, just before sending).
+    fn time_sync(&mut self, to: SocketAddr, team: u16, request: TimeSyncRequest, t2_coproc_us: u64);
+    fn imu(&mut self, sample: ImuSample);
+    fn drive(&mut self, sample: DriveSample);
+    fn set_pose(&mut self, set_pose: SetPose);
+    fn vision(&mut self, fix: VisionFix);
+}
+
+/// Counters for [`phil_wire::ServiceHealth`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub datagrams_in: u64,
+    /// Samples (IMU, drive, SetPose, vision) in accepted datagrams, whatever became of them.
+    pub samples_in: u64,
+    /// Datagrams rejected, by reason. A valid datagram of a kind the gateway never receives
+    /// (pose, health, time-sync reply) counts as [`Reject::UnknownKind`].
+    pub rejects: RejectCounters,
+    /// Samples dropped for non-finite values or a clock offset that overflows.
+    pub samples_rejected: u32,
+    /// Samples dropped because the client's clock was not synced yet.
+    pub samples_unsynced: u32,
+}
+
+/// What one datagram changed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Handled {
+    /// Samples handed to the sink.
+    pub samples: usize,
+    /// The client's address, session or team is new: tell the publish process now.
+    pub endpoint_changed: bool,
+}
+
+/// The gateway's receive-side state.
+#[derive(Clone, Debug)]
+pub struct Ingest {
+    filter: TeamFilter,
+    counters: Counters,
+    client: Option<ClientEndpoint>,
+    /// The newest clock report and the client session it came from.
+    clock: Option<(u32, ClockReport)>,
+}
+
+impl Ingest {
+    /// `team` 0 accepts any team.
+    pub fn new(team: u16) -> Self {
+        Self {
+            filter: if team == 0 {
+                TeamFilter::Any
+            } else {
+                TeamFilter::Only(team)
+            },
+            counters: Counters::default(),
+            client: None,
+            clock: None,
+        }
+    }
+
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The robot, as last heard from.
+    pub fn client(&self) -> Option<ClientEndpoint> {
+        self.client
+    }
+
+    /// The client's newest clock report says it is synced.
+    pub fn client_synced(&self) -> bool {
+        self.clock.is_some_and(|(_, c)| c.synced)
+    }
+
+    /// Handles one datagram received from `from` at `t_recv_us` (co-processor clock).
+    pub fn handle(
+        &mut self,
+        bytes: &[u8],
+        from: SocketAddr,
+        t_recv_us: u64,
+        sink: &mut impl Sink,
+    ) -> Handled {
+        self.counters.datagrams_in += 1;
+        let datagram = match decode(bytes, self.filter) {
+            Ok(d) => d,
+            Err(reason) => {
+                self.counters.rejects.record(reason);
+                return Handled::default();
+            }
+        };
+        let header = datagram.header;
+        if !matches!(header.kind, Kind::Samples | Kind::TimeSyncRequest) {
+            self.counters.rejects.record(Reject::UnknownKind);
+            return Handled::default();
+        }
+        let mut handled = Handled {
+            samples: 0,
+            endpoint_changed: self.saw_client(header.team, header.session_id, from, t_recv_us),
+        };
+        for msg in datagram.messages() {
+            match msg {
+                Message::TimeSyncRequest(req) => sink.time_sync(from, header.team, req, t_recv_us),
+                Message::Clock(report) => self.clock = Some((header.session_id, report)),
+                Message::Imu(mut s) => {
+                    if self.admit(header.session_id, s.is_finite(), &mut s.stamp) {
+                        sink.imu(s);
+                        handled.samples += 1;
+                    }
+                }
+                Message::Drive(mut s) => {
+                    if self.admit(header.session_id, s.is_finite(), &mut s.stamp) {
+                        sink.drive(s);
+                        handled.samples += 1;
+                    }
+                }
+                Message::SetPose(mut s) => {
+                    if self.admit(header.session_id, s.pose.is_finite(), &mut s.stamp) {
+                        sink.set_pose(s);
+                        handled.samples += 1;
+                    }
+                }
+                Message::Vision(mut s) => {
+                    if self.admit(header.session_id, s.is_finite(), &mut s.stamp) {
+                        sink.vision(s);
+                        handled.samples += 1;
+                    }
+                }
+                // decode() guarantees every message matches the datagram kind.
+                Message::TimeSyncReply(_) | Message::Pose(_) | Message::Health(_) => {}
+            }
+        }
+        handled
+    }
+
+    /// Counts a sample and decides whether it goes on, moving its stamp to the co-processor clock.
+    fn admit(&mut self, session_id: u32, finite: bool, stamp: &mut Stamp) -> bool {
+        self.counters.samples_in += 1;
+        let offset_us = match self.clock {
+            Some((s, c)) if s == session_id && c.synced => c.offset_us,
+            _ => {
+                self.counters.samples_unsynced = self.counters.samples_unsynced.saturating_add(1);
+                return false;
+            }
+        };
+        let converted = match stamp.clock {
+            Clock::Coproc => Some(*stamp),
+            Clock::Robot => stamp.t_us.checked_add_signed(offset_us).map(Stamp::coproc),
+        };
+        match converted {
+            Some(s) if finite => {
+                *stamp = s;
+                true
+            }
+            _ => {
+                self.counters.samples_rejected = self.counters.samples_rejected.saturating_add(1);
+                false
+            }
+        }
+    }
+
+    /// Records the client's address; true if it differs from what the publish process knows.
+    fn saw_client(&mut self, team: u16, session_id: u32, from: SocketAddr, t_us: u64) -> bool {
+        let mut ip = [0u8; 16];
+        let is_ipv6 = match from.ip() {
+            IpAddr::V4(v4) => {
+                ip[..4].copy_from_slice(&v4.octets());
+                false
+            }
+            IpAddr::V6(v6) => match v6.to_ipv4_mapped() {
+                Some(v4) => {
+                    ip[..4].copy_from_slice(&v4.octets());
+                    false
+                }
+                None => {
+                    ip = v6.octets();
+                    true
+                }
+            },
+        };
+        let new = ClientEndpoint {
+            team,
+            session_id,
+            ip,
+            is_ipv6,
+            port: from.port(),
+            last_seen: Stamp::coproc(t_us),
+        };
+        let changed = self.client.is_none_or(|old| {
+            (old.team, old.session_id, old.ip, old.is_ipv6, old.port)
+                != (new.team, new.session_id, new.ip, new.is_ipv6, new.port)
+        });
+        self.client = Some(new);
+        changed
+    }
+}
+
+/// The socket address a [`ClientEndpoint`] describes.
+pub fn endpoint_addr(e: &ClientEndpoint) -> SocketAddr {
+    let ip = if e.is_ipv6 {
+        IpAddr::from(e.ip)
+    } else {
+        IpAddr::from([e.ip[0], e.ip[1], e.ip[2], e.ip[3]])
+    };
+    SocketAddr::new(ip, e.port)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use phil_wire::{DatagramWriter, Header, MAX_DATAGRAM_BYTES, PROTOCOL_VERSION, Pose2d};
+
+    #[derive(Default)]
+    struct Collect {
+        syncs: Vec<(SocketAddr, u16, TimeSyncRequest, u64)>,
+        imu: Vec<ImuSample>,
+        drive: Vec<DriveSample>,
+        set_pose: Vec<SetPose>,
+        vision: Vec<VisionFix>,
+    }
+
+    impl Sink for Collect {
+        fn time_sync(&mut self, to: SocketAddr, team: u16, r: TimeSyncRequest, t2: u64) {
+            self.syncs.push((to, team, r, t2));
+        }
+        fn imu(&mut self, s: ImuSample) {
+            self.imu.push(s);
+        }
+        fn drive(&mut self, s: DriveSample) {
+            self.drive.push(s);
+        }
+        fn set_pose(&mut self, s: SetPose) {
+            self.set_pose.push(s);
+        }
+        fn vision(&mut self, s: VisionFix) {
+            self.vision.push(s);
+        }
+    }
+
+    fn datagram(team: u16, session: u32, kind: Kind, msgs: &[Message]) -> Vec<u8> {
+        let mut buf = [0u8; MAX_DATAGRAM_BYTES];
+        let mut w = DatagramWriter::new(
+            &mut buf,
+            Header {
+                version: PROTOCOL_VERSION,
+                kind,
+                team,
+                session_id: session,
+                seq: 0,
+            },
+        );
+        for m in msgs {
+            w.push(m).unwrap();
+        }
+        w.finish().to_vec()
+    }
+
+    fn clock(offset_us: i64, synced: bool) -> Message {
+        Message::Clock(ClockReport {
+            offset_us,
+            uncertainty_us: 100,
+            server_session: 1,
+            synced,
+        })
+    }
+
+    fn drive(t_us: u64, left_m: f64) -> Message {
+        Message::Drive(DriveSample {
+            stamp: Stamp::robot(t_us),
+            reading: phil_wire::DriveReading::Differential {
+                left_m,
+                right_m: 0.0,
+                left_mps: 0.0,
+                right_mps: 0.0,
+            },
+        })
+    }
+
+    const FROM: &str = "10.2.54.2:40000";
+
+    #[test]
+    fn converts_synced_samples_and_counts_the_rest() {
+        let mut ing = Ingest::new(254);
+        let mut sink = Collect::default();
+        let from: SocketAddr = FROM.parse().unwrap();
+
+        // Not synced yet: dropped and counted.
+        let d = datagram(254, 7, Kind::Samples, &[clock(0, false), drive(10, 0.0)]);
+        let h = ing.handle(&d, from, 1, &mut sink);
+        assert!(h.endpoint_changed);
+        assert_eq!(ing.counters().samples_unsynced, 1);
+
+        // Synced: converted; the NaN sample is dropped but the rest of the datagram is delivered.
+        let set = Message::SetPose(SetPose {
+            stamp: Stamp::robot(1_000),
+            pose: Pose2d::new(1.0, 2.0, 0.5),
+        });
+        let d = datagram(
+            254,
+            7,
+            Kind::Samples,
+            &[clock(5_000, true), drive(1_000, f64::NAN), drive(1_020, 0.1), set],
+        );
+        let h = ing.handle(&d, from, 2, &mut sink);
+        assert_eq!(h, Handled { samples: 2, endpoint_changed: false });
+        assert_eq!(sink.drive.len(), 1);
+        assert_eq!(sink.drive[0].stamp, Stamp::coproc(6_020));
+        assert_eq!(sink.set_pose[0].stamp, Stamp::coproc(6_000));
+        assert_eq!(ing.counters().samples_rejected, 1);
+        assert_eq!(ing.counters().samples_in, 4);
+        assert!(ing.client_synced());
+
+        // A negative offset that would go below zero is rejected, not wrapped.
+        let d = datagram(254, 7, Kind::Samples, &[clock(-5_000, true), drive(10, 0.0)]);
+        ing.handle(&d, from, 3, &mut sink);
+        assert_eq!(ing.counters().samples_rejected, 2);
+
+        // A new client session must send its own clock report first.
+        let d = datagram(254, 8, Kind::Samples, &[drive(2_000, 0.0)]);
+        let h = ing.handle(&d, from, 4, &mut sink);
+        assert!(h.endpoint_changed);
+        assert_eq!(ing.counters().samples_unsynced, 2);
+        assert_eq!(ing.client().unwrap().session_id, 8);
+    }
+
+    #[test]
+    fn time_sync_is_forwarded_with_receive_time() {
+        let mut ing = Ingest::new(0);
+        let mut sink = Collect::default();
+        let req = TimeSyncRequest {
+            exchange: 3,
+            t1_robot_us: 99,
+        };
+        let d = datagram(1234, 1, Kind::TimeSyncRequest, &[Message::TimeSyncRequest(req)]);
+        ing.handle(&d, FROM.parse().unwrap(), 555, &mut sink);
+        assert_eq!(sink.syncs, vec![(FROM.parse().unwrap(), 1234, req, 555)]);
+        let c = ing.client().unwrap();
+        assert_eq!(endpoint_addr(&c), FROM.parse::<SocketAddr>().unwrap());
+        assert_eq!((c.team, c.last_seen), (1234, Stamp::coproc(555)));
+    }
+
+    #[test]
+    fn rejects_are_counted_by_reason() {
+        let mut ing = Ingest::new(254);
+        let mut sink = Collect::default();
+        let from = FROM.parse().unwrap();
+        ing.handle(b"garbage", from, 0, &mut sink);
+        ing.handle(&[0u8; 2000], from, 0, &mut sink);
+        let wrong_team = datagram(1, 1, Kind::Samples, &[clock(0, true)]);
+        ing.handle(&wrong_team, from, 0, &mut sink);
+        let mut corrupt = datagram(254, 1, Kind::Samples, &[clock(0, true)]);
+        corrupt[15] ^= 0xff;
+        ing.handle(&corrupt, from, 0, &mut sink);
+        let pose = datagram(
+            254,
+            1,
+            Kind::Pose,
+            &[Message::Pose(phil_wire::PoseEstimate::default())],
+        );
+        ing.handle(&pose, from, 0, &mut sink);
+        let r = ing.counters().rejects;
+        assert_eq!(r.get(Reject::Truncated), 1);
+        assert_eq!(r.get(Reject::Oversized), 1);
+        assert_eq!(r.get(Reject::WrongTeam), 1);
+        assert_eq!(r.get(Reject::BadCrc), 1);
+        assert_eq!(r.get(Reject::UnknownKind), 1);
+        assert_eq!(ing.counters().datagrams_in, 5);
+        assert!(ing.client().is_none());
+    }
+}

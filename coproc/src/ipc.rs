@@ -1,0 +1,211 @@
+//! iceoryx2 plumbing every process shares: the iceoryx2 config, node names, and each service's
+//! name and QoS, so that whichever process creates a service creates it the same way.
+//!
+//! Service names are `phil/<instance>/<topic>`: two service instances on one machine (parallel
+//! tests, a bench setup beside the real one) never see each other's data.
+
+use core::fmt::Debug;
+use core::marker::PhantomData;
+
+use anyhow::{Context, Result};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use phil_wire::{
+    ClientEndpoint, DriveSample, ImuSample, PoseEstimate, ServiceHealth, SetPose, VisionFix,
+};
+
+/// The iceoryx2 service flavour: inter-process, single-threaded ports.
+pub type Ipc = ipc::Service;
+
+/// A typed publish-subscribe topic and the subscriber buffer it needs.
+pub struct Topic<T> {
+    pub suffix: &'static str,
+    /// Samples a subscriber can queue before the oldest is overwritten: sized for a burst of
+    /// ~0.5 s at the rates the robot sends, so a briefly busy subscriber loses nothing.
+    pub buffer: usize,
+    _payload: PhantomData<fn() -> T>,
+}
+
+impl<T> Topic<T> {
+    const fn new(suffix: &'static str, buffer: usize) -> Self {
+        Self {
+            suffix,
+            buffer,
+            _payload: PhantomData,
+        }
+    }
+}
+
+/// Gateway → fusion.
+pub const IMU: Topic<ImuSample> = Topic::new("imu", 512);
+pub const DRIVE: Topic<DriveSample> = Topic::new("drive", 256);
+pub const SET_POSE: Topic<SetPose> = Topic::new("set_pose", 16);
+pub const VISION: Topic<VisionFix> = Topic::new("vision", 64);
+/// Fusion → publish.
+pub const POSE: Topic<PoseEstimate> = Topic::new("pose", 256);
+/// Gateway → publish.
+pub const CLIENT_ENDPOINT: Topic<ClientEndpoint> = Topic::new("client_endpoint", 4);
+pub const HEALTH: Topic<ServiceHealth> = Topic::new("health", 8);
+/// Supervisor → gateway: total child restarts. A plain counter until phil-wire has a message
+/// for supervisor status.
+pub const RESTARTS: Topic<u64> = Topic::new("supervisor/restarts", 1);
+
+/// Wakes the fusion process: new samples are waiting.
+pub const FUSION_WAKE: &str = "fusion/wake";
+/// Wakes the publish process: new poses, health or a new client endpoint are waiting.
+pub const PUBLISH_WAKE: &str = "publish/wake";
+
+/// `phil/<instance>/<suffix>`.
+pub fn service_name(instance: &str, suffix: &str) -> String {
+    format!("phil/{instance}/{suffix}")
+}
+
+/// The iceoryx2 config, built in code and handed to every node explicitly.
+///
+/// iceoryx2 otherwise searches `config/iceoryx2.toml`, the user's and the system's config dirs,
+/// and warns when it finds none; phil must start without warnings and must not depend on files
+/// that may or may not exist on the co-processor.
+pub fn iceoryx2_config() -> Config {
+    let mut config = Config::default();
+    // A SIGKILLed process leaves its node behind; whoever starts next removes it, so a crash never
+    // blocks the next start (these are the defaults, pinned here because phil relies on them).
+    config.global.node.cleanup_dead_nodes_on_creation = true;
+    config.global.node.cleanup_dead_nodes_on_destruction = true;
+    config.global.service.cleanup_dead_nodes_on_open = true;
+    config
+}
+
+/// Sets iceoryx2's log level once per process: warnings and worse, unless `IOX2_LOG_LEVEL` says
+/// otherwise (iceoryx2 itself defaults to info).
+pub fn init_logging() {
+    set_log_level_from_env_or(LogLevel::Warn);
+}
+
+/// A node named `phil/<instance>/<role>`; signals are handled by [`crate::signals`], not iceoryx2.
+pub fn create_node(instance: &str, role: &str) -> Result<Node<Ipc>> {
+    let name = format!("phil/{instance}/{role}");
+    let node_name =
+        NodeName::new(&name).with_context(|| format!("invalid iceoryx2 node name {name:?}"))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&iceoryx2_config())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .with_context(|| format!("cannot create iceoryx2 node {name:?}"))
+}
+
+fn service(instance: &str, suffix: &str) -> Result<ServiceName> {
+    let name = service_name(instance, suffix);
+    ServiceName::new(&name).with_context(|| format!("invalid iceoryx2 service name {name:?}"))
+}
+
+type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+
+fn open_topic<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    instance: &str,
+    topic: &Topic<T>,
+) -> Result<PubSub<T>> {
+    node.service_builder(&service(instance, topic.suffix)?)
+        .publish_subscribe::<T>()
+        // A slow or dead subscriber must never block the publisher: overwrite its oldest sample.
+        .enable_safe_overflow(true)
+        .subscriber_max_buffer_size(topic.buffer)
+        .history_size(0)
+        // Room for a restarted process whose dead predecessor is not yet cleaned up, and tools.
+        .max_publishers(4)
+        .max_subscribers(8)
+        .max_nodes(16)
+        .open_or_create()
+        .with_context(|| {
+            format!(
+                "cannot open iceoryx2 service {}",
+                service_name(instance, topic.suffix)
+            )
+        })
+}
+
+pub fn publisher<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    instance: &str,
+    topic: &Topic<T>,
+) -> Result<Publisher<Ipc, T, ()>> {
+    open_topic(node, instance, topic)?
+        .publisher_builder()
+        .create()
+        .with_context(|| format!("cannot create publisher on {}", topic.suffix))
+}
+
+pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    instance: &str,
+    topic: &Topic<T>,
+) -> Result<Subscriber<Ipc, T, ()>> {
+    open_topic(node, instance, topic)?
+        .subscriber_builder()
+        .buffer_size(topic.buffer)
+        .create()
+        .with_context(|| format!("cannot create subscriber on {}", topic.suffix))
+}
+
+type Event = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+
+fn open_event(node: &Node<Ipc>, instance: &str, suffix: &str) -> Result<Event> {
+    node.service_builder(&service(instance, suffix)?)
+        .event()
+        .max_notifiers(8)
+        .max_listeners(4)
+        .max_nodes(16)
+        .open_or_create()
+        .with_context(|| {
+            format!(
+                "cannot open iceoryx2 event service {}",
+                service_name(instance, suffix)
+            )
+        })
+}
+
+pub fn notifier(node: &Node<Ipc>, instance: &str, suffix: &str) -> Result<Notifier<Ipc>> {
+    open_event(node, instance, suffix)?
+        .notifier_builder()
+        .create()
+        .with_context(|| format!("cannot create notifier on {suffix}"))
+}
+
+pub fn listener(node: &Node<Ipc>, instance: &str, suffix: &str) -> Result<Listener<Ipc>> {
+    open_event(node, instance, suffix)?
+        .listener_builder()
+        .create()
+        .with_context(|| format!("cannot create listener on {suffix}"))
+}
+
+/// What [`remove_dead_nodes`] did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Cleanup {
+    pub removed: usize,
+    pub failed: usize,
+}
+
+/// Removes the iceoryx2 resources (shared memory, service registrations) of every node whose
+/// process died without cleaning up, e.g. after SIGKILL, so they never block the next start.
+pub fn remove_dead_nodes() -> Cleanup {
+    let mut cleanup = Cleanup::default();
+    let _ = Node::<Ipc>::list(&iceoryx2_config(), |state| {
+        if let NodeState::Dead(dead) = state {
+            match dead.try_remove_stale_resources() {
+                Ok(()) => cleanup.removed += 1,
+                Err(_) => cleanup.failed += 1,
+            }
+        }
+        CallbackProgression::Continue
+    });
+    cleanup
+}
+
+/// Consumes all pending wake-ups, so the WaitSet does not fire again for them.
+pub fn drain_listener(listener: &Listener<Ipc>) {
+    let _ = listener.try_wait(|_| {});
+}

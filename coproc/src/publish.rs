@@ -1,0 +1,132 @@
+//! The publish process: fused poses and service health out to the robot over UDP.
+//!
+//! A process of its own so that sending (and a slow or unreachable robot) can never delay fusion
+//! or the gateway's time-sync replies.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use iceoryx2::prelude::*;
+use phil_wire::{ClientEndpoint, MAX_DATAGRAM_BYTES, Message, encode_one};
+
+use crate::config::Config;
+use crate::gateway::ingest::endpoint_addr;
+use crate::ipc::{self, Ipc};
+use crate::logging::Log;
+use crate::signals::Signals;
+
+/// Wake at least this often, to pick up inputs published before our listener existed.
+const HOUSEKEEPING: Duration = Duration::from_secs(1);
+
+/// Sends datagrams to the robot with this process's own session and sequence.
+struct Sender {
+    v4: Option<UdpSocket>,
+    v6: Option<UdpSocket>,
+    session_id: u32,
+    seq: u32,
+    sent: u64,
+    dropped_no_client: u64,
+    errors: u64,
+}
+
+impl Sender {
+    /// An ephemeral socket per address family, opened on first use.
+    fn socket(&mut self, to: &SocketAddr) -> Option<&UdpSocket> {
+        let (slot, any) = if to.is_ipv4() {
+            (&mut self.v4, "0.0.0.0:0")
+        } else {
+            (&mut self.v6, "[::]:0")
+        };
+        if slot.is_none() {
+            *slot = UdpSocket::bind(any).ok();
+        }
+        slot.as_ref()
+    }
+
+    fn send(&mut self, client: Option<&ClientEndpoint>, msg: &Message) {
+        let Some(client) = client else {
+            self.dropped_no_client += 1;
+            return;
+        };
+        let to = endpoint_addr(client);
+        let mut buf = [0u8; MAX_DATAGRAM_BYTES];
+        let seq = self.seq;
+        let (team, session_id) = (client.team, self.session_id);
+        let Ok(bytes) = encode_one(&mut buf, team, session_id, seq, msg) else {
+            self.errors += 1;
+            return;
+        };
+        let ok = match self.socket(&to) {
+            Some(s) => s.send_to(bytes, to).is_ok(),
+            None => false,
+        };
+        if ok {
+            self.seq = self.seq.wrapping_add(1);
+            self.sent += 1;
+        } else {
+            self.errors += 1;
+        }
+    }
+}
+
+/// Runs the publish process until SIGINT/SIGTERM.
+pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
+    let inst = config.instance.as_str();
+    let node = ipc::create_node(inst, "publish")?;
+    let poses = ipc::subscriber(&node, inst, &ipc::POSE)?;
+    let endpoints = ipc::subscriber(&node, inst, &ipc::CLIENT_ENDPOINT)?;
+    let health = ipc::subscriber(&node, inst, &ipc::HEALTH)?;
+    let wake = ipc::listener(&node, inst, ipc::PUBLISH_WAKE)?;
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .context("cannot create iceoryx2 WaitSet")?;
+    let _wake_guard = waitset
+        .attach_notification(&wake)
+        .context("cannot attach listener to WaitSet")?;
+    let _signal_guard = waitset
+        .attach_notification(signals.wake_fd())
+        .context("cannot attach signal pipe to WaitSet")?;
+
+    let mut sender = Sender {
+        v4: None,
+        v6: None,
+        session_id: loop {
+            let s: u32 = rand::random();
+            if s != 0 {
+                break s;
+            }
+        },
+        seq: 0,
+        sent: 0,
+        dropped_no_client: 0,
+        errors: 0,
+    };
+    let mut client: Option<ClientEndpoint> = None;
+    log.say(format_args!("ready"));
+
+    while !signals.terminate_requested() {
+        waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, HOUSEKEEPING)
+            .context("iceoryx2 WaitSet failed")?;
+        ipc::drain_listener(&wake);
+        signals.drain();
+
+        // The address first, so poses already go to a robot that just moved.
+        while let Some(e) = endpoints.receive().context("receiving client endpoint")? {
+            client = Some(*e);
+        }
+        while let Some(h) = health.receive().context("receiving health")? {
+            sender.send(client.as_ref(), &Message::Health(*h));
+        }
+        while let Some(p) = poses.receive().context("receiving pose")? {
+            sender.send(client.as_ref(), &Message::Pose(*p));
+        }
+    }
+    log.say(format_args!(
+        "stopping: {} datagrams sent, {} dropped without a client, {} send errors",
+        sender.sent, sender.dropped_no_client, sender.errors
+    ));
+    Ok(())
+}

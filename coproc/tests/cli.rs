@@ -1,0 +1,52 @@
+//! The command line and config handling of the real binary.
+
+mod common;
+
+use std::process::Command;
+
+use common::BIN;
+
+#[test]
+fn missing_config_file_is_exit_2_and_named() {
+    let out = Command::new(BIN)
+        .args(["run", "--config", "/nonexistent/phil.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/nonexistent/phil.toml"), "{err}");
+}
+
+#[test]
+fn invalid_config_is_exit_2_and_names_the_key() {
+    let path = std::env::temp_dir().join(format!("phil-bad-{}.toml", std::process::id()));
+    std::fs::write(&path, "[drive]\ntrack_width_m = \"wide\"\n").unwrap();
+    let out = Command::new(BIN)
+        .arg("--config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("drive.track_width_m"), "{err}");
+    assert!(err.contains(path.to_str().unwrap()), "{err}");
+}
+
+#[test]
+fn bad_override_is_exit_2() {
+    let out = Command::new(BIN)
+        .args(["gateway", "--instance", "no/slashes"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let out = Command::new(BIN).args(["--bind", "nope"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn shipped_example_config_is_accepted() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/phil.toml");
+    let c = phil_coproc::config::Config::from_file(path).unwrap();
+    assert_eq!(c, phil_coproc::config::Config::default());
+}

@@ -1,0 +1,317 @@
+//! End-to-end: the real supervisor binary, its three children, real UDP and real iceoryx2.
+
+mod common;
+
+use std::f64::consts::PI;
+use std::time::Duration;
+
+use common::*;
+use phil_coproc::clock::monotonic_us;
+use phil_wire::{Clock, Kind, Message, Pose2d, Reject, SetPose, Stamp, pose_flags};
+
+const START: Duration = Duration::from_secs(10);
+
+fn started(tag: &str) -> (Service, Robot) {
+    let mut svc = Service::start(&unique_instance(tag), free_port());
+    svc.wait_children();
+    let mut robot = Robot::new(svc.addr, 254);
+    robot
+        .time_sync(START)
+        .unwrap_or_else(|| panic!("no time-sync reply; stderr:\n{}", svc.stderr()));
+    ready(&svc, &mut robot);
+    (svc, robot)
+}
+
+/// Waits until a pose makes the full round trip (wheel distance 0, no motion).
+fn ready(svc: &Service, robot: &mut Robot) {
+    robot
+        .wait_pipeline(0.0, START)
+        .unwrap_or_else(|| panic!("pipeline not ready; stderr:\n{}", svc.stderr()));
+}
+
+#[test]
+fn time_sync_reply_is_sane() {
+    let (svc, mut robot) = started("sync");
+    let (header, reply, t1, t4) = robot.time_sync(START).unwrap();
+    assert_eq!(header.kind, Kind::TimeSyncReply);
+    assert_eq!(header.team, 254);
+    assert_eq!(reply.t1_robot_us, t1);
+    // Same machine, same CLOCK_MONOTONIC: t1 ≤ t2 ≤ t3 ≤ t4.
+    assert!(t1 <= reply.t2_coproc_us, "{t1} {reply:?}");
+    assert!(reply.t2_coproc_us <= reply.t3_coproc_us, "{reply:?}");
+    assert!(reply.t3_coproc_us <= t4, "{reply:?} {t4}");
+    assert!(reply.t3_coproc_us - reply.t2_coproc_us < 10_000, "{reply:?}");
+    assert_ne!(reply.server_session, 0);
+    // The session stays the same within one gateway run.
+    let (h2, r2, ..) = robot.time_sync(START).unwrap();
+    assert_eq!(r2.server_session, reply.server_session);
+    assert_eq!(h2.session_id, header.session_id);
+    assert!(h2.seq > header.seq);
+    let complaints = iceoryx2_complaints(&svc.stderr()).len();
+    assert_eq!(complaints, 0, "stderr:\n{}", svc.stderr());
+}
+
+#[test]
+fn dead_reckoned_poses_come_back() {
+    let (svc, mut robot) = started("pose");
+    let t0 = monotonic_us();
+    let t_last = drive_straight(&mut robot, t0, 1.0, 50, 0.4);
+    let (last, seen) = robot.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
+    let last = last.unwrap_or_else(|| panic!("no final pose; got {seen:?}\n{}", svc.stderr()));
+    assert_eq!(last.stamp.clock, Clock::Coproc);
+    assert!((last.pose.x_m - 1.0).abs() < 1e-9, "{last:?}");
+    assert!(last.pose.y_m.abs() < 1e-9 && last.pose.yaw_rad.abs() < 1e-9, "{last:?}");
+    // Stamps run ahead of real time here (sent faster than 50 Hz); publication is after sending.
+    assert!(last.published_coproc_us >= t0);
+    // One pose per drive sample, seq +1 each, stamps in order.
+    assert_eq!(seen.len(), 51, "{seen:?}");
+    for w in seen.windows(2) {
+        assert_eq!(w[1].seq, w[0].seq + 1);
+        assert_eq!(w[1].stamp.t_us, w[0].stamp.t_us + 20_000);
+    }
+
+    // Reset to (1, 2) facing +y; the gyro still reads 0.4 there, so heading stays +y while the
+    // wheels go another half metre.
+    let t1 = t_last + 20_000;
+    robot.send(
+        Kind::Samples,
+        &[
+            clock_synced(),
+            imu_yaw(t1, 0.4),
+            Message::SetPose(SetPose {
+                stamp: Stamp::robot(t1),
+                pose: Pose2d::new(1.0, 2.0, PI / 2.0),
+            }),
+            // Standing still at the reset's stamp.
+            tank(t1, 1.0, 1.0),
+        ],
+    );
+    let mut t = t1;
+    for i in 1..=10u64 {
+        t = t1 + i * 20_000;
+        let d = 1.0 + 0.05 * i as f64;
+        robot.send(
+            Kind::Samples,
+            &[clock_synced(), imu_yaw(t, 0.4), tank(t, d, d)],
+        );
+    }
+    let (p, seen) = robot.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t);
+    let p = p.unwrap_or_else(|| panic!("no pose after reset; got {seen:?}"));
+    assert!((p.pose.x_m - 1.0).abs() < 1e-9, "{p:?}");
+    assert!((p.pose.y_m - 2.5).abs() < 1e-9, "{p:?}");
+    assert!((p.pose.yaw_rad - PI / 2.0).abs() < 1e-9, "{p:?}");
+    assert_eq!(p.flags & pose_flags::RESET, 0);
+}
+
+#[test]
+fn unsynced_and_malformed_input_is_counted_not_fatal() {
+    let (_svc, mut robot) = started("junk");
+    // Garbage of every kind.
+    robot.send_raw(b"");
+    robot.send_raw(b"hello");
+    robot.send_raw(&[0u8; 1500]);
+    robot.send_raw(&[b'P'; 64]);
+    for seed in 0..200u32 {
+        let n = (seed as usize * 7) % 300 + 1;
+        let bytes: Vec<u8> = (0..n).map(|i| (i as u32 * 31 + seed * 17) as u8).collect();
+        robot.send_raw(&bytes);
+    }
+    let mut corrupt = [0u8; phil_wire::MAX_DATAGRAM_BYTES];
+    let good = phil_wire::encode_one(&mut corrupt, 254, 1, 1, &clock_synced())
+        .unwrap()
+        .to_vec();
+    let mut bad_crc = good.clone();
+    bad_crc[15] ^= 0x55;
+    robot.send_raw(&bad_crc);
+    let mut bad_version = good.clone();
+    bad_version[2] = 99;
+    robot.send_raw(&bad_version);
+    // A valid datagram of a kind the gateway never receives.
+    robot.send(
+        Kind::Pose,
+        &[Message::Pose(phil_wire::PoseEstimate::default())],
+    );
+    // Samples while the client says its clock is not synced are dropped.
+    let t = monotonic_us();
+    let unsynced = Message::Clock(phil_wire::ClockReport {
+        synced: false,
+        ..Default::default()
+    });
+    robot.send(Kind::Samples, &[unsynced, tank(t, 0.0, 0.0)]);
+    // NaN samples are dropped, the valid rest of the datagram still counts.
+    robot.send(
+        Kind::Samples,
+        &[clock_synced(), tank(t + 1, f64::NAN, 0.0), tank(t + 2, 0.0, 0.0)],
+    );
+
+    // Still alive: time sync answers and poses flow.
+    assert!(robot.time_sync(START).is_some());
+    let t0 = monotonic_us();
+    let t_last = drive_straight(&mut robot, t0, 0.5, 10, 0.0);
+    let (p, _) = robot.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
+    assert!((p.unwrap().pose.x_m - 0.5).abs() < 1e-9);
+
+    // And health (1 Hz) tells what happened.
+    let h = robot
+        .wait_health(Duration::from_secs(3), |h| h.samples_rejected >= 1)
+        .expect("health with counts");
+    assert!(h.rejected[Reject::Truncated as usize] >= 2, "{h:?}");
+    assert!(h.rejected[Reject::Oversized as usize] >= 1, "{h:?}");
+    assert!(h.rejected[Reject::BadCrc as usize] >= 1, "{h:?}");
+    assert!(h.rejected[Reject::BadVersion as usize] >= 1, "{h:?}");
+    assert!(h.rejected[Reject::UnknownKind as usize] >= 1, "{h:?}");
+    assert!(h.rejected.iter().map(|&r| r as u64).sum::<u64>() >= 206, "{h:?}");
+    assert_eq!(h.samples_unsynced, 1, "{h:?}");
+    assert_eq!(h.samples_rejected, 1, "{h:?}");
+    assert!(h.samples_in >= 14, "{h:?}");
+    assert_eq!(h.flags & phil_wire::health_flags::CLIENT_CLOCK_SYNCED, 1);
+    assert_eq!(h.stamp.clock, Clock::Coproc);
+}
+
+#[test]
+fn killed_fusion_is_restarted_and_poses_resume() {
+    let (mut svc, mut robot) = started("restart");
+    let fusion = svc.child_pid("fusion");
+    kill(fusion, libc::SIGKILL);
+    // A new fusion process appears.
+    let pid = svc.pid;
+    let new_fusion = wait_for(Duration::from_secs(10), || {
+        children(pid)
+            .into_iter()
+            .find(|(p, r)| r == "fusion" && *p != fusion)
+            .map(|(p, _)| p)
+    })
+    .unwrap_or_else(|| panic!("fusion not restarted; stderr:\n{}", svc.stderr()));
+    svc.track(new_fusion);
+    let stderr = svc.stderr();
+    assert!(stderr.contains(&format!("fusion (pid {fusion}) exited")), "{stderr}");
+    assert!(stderr.contains("restarting fusion (restart #1)"), "{stderr}");
+
+    // Poses flow again: a fresh estimator (seq from 0) that integrates correctly.
+    let first = robot
+        .wait_pipeline(1.0, START)
+        .unwrap_or_else(|| panic!("no poses after restart:\n{}", svc.stderr()));
+    assert!(first.seq < 100, "{first:?}");
+    let t_last = drive_from(&mut robot, monotonic_us(), 1.0, 1.0, 10, 0.0);
+    let (p, _) = robot.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
+    let p = p.expect("pose after restart");
+    assert!((p.pose.x_m - first.pose.x_m - 1.0).abs() < 1e-9, "{first:?} {p:?}");
+    let h = robot
+        .wait_health(Duration::from_secs(3), |h| h.process_restarts >= 1)
+        .expect("health counts the restart");
+    assert_eq!(h.process_restarts, 1);
+}
+
+#[test]
+fn sigterm_stops_all_children_and_the_instance_starts_again() {
+    let instance = unique_instance("term");
+    let port = free_port();
+    let mut svc = Service::start(&instance, port);
+    let kids = svc.wait_children();
+    let mut robot = Robot::new(svc.addr, 0);
+    assert!(robot.time_sync(START).is_some());
+    ready(&svc, &mut robot);
+    let status = svc.terminate(Duration::from_secs(10)).expect("supervisor exits");
+    assert!(status.success(), "{status:?}\n{}", svc.stderr());
+    for (pid, role) in &kids {
+        assert!(!alive(*pid), "{role} ({pid}) still alive");
+    }
+    let stderr = svc.stderr();
+    for role in ["gateway", "fusion", "publish"] {
+        assert!(stderr.contains(&format!("{role}[")), "{stderr}");
+    }
+    assert!(stderr.contains("stopped"), "{stderr}");
+    drop(svc);
+
+    // Same instance, same port, right away.
+    let (svc2, mut robot2) = {
+        let mut s = Service::start(&instance, port);
+        s.wait_children();
+        let r = Robot::new(s.addr, 0);
+        (s, r)
+    };
+    assert!(robot2.time_sync(START).is_some(), "{}", svc2.stderr());
+    ready(&svc2, &mut robot2);
+    let t_last = drive_straight(&mut robot2, monotonic_us(), 0.3, 5, 0.0);
+    let (p, _) = robot2.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
+    assert!((p.expect("pose").pose.x_m - 0.3).abs() < 1e-9);
+    assert!(iceoryx2_complaints(&svc2.stderr()).is_empty(), "{}", svc2.stderr());
+}
+
+#[test]
+fn sigkilled_instance_leaves_nothing_that_breaks_the_next_start() {
+    let instance = unique_instance("kill");
+    let port = free_port();
+    let (mut svc, mut robot) = {
+        let mut s = Service::start(&instance, port);
+        s.wait_children();
+        let r = Robot::new(s.addr, 0);
+        (s, r)
+    };
+    assert!(robot.time_sync(START).is_some());
+    ready(&svc, &mut robot);
+    // Leave samples and poses in flight, then kill everything at once.
+    drive_straight(&mut robot, monotonic_us(), 0.2, 5, 0.0);
+    svc.kill_everything_hard();
+    drop(svc);
+
+    let mut svc2 = Service::start(&instance, port);
+    svc2.wait_children();
+    let mut robot2 = Robot::new(svc2.addr, 0);
+    assert!(robot2.time_sync(START).is_some(), "{}", svc2.stderr());
+    ready(&svc2, &mut robot2);
+    let t_last = drive_straight(&mut robot2, monotonic_us(), 0.4, 5, 0.0);
+    let (p, _) = robot2.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
+    let p = p.unwrap_or_else(|| panic!("no pose after stale start:\n{}", svc2.stderr()));
+    assert!((p.pose.x_m - 0.4).abs() < 1e-9);
+}
+
+#[test]
+fn two_instances_do_not_interfere() {
+    let (_a, mut ra) = started("twin-a");
+    let (_b, mut rb) = started("twin-b");
+    let t0 = monotonic_us();
+    let ta = drive_straight(&mut ra, t0, 1.0, 10, 0.0);
+    let tb = drive_straight(&mut rb, t0, 2.0, 10, 0.0);
+    let (pa, seen_a) = ra.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == ta);
+    let (pb, seen_b) = rb.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == tb);
+    assert!((pa.unwrap().pose.x_m - 1.0).abs() < 1e-9);
+    assert!((pb.unwrap().pose.x_m - 2.0).abs() < 1e-9);
+    // Each robot saw exactly its own 11 poses.
+    assert_eq!(seen_a.len(), 11, "{seen_a:?}");
+    assert_eq!(seen_b.len(), 11, "{seen_b:?}");
+    assert!(seen_a.iter().all(|p| p.pose.x_m <= 1.0 + 1e-9));
+}
+
+#[test]
+fn idle_service_uses_almost_no_cpu() {
+    let (mut svc, _robot) = started("idle");
+    let mut pids: Vec<u32> = svc.wait_children().into_iter().map(|(p, _)| p).collect();
+    pids.push(svc.pid);
+    // Let start-up work settle first.
+    std::thread::sleep(Duration::from_millis(500));
+    let before: u64 = pids.iter().map(|&p| cpu_ticks(p)).sum();
+    let t0 = std::time::Instant::now();
+    std::thread::sleep(Duration::from_secs(2));
+    let after: u64 = pids.iter().map(|&p| cpu_ticks(p)).sum();
+    let secs = t0.elapsed().as_secs_f64();
+    let percent = (after - before) as f64 / clock_ticks_per_s() as f64 / secs * 100.0;
+    eprintln!("idle CPU of supervisor + 3 children: {percent:.2}% of one core over {secs:.1} s");
+    assert!(percent < 5.0, "idle CPU {percent:.2}%");
+}
+
+#[test]
+fn team_filter_rejects_other_teams() {
+    let mut svc = Service::start_with(&unique_instance("team"), free_port(), &["--team", "254"]);
+    svc.wait_children();
+    let mut ours = Robot::new(svc.addr, 254);
+    assert!(ours.time_sync(START).is_some());
+    let mut other = Robot::new(svc.addr, 1678);
+    assert!(other.time_sync(Duration::from_millis(800)).is_none());
+    let h = ours
+        .wait_health(Duration::from_secs(3), |h| {
+            h.rejected[Reject::WrongTeam as usize] > 0
+        })
+        .expect("health");
+    assert!(h.rejected[Reject::WrongTeam as usize] >= 3);
+}

@@ -1,0 +1,587 @@
+//! The two I/O threads and the state they share with [`crate::Client`].
+//!
+//! - The sender drains the sample queue into batched `Samples` datagrams and sends time-sync
+//!   requests. How it waits is what keeps `feed` free of syscalls; see [`Pacer`].
+//! - The receiver blocks in `recv_from` (with a short timeout, so shutdown is prompt), stamps t4
+//!   right after it returns, and handles sync replies, poses and health.
+//!
+//! Everything is allocated before the threads start; steady state allocates nothing.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering, fence};
+use std::time::Duration;
+
+use crossbeam_queue::ArrayQueue;
+use crossbeam_utils::CachePadded;
+use crossbeam_utils::atomic::AtomicCell;
+use phil_wire::{
+    ClockReport, DatagramWriter, Header, Kind, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION,
+    PoseEstimate, PushError, Reject, RejectCounters, ServiceHealth, TeamFilter, TimeSyncReply,
+    TimeSyncRequest, decode, encode_one,
+};
+
+use crate::clock_sync::{ClockSync, OffsetEstimate};
+use crate::reading::Sample;
+use crate::{FusedPose, monotonic_us};
+
+/// Receive timeout: bounds how long shutdown waits for the receiver.
+pub(crate) const RECV_TIMEOUT: Duration = Duration::from_millis(20);
+/// Send timeout: a full socket buffer must not stall the sender (UDP rarely blocks at all).
+pub(crate) const SEND_TIMEOUT: Duration = Duration::from_millis(20);
+/// Sync period until synced (or `sync_interval`, if shorter).
+const FAST_SYNC_US: u64 = 10_000;
+/// Outstanding sync requests remembered, by `exchange % SYNC_SLOTS`. A reply older than 16
+/// requests (≥ 160 ms) is worthless anyway.
+const SYNC_SLOTS: usize = 16;
+/// Samples stamped further than this in the future, or older than [`MAX_SAMPLE_AGE_US`], at send
+/// time are not on the robot clock (e.g. an FPGA timestamp) and are dropped as rejected.
+const MAX_SAMPLE_FUTURE_US: u64 = 1_000_000;
+const MAX_SAMPLE_AGE_US: u64 = 10_000_000;
+/// Datagrams per drain round, so a flood of samples cannot starve time sync.
+const MAX_DATAGRAMS_PER_ROUND: usize = 64;
+/// Big enough that anything over `MAX_DATAGRAM_BYTES` is seen as oversized, not cut to fit.
+const RECV_BUF_BYTES: usize = 2048;
+/// A pose seq this far behind the newest is a restarted publisher, not a reordered datagram.
+const POSE_SEQ_REORDER_WINDOW: u32 = 1024;
+
+/// Polling period while samples are expected. Adds at most this (plus timer slack, ~50 µs) to
+/// sensor→co-processor latency, and never a syscall to `feed`.
+pub(crate) const POLL_US: u64 = 200;
+/// Samples closer together than this belong to one robot-loop iteration (one burst); the sender
+/// keeps polling this long after a sample, because more of the same iteration usually follow.
+pub(crate) const LINGER_US: u64 = 1_000;
+/// With no sample for this long the sender stops polling and sleeps until woken or sync is due.
+pub(crate) const IDLE_AFTER_US: u64 = 200_000;
+/// Start polling this long (or an eighth of the loop period, if more) before the next burst is
+/// expected, to absorb loop jitter.
+pub(crate) const GUARD_MIN_US: u64 = 1_000;
+const GAP_HISTORY: usize = 16;
+const MIN_GAPS_TO_PREDICT: usize = 3;
+
+/// The clock estimate as the I/O threads publish it.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct ClockState {
+    pub estimate: Option<OffsetEstimate>,
+    pub synced: bool,
+    pub resets: u32,
+}
+
+impl ClockState {
+    pub(crate) fn report(&self, now_us: u64) -> ClockReport {
+        match self.estimate {
+            Some(e) => ClockReport {
+                offset_us: e.offset_at(now_us).round() as i64,
+                uncertainty_us: e.uncertainty_at(now_us).ceil().min(u32::MAX as f64) as u32,
+                server_session: e.server_session,
+                synced: self.synced,
+            },
+            None => ClockReport {
+                offset_us: 0,
+                uncertainty_us: u32::MAX,
+                server_session: 0,
+                synced: false,
+            },
+        }
+    }
+}
+
+/// Counters `feed` writes, on their own cache line so the I/O threads never contend with it.
+#[derive(Default)]
+pub(crate) struct FeedCounters {
+    pub queued: AtomicU64,
+    pub dropped: AtomicU64,
+    pub rejected: AtomicU64,
+    /// Times `feed` had to wake the sender (a syscall); see [`Pacer`].
+    pub unparks: AtomicU64,
+}
+
+#[derive(Default)]
+pub(crate) struct IoCounters {
+    pub datagrams_sent: AtomicU64,
+    pub send_errors: AtomicU64,
+    /// Samples the sender refused (implausible timestamps); added to `samples_rejected`.
+    pub samples_rejected: AtomicU64,
+    pub poses_received: AtomicU64,
+    pub poses_lost: AtomicU64,
+    /// Robot time of the last sync reply or pose; 0 = never.
+    pub last_contact_us: AtomicU64,
+    pub rejects: [AtomicU32; Reject::COUNT],
+}
+
+impl IoCounters {
+    pub(crate) fn rejects(&self) -> RejectCounters {
+        let mut r = RejectCounters::default();
+        for (dst, src) in r.by_reason.iter_mut().zip(&self.rejects) {
+            *dst = src.load(Ordering::Relaxed);
+        }
+        r
+    }
+
+    fn reject(&self, reason: Reject) {
+        self.rejects[reason as usize].fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+pub(crate) struct Shared {
+    pub team: u16,
+    pub session_id: u32,
+    pub queue: ArrayQueue<Sample>,
+    pub feed: CachePadded<FeedCounters>,
+    /// Set by the sender right before a sleep that only `unpark` ends early; `feed` unparks
+    /// only when it is set. While polling it stays false, so `feed` makes no syscall.
+    pub sleeping: CachePadded<AtomicBool>,
+    pub stop: AtomicBool,
+    pub io: CachePadded<IoCounters>,
+    /// t1 of outstanding sync requests, by exchange % SYNC_SLOTS (0 = none).
+    sync_t1: [AtomicU64; SYNC_SLOTS],
+    pub clock: AtomicCell<ClockState>,
+    pub pose: AtomicCell<Option<FusedPose>>,
+    pub health: AtomicCell<Option<ServiceHealth>>,
+}
+
+impl Shared {
+    pub(crate) fn new(team: u16, session_id: u32, queue_capacity: usize) -> Shared {
+        Shared {
+            team,
+            session_id,
+            queue: ArrayQueue::new(queue_capacity),
+            feed: CachePadded::new(FeedCounters::default()),
+            sleeping: CachePadded::new(AtomicBool::new(false)),
+            stop: AtomicBool::new(false),
+            io: CachePadded::new(IoCounters::default()),
+            sync_t1: Default::default(),
+            clock: AtomicCell::new(ClockState::default()),
+            pose: AtomicCell::new(None),
+            health: AtomicCell::new(None),
+        }
+    }
+}
+
+/// What the sender does when the queue is empty.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Plan {
+    /// Samples are expected soon: check again in [`POLL_US`] without asking to be woken.
+    Poll,
+    /// Nothing expected before this robot time (`None`: until woken or sync is due); `feed`
+    /// unparks the sender if a sample comes earlier.
+    Sleep(Option<u64>),
+}
+
+/// Decides between polling and sleeping.
+///
+/// Waking a parked thread is a futex syscall for the waker (measured ~2–5 µs here, far more on a
+/// roboRIO), which `feed` must not pay. So while samples flow the sender polls the queue with
+/// short `park_timeout`s and `feed` only pushes. Robot loops are periodic, so the sender learns
+/// the shortest gap between bursts and sleeps through most of each period, polling only from a
+/// guard interval before the next burst is due until shortly after it. `feed` pays the wake-up
+/// only for the first sample after an idle spell or a burst that comes earlier than ever before.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct Pacer {
+    last_sample_us: Option<u64>,
+    burst_start_us: u64,
+    gaps_us: [u64; GAP_HISTORY],
+    n_gaps: usize,
+    next_gap: usize,
+}
+
+impl Pacer {
+    /// The sender found samples at `now_us`.
+    pub(crate) fn on_samples(&mut self, now_us: u64) {
+        match self.last_sample_us {
+            Some(last) if now_us.saturating_sub(last) < LINGER_US => {}
+            Some(_) => {
+                let gap = now_us.saturating_sub(self.burst_start_us);
+                if gap < IDLE_AFTER_US {
+                    self.gaps_us[self.next_gap] = gap;
+                    self.next_gap = (self.next_gap + 1) % GAP_HISTORY;
+                    self.n_gaps = (self.n_gaps + 1).min(GAP_HISTORY);
+                } else {
+                    // After an idle spell the old rhythm may not hold.
+                    self.n_gaps = 0;
+                }
+                self.burst_start_us = now_us;
+            }
+            None => self.burst_start_us = now_us,
+        }
+        self.last_sample_us = Some(now_us);
+    }
+
+    pub(crate) fn plan(&self, now_us: u64) -> Plan {
+        let Some(last) = self.last_sample_us else {
+            return Plan::Sleep(None);
+        };
+        let since = now_us.saturating_sub(last);
+        if since >= IDLE_AFTER_US {
+            return Plan::Sleep(None);
+        }
+        if since < LINGER_US || self.n_gaps < MIN_GAPS_TO_PREDICT {
+            return Plan::Poll;
+        }
+        let quiet = self.gaps_us[..self.n_gaps]
+            .iter()
+            .copied()
+            .min()
+            .unwrap_or(0);
+        let guard = GUARD_MIN_US.max(quiet / 8);
+        let expected = (self.burst_start_us + quiet).saturating_sub(guard);
+        if expected > now_us + POLL_US {
+            Plan::Sleep(Some(expected))
+        } else {
+            Plan::Poll
+        }
+    }
+}
+
+fn header(shared: &Shared, kind: Kind, seq: u32) -> Header {
+    Header {
+        version: PROTOCOL_VERSION,
+        kind,
+        team: shared.team,
+        session_id: shared.session_id,
+        seq,
+    }
+}
+
+fn send(sock: &UdpSocket, to: SocketAddr, bytes: &[u8], io: &IoCounters) {
+    match sock.send_to(bytes, to) {
+        Ok(_) => io.datagrams_sent.fetch_add(1, Ordering::Relaxed),
+        // ECONNREFUSED (nobody listening), ENETUNREACH (cable out), EAGAIN: all transient.
+        Err(_) => io.send_errors.fetch_add(1, Ordering::Relaxed),
+    };
+}
+
+pub(crate) struct Sender {
+    pub shared: Arc<Shared>,
+    pub sock: UdpSocket,
+    pub coproc: SocketAddr,
+    pub sync_interval_us: u64,
+    buf: [u8; MAX_DATAGRAM_BYTES],
+    seq: u32,
+    exchange: u32,
+    next_sync_us: u64,
+    /// A sample that did not fit the last datagram of a round.
+    carry: Option<Sample>,
+    pacer: Pacer,
+}
+
+impl Sender {
+    pub(crate) fn new(
+        shared: Arc<Shared>,
+        sock: UdpSocket,
+        coproc: SocketAddr,
+        sync_interval: Duration,
+    ) -> Sender {
+        Sender {
+            shared,
+            sock,
+            coproc,
+            sync_interval_us: u64::try_from(sync_interval.as_micros())
+                .unwrap_or(u64::MAX)
+                .max(1),
+            buf: [0; MAX_DATAGRAM_BYTES],
+            seq: 0,
+            exchange: 0,
+            next_sync_us: 0,
+            carry: None,
+            pacer: Pacer::default(),
+        }
+    }
+
+    pub(crate) fn run(mut self) {
+        while !self.shared.stop.load(Ordering::Acquire) {
+            self.drain();
+            let now = monotonic_us();
+            if now >= self.next_sync_us {
+                self.send_sync();
+                self.next_sync_us = now + self.sync_period_us();
+            }
+            self.wait();
+        }
+    }
+
+    fn sync_period_us(&self) -> u64 {
+        if self.shared.clock.load().synced {
+            self.sync_interval_us
+        } else {
+            self.sync_interval_us.min(FAST_SYNC_US)
+        }
+    }
+
+    fn wait(&mut self) {
+        if self.carry.is_some() || !self.shared.queue.is_empty() {
+            return;
+        }
+        let now = monotonic_us();
+        let until_sync = self.next_sync_us.saturating_sub(now);
+        if until_sync == 0 {
+            return;
+        }
+        match self.pacer.plan(now) {
+            Plan::Poll => std::thread::park_timeout(Duration::from_micros(until_sync.min(POLL_US))),
+            Plan::Sleep(until) => {
+                let until = until.map_or(self.next_sync_us, |t| t.min(self.next_sync_us));
+                self.shared.sleeping.store(true, Ordering::SeqCst);
+                // Pairs with the fence in `Client::wake`: either feed sees `sleeping`, or we see
+                // its sample here.
+                fence(Ordering::SeqCst);
+                if self.shared.queue.is_empty() && !self.shared.stop.load(Ordering::Acquire) {
+                    let now = monotonic_us();
+                    if until > now {
+                        std::thread::park_timeout(Duration::from_micros(until - now));
+                    }
+                }
+                self.shared.sleeping.store(false, Ordering::SeqCst);
+            }
+        }
+    }
+
+    fn send_sync(&mut self) {
+        self.exchange = self.exchange.wrapping_add(1);
+        let t1 = monotonic_us();
+        self.shared.sync_t1[self.exchange as usize % SYNC_SLOTS].store(t1, Ordering::Release);
+        let msg = Message::TimeSyncRequest(TimeSyncRequest {
+            exchange: self.exchange,
+            t1_robot_us: t1,
+        });
+        let (team, session) = (self.shared.team, self.shared.session_id);
+        if let Ok(bytes) = encode_one(&mut self.buf, team, session, self.seq, &msg) {
+            send(&self.sock, self.coproc, bytes, &self.shared.io);
+            self.seq = self.seq.wrapping_add(1);
+        }
+    }
+
+    /// Queue → datagrams, each starting with the current ClockReport.
+    fn drain(&mut self) {
+        let shared = &*self.shared;
+        for _ in 0..MAX_DATAGRAMS_PER_ROUND {
+            let Some(first) = self.carry.take().or_else(|| shared.queue.pop()) else {
+                return;
+            };
+            let now = monotonic_us();
+            self.pacer.on_samples(now);
+            let report = shared.clock.load().report(now);
+            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, self.seq));
+            // An empty datagram always has room for a ClockReport.
+            let _ = w.push(&Message::Clock(report));
+            let mut next = Some(first);
+            while let Some(s) = next.take().or_else(|| shared.queue.pop()) {
+                let t = s.t_robot_us();
+                if t > now.saturating_add(MAX_SAMPLE_FUTURE_US)
+                    || t.saturating_add(MAX_SAMPLE_AGE_US) < now
+                {
+                    shared.io.samples_rejected.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                match w.push(&s.to_message()) {
+                    Ok(()) => {}
+                    Err(PushError::Full) => {
+                        self.carry = Some(s);
+                        break;
+                    }
+                    Err(PushError::WrongKind) => {
+                        shared.io.samples_rejected.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+            if w.message_count() > 1 {
+                send(&self.sock, self.coproc, w.finish(), &shared.io);
+                self.seq = self.seq.wrapping_add(1);
+            }
+        }
+    }
+}
+
+pub(crate) struct Receiver {
+    pub sock: UdpSocket,
+    buf: [u8; RECV_BUF_BYTES],
+    state: RxState,
+}
+
+/// What the receiver knows, apart from its buffer (so a datagram borrowed from the buffer can be
+/// handled by `&mut self` methods).
+struct RxState {
+    shared: Arc<Shared>,
+    clock: ClockSync,
+    /// (publisher session, seq) of the newest pose.
+    last_pose: Option<(u32, u32)>,
+}
+
+impl Receiver {
+    pub(crate) fn new(shared: Arc<Shared>, sock: UdpSocket) -> Receiver {
+        Receiver {
+            sock,
+            buf: [0; RECV_BUF_BYTES],
+            state: RxState {
+                shared,
+                clock: ClockSync::new(),
+                last_pose: None,
+            },
+        }
+    }
+
+    pub(crate) fn run(mut self) {
+        while !self.state.shared.stop.load(Ordering::Acquire) {
+            match self.sock.recv_from(&mut self.buf) {
+                Ok((n, _from)) => {
+                    let t4 = monotonic_us();
+                    self.state.handle(&self.buf[..n.min(RECV_BUF_BYTES)], t4);
+                }
+                Err(e) => match e.kind() {
+                    std::io::ErrorKind::WouldBlock
+                    | std::io::ErrorKind::TimedOut
+                    | std::io::ErrorKind::Interrupted => {}
+                    // Linux reports ICMP errors for earlier sends on whichever call comes next.
+                    std::io::ErrorKind::ConnectionRefused
+                    | std::io::ErrorKind::ConnectionReset
+                    | std::io::ErrorKind::HostUnreachable
+                    | std::io::ErrorKind::NetworkUnreachable => {
+                        let io = &self.state.shared.io;
+                        io.send_errors.fetch_add(1, Ordering::Relaxed);
+                    }
+                    // Anything else: do not spin on it.
+                    _ => std::thread::sleep(Duration::from_millis(1)),
+                },
+            }
+        }
+    }
+}
+
+impl RxState {
+    fn handle(&mut self, bytes: &[u8], t4: u64) {
+        let shared = Arc::clone(&self.shared);
+        let dg = match decode(bytes, TeamFilter::Only(shared.team)) {
+            Ok(dg) => dg,
+            Err(reason) => return shared.io.reject(reason),
+        };
+        let session = dg.header.session_id;
+        match dg.header.kind {
+            Kind::TimeSyncReply | Kind::Pose | Kind::Health => {}
+            // Valid phil datagrams, but not ones a client should ever receive.
+            Kind::Samples | Kind::TimeSyncRequest => return shared.io.reject(Reject::UnknownKind),
+        }
+        for msg in dg.messages() {
+            match msg {
+                Message::TimeSyncReply(r) => self.on_sync_reply(&r, t4),
+                Message::Pose(p) => self.on_pose(session, &p, t4),
+                Message::Health(h) => shared.health.store(Some(h)),
+                _ => {}
+            }
+        }
+    }
+
+    fn on_sync_reply(&mut self, r: &TimeSyncReply, t4: u64) {
+        let shared = &*self.shared;
+        // Only a reply to a request we sent, once: the slot must still hold its t1.
+        let slot = &shared.sync_t1[r.exchange as usize % SYNC_SLOTS];
+        if r.t1_robot_us == 0
+            || slot
+                .compare_exchange(r.t1_robot_us, 0, Ordering::AcqRel, Ordering::Relaxed)
+                .is_err()
+        {
+            return;
+        }
+        shared.io.last_contact_us.store(t4, Ordering::Release);
+        self.clock.add_exchange(
+            r.t1_robot_us,
+            r.t2_coproc_us,
+            r.t3_coproc_us,
+            t4,
+            r.server_session,
+        );
+        shared.clock.store(ClockState {
+            estimate: self.clock.estimate(),
+            synced: self.clock.is_synced(),
+            resets: self.clock.resets(),
+        });
+    }
+
+    fn on_pose(&mut self, session: u32, p: &PoseEstimate, t4: u64) {
+        let shared = &*self.shared;
+        if let Some((last_session, last_seq)) = self.last_pose
+            && last_session == session
+        {
+            let ahead = p.seq.wrapping_sub(last_seq);
+            if ahead == 0 {
+                return; // duplicate
+            }
+            if ahead < u32::MAX / 2 {
+                shared
+                    .io
+                    .poses_lost
+                    .fetch_add(u64::from(ahead - 1), Ordering::Relaxed);
+            } else if last_seq.wrapping_sub(p.seq) < POSE_SEQ_REORDER_WINDOW {
+                return; // reordered: older than what we hold
+            }
+            // else: far behind, the fusion process restarted; start counting afresh.
+        }
+        self.last_pose = Some((session, p.seq));
+        let t_robot_us = match p.stamp.clock {
+            phil_wire::Clock::Robot => p.stamp.t_us,
+            // Without any estimate the arrival time is the best (if late) bound there is.
+            phil_wire::Clock::Coproc => self.clock.remote_to_local(p.stamp.t_us).unwrap_or(t4),
+        }
+        // Captured before it arrived; a later value is offset error.
+        .min(t4);
+        shared.pose.store(Some(FusedPose {
+            pose: p.pose,
+            covariance: p.covariance,
+            t_robot_us,
+            age_us: 0,
+            vx_mps: p.vx_mps,
+            vy_mps: p.vy_mps,
+            omega_rad_s: p.omega_rad_s,
+            seq: p.seq,
+            flags: p.flags,
+            received_robot_us: t4,
+        }));
+        shared.io.poses_received.fetch_add(1, Ordering::Relaxed);
+        shared.io.last_contact_us.store(t4, Ordering::Release);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pacer_polls_while_busy_and_sleeps_between_loop_iterations() {
+        let mut p = Pacer::default();
+        assert_eq!(p.plan(0), Plan::Sleep(None));
+        // A 50 Hz robot loop.
+        let period = 20_000;
+        let mut t = 1_000_000;
+        for _ in 0..5 {
+            p.on_samples(t);
+            p.on_samples(t + 5); // the drive sample of the same iteration
+            assert_eq!(p.plan(t + 10), Plan::Poll, "lingers right after a burst");
+            t += period;
+        }
+        let burst = t - period;
+        let guard = GUARD_MIN_US.max(period / 8);
+        assert_eq!(
+            p.plan(burst + LINGER_US + 10),
+            Plan::Sleep(Some(burst + period - guard))
+        );
+        assert_eq!(p.plan(burst + period - guard + 1), Plan::Poll);
+        assert_eq!(p.plan(burst + 5 + IDLE_AFTER_US), Plan::Sleep(None));
+    }
+
+    #[test]
+    fn pacer_polls_for_fast_or_irregular_feeds() {
+        let mut p = Pacer::default();
+        // 1 kHz: gaps equal the guard, so it never sleeps while samples flow.
+        for i in 0..20 {
+            p.on_samples(1_000_000 + i * 1_000);
+        }
+        assert_eq!(p.plan(1_019_500), Plan::Poll);
+        assert_eq!(p.plan(1_019_000 + LINGER_US + 50), Plan::Poll);
+    }
+
+    #[test]
+    fn clock_report_without_estimate_is_unsynced() {
+        let r = ClockState::default().report(123);
+        assert!(!r.synced);
+        assert_eq!(r.uncertainty_us, u32::MAX);
+    }
+}

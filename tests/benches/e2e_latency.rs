@@ -1,0 +1,94 @@
+//! End-to-end latency on loopback: a sensor read fed on the "robot" → the fused pose back at the
+//! "robot", through the real client, gateway, fusion and publish processes. Measured side by side
+//! with the same round trip done by a bare UDP echo (std sockets, blocking, one thread), so our
+//! stack's overhead is a ratio. Prints figures; asserts nothing about time.
+//!
+//! `cargo bench -p phil-tests` (needs `cargo build --release` first for phil-coproc).
+
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+use phil_tests::*;
+use phil_tools::stats::percentile;
+use phil_wire::{DriveReading, Pose2d};
+
+const ROUND_TRIPS: usize = 2000;
+const PERIOD: Duration = Duration::from_millis(5);
+
+fn main() {
+    // `cargo bench` passes `--bench`; ignore arguments.
+    let bare = bare_udp_echo();
+    let phil = phil_pipeline();
+    let row = |name: &str, v: &mut Vec<f64>| {
+        let p50 = percentile(v, 50.0).unwrap();
+        let p99 = percentile(v, 99.0).unwrap();
+        let max = percentile(v, 100.0).unwrap();
+        println!("{name:<28} p50 {p50:7.1} µs   p99 {p99:7.1} µs   max {max:8.1} µs   (n = {})", v.len());
+        (p50, p99)
+    };
+    println!("end-to-end round trip on loopback, {ROUND_TRIPS} trips at {} Hz", 1000 / PERIOD.as_millis());
+    let (b50, b99) = row("bare UDP echo (reference)", &mut bare.clone());
+    let (p50, p99) = row("phil feed → pose back", &mut phil.clone());
+    println!("ratio phil / bare:           p50 {:.1}×   p99 {:.1}×", p50 / b50, p99 / b99);
+}
+
+fn bare_udp_echo() -> Vec<f64> {
+    let server = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let addr = server.local_addr().unwrap();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 1500];
+        while let Ok((n, from)) = server.recv_from(&mut buf) {
+            if n == 1 && buf[0] == 0xFF {
+                break;
+            }
+            let _ = server.send_to(&buf[..n], from);
+        }
+    });
+    let client = UdpSocket::bind("127.0.0.1:0").unwrap();
+    client.set_read_timeout(Some(Duration::from_secs(1))).unwrap();
+    let payload = [0x5Au8; 96];
+    let mut buf = [0u8; 1500];
+    let mut out = Vec::with_capacity(ROUND_TRIPS);
+    for _ in 0..ROUND_TRIPS {
+        let t0 = Instant::now();
+        client.send_to(&payload, addr).unwrap();
+        if client.recv_from(&mut buf).is_ok() {
+            out.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        std::thread::sleep(PERIOD);
+    }
+    let _ = client.send_to(&[0xFF], addr);
+    out
+}
+
+fn phil_pipeline() -> Vec<f64> {
+    let service = start_service("bench-e2e");
+    let client = start_client(&service);
+    assert!(wait_for(Duration::from_secs(10), || client.status().clock_synced), "no sync");
+    client.set_pose(Pose2d::default(), None);
+    let mut out = Vec::with_capacity(ROUND_TRIPS);
+    let mut last_seq = None;
+    for i in 0..ROUND_TRIPS {
+        let d = i as f64 * 0.01;
+        let t_us = client.now_us();
+        client.feed(
+            Some(t_us),
+            None,
+            Some(&DriveReading::Differential { left_m: d, right_m: d, left_mps: 2.0, right_mps: 2.0 }),
+        );
+        let deadline = Instant::now() + Duration::from_millis(100);
+        while Instant::now() < deadline {
+            if let Some(p) = client.latest_pose()
+                && Some(p.seq) != last_seq
+                && p.t_robot_us.abs_diff(t_us) < 2_000
+            {
+                last_seq = Some(p.seq);
+                out.push(p.received_robot_us.saturating_sub(t_us) as f64);
+                break;
+            }
+            std::hint::spin_loop();
+        }
+        std::thread::sleep(PERIOD);
+    }
+    out
+}
