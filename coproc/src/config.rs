@@ -217,7 +217,11 @@ impl Config {
                 phil_wire::MAX_MODULES
             );
         }
-        if d.module_positions_m.iter().flatten().any(|v| !v.is_finite()) {
+        if d.module_positions_m
+            .iter()
+            .flatten()
+            .any(|v| !v.is_finite())
+        {
             bail!("key `drive.module_positions_m`: positions must be finite numbers");
         }
         let f = &self.fusion;

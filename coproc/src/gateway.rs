@@ -32,14 +32,14 @@ const MAX_RECV_WAIT: Duration = Duration::from_millis(250);
 /// (co-processor clock, µs), so health reports service uptime across child restarts.
 pub const STARTED_ENV: &str = "PHIL_COPROC_STARTED_US";
 
-/// Binds the robot-facing socket: address reuse so a restarted gateway rebinds at once, and a big
-/// receive buffer so bursts queue instead of dropping.
+/// Binds the robot-facing socket with a big receive buffer, so bursts queue instead of dropping.
+///
+/// Deliberately without SO_REUSEADDR: UDP has no TIME_WAIT, so a restarted gateway rebinds at once
+/// anyway, and on Linux the option would let a second service bind the same port and silently
+/// take part of the robot's traffic.
 pub fn bind_socket(addr: SocketAddr, recv_buffer_bytes: usize) -> Result<UdpSocket> {
     let socket = Socket::new(Domain::for_address(addr), Type::DGRAM, Some(Protocol::UDP))
         .context("cannot create UDP socket")?;
-    socket
-        .set_reuse_address(true)
-        .context("cannot set SO_REUSEADDR")?;
     // The kernel may cap the buffer (net.core.rmem_max); a smaller one still works.
     let _ = socket.set_recv_buffer_size(recv_buffer_bytes);
     socket
@@ -228,4 +228,20 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         c.rejects.total()
     ));
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_taken_port_is_an_error_not_a_shared_socket() {
+        let first = bind_socket("127.0.0.1:0".parse().unwrap(), 1 << 16).unwrap();
+        let addr = first.local_addr().unwrap();
+        let e = bind_socket(addr, 1 << 16).unwrap_err();
+        assert!(format!("{e:#}").contains(&addr.to_string()), "{e:#}");
+        drop(first);
+        // Free again: rebinding works at once (what a restarted gateway does).
+        bind_socket(addr, 1 << 16).unwrap();
+    }
 }

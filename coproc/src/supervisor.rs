@@ -42,14 +42,34 @@ struct ConfigFile(PathBuf);
 
 impl ConfigFile {
     fn write(config: &Config) -> Result<ConfigFile> {
-        let path = std::env::temp_dir().join(format!(
-            "phil-coproc-{}-{}.toml",
-            config.instance,
-            std::process::id()
-        ));
+        let dir = std::env::temp_dir();
+        let prefix = format!("phil-coproc-{}-", config.instance);
+        remove_orphaned_config_files(&dir, &prefix);
+        let path = dir.join(format!("{prefix}{}.toml", std::process::id()));
         std::fs::write(&path, config.to_toml_string())
             .with_context(|| format!("cannot write effective config {}", path.display()))?;
         Ok(ConfigFile(path))
+    }
+}
+
+/// A SIGKILLed supervisor cannot remove its effective config; the next one does.
+fn remove_orphaned_config_files(dir: &Path, prefix: &str) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix(prefix))
+            .and_then(|n| n.strip_suffix(".toml"))
+            .and_then(|n| n.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_file(entry.path());
+        }
     }
 }
 

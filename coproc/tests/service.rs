@@ -40,7 +40,10 @@ fn time_sync_reply_is_sane() {
     assert!(t1 <= reply.t2_coproc_us, "{t1} {reply:?}");
     assert!(reply.t2_coproc_us <= reply.t3_coproc_us, "{reply:?}");
     assert!(reply.t3_coproc_us <= t4, "{reply:?} {t4}");
-    assert!(reply.t3_coproc_us - reply.t2_coproc_us < 10_000, "{reply:?}");
+    assert!(
+        reply.t3_coproc_us - reply.t2_coproc_us < 10_000,
+        "{reply:?}"
+    );
     assert_ne!(reply.server_session, 0);
     // The session stays the same within one gateway run.
     let (h2, r2, ..) = robot.time_sync(START).unwrap();
@@ -60,7 +63,10 @@ fn dead_reckoned_poses_come_back() {
     let last = last.unwrap_or_else(|| panic!("no final pose; got {seen:?}\n{}", svc.stderr()));
     assert_eq!(last.stamp.clock, Clock::Coproc);
     assert!((last.pose.x_m - 1.0).abs() < 1e-9, "{last:?}");
-    assert!(last.pose.y_m.abs() < 1e-9 && last.pose.yaw_rad.abs() < 1e-9, "{last:?}");
+    assert!(
+        last.pose.y_m.abs() < 1e-9 && last.pose.yaw_rad.abs() < 1e-9,
+        "{last:?}"
+    );
     // Stamps run ahead of real time here (sent faster than 50 Hz); publication is after sending.
     assert!(last.published_coproc_us >= t0);
     // One pose per drive sample, seq +1 each, stamps in order.
@@ -141,7 +147,11 @@ fn unsynced_and_malformed_input_is_counted_not_fatal() {
     // NaN samples are dropped, the valid rest of the datagram still counts.
     robot.send(
         Kind::Samples,
-        &[clock_synced(), tank(t + 1, f64::NAN, 0.0), tank(t + 2, 0.0, 0.0)],
+        &[
+            clock_synced(),
+            tank(t + 1, f64::NAN, 0.0),
+            tank(t + 2, 0.0, 0.0),
+        ],
     );
 
     // Still alive: time sync answers and poses flow.
@@ -160,7 +170,10 @@ fn unsynced_and_malformed_input_is_counted_not_fatal() {
     assert!(h.rejected[Reject::BadCrc as usize] >= 1, "{h:?}");
     assert!(h.rejected[Reject::BadVersion as usize] >= 1, "{h:?}");
     assert!(h.rejected[Reject::UnknownKind as usize] >= 1, "{h:?}");
-    assert!(h.rejected.iter().map(|&r| r as u64).sum::<u64>() >= 206, "{h:?}");
+    assert!(
+        h.rejected.iter().map(|&r| r as u64).sum::<u64>() >= 206,
+        "{h:?}"
+    );
     assert_eq!(h.samples_unsynced, 1, "{h:?}");
     assert_eq!(h.samples_rejected, 1, "{h:?}");
     assert!(h.samples_in >= 14, "{h:?}");
@@ -184,8 +197,14 @@ fn killed_fusion_is_restarted_and_poses_resume() {
     .unwrap_or_else(|| panic!("fusion not restarted; stderr:\n{}", svc.stderr()));
     svc.track(new_fusion);
     let stderr = svc.stderr();
-    assert!(stderr.contains(&format!("fusion (pid {fusion}) exited")), "{stderr}");
-    assert!(stderr.contains("restarting fusion (restart #1)"), "{stderr}");
+    assert!(
+        stderr.contains(&format!("fusion (pid {fusion}) exited")),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("restarting fusion (restart #1)"),
+        "{stderr}"
+    );
 
     // Poses flow again: a fresh estimator (seq from 0) that integrates correctly.
     let first = robot
@@ -195,7 +214,10 @@ fn killed_fusion_is_restarted_and_poses_resume() {
     let t_last = drive_from(&mut robot, monotonic_us(), 1.0, 1.0, 10, 0.0);
     let (p, _) = robot.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
     let p = p.expect("pose after restart");
-    assert!((p.pose.x_m - first.pose.x_m - 1.0).abs() < 1e-9, "{first:?} {p:?}");
+    assert!(
+        (p.pose.x_m - first.pose.x_m - 1.0).abs() < 1e-9,
+        "{first:?} {p:?}"
+    );
     let h = robot
         .wait_health(Duration::from_secs(3), |h| h.process_restarts >= 1)
         .expect("health counts the restart");
@@ -211,7 +233,9 @@ fn sigterm_stops_all_children_and_the_instance_starts_again() {
     let mut robot = Robot::new(svc.addr, 0);
     assert!(robot.time_sync(START).is_some());
     ready(&svc, &mut robot);
-    let status = svc.terminate(Duration::from_secs(10)).expect("supervisor exits");
+    let status = svc
+        .terminate(Duration::from_secs(10))
+        .expect("supervisor exits");
     assert!(status.success(), "{status:?}\n{}", svc.stderr());
     for (pid, role) in &kids {
         assert!(!alive(*pid), "{role} ({pid}) still alive");
@@ -235,7 +259,11 @@ fn sigterm_stops_all_children_and_the_instance_starts_again() {
     let t_last = drive_straight(&mut robot2, monotonic_us(), 0.3, 5, 0.0);
     let (p, _) = robot2.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
     assert!((p.expect("pose").pose.x_m - 0.3).abs() < 1e-9);
-    assert!(iceoryx2_complaints(&svc2.stderr()).is_empty(), "{}", svc2.stderr());
+    assert!(
+        iceoryx2_complaints(&svc2.stderr()).is_empty(),
+        "{}",
+        svc2.stderr()
+    );
 }
 
 #[test]
@@ -314,4 +342,24 @@ fn team_filter_rejects_other_teams() {
         })
         .expect("health");
     assert!(h.rejected[Reject::WrongTeam as usize] >= 3);
+}
+
+#[test]
+fn children_do_not_outlive_a_killed_supervisor() {
+    let mut svc = Service::start(&unique_instance("orphan"), free_port());
+    let kids = svc.wait_children();
+    kill(svc.pid, libc::SIGKILL);
+    for (pid, role) in &kids {
+        assert!(
+            wait_for(Duration::from_secs(5), || (!alive(*pid)).then_some(())).is_some(),
+            "{role} ({pid}) outlived its supervisor"
+        );
+    }
+    let stderr = svc.stderr();
+    for role in ["gateway", "fusion", "publish"] {
+        assert!(
+            stderr.contains(&format!("{role}[")) && stderr.contains("stopping"),
+            "{stderr}"
+        );
+    }
 }

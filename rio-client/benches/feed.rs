@@ -13,7 +13,7 @@ mod common;
 
 use std::hint::black_box;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -66,32 +66,32 @@ fn primitives() {
     let mut v: Vec<u64> = (0..100_000).map(|_| time_ns(|| {})).collect();
     print("timer overhead (empty)", "ns", &mut v);
     let mut v: Vec<u64> = (0..100_000)
-        .map(|_| time_ns(|| drop(black_box(monotonic_us()))))
+        .map(|_| {
+            time_ns(|| {
+                black_box(monotonic_us());
+            })
+        })
         .collect();
     print("monotonic_us()", "ns", &mut v);
 
-    // unpark of a thread that is really parked.
-    let parked = Arc::new(AtomicBool::new(false));
+    // unpark of a thread that is really parked: it counts its wake-ups, we wait for each.
+    let wakes = Arc::new(AtomicU64::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     let t = {
-        let (parked, stop) = (parked.clone(), stop.clone());
+        let (wakes, stop) = (wakes.clone(), stop.clone());
         std::thread::spawn(move || {
             while !stop.load(Ordering::Acquire) {
-                parked.store(true, Ordering::Release);
                 std::thread::park();
-                parked.store(false, Ordering::Release);
+                wakes.fetch_add(1, Ordering::Release);
             }
         })
     };
     let th = t.thread().clone();
     let mut v = Vec::with_capacity(2_000);
-    for _ in 0..2_000 {
-        while !parked.load(Ordering::Acquire) {
-            std::hint::spin_loop();
-        }
+    for i in 0..2_000 {
         std::thread::sleep(Duration::from_micros(200)); // surely inside futex_wait by now
         v.push(time_ns(|| th.unpark()));
-        while parked.load(Ordering::Acquire) {
+        while wakes.load(Ordering::Acquire) <= i {
             std::hint::spin_loop();
         }
     }
@@ -184,7 +184,11 @@ fn periodic(client: &Client, hz: u64, seconds: f64) {
     let wakeups = client.feed_wakeups() - w0;
     print(&format!("feed @ {hz} Hz loop"), "ns", &mut feed_ns);
     let got = latency_us.len();
-    print(&format!("  feed→pose back @ {hz} Hz (loopback)"), "µs", &mut latency_us);
+    print(
+        &format!("  feed→pose back @ {hz} Hz (loopback)"),
+        "µs",
+        &mut latency_us,
+    );
     if let (Some((e0, v0)), Some((e1, v1))) = (cpu0, thread_cpu("phil-rio-send")) {
         println!(
             "  feed woke sender {wakeups}/{n} times; sender CPU {:.2}% of a core, {:.0} wake-ups/s; poses back {got}/{n}",

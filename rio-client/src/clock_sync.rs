@@ -41,7 +41,9 @@ pub enum SyncEvent {
     Accepted,
     /// The old estimate was discarded; the estimate now starts from this exchange (and, for a
     /// clock step, the ones that confirmed it).
-    Reset { reason: ResetReason },
+    Reset {
+        reason: ResetReason,
+    },
     Rejected(SyncReject),
 }
 
@@ -433,13 +435,7 @@ mod tests {
         let t2_local = t1 as f64 + up_us;
         let t3_local = t2_local + hold_us;
         let t4 = (t3_local + down_us).round() as u64;
-        cs.add_exchange(
-            t1,
-            remote.at(t2_local),
-            remote.at(t3_local),
-            t4,
-            session,
-        )
+        cs.add_exchange(t1, remote.at(t2_local), remote.at(t3_local), t4, session)
     }
 
     const START_US: u64 = 5_000_000_000; // 5000 s after the local boot
@@ -562,8 +558,14 @@ mod tests {
         assert_eq!(cs.add_exchange(100, 30, 20, 150, 1), rev); // t3 < t2
         assert_eq!(cs.add_exchange(100, 0, 60, 150, 1), rev); // hold 60 > span 50
         assert!(cs.is_empty());
-        assert_eq!(cs.add_exchange(100, 1000, 1010, 150, 1), SyncEvent::Accepted);
-        assert_eq!(cs.add_exchange(u64::MAX - 10, 0, 0, u64::MAX, 1), SyncEvent::Accepted);
+        assert_eq!(
+            cs.add_exchange(100, 1000, 1010, 150, 1),
+            SyncEvent::Accepted
+        );
+        assert_eq!(
+            cs.add_exchange(u64::MAX - 10, 0, 0, u64::MAX, 1),
+            SyncEvent::Accepted
+        );
     }
 
     #[test]

@@ -19,9 +19,9 @@ pub struct Config {
     pub bind: SocketAddr,
     /// Samples held while the sender is behind; the oldest are dropped beyond this (default 512).
     pub queue_capacity: usize,
-    /// Time-sync request period once synced (default 100 ms). Until synced, and after a reset,
-    /// requests go out every 10 ms (or this, if shorter) so the gateway stops dropping samples
-    /// quickly.
+    /// Time-sync request period once synced (default 100 ms). Until synced (at start, after a
+    /// reset) requests go out every 10 ms (or this, if shorter) while the co-processor answers,
+    /// so the gateway stops dropping samples quickly; an absent one gets this period.
     pub sync_interval: Duration,
     /// "Connected" means a pose or a sync reply arrived within this (default 500 ms).
     pub pose_timeout: Duration,
@@ -148,7 +148,10 @@ mod tests {
             let e = Config::for_team(team).unwrap_err();
             assert!(matches!(e, Error::BadTeam(BadTeam(t)) if t == team));
             let msg = e.to_string();
-            assert!(msg.contains(&team.to_string()) && msg.contains("1..=25599"), "{msg}");
+            assert!(
+                msg.contains(&team.to_string()) && msg.contains("1..=25599"),
+                "{msg}"
+            );
         }
     }
 

@@ -29,8 +29,13 @@ use crate::{FusedPose, monotonic_us};
 pub(crate) const RECV_TIMEOUT: Duration = Duration::from_millis(20);
 /// Send timeout: a full socket buffer must not stall the sender (UDP rarely blocks at all).
 pub(crate) const SEND_TIMEOUT: Duration = Duration::from_millis(20);
-/// Sync period until synced (or `sync_interval`, if shorter).
+/// Sync period until synced (or `sync_interval`, if shorter)...
 const FAST_SYNC_US: u64 = 10_000;
+/// ...as long as the co-processor answers: for this long after start, and for this long after
+/// the last reply or pose. A co-processor that is absent gets `sync_interval`; its first reply
+/// when it appears brings back the fast rate.
+const FAST_SYNC_STARTUP_US: u64 = 2_000_000;
+const FAST_SYNC_AFTER_CONTACT_US: u64 = 1_000_000;
 /// Outstanding sync requests remembered, by `exchange % SYNC_SLOTS`. A reply older than 16
 /// requests (≥ 160 ms) is worthless anyway.
 const SYNC_SLOTS: usize = 16;
@@ -45,17 +50,15 @@ const RECV_BUF_BYTES: usize = 2048;
 /// A pose seq this far behind the newest is a restarted publisher, not a reordered datagram.
 const POSE_SEQ_REORDER_WINDOW: u32 = 1024;
 
-/// Polling period while samples are expected. Adds at most this (plus timer slack, ~50 µs) to
-/// sensor→co-processor latency, and never a syscall to `feed`.
+/// Polling period while samples are expected. Adds at most this (plus timer slack, ~50-100 µs)
+/// to sensor→co-processor latency, and never a syscall to `feed`.
 pub(crate) const POLL_US: u64 = 200;
-/// Samples closer together than this belong to one robot-loop iteration (one burst); the sender
-/// keeps polling this long after a sample, because more of the same iteration usually follow.
-pub(crate) const LINGER_US: u64 = 1_000;
+/// Samples closer together than this belong to one robot-loop iteration (one burst).
+pub(crate) const BURST_GAP_US: u64 = 500;
 /// With no sample for this long the sender stops polling and sleeps until woken or sync is due.
 pub(crate) const IDLE_AFTER_US: u64 = 200_000;
-/// Start polling this long (or an eighth of the loop period, if more) before the next burst is
-/// expected, to absorb loop jitter.
-pub(crate) const GUARD_MIN_US: u64 = 1_000;
+/// Polling starts at least this long before the earliest time the next burst is expected.
+pub(crate) const GUARD_MIN_US: u64 = 300;
 const GAP_HISTORY: usize = 16;
 const MIN_GAPS_TO_PREDICT: usize = 3;
 
@@ -170,35 +173,45 @@ pub(crate) enum Plan {
 
 /// Decides between polling and sleeping.
 ///
-/// Waking a parked thread is a futex syscall for the waker (measured ~2–5 µs here, far more on a
-/// roboRIO), which `feed` must not pay. So while samples flow the sender polls the queue with
-/// short `park_timeout`s and `feed` only pushes. Robot loops are periodic, so the sender learns
-/// the shortest gap between bursts and sleeps through most of each period, polling only from a
-/// guard interval before the next burst is due until shortly after it. `feed` pays the wake-up
-/// only for the first sample after an idle spell or a burst that comes earlier than ever before.
+/// Waking a parked thread is a futex syscall for the waker (several µs here, more on a roboRIO),
+/// which `feed` must not pay. So while samples flow the sender polls the queue with short
+/// `park_timeout`s, and `feed` only pushes. Polling costs a timer wake-up each time, so the
+/// sender learns the robot loop's rhythm and sleeps through most of each period:
+///
+/// - a burst is the samples of one loop iteration (closer than [`BURST_GAP_US`]);
+/// - after a burst it polls a little longer than bursts have lasted (more of the same iteration);
+/// - then it sleeps until the shortest recent gap between bursts, minus a guard that covers
+///   their spread, and polls from there until the next burst.
+///
+/// `feed` pays the wake-up only for the first sample after an idle spell, or when a burst comes
+/// earlier than any recent one (the history then adapts). Irregular feeding degrades to polling.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Pacer {
     last_sample_us: Option<u64>,
     burst_start_us: u64,
+    /// Start of a burst to the start of the next.
     gaps_us: [u64; GAP_HISTORY],
-    n_gaps: usize,
-    next_gap: usize,
+    /// Start of a burst to its last sample.
+    lens_us: [u64; GAP_HISTORY],
+    n: usize,
+    next: usize,
 }
 
 impl Pacer {
     /// The sender found samples at `now_us`.
     pub(crate) fn on_samples(&mut self, now_us: u64) {
         match self.last_sample_us {
-            Some(last) if now_us.saturating_sub(last) < LINGER_US => {}
-            Some(_) => {
+            Some(last) if now_us.saturating_sub(last) < BURST_GAP_US => {}
+            Some(last) => {
                 let gap = now_us.saturating_sub(self.burst_start_us);
                 if gap < IDLE_AFTER_US {
-                    self.gaps_us[self.next_gap] = gap;
-                    self.next_gap = (self.next_gap + 1) % GAP_HISTORY;
-                    self.n_gaps = (self.n_gaps + 1).min(GAP_HISTORY);
+                    self.gaps_us[self.next] = gap;
+                    self.lens_us[self.next] = last.saturating_sub(self.burst_start_us);
+                    self.next = (self.next + 1) % GAP_HISTORY;
+                    self.n = (self.n + 1).min(GAP_HISTORY);
                 } else {
                     // After an idle spell the old rhythm may not hold.
-                    self.n_gaps = 0;
+                    self.n = 0;
                 }
                 self.burst_start_us = now_us;
             }
@@ -215,15 +228,23 @@ impl Pacer {
         if since >= IDLE_AFTER_US {
             return Plan::Sleep(None);
         }
-        if since < LINGER_US || self.n_gaps < MIN_GAPS_TO_PREDICT {
+        if self.n < MIN_GAPS_TO_PREDICT {
             return Plan::Poll;
         }
-        let quiet = self.gaps_us[..self.n_gaps]
+        let gaps = &self.gaps_us[..self.n];
+        let longest_burst = self.lens_us[..self.n]
             .iter()
             .copied()
-            .min()
+            .chain([last.saturating_sub(self.burst_start_us)])
+            .max()
             .unwrap_or(0);
-        let guard = GUARD_MIN_US.max(quiet / 8);
+        let linger = (2 * longest_burst + POLL_US).min(BURST_GAP_US);
+        if since < linger {
+            return Plan::Poll;
+        }
+        let quiet = gaps.iter().copied().min().unwrap_or(0);
+        let spread = gaps.iter().copied().max().unwrap_or(0) - quiet;
+        let guard = (GUARD_MIN_US + spread + quiet / 64).min(quiet);
         let expected = (self.burst_start_us + quiet).saturating_sub(guard);
         if expected > now_us + POLL_US {
             Plan::Sleep(Some(expected))
@@ -260,6 +281,7 @@ pub(crate) struct Sender {
     seq: u32,
     exchange: u32,
     next_sync_us: u64,
+    started_us: u64,
     /// A sample that did not fit the last datagram of a round.
     carry: Option<Sample>,
     pacer: Pacer,
@@ -283,6 +305,7 @@ impl Sender {
             seq: 0,
             exchange: 0,
             next_sync_us: 0,
+            started_us: monotonic_us(),
             carry: None,
             pacer: Pacer::default(),
         }
@@ -294,17 +317,22 @@ impl Sender {
             let now = monotonic_us();
             if now >= self.next_sync_us {
                 self.send_sync();
-                self.next_sync_us = now + self.sync_period_us();
+                self.next_sync_us = now + self.sync_period_us(now);
             }
             self.wait();
         }
     }
 
-    fn sync_period_us(&self) -> u64 {
+    fn sync_period_us(&self, now_us: u64) -> u64 {
         if self.shared.clock.load().synced {
-            self.sync_interval_us
-        } else {
+            return self.sync_interval_us;
+        }
+        let contact = self.shared.io.last_contact_us.load(Ordering::Acquire);
+        let answering = contact != 0 && now_us.saturating_sub(contact) < FAST_SYNC_AFTER_CONTACT_US;
+        if answering || now_us.saturating_sub(self.started_us) < FAST_SYNC_STARTUP_US {
             self.sync_interval_us.min(FAST_SYNC_US)
+        } else {
+            self.sync_interval_us
         }
     }
 
@@ -548,34 +576,50 @@ mod tests {
     fn pacer_polls_while_busy_and_sleeps_between_loop_iterations() {
         let mut p = Pacer::default();
         assert_eq!(p.plan(0), Plan::Sleep(None));
-        // A 50 Hz robot loop.
+        // A 50 Hz robot loop whose iterations feed twice, 40 µs apart, with ±100 µs jitter.
         let period = 20_000;
         let mut t = 1_000_000;
-        for _ in 0..5 {
-            p.on_samples(t);
-            p.on_samples(t + 5); // the drive sample of the same iteration
-            assert_eq!(p.plan(t + 10), Plan::Poll, "lingers right after a burst");
+        for i in 0..20 {
+            let jitter = if i % 2 == 0 { 100 } else { 0 };
+            p.on_samples(t + jitter);
+            assert_eq!(
+                p.plan(t + jitter + 10),
+                Plan::Poll,
+                "lingers right after a burst"
+            );
+            p.on_samples(t + jitter + 40);
             t += period;
         }
-        let burst = t - period;
-        let guard = GUARD_MIN_US.max(period / 8);
-        assert_eq!(
-            p.plan(burst + LINGER_US + 10),
-            Plan::Sleep(Some(burst + period - guard))
-        );
-        assert_eq!(p.plan(burst + period - guard + 1), Plan::Poll);
-        assert_eq!(p.plan(burst + 5 + IDLE_AFTER_US), Plan::Sleep(None));
+        let burst = t - period; // i = 19: jitter 0
+        let last = burst + 40;
+        // Linger: twice the longest burst plus one poll.
+        assert_eq!(p.plan(last + 100), Plan::Poll);
+        let (quiet, spread) = (period - 100, 200);
+        let expected = burst + quiet - (GUARD_MIN_US + spread + quiet / 64);
+        assert_eq!(p.plan(last + 300), Plan::Sleep(Some(expected)));
+        assert_eq!(p.plan(expected - POLL_US + 1), Plan::Poll);
+        assert_eq!(p.plan(last + IDLE_AFTER_US), Plan::Sleep(None));
     }
 
     #[test]
     fn pacer_polls_for_fast_or_irregular_feeds() {
         let mut p = Pacer::default();
-        // 1 kHz: gaps equal the guard, so it never sleeps while samples flow.
+        // 1 kHz: a short sleep, then polling from a guard before the next sample.
         for i in 0..20 {
             p.on_samples(1_000_000 + i * 1_000);
         }
+        assert_eq!(p.plan(1_019_100), Plan::Poll);
+        assert_eq!(p.plan(1_019_300), Plan::Sleep(Some(1_019_685)));
         assert_eq!(p.plan(1_019_500), Plan::Poll);
-        assert_eq!(p.plan(1_019_000 + LINGER_US + 50), Plan::Poll);
+        // Bursts at irregular phases (3 ms, then 17 ms): the shortest gap rules, so it polls.
+        let mut p = Pacer::default();
+        let mut t = 1_000_000;
+        for _ in 0..10 {
+            p.on_samples(t);
+            p.on_samples(t + 3_000);
+            t += 20_000;
+        }
+        assert_eq!(p.plan(t - 20_000 + 3_000 + 600), Plan::Poll);
     }
 
     #[test]

@@ -34,7 +34,7 @@ use std::thread::{JoinHandle, Thread};
 use socket2::{Domain, Protocol, Socket, Type};
 
 pub use config::{Config, Error, MAX_QUEUE_CAPACITY};
-pub use phil_wire::{DriveReading, Pose2d, RejectCounters, ServiceHealth};
+pub use phil_wire::{DriveReading, Pose2d, RejectCounters, ServiceHealth, VisionFix};
 pub use reading::ImuReading;
 
 use crate::clock_sync::OffsetEstimate;
@@ -145,6 +145,8 @@ pub struct Status {
 const REJECT_IMU: &str = "IMU reading is not finite (NaN or infinity)";
 const REJECT_DRIVE: &str = "drive reading is not finite or has more than MAX_MODULES modules";
 const REJECT_POSE: &str = "pose is not finite (NaN or infinity)";
+const REJECT_VISION: &str = "vision fix is not finite (NaN or infinity)";
+const REJECT_VISION_CLOCK: &str = "vision fix must be stamped on the robot clock (Stamp::robot)";
 const REJECT_EMPTY: &str = "nothing to feed: both imu and drive are None";
 
 /// A running phil client. `Send + Sync`: share it (e.g. in an `Arc`) between robot threads.
@@ -235,6 +237,19 @@ impl Client {
         let t_us = t_us.unwrap_or_else(monotonic_us);
         let mut tally = Tally::default();
         tally.offer(&self.shared, Sample::set_pose(t_us, pose), REJECT_POSE);
+        self.finish(tally)
+    }
+
+    /// An absolute pose fix from a camera the robot runs itself (WPILib
+    /// `addVisionMeasurement`). `fix.stamp` is the exposure time and must be on the robot clock.
+    pub fn feed_vision(&self, fix: &VisionFix) -> FeedOutcome {
+        let mut tally = Tally::default();
+        if fix.stamp.clock == phil_wire::Clock::Robot {
+            tally.offer(&self.shared, Sample::Vision(*fix), REJECT_VISION);
+        } else {
+            tally.rejected = 1;
+            tally.reject_reason = Some(REJECT_VISION_CLOCK);
+        }
         self.finish(tally)
     }
 

@@ -1,6 +1,8 @@
 //! What the robot loop hands to [`crate::Client::feed`], and the wire samples it becomes.
 
-use phil_wire::{DriveReading, DriveSample, ImuSample, Message, Pose2d, SetPose, Stamp, imu_valid};
+use phil_wire::{
+    DriveReading, DriveSample, ImuSample, Message, Pose2d, SetPose, Stamp, VisionFix, imu_valid,
+};
 
 /// One IMU read. `None` means "this IMU does not provide it" and becomes a cleared
 /// [`ImuSample::valid`] bit, so the co-processor never mistakes a missing reading for a zero.
@@ -48,6 +50,7 @@ pub(crate) enum Sample {
     Imu(ImuSample),
     Drive(DriveSample),
     SetPose(SetPose),
+    Vision(VisionFix),
 }
 
 impl Sample {
@@ -70,6 +73,7 @@ impl Sample {
             Sample::Imu(s) => s.is_finite(),
             Sample::Drive(s) => s.is_finite(),
             Sample::SetPose(s) => s.pose.is_finite(),
+            Sample::Vision(s) => s.is_finite(),
         }
     }
 
@@ -79,6 +83,7 @@ impl Sample {
             Sample::Imu(s) => s.stamp.t_us,
             Sample::Drive(s) => s.stamp.t_us,
             Sample::SetPose(s) => s.stamp.t_us,
+            Sample::Vision(s) => s.stamp.t_us,
         }
     }
 
@@ -87,6 +92,7 @@ impl Sample {
             Sample::Imu(s) => Message::Imu(s),
             Sample::Drive(s) => Message::Drive(s),
             Sample::SetPose(s) => Message::SetPose(s),
+            Sample::Vision(s) => Message::Vision(s),
         }
     }
 }

@@ -100,18 +100,32 @@ fn feed_allocates_nothing() {
     let client = Client::start(config(dead_port())).unwrap();
     robot_loop(&client, 100); // warm-up: first-use lazies in std, thread-locals
     let (local, all) = robot_loop(&client, 10_000);
-    assert_eq!(local, 0, "robot-loop calls allocated {local} times (no co-processor)");
-    assert_eq!(all, 0, "some thread allocated {all} times (no co-processor)");
+    assert_eq!(
+        local, 0,
+        "robot-loop calls allocated {local} times (no co-processor)"
+    );
+    assert_eq!(
+        all, 0,
+        "some thread allocated {all} times (no co-processor)"
+    );
     drop(client);
 
     // With one that answers sync and echoes poses.
     let resp = Responder::start(Options::default());
     let client = Client::start(config(resp.addr)).unwrap();
-    assert!(wait_until(Duration::from_secs(2), || client.status().clock_synced));
+    assert!(wait_until(Duration::from_secs(2), || client
+        .status()
+        .clock_synced));
     robot_loop(&client, 100);
     let (local, all) = robot_loop(&client, 10_000);
-    assert_eq!(local, 0, "robot-loop calls allocated {local} times (with co-processor)");
-    assert_eq!(all, 0, "some thread allocated {all} times (with co-processor)");
+    assert_eq!(
+        local, 0,
+        "robot-loop calls allocated {local} times (with co-processor)"
+    );
+    assert_eq!(
+        all, 0,
+        "some thread allocated {all} times (with co-processor)"
+    );
     let st = client.status();
     assert!(st.poses_received > 1000 && st.connected, "{st:?}");
 }

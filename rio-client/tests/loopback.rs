@@ -7,7 +7,7 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use common::*;
-use phil_rio::{Client, Config, Error, FeedOutcome, ImuReading, Pose2d};
+use phil_rio::{Client, Config, Error, FeedOutcome, ImuReading, Pose2d, VisionFix};
 use phil_wire::{MAX_DATAGRAM_BYTES, Message, PoseEstimate, Reject, Stamp, encode_one};
 
 const OFFSET_US: i64 = 3_000_000_000; // the "co-processor" booted 50 min before us
@@ -23,7 +23,9 @@ fn syncs_echoes_poses_and_counts_everything() {
 
     // Fast sync at start: 10 ms requests, synced after 4.
     let t0 = Instant::now();
-    assert!(wait_until(Duration::from_secs(2), || client.status().clock_synced));
+    assert!(wait_until(Duration::from_secs(2), || client
+        .status()
+        .clock_synced));
     let sync_time = t0.elapsed();
     assert!(sync_time < Duration::from_millis(500), "{sync_time:?}");
     let st = client.status();
@@ -110,7 +112,26 @@ fn syncs_echoes_poses_and_counts_everything() {
         seen.set_poses.load(Ordering::Relaxed) == 1
             && client.latest_pose().is_some_and(|p| p.pose.x_m == 61.0)
     }));
-    assert_eq!(client.status().samples_rejected, 3);
+    let fix = VisionFix {
+        stamp: Stamp::robot(client.now_us() - 30_000),
+        pose: Pose2d::new(1.0, 2.0, 0.1),
+        covariance: [0.04, 0.0, 0.0, 0.0, 0.04, 0.0, 0.0, 0.0, 0.01],
+        tags_used: 2,
+        ..VisionFix::default()
+    };
+    assert_eq!(client.feed_vision(&fix), FeedOutcome::Queued);
+    let coproc_stamped = VisionFix {
+        stamp: Stamp::coproc(1),
+        ..fix
+    };
+    assert!(matches!(
+        client.feed_vision(&coproc_stamped),
+        FeedOutcome::Rejected(_)
+    ));
+    assert!(wait_until(Duration::from_secs(2), || {
+        seen.vision_fixes.load(Ordering::Relaxed) == 1
+    }));
+    assert_eq!(client.status().samples_rejected, 4);
     assert_eq!(seen.non_finite_samples.load(Ordering::Relaxed), 0);
     assert_eq!(seen.imu_samples.load(Ordering::Relaxed), 60);
 
@@ -142,7 +163,11 @@ fn syncs_echoes_poses_and_counts_everything() {
 
     let t = Instant::now();
     client.close();
-    assert!(t.elapsed() < Duration::from_millis(100), "{:?}", t.elapsed());
+    assert!(
+        t.elapsed() < Duration::from_millis(100),
+        "{:?}",
+        t.elapsed()
+    );
 }
 
 #[test]
@@ -179,10 +204,17 @@ fn no_coproc_never_blocks_and_is_not_connected() {
     assert_eq!(st.samples_queued, 10_000);
     assert!(client.latest_pose().is_none());
     // Still sending (UDP to a closed port is not an error on an unconnected socket), batched.
-    assert!(st.datagrams_sent > 0 && st.datagrams_sent < 10_000, "{st:?}");
+    assert!(
+        st.datagrams_sent > 0 && st.datagrams_sent < 10_000,
+        "{st:?}"
+    );
     let t = Instant::now();
     drop(client);
-    assert!(t.elapsed() < Duration::from_millis(100), "{:?}", t.elapsed());
+    assert!(
+        t.elapsed() < Duration::from_millis(100),
+        "{:?}",
+        t.elapsed()
+    );
 }
 
 #[test]
@@ -195,7 +227,9 @@ fn coproc_restart_resets_and_resyncs_fast() {
     let mut cfg = config(resp.addr);
     cfg.sync_interval = Duration::from_millis(50);
     let client = Client::start(cfg).unwrap();
-    assert!(wait_until(Duration::from_secs(2), || client.status().clock_synced));
+    assert!(wait_until(Duration::from_secs(2), || client
+        .status()
+        .clock_synced));
     assert_eq!(client.status().clock_resets, 0);
 
     // The co-processor reboots: new session, a different clock.
@@ -206,8 +240,14 @@ fn coproc_restart_resets_and_resyncs_fast() {
         client.status().clock_resets == 1
     }));
     let t0 = Instant::now();
-    assert!(wait_until(Duration::from_secs(2), || client.status().clock_synced));
-    assert!(t0.elapsed() < Duration::from_millis(300), "{:?}", t0.elapsed());
+    assert!(wait_until(Duration::from_secs(2), || client
+        .status()
+        .clock_synced));
+    assert!(
+        t0.elapsed() < Duration::from_millis(300),
+        "{:?}",
+        t0.elapsed()
+    );
     let st = client.status();
     assert!((st.offset_us - new_offset).abs() < 50, "{st:?}");
     assert_eq!(st.clock_resets, 1);

@@ -23,13 +23,23 @@ fn main() {
         let p50 = percentile(v, 50.0).unwrap();
         let p99 = percentile(v, 99.0).unwrap();
         let max = percentile(v, 100.0).unwrap();
-        println!("{name:<28} p50 {p50:7.1} µs   p99 {p99:7.1} µs   max {max:8.1} µs   (n = {})", v.len());
+        println!(
+            "{name:<28} p50 {p50:7.1} µs   p99 {p99:7.1} µs   max {max:8.1} µs   (n = {})",
+            v.len()
+        );
         (p50, p99)
     };
-    println!("end-to-end round trip on loopback, {ROUND_TRIPS} trips at {} Hz", 1000 / PERIOD.as_millis());
+    println!(
+        "end-to-end round trip on loopback, {ROUND_TRIPS} trips at {} Hz",
+        1000 / PERIOD.as_millis()
+    );
     let (b50, b99) = row("bare UDP echo (reference)", &mut bare.clone());
     let (p50, p99) = row("phil feed → pose back", &mut phil.clone());
-    println!("ratio phil / bare:           p50 {:.1}×   p99 {:.1}×", p50 / b50, p99 / b99);
+    println!(
+        "ratio phil / bare:           p50 {:.1}×   p99 {:.1}×",
+        p50 / b50,
+        p99 / b99
+    );
 }
 
 fn bare_udp_echo() -> Vec<f64> {
@@ -45,7 +55,9 @@ fn bare_udp_echo() -> Vec<f64> {
         }
     });
     let client = UdpSocket::bind("127.0.0.1:0").unwrap();
-    client.set_read_timeout(Some(Duration::from_secs(1))).unwrap();
+    client
+        .set_read_timeout(Some(Duration::from_secs(1)))
+        .unwrap();
     let payload = [0x5Au8; 96];
     let mut buf = [0u8; 1500];
     let mut out = Vec::with_capacity(ROUND_TRIPS);
@@ -64,7 +76,10 @@ fn bare_udp_echo() -> Vec<f64> {
 fn phil_pipeline() -> Vec<f64> {
     let service = start_service("bench-e2e");
     let client = start_client(&service);
-    assert!(wait_for(Duration::from_secs(10), || client.status().clock_synced), "no sync");
+    assert!(
+        wait_for(Duration::from_secs(10), || client.status().clock_synced),
+        "no sync"
+    );
     client.set_pose(Pose2d::default(), None);
     let mut out = Vec::with_capacity(ROUND_TRIPS);
     let mut last_seq = None;
@@ -74,7 +89,12 @@ fn phil_pipeline() -> Vec<f64> {
         client.feed(
             Some(t_us),
             None,
-            Some(&DriveReading::Differential { left_m: d, right_m: d, left_mps: 2.0, right_mps: 2.0 }),
+            Some(&DriveReading::Differential {
+                left_m: d,
+                right_m: d,
+                left_mps: 2.0,
+                right_mps: 2.0,
+            }),
         );
         let deadline = Instant::now() + Duration::from_millis(100);
         while Instant::now() < deadline {

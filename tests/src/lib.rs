@@ -11,13 +11,19 @@ pub const TEAM: u16 = 9999;
 
 /// Starts a service instance with a unique name on a free loopback port.
 pub fn start_service(prefix: &str) -> CoprocService {
-    let binary = find_coproc_binary().expect("phil-coproc binary (run `cargo build --release` first)");
+    let binary =
+        find_coproc_binary().expect("phil-coproc binary (run `cargo build --release` first)");
     let options = ServiceOptions::unique(prefix, TEAM).expect("options");
     CoprocService::start(&binary, options).expect("start phil-coproc")
 }
 
 pub fn start_client(service: &CoprocService) -> Client {
-    Client::start(Config::for_team(TEAM as u32).unwrap().with_coproc(service.addr)).expect("client")
+    Client::start(
+        Config::for_team(TEAM as u32)
+            .unwrap()
+            .with_coproc(service.addr),
+    )
+    .expect("client")
 }
 
 /// Waits until `cond` holds, polling; false on timeout.
@@ -63,7 +69,11 @@ pub fn children_of(pid: u32) -> Vec<(u32, String)> {
         return out;
     };
     for entry in dir.flatten() {
-        let Some(child) = entry.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+        let Some(child) = entry
+            .file_name()
+            .to_str()
+            .and_then(|s| s.parse::<u32>().ok())
+        else {
             continue;
         };
         let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
@@ -73,7 +83,10 @@ pub fn children_of(pid: u32) -> Vec<(u32, String)> {
         let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
             continue;
         };
-        let ppid = rest.split_whitespace().nth(1).and_then(|s| s.parse::<u32>().ok());
+        let ppid = rest
+            .split_whitespace()
+            .nth(1)
+            .and_then(|s| s.parse::<u32>().ok());
         if ppid == Some(pid) {
             let cmd = std::fs::read(format!("/proc/{child}/cmdline"))
                 .map(|b| String::from_utf8_lossy(&b).replace('\0', " "))
@@ -97,7 +110,9 @@ pub fn role_pid(service: &CoprocService, role: &str) -> Option<u32> {
 pub fn alive(pid: u32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat"))
         .map(|s| {
-            let state = s.rsplit_once(')').and_then(|(_, r)| r.split_whitespace().next());
+            let state = s
+                .rsplit_once(')')
+                .and_then(|(_, r)| r.split_whitespace().next());
             !matches!(state, Some("Z") | Some("X"))
         })
         .unwrap_or(false)

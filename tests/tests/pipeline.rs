@@ -15,27 +15,42 @@ fn samples_flow_through_every_process_and_the_pose_comes_back() {
         "client never synced with the gateway"
     );
     client.set_pose(Pose2d::new(1.0, 2.0, 0.0), None);
-    let reached = drive_straight(&client, 0.0, 1.0, 100);
-    assert!(wait_for(Duration::from_secs(2), || client.status().poses_received >= 95));
+    // The reset takes effect at the next drive sample (as WPILib's resetPosition takes the
+    // wheel positions it applies to): that sample is the zero of the distances below.
+    let reached = drive_straight(&client, -0.01, 1.0, 101);
+    // Wait for the pose of the last sample (a pose comes back for every drive sample).
+    wait_for(Duration::from_secs(2), || {
+        client.status().poses_received >= 101
+    });
 
     let s = client.status();
     assert!(s.connected);
-    assert!(s.poses_received >= 95, "only {} of 100 poses came back", s.poses_received);
+    assert_eq!(s.poses_received, 101, "poses back for 101 drive samples");
     let p = client.latest_pose().expect("a pose");
     // Straight along +x from (1, 2): dead reckoning must be exact for perfect readings.
-    assert!((p.pose.x_m - (1.0 + reached)).abs() < 1e-6, "x = {}", p.pose.x_m);
+    assert!(
+        (p.pose.x_m - (1.0 + reached)).abs() < 1e-6,
+        "x = {} after {reached} m",
+        p.pose.x_m
+    );
     assert!((p.pose.y_m - 2.0).abs() < 1e-6, "y = {}", p.pose.y_m);
     assert!(p.pose.yaw_rad.abs() < 1e-9);
     // The pose's time is the last drive sample's, back on the robot clock: recent.
     assert!(p.age_us < 1_000_000, "pose age {} µs", p.age_us);
-    assert!(s.offset_us.abs() < 1_000, "same-host clock offset {} µs", s.offset_us);
+    assert!(
+        s.offset_us.abs() < 1_000,
+        "same-host clock offset {} µs",
+        s.offset_us
+    );
 }
 
 #[test]
 fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
     let service = start_service("e2e-kill");
     let client = start_client(&service);
-    assert!(wait_for(Duration::from_secs(10), || client.status().clock_synced));
+    assert!(wait_for(Duration::from_secs(10), || client
+        .status()
+        .clock_synced));
     client.set_pose(Pose2d::new(0.0, 0.0, 0.0), None);
     let d = drive_straight(&client, 0.0, 1.0, 50);
 
@@ -55,22 +70,33 @@ fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
             break;
         }
     }
-    assert!(resumed, "poses did not resume after the fusion process was killed");
+    assert!(
+        resumed,
+        "poses did not resume after the fusion process was killed"
+    );
     let new_fusion = role_pid(&service, "fusion").expect("restarted fusion process");
     assert_ne!(new_fusion, fusion);
-    eprintln!("poses resumed {:.2} s after SIGKILL", t0.elapsed().as_secs_f64());
+    eprintln!(
+        "poses resumed {:.2} s after SIGKILL",
+        t0.elapsed().as_secs_f64()
+    );
 }
 
 #[test]
 fn stopping_the_service_leaves_the_client_fast_and_disconnected() {
     let mut service = start_service("e2e-stop");
     let client = start_client(&service);
-    assert!(wait_for(Duration::from_secs(10), || client.status().clock_synced));
+    assert!(wait_for(Duration::from_secs(10), || client
+        .status()
+        .clock_synced));
     drive_straight(&client, 0.0, 1.0, 20);
     assert!(client.status().connected);
 
     let status = service.stop(Duration::from_secs(5));
-    assert!(status.is_some_and(|s| s.success()), "service did not exit cleanly: {status:?}");
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "service did not exit cleanly: {status:?}"
+    );
 
     // Once the pose timeout passes the client says so, and feed stays fast throughout.
     let mut worst = Duration::ZERO;
@@ -87,9 +113,15 @@ fn stopping_the_service_leaves_the_client_fast_and_disconnected() {
         worst = worst.max(t.elapsed());
         std::thread::sleep(Duration::from_millis(1));
     }
-    assert!(!client.status().connected, "client still says connected 2 s after the service stopped");
+    assert!(
+        !client.status().connected,
+        "client still says connected 2 s after the service stopped"
+    );
     // Generous bound: a blocked send would take milliseconds; this catches that, not µs noise.
-    assert!(worst < Duration::from_millis(5), "worst feed call {worst:?} with no service");
+    assert!(
+        worst < Duration::from_millis(5),
+        "worst feed call {worst:?} with no service"
+    );
 }
 
 #[test]
@@ -98,40 +130,65 @@ fn two_instances_on_one_machine_do_not_interfere() {
     let b = start_service("e2e-b");
     let ca = start_client(&a);
     let cb = start_client(&b);
-    assert!(wait_for(Duration::from_secs(10), || ca.status().clock_synced
+    assert!(wait_for(Duration::from_secs(10), || ca
+        .status()
+        .clock_synced
         && cb.status().clock_synced));
     ca.set_pose(Pose2d::new(1.0, 1.0, 0.0), None);
     cb.set_pose(Pose2d::new(10.0, 5.0, 0.0), None);
     // Interleave: A drives forward, B stands still.
-    for i in 1..=50 {
+    for i in 0..=50 {
         let imu = phil_rio::ImuReading {
             yaw_rad: Some(0.0),
             ..Default::default()
         };
         let da = i as f64 * 0.02;
-        ca.feed(None, Some(&imu), Some(&phil_wire::DriveReading::Differential {
-            left_m: da,
-            right_m: da,
-            left_mps: 2.0,
-            right_mps: 2.0,
-        }));
-        cb.feed(None, Some(&imu), Some(&phil_wire::DriveReading::Differential {
-            left_m: 0.0,
-            right_m: 0.0,
-            left_mps: 0.0,
-            right_mps: 0.0,
-        }));
+        ca.feed(
+            None,
+            Some(&imu),
+            Some(&phil_wire::DriveReading::Differential {
+                left_m: da,
+                right_m: da,
+                left_mps: 2.0,
+                right_mps: 2.0,
+            }),
+        );
+        cb.feed(
+            None,
+            Some(&imu),
+            Some(&phil_wire::DriveReading::Differential {
+                left_m: 0.0,
+                right_m: 0.0,
+                left_mps: 0.0,
+                right_mps: 0.0,
+            }),
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
-    assert!(wait_for(Duration::from_secs(2), || ca.status().poses_received >= 48
-        && cb.status().poses_received >= 48));
+    // Wait for the last pose of each (not just "most of them").
+    wait_for(Duration::from_secs(2), || {
+        ca.latest_pose()
+            .is_some_and(|p| (p.pose.x_m - 2.0).abs() < 1e-6)
+            && cb.status().poses_received >= 50
+    });
     let pa = ca.latest_pose().unwrap().pose;
     let pb = cb.latest_pose().unwrap().pose;
-    assert!((pa.x_m - 2.0).abs() < 1e-6 && (pa.y_m - 1.0).abs() < 1e-6, "A at {pa:?}");
-    assert!((pb.x_m - 10.0).abs() < 1e-6 && (pb.y_m - 5.0).abs() < 1e-6, "B at {pb:?}");
+    assert!(
+        (pa.x_m - 2.0).abs() < 1e-6 && (pa.y_m - 1.0).abs() < 1e-6,
+        "A at {pa:?}"
+    );
+    assert!(
+        (pb.x_m - 10.0).abs() < 1e-6 && (pb.y_m - 5.0).abs() < 1e-6,
+        "B at {pb:?}"
+    );
     // Each service saw only its own client's poses.
     let (sa, sb) = (ca.status(), cb.status());
-    assert!(sa.poses_received <= 51 && sb.poses_received <= 51, "{} {}", sa.poses_received, sb.poses_received);
+    assert!(
+        sa.poses_received <= 51 && sb.poses_received <= 51,
+        "{} {}",
+        sa.poses_received,
+        sb.poses_received
+    );
 }
 
 #[test]
@@ -144,15 +201,28 @@ fn demo_runs_and_reports_json() {
         .output()
         .expect("run phil-demo");
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "phil-demo failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "phil-demo failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let last = stdout.lines().last().expect("json line");
     let v: serde_json::Value = serde_json::from_str(last).expect("last line is JSON");
-    for key in ["samples_sent", "poses_received", "position_rmse_m", "heading_rmse_deg", "duration_s"] {
+    for key in [
+        "samples_sent",
+        "poses_received",
+        "position_rmse_m",
+        "heading_rmse_deg",
+        "duration_s",
+    ] {
         assert!(v.get(key).is_some(), "missing {key} in {last}");
     }
     let drive = v["drive_samples_sent"].as_f64().unwrap();
     let poses = v["poses_received"].as_f64().unwrap();
-    assert!(poses >= 0.95 * drive, "{poses} poses for {drive} drive samples");
+    assert!(
+        poses >= 0.95 * drive,
+        "{poses} poses for {drive} drive samples"
+    );
     assert!(v["e2e_latency_us"]["p50"].as_f64().unwrap() > 0.0);
     assert!(v["position_rmse_m"].as_f64().unwrap() < 0.5);
 }

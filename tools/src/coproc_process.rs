@@ -78,8 +78,7 @@ pub struct CoprocService {
 
 impl CoprocService {
     pub fn start(binary: &Path, options: ServiceOptions) -> anyhow::Result<Self> {
-        let config_path =
-            std::env::temp_dir().join(format!("phil-{}.toml", options.instance));
+        let config_path = std::env::temp_dir().join(format!("phil-{}.toml", options.instance));
         let toml = format!(
             "instance = \"{}\"\nteam = {}\n\n[gateway]\nbind = \"127.0.0.1:{}\"\n\n{}\n",
             options.instance, options.team, options.port, options.extra_toml

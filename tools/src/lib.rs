@@ -3,5 +3,6 @@
 //! Binaries: `phil-demo` (the live demo: simulator → rio-client → co-processor service → pose back).
 
 pub mod coproc_process;
+pub mod eval;
 pub mod sim;
 pub mod stats;

@@ -69,8 +69,14 @@ impl Default for SimConfig {
             accel_noise_m_s2: 0.05,
             substeps: 10,
             collisions: vec![
-                Collision { t_s: 47.0, lateral_m: 0.35 },
-                Collision { t_s: 112.0, lateral_m: -0.25 },
+                Collision {
+                    t_s: 47.0,
+                    lateral_m: 0.35,
+                },
+                Collision {
+                    t_s: 112.0,
+                    lateral_m: -0.25,
+                },
             ],
         }
     }
@@ -222,9 +228,11 @@ impl Simulator {
     fn substep(&mut self, h: f64) {
         let (v_cmd, omega_cmd) = self.command(h);
         // Acceleration-limited speed; the turn rate follows quickly.
-        let dv = (v_cmd - self.truth.v_mps).clamp(-self.cfg.max_accel_mps2 * h, self.cfg.max_accel_mps2 * h);
+        let dv = (v_cmd - self.truth.v_mps)
+            .clamp(-self.cfg.max_accel_mps2 * h, self.cfg.max_accel_mps2 * h);
         let v = self.truth.v_mps + dv;
-        let omega = self.truth.omega_rad_s + (omega_cmd - self.truth.omega_rad_s) * (h / 0.08).min(1.0);
+        let omega =
+            self.truth.omega_rad_s + (omega_cmd - self.truth.omega_rad_s) * (h / 0.08).min(1.0);
         self.accel_mps2 = dv / h;
 
         let p = self.truth.pose;
@@ -297,8 +305,10 @@ impl Simulator {
             drive: DriveReading::Differential {
                 left_m: quant(self.left_meas_m),
                 right_m: quant(self.right_meas_m),
-                left_mps: (t.v_mps - t.omega_rad_s * half) * scale + self.rng.random_range(-0.01..0.01),
-                right_mps: (t.v_mps + t.omega_rad_s * half) * scale + self.rng.random_range(-0.01..0.01),
+                left_mps: (t.v_mps - t.omega_rad_s * half) * scale
+                    + self.rng.random_range(-0.01..0.01),
+                right_mps: (t.v_mps + t.omega_rad_s * half) * scale
+                    + self.rng.random_range(-0.01..0.01),
             },
         }
     }
@@ -384,7 +394,10 @@ impl VisionSim {
             return None;
         }
         if self.rng.random::<f64>() < 1.0 / (self.cfg.gap_every_s * self.cfg.fps) {
-            self.gap_until_s = t_s + self.rng.random_range(self.cfg.gap_min_s..self.cfg.gap_max_s);
+            self.gap_until_s = t_s
+                + self
+                    .rng
+                    .random_range(self.cfg.gap_min_s..self.cfg.gap_max_s);
             return None;
         }
         let wall_dist = truth.x_m.min(FIELD_LENGTH_M - truth.x_m).max(0.5);
@@ -403,7 +416,9 @@ impl VisionSim {
             pose.y_m += r * a.sin();
             pose.yaw_rad += self.rng.random_range(-0.5..0.5);
         }
-        let latency = self.rng.random_range(self.cfg.latency_min_s..self.cfg.latency_max_s);
+        let latency = self
+            .rng
+            .random_range(self.cfg.latency_min_s..self.cfg.latency_max_s);
         Some(SimFix {
             exposure_s: t_s,
             deliver_at_s: t_s + latency,
@@ -463,12 +478,18 @@ mod tests {
             prev = p;
         }
         let r = last.unwrap();
-        let DriveReading::Differential { left_m, right_m, .. } = r.drive else {
+        let DriveReading::Differential {
+            left_m, right_m, ..
+        } = r.drive
+        else {
             panic!("differential expected")
         };
         let meas = 0.5 * (left_m + right_m);
         let ratio = meas / true_dist;
-        assert!(ratio > 1.0 && ratio < 1.05, "encoder/true distance ratio {ratio}");
+        assert!(
+            ratio > 1.0 && ratio < 1.05,
+            "encoder/true distance ratio {ratio}"
+        );
         let yaw_err = wrap_angle(r.yaw_rad - sim.truth().pose.yaw_rad);
         assert!(yaw_err.abs() < 0.2, "gyro drifted {yaw_err} rad in 20 s");
     }
@@ -476,12 +497,19 @@ mod tests {
     #[test]
     fn collisions_move_the_robot_without_the_wheels_seeing_it() {
         let cfg = SimConfig {
-            collisions: vec![Collision { t_s: 1.0, lateral_m: 0.4 }],
+            collisions: vec![Collision {
+                t_s: 1.0,
+                lateral_m: 0.4,
+            }],
             ..SimConfig::default()
         };
         // Parked: a route that is a single long dwell where the robot already is.
         let start = Simulator::new(cfg.clone()).start_pose();
-        let route = vec![Waypoint { x_m: start.x_m, y_m: start.y_m, dwell_s: 100.0 }];
+        let route = vec![Waypoint {
+            x_m: start.x_m,
+            y_m: start.y_m,
+            dwell_s: 100.0,
+        }];
         let mut sim = Simulator::with_route(cfg, route);
         let mut peak_lateral_accel: f64 = 0.0;
         let mut last = None;
@@ -493,11 +521,20 @@ mod tests {
         let p = sim.truth().pose;
         // Start heading is 0, so robot-frame +y is field +y.
         assert!((p.y_m - start.y_m - 0.4).abs() < 0.01, "moved to {p:?}");
-        let DriveReading::Differential { left_m, right_m, .. } = last.unwrap().drive else {
+        let DriveReading::Differential {
+            left_m, right_m, ..
+        } = last.unwrap().drive
+        else {
             panic!()
         };
-        assert!(left_m.abs() < 1e-3 && right_m.abs() < 1e-3, "wheels saw {left_m} {right_m}");
-        assert!(peak_lateral_accel > 5.0, "accelerometer saw only {peak_lateral_accel} m/s²");
+        assert!(
+            left_m.abs() < 1e-3 && right_m.abs() < 1e-3,
+            "wheels saw {left_m} {right_m}"
+        );
+        assert!(
+            peak_lateral_accel > 5.0,
+            "accelerometer saw only {peak_lateral_accel} m/s²"
+        );
     }
 
     #[test]
@@ -521,7 +558,10 @@ mod tests {
             assert!((0.03..=0.12).contains(&lat));
         }
         // Gaps of ≥ 1 s exist.
-        let longest = fixes.windows(2).map(|w| w[1].exposure_s - w[0].exposure_s).fold(0.0, f64::max);
+        let longest = fixes
+            .windows(2)
+            .map(|w| w[1].exposure_s - w[0].exposure_s)
+            .fold(0.0, f64::max);
         assert!(longest >= 1.0, "longest gap {longest} s");
     }
 
@@ -540,7 +580,10 @@ mod tests {
         for a in [-10.0, -3.2, 0.0, 3.2, 7.0, core::f64::consts::PI] {
             let w = wrap_angle(a);
             assert!(w > -core::f64::consts::PI - 1e-12 && w <= core::f64::consts::PI + 1e-12);
-            assert!(((a - w) / core::f64::consts::TAU).fract().abs() < 1e-9 || ((a - w) / core::f64::consts::TAU).fract().abs() > 1.0 - 1e-9);
+            assert!(
+                ((a - w) / core::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((a - w) / core::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
         }
     }
 }

@@ -125,16 +125,23 @@ pub struct EkfConfig {
     pub vision_gate_chi2: f64,
     /// Exposure-stamp uncertainty: adds `σ_t² · v vᵀ` to the fix covariance.
     pub vision_time_sigma_s: f64,
-    /// How long one camera's errors stay correlated (same tags, same viewpoint, mount error).
-    /// A camera sending `rate` fixes/s has its update covariance multiplied by `rate · τ` (≥ 1)
-    /// so one correlation time of fixes carries the information of one fix, not hundreds.
-    pub vision_correlation_s: f64,
-    /// Number of fixes over which a camera's consistency (mean NIS / 3) is averaged; a camera
-    /// whose fixes scatter more than their covariance says gets its covariance scaled up
-    /// (covariance matching, Mehra 1972).
+    /// A camera's errors depend on the viewpoint (which tags, range, angle, which part of the
+    /// lens), so its fixes are only independent once the robot has moved this far...
+    pub vision_correlation_m: f64,
+    /// ...or turned this much...
+    pub vision_correlation_rad: f64,
+    /// ...or, standing still, after this long. Fixes within one correlation interval share
+    /// one fix's worth of information (their update covariance is scaled by their number).
+    pub vision_correlation_max_s: f64,
+    /// Speed of the per-camera consistency estimate (running median of the NIS of accepted
+    /// fixes; log-space step `1/n`). A camera whose fixes scatter more than their covariance
+    /// says gets its covariance scaled up (covariance matching, Mehra 1972).
     pub vision_consistency_fixes: f64,
     /// Upper bound of that scale.
     pub vision_max_scale: f64,
+    /// Only cameras whose scale is at most this can relocalise the filter: a camera known to
+    /// be inconsistent must not overrule it.
+    pub reloc_max_camera_scale: f64,
     /// Relocalisation: this many consecutive gated-out fixes that agree with each other...
     pub reloc_min_fixes: u32,
     /// ...spanning at least this long, with the robot's heading consistent with them, move the
@@ -194,9 +201,12 @@ impl Default for EkfConfig {
             slip_wheel_yaw_rate_sigma_rad_s: 1.0,
             vision_gate_chi2: 16.27,
             vision_time_sigma_s: 0.02,
-            vision_correlation_s: 0.5,
+            vision_correlation_m: 0.5,
+            vision_correlation_rad: 0.5,
+            vision_correlation_max_s: 2.0,
             vision_consistency_fixes: 50.0,
-            vision_max_scale: 10.0,
+            vision_max_scale: 100.0,
+            reloc_max_camera_scale: 2.0,
             reloc_min_fixes: 8,
             reloc_min_span_s: 0.5,
             reloc_heading_min_span_s: 1.0,
@@ -219,7 +229,10 @@ impl EkfConfig {
             ("set_pose_sigma_rad", self.set_pose_sigma_rad),
             ("wheel_speed_sigma_mps", self.wheel_speed_sigma_mps),
             ("wheel_lateral_sigma_mps", self.wheel_lateral_sigma_mps),
-            ("wheel_yaw_rate_sigma_rad_s", self.wheel_yaw_rate_sigma_rad_s),
+            (
+                "wheel_yaw_rate_sigma_rad_s",
+                self.wheel_yaw_rate_sigma_rad_s,
+            ),
             ("gyro_rate_sigma_rad_s", self.gyro_rate_sigma_rad_s),
             ("gyro_yaw_sigma_rad", self.gyro_yaw_sigma_rad),
             ("gravity_m_s2", self.gravity_m_s2),
@@ -255,29 +268,47 @@ impl EkfConfig {
             ("wheel_yaw_rate_sigma_frac", self.wheel_yaw_rate_sigma_frac),
             ("wheel_still_mps", self.wheel_still_mps),
             ("imu_time_sigma_s", self.imu_time_sigma_s),
-            ("static_min_accel_var_m2_s4", self.static_min_accel_var_m2_s4),
-            ("static_min_gyro_var_rad2_s2", self.static_min_gyro_var_rad2_s2),
+            (
+                "static_min_accel_var_m2_s4",
+                self.static_min_accel_var_m2_s4,
+            ),
+            (
+                "static_min_gyro_var_rad2_s2",
+                self.static_min_gyro_var_rad2_s2,
+            ),
             ("static_max_rate_rad_s", self.static_max_rate_rad_s),
             ("slip_yaw_rate_abs_rad_s", self.slip_yaw_rate_abs_rad_s),
             ("slip_yaw_rate_frac", self.slip_yaw_rate_frac),
             ("slip_speed_mismatch_mps", self.slip_speed_mismatch_mps),
             ("slip_hold_s", self.slip_hold_s),
             ("vision_time_sigma_s", self.vision_time_sigma_s),
-            ("vision_correlation_s", self.vision_correlation_s),
+            ("vision_correlation_m", self.vision_correlation_m),
+            ("vision_correlation_rad", self.vision_correlation_rad),
+            ("vision_correlation_max_s", self.vision_correlation_max_s),
+            ("reloc_max_camera_scale", self.reloc_max_camera_scale),
             ("reloc_min_span_s", self.reloc_min_span_s),
             ("reloc_heading_min_span_s", self.reloc_heading_min_span_s),
-            ("reloc_heading_min_motion_m", self.reloc_heading_min_motion_m),
-            ("reloc_heading_min_turn_rad", self.reloc_heading_min_turn_rad),
+            (
+                "reloc_heading_min_motion_m",
+                self.reloc_heading_min_motion_m,
+            ),
+            (
+                "reloc_heading_min_turn_rad",
+                self.reloc_heading_min_turn_rad,
+            ),
         ];
         for (key, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("fusion.{key}: must be a non-negative number, got {v}"));
+                return Err(format!(
+                    "fusion.{key}: must be a non-negative number, got {v}"
+                ));
             }
         }
         if self.history_s > 10.0 {
             return Err("fusion.history_s: at most 10 s (memory and replay cost)".into());
         }
-        if self.reloc_min_fixes < 2 || self.reloc_min_fixes as usize > super::vision::RELOC_CAPACITY {
+        if self.reloc_min_fixes < 2 || self.reloc_min_fixes as usize > super::vision::RELOC_CAPACITY
+        {
             return Err(format!(
                 "fusion.reloc_min_fixes: must be in 2..={}",
                 super::vision::RELOC_CAPACITY
@@ -290,7 +321,12 @@ impl EkfConfig {
                 phil_wire::MAX_MODULES
             ));
         }
-        if self.module_positions_m.iter().flatten().any(|v| !v.is_finite()) {
+        if self
+            .module_positions_m
+            .iter()
+            .flatten()
+            .any(|v| !v.is_finite())
+        {
             return Err("fusion.module_positions_m: positions must be finite".into());
         }
         Ok(())

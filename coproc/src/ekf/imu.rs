@@ -229,7 +229,8 @@ impl ImuPre {
         let m = Vector3::from(self.learn_acc.mean());
         let norm = m.norm();
         if norm > 0.5 * cfg.gravity_m_s2 && norm < 2.0 * cfg.gravity_m_s2 {
-            let r = Rotation3::rotation_between(&m, &Vector3::z()).unwrap_or_else(Rotation3::identity);
+            let r =
+                Rotation3::rotation_between(&m, &Vector3::z()).unwrap_or_else(Rotation3::identity);
             self.r_level = *r.matrix();
             self.accel_bias_m_s2 = [0.0, 0.0, norm - cfg.gravity_m_s2];
         }

@@ -235,7 +235,9 @@ impl Ekf {
 
     /// An IMU reading (any of yaw, rate, accel, per its `valid` bits).
     pub fn on_imu(&mut self, imu: &ImuSample) {
-        if !imu.is_finite() || imu.valid & (imu_valid::YAW | imu_valid::RATE | imu_valid::ACCEL) == 0 {
+        if !imu.is_finite()
+            || imu.valid & (imu_valid::YAW | imu_valid::RATE | imu_valid::ACCEL) == 0
+        {
             self.external.invalid += 1;
         } else if self.clock_ok(imu.stamp) {
             self.insert(imu.stamp.t_us, Input::Imu(*imu));
@@ -350,16 +352,23 @@ impl Ekf {
             .entries
             .partition_point(|e| (e.t_us, e.rank) <= (t_us, rank));
         // Exact duplicate (re-sent datagram)?
-        if self.entries.iter().rev().take_while(|e| e.t_us >= t_us).any(|e| {
-            e.t_us == t_us && e.rank == rank && e.input.same(&input)
-        }) {
+        if self
+            .entries
+            .iter()
+            .rev()
+            .take_while(|e| e.t_us >= t_us)
+            .any(|e| e.t_us == t_us && e.rank == rank && e.input.same(&input))
+        {
             self.external.duplicates += 1;
             return None;
         }
         let mut start = pos;
         if matches!(input, Input::Drive(_)) {
             // The previous drive sample's interval now ends here: re-run from it.
-            if let Some(prev) = (0..pos).rev().find(|&i| matches!(self.entries[i].input, Input::Drive(_))) {
+            if let Some(prev) = (0..pos)
+                .rev()
+                .find(|&i| matches!(self.entries[i].input, Input::Drive(_)))
+            {
                 start = prev;
             }
         }
@@ -397,19 +406,22 @@ impl Ekf {
         };
         for i in start..self.entries.len() {
             let next_drive = match self.entries[i].input {
-                Input::Drive(_) => self
-                    .entries
-                    .range(i + 1..)
-                    .find_map(|e| match &e.input {
-                        Input::Drive(r) => Some((e.t_us, *r)),
-                        _ => None,
-                    }),
+                Input::Drive(_) => self.entries.range(i + 1..).find_map(|e| match &e.input {
+                    Input::Drive(r) => Some((e.t_us, *r)),
+                    _ => None,
+                }),
                 _ => None,
             };
             let prev_in_history = matches!(self.entries[i].input, Input::Drive(_))
                 && (0..i).any(|k| matches!(self.entries[k].input, Input::Drive(_)));
             let t = self.entries[i].t_us;
-            core.apply(&self.cfg, t, &self.entries[i].input, next_drive, prev_in_history);
+            core.apply(
+                &self.cfg,
+                t,
+                &self.entries[i].input,
+                next_drive,
+                prev_in_history,
+            );
             self.entries[i].after = core.clone();
         }
     }
@@ -453,7 +465,8 @@ impl Ekf {
 fn cov_ok(c: &[f64; 9]) -> bool {
     let m = Matrix3::from_row_slice(c);
     let asym = (m - m.transpose()).abs().max();
-    asym <= 1e-9 * m.abs().max().max(1e-12) + 1e-15 && ((m + m.transpose()) * 0.5).cholesky().is_some()
+    asym <= 1e-9 * m.abs().max().max(1e-12) + 1e-15
+        && ((m + m.transpose()) * 0.5).cholesky().is_some()
 }
 
 impl Core {
@@ -550,7 +563,8 @@ impl Core {
         let sm = cfg.set_pose_sigma_m.powi(2);
         self.f.reset_state(X, p.x_m, sm);
         self.f.reset_state(Y, p.y_m, sm);
-        self.f.reset_state(TH, wrap(p.yaw_rad), cfg.set_pose_sigma_rad.powi(2));
+        self.f
+            .reset_state(TH, wrap(p.yaw_rad), cfg.set_pose_sigma_rad.powi(2));
         // The IMU's zero relative to the field must be re-learned from the next yaw reading.
         self.f.reset_state(PSI, 0.0, cfg.initial_sigma_rad.powi(2));
         self.psi_known = false;
@@ -600,44 +614,69 @@ impl Core {
             self.flag_slip(cfg, t_us);
         }
         self.slipping = t_us < self.slip_until_us;
-        self.wheel_update(cfg, &tw);
+        self.wheel_update(cfg, t_us, &tw);
     }
 
-    fn wheel_update(&mut self, cfg: &EkfConfig, tw: &Twist) {
-        let (sv, sl, sw) = if self.slipping {
-            (
-                cfg.slip_wheel_sigma_mps,
-                cfg.slip_wheel_sigma_mps,
-                cfg.slip_wheel_yaw_rate_sigma_rad_s,
-            )
-        } else {
-            let sv2 = |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
-            let sl = match tw.kind {
-                DriveKind::Differential => cfg.wheel_lateral_sigma_mps,
-                _ => sv2(tw.vy_mps).sqrt(),
-            };
-            let sw = (cfg.wheel_yaw_rate_sigma_rad_s.powi(2)
-                + (cfg.wheel_yaw_rate_sigma_frac * tw.w_rad_s).powi(2))
-            .sqrt();
-            (sv2(tw.vx_mps).sqrt(), sl, sw)
+    /// Wheels drive the velocity of the interval that starts now.
+    ///
+    /// Normally the wheel twist is the process *input* for the body velocity (`v := v_wheels`,
+    /// variance = wheel noise, correlations dropped): the mean speed of the coming interval says
+    /// nothing about the past, so it must not move the position retroactively, as a velocity
+    /// *measurement* of a random-walk state would. A twist that fails the χ² gate against the
+    /// prediction is physically implausible (slip, collision): it flags slip, and while slipping
+    /// the wheels become an ordinary, heavily inflated measurement of a persistent velocity.
+    fn wheel_update(&mut self, cfg: &EkfConfig, t_us: u64, tw: &Twist) {
+        let sv2 =
+            |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
+        let sl = match tw.kind {
+            DriveKind::Differential => cfg.wheel_lateral_sigma_mps,
+            _ => sv2(tw.vy_mps).sqrt(),
         };
-        let x = &self.f.x;
+        let sw = (cfg.wheel_yaw_rate_sigma_rad_s.powi(2)
+            + (cfg.wheel_yaw_rate_sigma_frac * tw.w_rad_s).powi(2))
+        .sqrt();
+        let sv = sv2(tw.vx_mps).sqrt();
+        let x = self.f.x;
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h[(0, VX)] = 1.0;
         h[(1, VY)] = 1.0;
+        let mut hw = SMatrix::<f64, 1, N>::zeros();
         let pred_w = if tw.kind == DriveKind::Differential {
-            h[(2, W)] = x[KT];
-            h[(2, KT)] = x[W];
+            hw[(0, W)] = x[KT];
+            hw[(0, KT)] = x[W];
             x[KT] * x[W]
         } else {
-            h[(2, W)] = 1.0;
+            hw[(0, W)] = 1.0;
             x[W]
         };
+        h.set_row(2, &hw.row(0));
         let nu = Vector3::new(tw.vx_mps - x[VX], tw.vy_mps - x[VY], tw.w_rad_s - pred_w);
         let r = Matrix3::from_diagonal(&Vector3::new(sv * sv, sl * sl, sw * sw));
-        match self.f.update(&h, &nu, &r, Some((CHI2_3DOF_999, &r))) {
-            Ok(_) => {}
-            Err(_) => self.counters.rejected.wheels += 1,
+        if let Ok(d2) = self.f.mahalanobis(&h, &nu, &r)
+            && d2 > CHI2_3DOF_999
+        {
+            self.counters.rejected.wheels += 1;
+            self.flag_slip(cfg, t_us);
+        }
+        if self.slipping {
+            let r = Matrix3::from_diagonal(&Vector3::new(
+                cfg.slip_wheel_sigma_mps.powi(2),
+                cfg.slip_wheel_sigma_mps.powi(2),
+                cfg.slip_wheel_yaw_rate_sigma_rad_s.powi(2),
+            ));
+            let _ = self.f.update(&h, &nu, &r, None);
+            return;
+        }
+        self.f.reset_state(VX, tw.vx_mps, sv * sv);
+        self.f.reset_state(VY, tw.vy_mps, sl * sl);
+        let nu_w = SVector::<f64, 1>::new(nu[2]);
+        let r_w = SMatrix::<f64, 1, 1>::new(sw * sw);
+        if self
+            .f
+            .update(&hw, &nu_w, &r_w, Some((CHI2_1DOF_999, &r_w)))
+            .is_err()
+        {
+            self.counters.rejected.wheels += 1;
         }
     }
 
@@ -675,7 +714,11 @@ impl Core {
             h[(0, BG)] = 1.0;
             let nu = SVector::<f64, 1>::new(gz - self.f.x[W] - self.f.x[BG]);
             let r = SMatrix::<f64, 1, 1>::new(cfg.gyro_rate_sigma_rad_s.powi(2));
-            if self.f.update(&h, &nu, &r, Some((CHI2_1DOF_999, &r))).is_err() {
+            if self
+                .f
+                .update(&h, &nu, &r, Some((CHI2_1DOF_999, &r)))
+                .is_err()
+            {
                 self.counters.rejected.gyro_rate += 1;
             }
             self.check_slip_yaw(cfg, t_us, gz - self.f.x[BG]);
@@ -758,7 +801,9 @@ impl Core {
         } else {
             gyro_w
         };
-        if (tw.w_rad_s - pred).abs() > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs() {
+        if (tw.w_rad_s - pred).abs()
+            > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs()
+        {
             self.flag_slip(cfg, t_us);
         }
     }
@@ -802,25 +847,37 @@ impl Core {
         h[(0, X)] = 1.0;
         h[(1, Y)] = 1.0;
         h[(2, TH)] = 1.0;
-        let nu = Vector3::new(v.pose.x_m - x[X], v.pose.y_m - x[Y], wrap(v.pose.yaw_rad - x[TH]));
-        // Consistency statistics use the unscaled covariance.
-        match self.f.mahalanobis(&h, &nu, &r_base) {
-            Ok(d2) => self.cams[cam].observe_nis(cfg, d2),
+        let nu = Vector3::new(
+            v.pose.x_m - x[X],
+            v.pose.y_m - x[Y],
+            wrap(v.pose.yaw_rad - x[TH]),
+        );
+        let d2_base = match self.f.mahalanobis(&h, &nu, &r_base) {
+            Ok(d2) => d2,
             Err(_) => {
                 self.counters.invalid += 1;
                 return;
             }
-        }
-        let r_gate = r_base * self.cams[cam].scale(cfg);
-        let r_upd = r_gate * self.cams[cam].correlation_inflation(cfg);
-        match self.f.update(&h, &nu, &r_upd, Some((cfg.vision_gate_chi2, &r_gate))) {
+        };
+        let stats = self.cams[cam];
+        let r_gate = r_base * stats.scale(cfg);
+        let speed = x[VX].hypot(x[VY]);
+        let r_upd = r_gate * stats.correlation_inflation(cfg, speed, x[W]);
+        match self
+            .f
+            .update(&h, &nu, &r_upd, Some((cfg.vision_gate_chi2, &r_gate)))
+        {
             Ok(_) => {
+                self.cams[cam].observe_nis(cfg, d2_base);
                 self.counters.vision_accepted += 1;
                 self.flags |= pose_flags::ABSOLUTE;
                 self.reloc.clear();
             }
             Err(UpdateError::Gated(_)) => {
                 self.counters.rejected.vision[cam] += 1;
+                if !stats.trusted(cfg) {
+                    return;
+                }
                 let mut cov = [0.0; 9];
                 cov.copy_from_slice(r_gate.transpose().as_slice());
                 self.reloc.push(

@@ -15,52 +15,77 @@ pub const CHI2_1DOF_999: f64 = 10.83;
 /// χ² with 3 degrees of freedom at 99.9 %.
 pub const CHI2_3DOF_999: f64 = 16.27;
 
+/// Median of a χ² variable with 3 degrees of freedom.
+pub const CHI2_3DOF_MEDIAN: f64 = 2.366;
+
 /// What the filter has learned about one camera.
 #[derive(Clone, Copy, Debug)]
 pub struct CameraStats {
     last_t_us: Option<u64>,
     /// Mean time between this camera's fixes (several tags in one frame count as 0 s apart).
     mean_dt_s: f64,
-    /// Mean NIS / 3 over recent fixes (1 = as consistent as its covariances claim).
-    consistency: f64,
+    /// Running median of the normalised innovation squared of its accepted fixes.
+    nis_median: f64,
 }
 
 impl CameraStats {
-    pub fn new(cfg: &EkfConfig) -> Self {
+    pub fn new(_cfg: &EkfConfig) -> Self {
         Self {
             last_t_us: None,
-            mean_dt_s: cfg.vision_correlation_s.max(1e-3),
-            consistency: 1.0,
+            mean_dt_s: 1.0,
+            nis_median: CHI2_3DOF_MEDIAN,
         }
     }
 
     pub fn observe_time(&mut self, t_us: u64) {
-        if let Some(last) = self.last_t_us {
-            let dt = (t_us.saturating_sub(last) as f64 * 1e-6).min(1.0);
-            self.mean_dt_s += 0.05 * (dt - self.mean_dt_s);
+        match self.last_t_us {
+            Some(last) => {
+                let dt = (t_us.saturating_sub(last) as f64 * 1e-6).min(1.0);
+                self.mean_dt_s += 0.05 * (dt - self.mean_dt_s);
+            }
+            None => self.mean_dt_s = 1.0,
         }
         self.last_t_us = Some(t_us);
     }
 
-    /// Covariance scale for gating and updating: how much worse than claimed the camera is.
+    /// Covariance scale for gating and updating: how much more an accepted fix of this camera
+    /// scatters than its covariance claims (robust: a median, so flipped poses do not drive it).
     pub fn scale(&self, cfg: &EkfConfig) -> f64 {
-        self.consistency.clamp(1.0, cfg.vision_max_scale)
+        (self.nis_median / CHI2_3DOF_MEDIAN).clamp(1.0, cfg.vision_max_scale)
     }
 
-    /// Update-covariance multiplier for time-correlated errors: `max(1, rate · τ)`.
-    pub fn correlation_inflation(&self, cfg: &EkfConfig) -> f64 {
-        (cfg.vision_correlation_s / self.mean_dt_s.max(1e-4)).max(1.0)
+    /// Update-covariance multiplier for correlated errors: a camera's error depends on the
+    /// viewpoint (which tags, at what range and angle, through which part of a mis-calibrated
+    /// lens), so successive fixes are independent only once the robot has moved
+    /// `vision_correlation_m` or turned `vision_correlation_rad` (or, standing still,
+    /// after `vision_correlation_max_s`). `n` fixes within one such correlation interval
+    /// are scaled up by `n`, so together they carry the information of one.
+    pub fn correlation_inflation(&self, cfg: &EkfConfig, speed_mps: f64, rate_rad_s: f64) -> f64 {
+        let change_per_s = speed_mps.abs() / cfg.vision_correlation_m.max(1e-6)
+            + rate_rad_s.abs() / cfg.vision_correlation_rad.max(1e-6);
+        let tau_s = (1.0 / change_per_s.max(1e-9)).min(cfg.vision_correlation_max_s);
+        (tau_s / self.mean_dt_s.max(1e-4)).max(1.0)
     }
 
-    /// Feeds the normalised innovation of one fix (capped at the gate, so one wild outlier
-    /// cannot dominate; gated-out fixes count at the cap: they are evidence against the camera).
+    /// Feeds the NIS of an accepted fix (stochastic-approximation median, steps of
+    /// `1/vision_consistency_fixes` in log space).
     pub fn observe_nis(&mut self, cfg: &EkfConfig, d2: f64) {
-        let x = d2.min(cfg.vision_gate_chi2) / 3.0;
-        self.consistency += (x - self.consistency) / cfg.vision_consistency_fixes;
+        let step = 1.0 + 1.0 / cfg.vision_consistency_fixes;
+        if d2 > self.nis_median {
+            self.nis_median *= step;
+        } else {
+            self.nis_median /= step;
+        }
+        self.nis_median = self.nis_median.clamp(0.1, 1e6);
+    }
+
+    /// Whether this camera's fixes are consistent enough to overrule the filter.
+    pub fn trusted(&self, cfg: &EkfConfig) -> bool {
+        self.scale(cfg) <= cfg.reloc_max_camera_scale
     }
 
     pub fn reset_consistency(&mut self) {
-        self.consistency = 1.0;
+        self.nis_median = CHI2_3DOF_MEDIAN;
     }
 }
 
@@ -172,7 +197,11 @@ impl RelocBuffer {
                 let (sn, cs) = dyaw.sin_cos();
                 let px = cs * s.est[0] - sn * s.est[1] + tx;
                 let py = sn * s.est[0] + cs * s.est[1] + ty;
-                let nu = Vector3::new(s.fix[0] - px, s.fix[1] - py, wrap(s.fix[2] - s.est[2] - dyaw));
+                let nu = Vector3::new(
+                    s.fix[0] - px,
+                    s.fix[1] - py,
+                    wrap(s.fix[2] - s.est[2] - dyaw),
+                );
                 let r = Matrix3::from_row_slice(&s.cov);
                 match r.cholesky() {
                     Some(ch) => nu.dot(&ch.solve(&nu)) <= cfg.vision_gate_chi2,

@@ -81,7 +81,11 @@ pub struct DeadReckoning {
 
 impl DeadReckoning {
     pub fn new(p: DeadReckoningParams) -> Self {
-        let gyro = GyroHistory::new(p.imu_history_len, p.gyro_extrapolate_max_us, p.gyro_timeout_us);
+        let gyro = GyroHistory::new(
+            p.imu_history_len,
+            p.gyro_extrapolate_max_us,
+            p.gyro_timeout_us,
+        );
         Self {
             p,
             gyro,
@@ -247,7 +251,10 @@ impl Estimator for DeadReckoning {
 
         let gyro_now = self.gyro.yaw_at(t_us);
         let gyro_yaw = self.yaw_offset_rad.zip(gyro_now).map(|(o, g)| g + o);
-        let motion = self.last.as_ref().and_then(|l| self.motion(l, d).map(|m| (l.t_us, m)));
+        let motion = self
+            .last
+            .as_ref()
+            .and_then(|l| self.motion(l, d).map(|m| (l.t_us, m)));
 
         match motion {
             None => {

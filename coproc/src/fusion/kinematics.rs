@@ -97,7 +97,10 @@ mod tests {
     #[test]
     fn degenerate_layouts_are_refused() {
         assert_eq!(modules(&SQUARE[..1], &[[0.0, 0.0]]), None);
-        assert_eq!(modules(&[[0.1, 0.1], [0.1, 0.1]], &[[0.0; 2], [0.0; 2]]), None);
+        assert_eq!(
+            modules(&[[0.1, 0.1], [0.1, 0.1]], &[[0.0; 2], [0.0; 2]]),
+            None
+        );
     }
 
     #[test]

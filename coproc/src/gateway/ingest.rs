@@ -6,7 +6,7 @@
 use std::net::{IpAddr, SocketAddr};
 
 use phil_wire::{
-    Clock, ClientEndpoint, ClockReport, DriveSample, ImuSample, Kind, Message, Reject,
+    ClientEndpoint, Clock, ClockReport, DriveSample, ImuSample, Kind, Message, Reject,
     RejectCounters, SetPose, Stamp, TeamFilter, TimeSyncRequest, VisionFix, decode,
 };
 
@@ -309,10 +309,21 @@ mod tests {
             254,
             7,
             Kind::Samples,
-            &[clock(5_000, true), drive(1_000, f64::NAN), drive(1_020, 0.1), set],
+            &[
+                clock(5_000, true),
+                drive(1_000, f64::NAN),
+                drive(1_020, 0.1),
+                set,
+            ],
         );
         let h = ing.handle(&d, from, 2, &mut sink);
-        assert_eq!(h, Handled { samples: 2, endpoint_changed: false });
+        assert_eq!(
+            h,
+            Handled {
+                samples: 2,
+                endpoint_changed: false
+            }
+        );
         assert_eq!(sink.drive.len(), 1);
         assert_eq!(sink.drive[0].stamp, Stamp::coproc(6_020));
         assert_eq!(sink.set_pose[0].stamp, Stamp::coproc(6_000));
@@ -321,7 +332,12 @@ mod tests {
         assert!(ing.client_synced());
 
         // A negative offset that would go below zero is rejected, not wrapped.
-        let d = datagram(254, 7, Kind::Samples, &[clock(-5_000, true), drive(10, 0.0)]);
+        let d = datagram(
+            254,
+            7,
+            Kind::Samples,
+            &[clock(-5_000, true), drive(10, 0.0)],
+        );
         ing.handle(&d, from, 3, &mut sink);
         assert_eq!(ing.counters().samples_rejected, 2);
 
@@ -341,7 +357,12 @@ mod tests {
             exchange: 3,
             t1_robot_us: 99,
         };
-        let d = datagram(1234, 1, Kind::TimeSyncRequest, &[Message::TimeSyncRequest(req)]);
+        let d = datagram(
+            1234,
+            1,
+            Kind::TimeSyncRequest,
+            &[Message::TimeSyncRequest(req)],
+        );
         ing.handle(&d, FROM.parse().unwrap(), 555, &mut sink);
         assert_eq!(sink.syncs, vec![(FROM.parse().unwrap(), 1234, req, 555)]);
         let c = ing.client().unwrap();

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 use phil_coproc::clock::monotonic_us;
 use phil_wire::{
     ClockReport, DatagramWriter, DriveReading, DriveSample, Header, ImuSample, Kind,
-    MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, PoseEstimate, ServiceHealth, Stamp,
-    TeamFilter, TimeSyncReply, TimeSyncRequest, decode, encode_one, imu_valid,
+    MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, PoseEstimate, ServiceHealth, Stamp, TeamFilter,
+    TimeSyncReply, TimeSyncRequest, decode, encode_one, imu_valid,
 };
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_phil-coproc");
@@ -41,7 +41,11 @@ pub fn children(parent: u32) -> Vec<(u32, String)> {
         return out;
     };
     for entry in dir.flatten() {
-        let Some(pid) = entry.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+        let Some(pid) = entry
+            .file_name()
+            .to_str()
+            .and_then(|s| s.parse::<u32>().ok())
+        else {
             continue;
         };
         let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
@@ -52,7 +56,10 @@ pub fn children(parent: u32) -> Vec<(u32, String)> {
             continue;
         };
         let fields: Vec<&str> = rest.split_whitespace().collect();
-        let (state, ppid) = (fields.first().copied(), fields.get(1).and_then(|p| p.parse().ok()));
+        let (state, ppid) = (
+            fields.first().copied(),
+            fields.get(1).and_then(|p| p.parse().ok()),
+        );
         if ppid != Some(parent) || state == Some("Z") {
             continue;
         }
@@ -93,7 +100,10 @@ pub fn kill(pid: u32, sig: libc::c_int) {
 
 pub fn alive(pid: u32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| !s.rsplit_once(')').is_some_and(|(_, r)| r.trim_start().starts_with('Z')))
+        .map(|s| {
+            !s.rsplit_once(')')
+                .is_some_and(|(_, r)| r.trim_start().starts_with('Z'))
+        })
         .unwrap_or(false)
 }
 
@@ -240,6 +250,10 @@ impl Drop for Service {
             }
         }
         let _ = std::fs::remove_file(&self.stderr_path);
+        // A supervisor that was SIGKILLed could not remove its effective config.
+        let _ = std::fs::remove_file(
+            std::env::temp_dir().join(format!("phil-coproc-{}-{}.toml", self.instance, self.pid)),
+        );
     }
 }
 

@@ -27,6 +27,7 @@ pub struct Seen {
     pub drive_samples: AtomicU64,
     pub imu_samples: AtomicU64,
     pub set_poses: AtomicU64,
+    pub vision_fixes: AtomicU64,
     pub non_finite_samples: AtomicU64,
     /// Samples stamped on a clock other than Robot.
     pub wrong_clock_samples: AtomicU64,
@@ -182,6 +183,10 @@ fn serve(
                         }
                         Message::SetPose(s) => {
                             seen.set_poses.fetch_add(1, Ordering::Relaxed);
+                            s.stamp
+                        }
+                        Message::Vision(s) => {
+                            seen.vision_fixes.fetch_add(1, Ordering::Relaxed);
                             s.stamp
                         }
                         Message::Drive(s) => {

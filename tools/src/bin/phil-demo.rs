@@ -96,7 +96,9 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let t0 = Instant::now();
     while !client.status().clock_synced {
         if !service.is_running() {
-            bail!("the co-processor service exited during start-up (run with --verbose to see why)");
+            bail!(
+                "the co-processor service exited during start-up (run with --verbose to see why)"
+            );
         }
         if t0.elapsed() > Duration::from_secs(10) {
             bail!("the co-processor service did not answer time sync within 10 s");
@@ -147,16 +149,20 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
     let mut next_progress = start;
 
     let mut score = |client: &Client, truth_log: &VecDeque<(u64, Pose2d)>, r: &mut Results| {
-        let Some(p) = client.latest_pose() else { return };
+        let Some(p) = client.latest_pose() else {
+            return;
+        };
         if last_seq == Some(p.seq) {
             return;
         }
         last_seq = Some(p.seq);
-        r.e2e_us.push(p.received_robot_us.saturating_sub(p.t_robot_us) as f64);
+        r.e2e_us
+            .push(p.received_robot_us.saturating_sub(p.t_robot_us) as f64);
         if let Some(truth) = truth_at(truth_log, p.t_robot_us) {
             let e = (p.pose.x_m - truth.x_m).hypot(p.pose.y_m - truth.y_m);
             r.pos_err_m.push(e);
-            r.yaw_err_rad.push(wrap_angle(p.pose.yaw_rad - truth.yaw_rad));
+            r.yaw_err_rad
+                .push(wrap_angle(p.pose.yaw_rad - truth.yaw_rad));
             r.final_error_m = e;
         }
     };
@@ -228,7 +234,11 @@ fn progress(client: &Client, sim: &Simulator, r: &Results, duration_s: f64) {
         s.poses_lost,
         err,
         p50,
-        if s.connected { "connected" } else { "DISCONNECTED" }
+        if s.connected {
+            "connected"
+        } else {
+            "DISCONNECTED"
+        }
     );
     let _ = std::io::stderr().flush();
 }
@@ -252,14 +262,21 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
         100.0 * ratio,
         r.poses_lost
     );
-    eprintln!("  end-to-end        p50 {p50:.0} µs  p99 {p99:.0} µs  max {max:.0} µs (sensor read → fused pose back at the robot)");
-    eprintln!("  position error    rmse {pos_rmse:.3} m  max {pos_max:.3} m  final {:.3} m", r.final_error_m);
+    eprintln!(
+        "  end-to-end        p50 {p50:.0} µs  p99 {p99:.0} µs  max {max:.0} µs (sensor read → fused pose back at the robot)"
+    );
+    eprintln!(
+        "  position error    rmse {pos_rmse:.3} m  max {pos_max:.3} m  final {:.3} m",
+        r.final_error_m
+    );
     eprintln!("  heading error     rmse {yaw_rmse_deg:.2}°");
     eprintln!(
         "  clock             offset {} µs ± {} µs, best rtt {} µs, sends failed {}",
         r.offset_us,
         status.offset_uncertainty_us,
-        r.rtt_us.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
+        r.rtt_us
+            .map(|v| v.to_string())
+            .unwrap_or_else(|| "-".into()),
         status.send_errors
     );
     if args.json {

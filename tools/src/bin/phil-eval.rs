@@ -1,0 +1,103 @@
+//! phil-eval: score the fusion filter on a recorded trial against motion-capture truth.
+//!
+//! ```sh
+//! phil-eval ../shared/datasets/phil/turtlebot_3_17_trial0 --plot trial0.png
+//! phil-eval --json DIR                  # last line: one JSON object
+//! phil-eval DIR --export-inputs in.json # the converted inputs, for peers/wpilib_estimator.py
+//! ```
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use phil_coproc::ekf::EkfConfig;
+use phil_tools::eval::{self, EvalOptions};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "phil-eval",
+    about = "Run phil's EKF on a phil-eval-v1 trial and score it against the truth"
+)]
+struct Args {
+    /// Trial directory (meta.json, imu.csv, wheels.csv, truth.csv; optional tags.csv, field.json).
+    dir: PathBuf,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+    /// Write a trajectory plot (.png or .svg).
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+    /// Write the converted, time-aligned inputs as JSON (for peer estimators).
+    #[arg(long, value_name = "FILE")]
+    export_inputs: Option<PathBuf>,
+    /// Filter config: a TOML file with the `[fusion]` keys (top level or under `[fusion]`).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Camera fixes reach the filter this long after exposure (exercises the rewind).
+    #[arg(long, default_value_t = 50.0, value_name = "MS")]
+    vision_latency_ms: f64,
+    /// Ignore tags.csv (wheels + IMU only).
+    #[arg(long)]
+    no_vision: bool,
+    /// Use only this camera (meta.json id); repeat for several.
+    #[arg(long = "camera", value_name = "ID")]
+    cameras: Vec<u32>,
+    /// No progress line on stderr.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn load_config(path: &PathBuf) -> anyhow::Result<EkfConfig> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+    let table: toml::Table =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let section = match table.get("fusion") {
+        Some(toml::Value::Table(t)) => t.clone(),
+        _ => table,
+    };
+    let cfg: EkfConfig = section
+        .try_into()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    cfg.validate()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(cfg)
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("phil-eval: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let mut opts = EvalOptions::new(&args.dir);
+    if let Some(c) = &args.config {
+        opts.ekf = load_config(c)?;
+    }
+    opts.vision_latency_ms = args.vision_latency_ms;
+    opts.no_vision = args.no_vision;
+    if !args.cameras.is_empty() {
+        opts.cameras = Some(args.cameras.clone());
+    }
+    opts.progress = !args.quiet;
+    let report = eval::run(&opts)?;
+    print!("{}", report.text());
+    if let Some(p) = &args.plot {
+        eval::write_plot(&report, p)?;
+        println!("plot: {}", p.display());
+    }
+    if let Some(p) = &args.export_inputs {
+        eval::export::write(&report, p)?;
+        println!("inputs: {}", p.display());
+    }
+    if args.json {
+        println!("{}", report.json());
+    }
+    Ok(())
+}
