@@ -453,6 +453,9 @@ impl Receiver {
             match self.sock.recv_from(&mut self.buf) {
                 Ok((n, _from)) => {
                     let t4 = monotonic_us();
+                    if self.state.shared.stop.load(Ordering::Acquire) {
+                        break; // most likely the shutdown wake-up
+                    }
                     self.state.handle(&self.buf[..n.min(RECV_BUF_BYTES)], t4);
                 }
                 Err(e) => match e.kind() {

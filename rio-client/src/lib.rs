@@ -156,6 +156,9 @@ pub struct Client {
     sender: Thread,
     threads: [Option<JoinHandle<()>>; 2],
     local_addr: SocketAddr,
+    /// Another handle on the socket, to wake the receiver at shutdown without waiting for its
+    /// receive timeout.
+    wake_sock: UdpSocket,
     config: Config,
 }
 
@@ -166,6 +169,7 @@ impl Client {
         let sock = bind(config.bind)?;
         let local_addr = sock.local_addr()?;
         let recv_sock = sock.try_clone()?;
+        let wake_sock = sock.try_clone()?;
         let shared = Arc::new(Shared::new(
             config.team,
             random_session_id(),
@@ -199,6 +203,7 @@ impl Client {
             sender: send_thread.thread().clone(),
             threads: [Some(send_thread), Some(recv_thread)],
             local_addr,
+            wake_sock,
             config,
         })
     }
@@ -358,13 +363,23 @@ impl Client {
         &self.config
     }
 
-    /// Stops and joins the I/O threads (also done on drop). Takes at most about the receive
-    /// timeout (20 ms).
+    /// Stops and joins the I/O threads (also done on drop): well under a millisecond normally,
+    /// at most about the receive timeout (20 ms).
     pub fn close(self) {}
 
     fn shutdown(&mut self) {
         self.shared.stop.store(true, Ordering::Release);
         self.sender.unpark();
+        // An empty datagram to ourselves ends the receiver's recv now; if it is lost, the
+        // receive timeout still does.
+        let mut me = self.local_addr;
+        if me.ip().is_unspecified() {
+            me.set_ip(match me {
+                SocketAddr::V4(_) => std::net::Ipv4Addr::LOCALHOST.into(),
+                SocketAddr::V6(_) => std::net::Ipv6Addr::LOCALHOST.into(),
+            });
+        }
+        let _ = self.wake_sock.send_to(&[], me);
         for t in self.threads.iter_mut().filter_map(Option::take) {
             let _ = t.join();
         }

@@ -144,15 +144,15 @@ pub struct EkfConfig {
     pub reloc_max_camera_scale: f64,
     /// Relocalisation: this many consecutive gated-out fixes that agree with each other...
     pub reloc_min_fixes: u32,
-    /// ...spanning at least this long, with the robot's heading consistent with them, move the
-    /// position to them (the robot was picked up and put down elsewhere).
+    /// ...spanning at least this long...
     pub reloc_min_span_s: f64,
-    /// A relocalisation that also changes the heading needs the fixes to span this long...
+    /// ...and robot motion of at least this much, or this much turning (a mis-calibrated
+    /// camera's error changes with the viewpoint; a wrong pose's correction does not), move the
+    /// filter to them (the robot was picked up and put down elsewhere).
+    pub reloc_min_motion_m: f64,
+    pub reloc_min_turn_rad: f64,
+    /// A relocalisation that also changes the heading needs the fixes to span this long.
     pub reloc_heading_min_span_s: f64,
-    /// ...and either a multi-tag fix or robot motion of this much (flipped single-tag poses do
-    /// not stay consistent when the viewpoint changes).
-    pub reloc_heading_min_motion_m: f64,
-    pub reloc_heading_min_turn_rad: f64,
 }
 
 impl Default for EkfConfig {
@@ -210,8 +210,8 @@ impl Default for EkfConfig {
             reloc_min_fixes: 8,
             reloc_min_span_s: 0.5,
             reloc_heading_min_span_s: 1.0,
-            reloc_heading_min_motion_m: 0.3,
-            reloc_heading_min_turn_rad: 0.35,
+            reloc_min_motion_m: 0.3,
+            reloc_min_turn_rad: 0.35,
         }
     }
 }
@@ -288,14 +288,8 @@ impl EkfConfig {
             ("reloc_max_camera_scale", self.reloc_max_camera_scale),
             ("reloc_min_span_s", self.reloc_min_span_s),
             ("reloc_heading_min_span_s", self.reloc_heading_min_span_s),
-            (
-                "reloc_heading_min_motion_m",
-                self.reloc_heading_min_motion_m,
-            ),
-            (
-                "reloc_heading_min_turn_rad",
-                self.reloc_heading_min_turn_rad,
-            ),
+            ("reloc_min_motion_m", self.reloc_min_motion_m),
+            ("reloc_min_turn_rad", self.reloc_min_turn_rad),
         ];
         for (key, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {

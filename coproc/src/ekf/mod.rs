@@ -311,6 +311,13 @@ impl Ekf {
         (c.imu.accel_bias_m_s2, c.imu.tilt_rad())
     }
 
+    /// Per camera (`VisionFix::camera_id`): the learned covariance scale (1 = the camera's
+    /// fixes are as consistent as their covariances claim).
+    pub fn camera_scales(&self) -> [f64; MAX_CAMERAS] {
+        let c = self.latest();
+        std::array::from_fn(|i| c.cams[i].scale(&self.cfg))
+    }
+
     /// Whether the static detector currently says the robot stands still.
     pub fn is_static(&self) -> bool {
         self.latest().is_static
@@ -901,6 +908,7 @@ impl Core {
     }
 
     fn relocalize(&mut self, rl: &Reloc) {
+        if std::env::var_os("PHIL_EKF_DEBUG").is_some() { eprintln!("RELOC t={:?} {:?} x={:?} scales={:?}", self.t_us, rl, &self.f.x.as_slice()[..3], self.cams.iter().map(|c| c.scale(&EkfConfig::default())).collect::<Vec<_>>()); }
         let x = self.f.x;
         match *rl {
             Reloc::Position { dx_m, dy_m, cov } => {

@@ -163,9 +163,8 @@ impl RelocBuffer {
     }
 
     /// Decides whether the buffered fixes prove the filter wrong. They must be numerous, span
-    /// enough time and agree with each other under one correction; a heading change needs more
-    /// (a longer span and a changing viewpoint, or multi-tag fixes), because a single tag's
-    /// flipped pose is self-consistent only while the viewpoint stays put.
+    /// enough time and robot motion, and agree with each other under one correction; a heading
+    /// change needs a longer span.
     pub fn decide(&self, cfg: &EkfConfig) -> Option<Reloc> {
         if self.len < cfg.reloc_min_fixes as usize {
             return None;
@@ -209,6 +208,14 @@ impl RelocBuffer {
                 }
             })
         };
+        // The evidence must span a change of viewpoint: a mis-calibrated camera's error changes
+        // when the robot moves, a wrong filter pose's correction does not. (A robot put down
+        // elsewhere re-localises once it moves.)
+        let moved = (last.odo_dist_m - first.odo_dist_m).abs() >= cfg.reloc_min_motion_m
+            || (last.odo_turn_rad - first.odo_turn_rad).abs() >= cfg.reloc_min_turn_rad;
+        if !moved {
+            return None;
+        }
         if consistent(0.0, dx, dy) {
             return Some(Reloc::Position {
                 dx_m: dx,
@@ -216,14 +223,9 @@ impl RelocBuffer {
                 cov: mean_cov,
             });
         }
-        // 2. Rigid correction including heading.
+        // 2. Rigid correction including heading: more evidence (a longer span), because a
+        // single tag's flipped pose can look self-consistent for a while.
         if span_s < cfg.reloc_heading_min_span_s {
-            return None;
-        }
-        let moved = (last.odo_dist_m - first.odo_dist_m).abs() >= cfg.reloc_heading_min_motion_m
-            || (last.odo_turn_rad - first.odo_turn_rad).abs() >= cfg.reloc_heading_min_turn_rad;
-        let multi = self.iter().any(|s| s.multi_tag);
-        if !(moved || multi) {
             return None;
         }
         let (mut sn, mut cs) = (0.0, 0.0);

@@ -11,11 +11,12 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::Parser;
 
+use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, Estimator};
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
-use phil_tools::sim::{SimConfig, Simulator, wrap_angle};
+use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle};
 use phil_tools::stats::{percentile, rms};
-use phil_wire::Pose2d;
+use phil_wire::{DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, imu_valid};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -41,6 +42,9 @@ struct Args {
     /// Show the co-processor service's own log lines.
     #[arg(long)]
     verbose: bool,
+    /// Drive without camera fixes (wheels and gyro only).
+    #[arg(long)]
+    no_vision: bool,
     /// Path to the phil-coproc binary (default: next to this one).
     #[arg(long)]
     coproc_bin: Option<PathBuf>,
@@ -68,6 +72,11 @@ struct Results {
     pos_err_m: Vec<f64>,
     yaw_err_rad: Vec<f64>,
     final_error_m: f64,
+    /// The same readings through plain dead reckoning (wheels + gyro), run here in-process.
+    baseline_pos_err_m: Vec<f64>,
+    baseline_yaw_err_rad: Vec<f64>,
+    vision_fixes_sent: u64,
+    vision_outliers_sent: u64,
     offset_us: i64,
     rtt_us: Option<u32>,
 }
@@ -128,6 +137,14 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
     let dt_s = 1.0 / args.rate_hz;
     let ticks = (args.duration * args.rate_hz).round() as u64;
     client.set_pose(sim.start_pose(), None);
+    let mut baseline = DeadReckoning::new(DeadReckoningParams::default());
+    baseline.on_set_pose(&SetPose {
+        stamp: Stamp::robot(client.now_us()),
+        pose: sim.start_pose(),
+    });
+    let mut vision = (!args.no_vision).then(|| VisionSim::new(VisionConfig::default()));
+    // Fixes exposed but not yet "processed": (fix, exposure time on the robot clock).
+    let mut pending: VecDeque<(SimFix, u64)> = VecDeque::new();
 
     // Truth by feed time (robot clock), to score each pose at the instant it describes.
     let mut truth_log: VecDeque<(u64, Pose2d)> = VecDeque::with_capacity(4096);
@@ -141,6 +158,10 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         pos_err_m: Vec::with_capacity(ticks as usize),
         yaw_err_rad: Vec::with_capacity(ticks as usize),
         final_error_m: f64::NAN,
+        baseline_pos_err_m: Vec::with_capacity(ticks as usize),
+        baseline_yaw_err_rad: Vec::with_capacity(ticks as usize),
+        vision_fixes_sent: 0,
+        vision_outliers_sent: 0,
         offset_us: 0,
         rtt_us: None,
     };
@@ -185,6 +206,54 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         client.feed(Some(t_us), Some(&imu), Some(&reads.drive));
         r.samples_sent += 2;
         r.drive_samples_sent += 1;
+
+        // Camera: expose now, deliver when the (simulated) pipeline is done with the frame.
+        if let Some(v) = vision.as_mut()
+            && let Some(fix) = v.capture(sim.time_s(), sim.truth().pose)
+        {
+            pending.push_back((fix, t_us));
+        }
+        while let Some((fix, exposure_us)) = pending.front().copied() {
+            if fix.deliver_at_s > sim.time_s() {
+                break;
+            }
+            pending.pop_front();
+            let (sxy, syaw) = (
+                fix.sigma_xy_m * fix.sigma_xy_m,
+                fix.sigma_yaw_rad * fix.sigma_yaw_rad,
+            );
+            client.feed_vision(&VisionFix {
+                stamp: Stamp::robot(exposure_us),
+                camera_id: 0,
+                tags_used: 2,
+                pose: fix.pose,
+                covariance: [sxy, 0.0, 0.0, 0.0, sxy, 0.0, 0.0, 0.0, syaw],
+                ambiguity: 0.0,
+            });
+            r.samples_sent += 1;
+            r.vision_fixes_sent += 1;
+            r.vision_outliers_sent += fix.is_outlier as u64;
+        }
+
+        // Baseline: the same wheel and gyro readings, dead reckoned.
+        baseline.on_imu(&ImuSample {
+            stamp: Stamp::robot(t_us),
+            valid: imu_valid::YAW | imu_valid::RATE | imu_valid::ACCEL,
+            yaw_rad: reads.yaw_rad,
+            rate_rad_s: reads.rate_rad_s,
+            accel_m_s2: reads.accel_m_s2,
+            temperature_c: 0.0,
+        });
+        if let Some(b) = baseline.on_drive(&DriveSample {
+            stamp: Stamp::robot(t_us),
+            reading: reads.drive,
+        }) {
+            let truth = sim.truth().pose;
+            r.baseline_pos_err_m
+                .push((b.pose.x_m - truth.x_m).hypot(b.pose.y_m - truth.y_m));
+            r.baseline_yaw_err_rad
+                .push(wrap_angle(b.pose.yaw_rad - truth.yaw_rad));
+        }
         if truth_log.len() == truth_log.capacity() {
             truth_log.pop_front();
         }
@@ -270,6 +339,21 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
         r.final_error_m
     );
     eprintln!("  heading error     rmse {yaw_rmse_deg:.2}°");
+    let b_rmse = rms(&r.baseline_pos_err_m).unwrap_or(f64::NAN);
+    let b_max = r.baseline_pos_err_m.iter().copied().fold(0.0, f64::max);
+    let b_final = r.baseline_pos_err_m.last().copied().unwrap_or(f64::NAN);
+    let b_yaw = rms(&r.baseline_yaw_err_rad)
+        .unwrap_or(f64::NAN)
+        .to_degrees();
+    eprintln!(
+        "  dead reckoning    rmse {b_rmse:.3} m  max {b_max:.3} m  final {b_final:.3} m  heading {b_yaw:.2}° (same readings, no camera)"
+    );
+    eprintln!(
+        "  camera fixes      {} sent ({} deliberately wrong){}",
+        r.vision_fixes_sent,
+        r.vision_outliers_sent,
+        if args.no_vision { ", vision off" } else { "" }
+    );
     eprintln!(
         "  clock             offset {} µs ± {} µs, best rtt {} µs, sends failed {}",
         r.offset_us,
@@ -291,6 +375,14 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
             "final_error_m": r.final_error_m,
             "heading_rmse_deg": yaw_rmse_deg,
             "duration_s": r.duration_s,
+            "baseline": {
+                "position_rmse_m": b_rmse,
+                "position_max_m": b_max,
+                "final_error_m": b_final,
+                "heading_rmse_deg": b_yaw,
+            },
+            "vision_fixes_sent": r.vision_fixes_sent,
+            "vision_outliers_sent": r.vision_outliers_sent,
             "clock_offset_us": r.offset_us,
             "rate_hz": args.rate_hz,
             "seed": args.seed,

@@ -68,6 +68,8 @@ pub struct Report {
     pub baseline: Errors,
     pub baseline_source: &'static str,
     pub counters: EkfCounters,
+    /// Learned covariance scale per camera index.
+    pub camera_scales: Vec<f64>,
     /// (t_s, pose) of the filter at every wheel row from the start on, inside the truth span.
     pub estimate: Vec<(f64, [f64; 3])>,
     pub baseline_path: Vec<[f64; 3]>,
@@ -205,6 +207,7 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
     let baseline = metrics::errors(&b_est, &b_truth);
     Ok(Report {
         counters: *ekf.counters(),
+        camera_scales: ekf.camera_scales()[..inputs.cameras.len()].to_vec(),
         trial,
         inputs,
         filter,
@@ -267,7 +270,7 @@ impl Report {
                         .iter()
                         .filter(|v| v.fix.camera_id as usize == idx)
                         .count();
-                    json!({"id": id, "name": name, "fixes": n, "rejected": c.rejected.vision[idx]})
+                    json!({"id": id, "name": name, "fixes": n, "rejected": c.rejected.vision[idx], "covariance_scale": round6(self.camera_scales[idx])})
                 })
                 .collect();
             m.insert("cameras".into(), json!(per_cam));
@@ -322,7 +325,10 @@ impl Report {
                 .iter()
                 .filter(|v| v.fix.camera_id as usize == idx)
                 .count();
-            s += &format!(", camera {id} {}/{n}", c.rejected.vision[idx]);
+            s += &format!(
+                ", camera {id} {}/{n} (covariance scale {:.1})",
+                c.rejected.vision[idx], self.camera_scales[idx]
+            );
         }
         s += &format!(
             "\nfilter: {} fixes applied, {} too old, {} relocalisations, {} slip events, {} ZUPTs in {} static intervals, {} rewinds\n",
