@@ -101,6 +101,40 @@ fn primitives() {
     print("Thread::unpark of a parked thread", "ns", &mut v);
 }
 
+/// The machine's floor for the polling design: a bare thread polling an atomic every 200 µs
+/// (`park_timeout`), fed from a 250 Hz loop. Pickup delays beyond this are ours.
+fn poller_floor(seconds: f64) {
+    let slot = Arc::new(AtomicU64::new(0));
+    let stop = Arc::new(AtomicBool::new(false));
+    let h = {
+        let (slot, stop) = (slot.clone(), stop.clone());
+        std::thread::spawn(move || {
+            let mut d = Vec::new();
+            while !stop.load(Ordering::Acquire) {
+                let t = slot.swap(0, Ordering::AcqRel);
+                if t != 0 {
+                    d.push(monotonic_us() - t);
+                }
+                std::thread::park_timeout(Duration::from_micros(200));
+            }
+            d
+        })
+    };
+    let start = Instant::now();
+    let mut next = start;
+    while start.elapsed().as_secs_f64() < seconds {
+        next += Duration::from_millis(4);
+        slot.store(monotonic_us(), Ordering::Release);
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        }
+    }
+    stop.store(true, Ordering::Release);
+    let mut d = h.join().unwrap_or_default();
+    print("bare 200 µs poller pickup @ 250 Hz (floor)", "µs", &mut d);
+}
+
 fn tight(label: &str, client: &Client, n: usize) {
     let imu = imu();
     for i in 0..10_000 {
@@ -161,11 +195,20 @@ fn periodic(client: &Client, hz: u64, seconds: f64) {
     let mut next = start;
     for i in 0..n {
         next += period;
-        // Like a robot loop: read the pose the previous iteration's sample produced...
-        if let (Some((id, t)), Some(p)) = (pending.take(), client.latest_pose())
-            && p.pose.x_m == id
-        {
-            latency_us.push(p.received_robot_us.saturating_sub(t));
+        // Like a robot loop: read the pose the previous iteration's sample produced (waiting
+        // for it if this iteration runs early, e.g. catching up after a preemption)...
+        if let Some((id, t)) = pending.take() {
+            let deadline = Instant::now() + Duration::from_millis(20);
+            loop {
+                match client.latest_pose() {
+                    Some(p) if p.pose.x_m == id => {
+                        latency_us.push(p.received_robot_us.saturating_sub(t));
+                        break;
+                    }
+                    _ if Instant::now() > deadline => break,
+                    _ => std::thread::sleep(Duration::from_micros(50)),
+                }
+            }
         }
         // ...then feed this iteration's reads.
         let id = (1_000_000 * hz + i as u64) as f64;
@@ -206,6 +249,7 @@ fn main() {
 
     println!("== primitives");
     primitives();
+    poller_floor(4.0 * scale);
 
     println!("== feed (imu + drive), tight loop");
     {

@@ -13,8 +13,8 @@
 //! Pure and allocation-free: it never reads a clock itself, so it works for any pair of clocks
 //! and is deterministic under test.
 
-/// Exchanges kept: at 10 Hz, 6.4 s of history.
-pub const RING_LEN: usize = 64;
+/// Exchanges kept: with the client's two requests per 100 ms round, 6.4 s of history.
+pub const RING_LEN: usize = 128;
 /// Accepted exchanges (since the last reset) before [`ClockSync::is_synced`].
 pub const MIN_SYNC_EXCHANGES: usize = 4;
 /// History needed before drift is fitted: over shorter spans timing noise dominates the slope.

@@ -36,6 +36,12 @@ const FAST_SYNC_US: u64 = 10_000;
 /// when it appears brings back the fast rate.
 const FAST_SYNC_STARTUP_US: u64 = 2_000_000;
 const FAST_SYNC_AFTER_CONTACT_US: u64 = 1_000_000;
+/// Sync requests per round, this far apart. The first of a round often finds the co-processor's
+/// CPU asleep, and waking it lengthens only the request leg: that exchange's offset is biased
+/// (tens of µs on a VM). The next one finds it awake; the low-RTT selection in `ClockSync` then
+/// prefers it.
+const SYNC_BURST: u32 = 2;
+const SYNC_BURST_SPACING_US: u64 = 300;
 /// Outstanding sync requests remembered, by `exchange % SYNC_SLOTS`. A reply older than 16
 /// requests (≥ 160 ms) is worthless anyway.
 const SYNC_SLOTS: usize = 16;
@@ -89,10 +95,14 @@ impl ClockState {
     }
 }
 
-/// Counters `feed` writes, on their own cache line so the I/O threads never contend with it.
+/// What `feed` touches besides the queue, on one cache line of its own: on the common path it
+/// reads `sleeping` and writes nothing here, so a cold `feed` costs one cache miss for this.
 #[derive(Default)]
-pub(crate) struct FeedCounters {
-    pub queued: AtomicU64,
+pub(crate) struct FeedLine {
+    /// Set by the sender right before a sleep that only `unpark` ends early; `feed` unparks
+    /// only when it is set. While polling it stays false, so `feed` makes no syscall.
+    pub sleeping: AtomicBool,
+    /// Samples evicted from the full queue.
     pub dropped: AtomicU64,
     pub rejected: AtomicU64,
     /// Times `feed` had to wake the sender (a syscall); see [`Pacer`].
@@ -101,6 +111,9 @@ pub(crate) struct FeedCounters {
 
 #[derive(Default)]
 pub(crate) struct IoCounters {
+    /// Samples the sender took off the queue. Samples queued = this + evicted + still queued,
+    /// so `feed` need not count them.
+    pub popped: AtomicU64,
     pub datagrams_sent: AtomicU64,
     pub send_errors: AtomicU64,
     /// Samples the sender refused (implausible timestamps); added to `samples_rejected`.
@@ -130,10 +143,7 @@ pub(crate) struct Shared {
     pub team: u16,
     pub session_id: u32,
     pub queue: ArrayQueue<Sample>,
-    pub feed: CachePadded<FeedCounters>,
-    /// Set by the sender right before a sleep that only `unpark` ends early; `feed` unparks
-    /// only when it is set. While polling it stays false, so `feed` makes no syscall.
-    pub sleeping: CachePadded<AtomicBool>,
+    pub feed: CachePadded<FeedLine>,
     pub stop: AtomicBool,
     pub io: CachePadded<IoCounters>,
     /// t1 of outstanding sync requests, by exchange % SYNC_SLOTS (0 = none).
@@ -149,8 +159,7 @@ impl Shared {
             team,
             session_id,
             queue: ArrayQueue::new(queue_capacity),
-            feed: CachePadded::new(FeedCounters::default()),
-            sleeping: CachePadded::new(AtomicBool::new(false)),
+            feed: CachePadded::new(FeedLine::default()),
             stop: AtomicBool::new(false),
             io: CachePadded::new(IoCounters::default()),
             sync_t1: Default::default(),
@@ -281,6 +290,8 @@ pub(crate) struct Sender {
     seq: u32,
     exchange: u32,
     next_sync_us: u64,
+    /// Requests sent so far in this round.
+    round_sent: u32,
     started_us: u64,
     /// A sample that did not fit the last datagram of a round.
     carry: Option<Sample>,
@@ -305,6 +316,7 @@ impl Sender {
             seq: 0,
             exchange: 0,
             next_sync_us: 0,
+            round_sent: 0,
             started_us: monotonic_us(),
             carry: None,
             pacer: Pacer::default(),
@@ -317,7 +329,13 @@ impl Sender {
             let now = monotonic_us();
             if now >= self.next_sync_us {
                 self.send_sync();
-                self.next_sync_us = now + self.sync_period_us(now);
+                self.round_sent += 1;
+                if self.round_sent < SYNC_BURST {
+                    self.next_sync_us = now + SYNC_BURST_SPACING_US;
+                } else {
+                    self.round_sent = 0;
+                    self.next_sync_us = now + self.sync_period_us(now);
+                }
             }
             self.wait();
         }
@@ -349,7 +367,7 @@ impl Sender {
             Plan::Poll => std::thread::park_timeout(Duration::from_micros(until_sync.min(POLL_US))),
             Plan::Sleep(until) => {
                 let until = until.map_or(self.next_sync_us, |t| t.min(self.next_sync_us));
-                self.shared.sleeping.store(true, Ordering::SeqCst);
+                self.shared.feed.sleeping.store(true, Ordering::SeqCst);
                 // Pairs with the fence in `Client::wake`: either feed sees `sleeping`, or we see
                 // its sample here.
                 fence(Ordering::SeqCst);
@@ -359,7 +377,7 @@ impl Sender {
                         std::thread::park_timeout(Duration::from_micros(until - now));
                     }
                 }
-                self.shared.sleeping.store(false, Ordering::SeqCst);
+                self.shared.feed.sleeping.store(false, Ordering::SeqCst);
             }
         }
     }
@@ -382,9 +400,15 @@ impl Sender {
     /// Queue → datagrams, each starting with the current ClockReport.
     fn drain(&mut self) {
         let shared = &*self.shared;
+        let popped = std::cell::Cell::new(0u64);
+        let pop = || {
+            let s = shared.queue.pop();
+            popped.set(popped.get() + u64::from(s.is_some()));
+            s
+        };
         for _ in 0..MAX_DATAGRAMS_PER_ROUND {
-            let Some(first) = self.carry.take().or_else(|| shared.queue.pop()) else {
-                return;
+            let Some(first) = self.carry.take().or_else(pop) else {
+                break;
             };
             let now = monotonic_us();
             self.pacer.on_samples(now);
@@ -393,7 +417,7 @@ impl Sender {
             // An empty datagram always has room for a ClockReport.
             let _ = w.push(&Message::Clock(report));
             let mut next = Some(first);
-            while let Some(s) = next.take().or_else(|| shared.queue.pop()) {
+            while let Some(s) = next.take().or_else(pop) {
                 let t = s.t_robot_us();
                 if t > now.saturating_add(MAX_SAMPLE_FUTURE_US)
                     || t.saturating_add(MAX_SAMPLE_AGE_US) < now
@@ -416,6 +440,9 @@ impl Sender {
                 send(&self.sock, self.coproc, w.finish(), &shared.io);
                 self.seq = self.seq.wrapping_add(1);
             }
+        }
+        if popped.get() > 0 {
+            shared.io.popped.fetch_add(popped.get(), Ordering::Relaxed);
         }
     }
 }

@@ -16,9 +16,19 @@
 //! ```
 //!
 //! [`Client::feed`] only converts and enqueues: no lock, no allocation, no syscall, so a missing
-//! or rebooting co-processor can never stall the robot loop. Two threads do the I/O (see
-//! [`io`](crate::io) internals in the source): one batches samples into datagrams and runs time
-//! sync, one receives poses. All robot-clock times are [`monotonic_us`].
+//! or rebooting co-processor can never stall the robot loop. Two threads do the I/O:
+//!
+//! - the sender drains the queue into batched `Samples` datagrams (each starting with the
+//!   current [`phil_wire::ClockReport`]) and sends time-sync requests (every 10 ms until synced,
+//!   then every [`Config::sync_interval`], two at a time so one finds the co-processor awake);
+//! - the receiver stamps each datagram's arrival, feeds sync replies to [`clock_sync::ClockSync`],
+//!   and publishes poses and health for [`Client::latest_pose`] and [`Client::status`].
+//!
+//! Waking a sleeping thread costs its waker a syscall, so `feed` never does that on the common
+//! path: while samples flow the sender polls the queue every 200 µs, and it learns the robot
+//! loop's period so it sleeps through most of each one. See `Pacer` in `src/io.rs`.
+//!
+//! All robot-clock times are [`monotonic_us`].
 
 pub mod clock_sync;
 mod config;
@@ -117,7 +127,7 @@ pub struct Status {
     pub drift_ppm: f64,
     /// Best round trip among recent sync exchanges.
     pub rtt_us: Option<u32>,
-    /// Samples accepted into the queue.
+    /// Samples accepted into the queue (exact once the sender has caught up).
     pub samples_queued: u64,
     /// Samples dropped because the queue was full.
     pub samples_dropped: u64,
@@ -260,8 +270,7 @@ impl Client {
 
     fn finish(&self, tally: Tally) -> FeedOutcome {
         let feed = &self.shared.feed;
-        if tally.queued > 0 {
-            feed.queued.fetch_add(tally.queued, Ordering::Relaxed);
+        if tally.queued {
             self.wake();
         }
         if tally.dropped > 0 {
@@ -282,7 +291,7 @@ impl Client {
     fn wake(&self) {
         // Pairs with the fence in the sender's sleep: it sees our sample, or we see `sleeping`.
         fence(Ordering::SeqCst);
-        let sleeping = &self.shared.sleeping;
+        let sleeping = &self.shared.feed.sleeping;
         if sleeping.load(Ordering::Relaxed) && sleeping.swap(false, Ordering::AcqRel) {
             self.sender.unpark();
             self.shared.feed.unparks.fetch_add(1, Ordering::Relaxed);
@@ -304,6 +313,7 @@ impl Client {
         let last_contact = s.io.last_contact_us.load(Ordering::Acquire);
         let timeout_us = u64::try_from(self.config.pose_timeout.as_micros()).unwrap_or(u64::MAX);
         let report = clock.report(now);
+        let dropped = s.feed.dropped.load(Ordering::Relaxed);
         Status {
             connected: last_contact != 0 && now.saturating_sub(last_contact) <= timeout_us,
             clock_synced: clock.synced,
@@ -313,8 +323,8 @@ impl Client {
             rtt_us: clock
                 .estimate
                 .map(|e| e.best_rtt_us.round().min(u32::MAX as f64) as u32),
-            samples_queued: s.feed.queued.load(Ordering::Relaxed),
-            samples_dropped: s.feed.dropped.load(Ordering::Relaxed),
+            samples_queued: s.io.popped.load(Ordering::Relaxed) + s.queue.len() as u64 + dropped,
+            samples_dropped: dropped,
             samples_rejected: s.feed.rejected.load(Ordering::Relaxed)
                 + s.io.samples_rejected.load(Ordering::Relaxed),
             datagrams_sent: s.io.datagrams_sent.load(Ordering::Relaxed),
@@ -406,7 +416,7 @@ impl std::fmt::Debug for Client {
 /// Counts of one feed call, published with one atomic add each.
 #[derive(Default)]
 struct Tally {
-    queued: u64,
+    queued: bool,
     dropped: u64,
     rejected: u64,
     reject_reason: Option<&'static str>,
@@ -419,7 +429,7 @@ impl Tally {
             self.reject_reason.get_or_insert(reason);
             return;
         }
-        self.queued += 1;
+        self.queued = true;
         if shared.queue.force_push(sample).is_some() {
             self.dropped += 1;
         }

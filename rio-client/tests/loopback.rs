@@ -81,7 +81,9 @@ fn syncs_echoes_poses_and_counts_everything() {
     assert_eq!(st.samples_dropped, 0);
     assert_eq!(st.samples_rejected, 0);
     assert_eq!(st.send_errors, 0);
-    assert!(st.datagrams_sent >= 60 + 4);
+    let received = seen.samples_datagrams.load(Ordering::Relaxed)
+        + seen.sync_requests.load(Ordering::Relaxed);
+    assert!(st.datagrams_sent >= received && received > 4, "{st:?}");
 
     // NaN readings are refused and counted, never sent; the good reading of the call still goes.
     let nan_imu = ImuReading {
@@ -197,14 +199,15 @@ fn no_coproc_never_blocks_and_is_not_connected() {
     // calls may be preempted on a busy machine; waiting on a socket would show in all of them.)
     assert!(p99 < Duration::from_micros(100), "p99 {p99:?}");
     assert!(slow <= 10, "{slow} calls took over 1 ms");
-    std::thread::sleep(Duration::from_millis(50));
+    assert!(wait_until(Duration::from_secs(2), || {
+        client.status().samples_queued == 10_000
+    }));
     let st = client.status();
     assert!(!st.connected);
     assert!(!st.clock_synced);
     assert_eq!(st.rtt_us, None);
     assert_eq!(st.offset_uncertainty_us, u32::MAX);
     assert_eq!(st.poses_received, 0);
-    assert_eq!(st.samples_queued, 10_000);
     assert!(client.latest_pose().is_none());
     // Still sending (UDP to a closed port is not an error on an unconnected socket), batched.
     assert!(
@@ -269,9 +272,11 @@ fn queue_overflow_drops_oldest_and_counts() {
             FeedOutcome::Rejected(r) => panic!("{r}"),
         }
     }
-    let st = client.status();
-    assert_eq!(st.samples_queued, 5_000);
-    assert_eq!(st.samples_dropped, dropped_outcomes);
+    // Exact once the sender has caught up.
+    assert!(wait_until(Duration::from_secs(2), || {
+        client.status().samples_queued == 5_000
+    }));
+    assert_eq!(client.status().samples_dropped, dropped_outcomes);
 }
 
 #[test]
@@ -294,4 +299,26 @@ fn bad_config_is_a_clear_error() {
     let e = Client::start(cfg).unwrap_err();
     assert!(matches!(e, Error::Io(_)));
     assert!(e.to_string().contains("192.0.2.1"), "{e}");
+}
+
+#[test]
+fn timestamps_off_the_robot_clock_are_rejected_at_send() {
+    let resp = Responder::start(Options::default());
+    let client = Client::start(config(resp.addr)).unwrap();
+    let now = client.now_us();
+    // 10 s ahead, 60 s behind: not robot-clock times (e.g. an FPGA timestamp).
+    for t in [now + 10_000_000, now.saturating_sub(60_000_000)] {
+        assert_eq!(
+            client.feed(Some(t), None, Some(&drive(1.0))),
+            FeedOutcome::Queued
+        );
+    }
+    assert_eq!(
+        client.feed(Some(now), None, Some(&drive(2.0))),
+        FeedOutcome::Queued
+    );
+    assert!(wait_until(Duration::from_secs(2), || {
+        client.status().samples_rejected == 2
+            && resp.seen.drive_samples.load(Ordering::Relaxed) == 1
+    }));
 }

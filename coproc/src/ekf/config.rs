@@ -133,12 +133,18 @@ pub struct EkfConfig {
     /// ...or, standing still, after this long. Fixes within one correlation interval share
     /// one fix's worth of information (their update covariance is scaled by their number).
     pub vision_correlation_max_s: f64,
+    /// How long the systematic part of a camera's error (what it scatters beyond its claimed
+    /// covariance: calibration, mount) persists: the whole match.
+    pub vision_systematic_s: f64,
     /// Speed of the per-camera consistency estimate (running median of the NIS of accepted
     /// fixes; log-space step `1/n`). A camera whose fixes scatter more than their covariance
     /// says gets its covariance scaled up (covariance matching, Mehra 1972).
     pub vision_consistency_fixes: f64,
     /// Upper bound of that scale.
     pub vision_max_scale: f64,
+    /// The scale of a camera not yet seen to agree with the filter (1 = its covariances are
+    /// believed until shown wrong; raise it for cameras of unknown quality).
+    pub vision_initial_scale: f64,
     /// Only cameras whose scale is at most this can relocalise the filter: a camera known to
     /// be inconsistent must not overrule it.
     pub reloc_max_camera_scale: f64,
@@ -204,8 +210,10 @@ impl Default for EkfConfig {
             vision_correlation_m: 0.5,
             vision_correlation_rad: 0.5,
             vision_correlation_max_s: 2.0,
+            vision_systematic_s: 30.0,
             vision_consistency_fixes: 50.0,
             vision_max_scale: 100.0,
+            vision_initial_scale: 1.0,
             reloc_max_camera_scale: 2.0,
             reloc_min_fixes: 8,
             reloc_min_span_s: 0.5,
@@ -250,6 +258,8 @@ impl EkfConfig {
             ("vision_gate_chi2", self.vision_gate_chi2),
             ("vision_consistency_fixes", self.vision_consistency_fixes),
             ("vision_max_scale", self.vision_max_scale),
+            ("vision_systematic_s", self.vision_systematic_s),
+            ("vision_initial_scale", self.vision_initial_scale),
         ];
         for (key, v) in positive {
             if !(v.is_finite() && v > 0.0) {

@@ -26,6 +26,8 @@ pub struct Twist {
     /// Swerve/mecanum: RMS disagreement of the modules with one rigid-body motion (m/s); large
     /// means a module slips.
     pub module_residual_mps: f64,
+    /// Interval length (0 for instantaneous chassis speeds).
+    pub dt_s: f64,
 }
 
 /// Why a reading pair gave no twist.
@@ -80,6 +82,7 @@ pub fn interval_twist(
                 kind: DriveKind::Differential,
                 moving: vl.abs() > still || vr.abs() > still,
                 module_residual_mps: 0.0,
+                dt_s,
             })
         }
         (
@@ -150,6 +153,7 @@ pub fn interval_twist(
                 kind: DriveKind::Modules,
                 moving,
                 module_residual_mps: (sq / n as f64).sqrt() / dt_s,
+                dt_s,
             })
         }
         (DriveReading::ChassisSpeeds { .. }, DriveReading::ChassisSpeeds { .. }) => {
@@ -174,6 +178,7 @@ pub fn chassis_twist(cfg: &EkfConfig, r: &DriveReading) -> Twist {
             moving: vx_mps.hypot(vy_mps) > cfg.wheel_still_mps
                 || omega_rad_s.abs() * 0.3 > cfg.wheel_still_mps,
             module_residual_mps: 0.0,
+            dt_s: 0.0,
         },
         _ => Twist {
             vx_mps: 0.0,
@@ -182,6 +187,7 @@ pub fn chassis_twist(cfg: &EkfConfig, r: &DriveReading) -> Twist {
             kind: DriveKind::ChassisSpeeds,
             moving: false,
             module_residual_mps: 0.0,
+            dt_s: 0.0,
         },
     }
 }
@@ -191,7 +197,7 @@ pub fn reading_ok(cfg: &EkfConfig, r: &DriveReading) -> bool {
     match r {
         DriveReading::Modules { count, .. } => {
             let n = *count as usize;
-            n >= 2 && n <= phil_wire::MAX_MODULES && n == cfg.module_positions_m.len()
+            (2..=phil_wire::MAX_MODULES).contains(&n) && n == cfg.module_positions_m.len()
         }
         _ => true,
     }

@@ -34,9 +34,9 @@ impl Moments {
         }
         self.n += 1;
         self.last_us = t_us;
-        for i in 0..3 {
-            self.sum[i] += v[i];
-            self.sum_sq[i] += v[i] * v[i];
+        for (i, x) in v.iter().enumerate() {
+            self.sum[i] += x;
+            self.sum_sq[i] += x * x;
         }
     }
     fn mean(&self) -> [f64; 3] {

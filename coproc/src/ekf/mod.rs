@@ -15,29 +15,36 @@
 //! differential drive: skid-steer robots turn as if their track were wider). See [`state`].
 //!
 //! # Models
-//! * Process: constant body velocity and yaw rate between inputs, driven by white
-//!   acceleration noise; biases and offsets are random walks.
+//! * Process: constant body velocity and yaw rate between inputs; yaw-rate, bias and offset
+//!   random walks; acceleration noise on the velocity only while it is extrapolated (no
+//!   odometry yet for the current interval).
 //! * Wheels: each odometry interval `(t_k, t_k+1]` gives the robot's *mean* body twist from the
-//!   integrated distances, applied as a velocity measurement at the interval's start; with the
-//!   constant-velocity model the position then advances by exactly the wheel distance, which is
-//!   what makes wheel odometry good (a velocity read at the end would lag). Because that twist
-//!   is only known when the next reading arrives, every drive sample rewinds to the previous
-//!   one (usually one or two IMU samples of replay).
+//!   integrated distances. It is the process *input* for the body velocity over that interval
+//!   (`v := v_wheels`, variance = wheel noise, correlations dropped), so the position advances
+//!   by exactly the wheel distance along the filter's heading, and a new interval's speed never
+//!   moves the past. That twist is only known when the next reading arrives, so every drive
+//!   sample rewinds to the previous one (usually one or two IMU samples of replay). The wheel
+//!   yaw rate is a measurement of `kt · w` (or the yaw-rate input when there is no gyro).
 //! * Gyro: rate `= w + bg`; yaw `= yaw + psi`, with the stamp uncertainty as extra noise.
-//! * Vision: `(x, y, yaw)` with the fix's own covariance (full 3×3, so a fix whose heading is
-//!   off also moves its position the way a rotated single-tag solve does), plus stamp
-//!   uncertainty, scaled by the camera's observed consistency, and — for the update only — by
-//!   `rate · τ` so that hundreds of time-correlated fixes do not count as independent.
-//! * ZUPT: `vx = vy = w = 0` while the static detector says the robot is still.
+//! * Vision: `(x, y, yaw)` with the fix's own full 3×3 covariance (a single-tag fix whose
+//!   heading is off also moves its position the way a rotated solve does) plus stamp
+//!   uncertainty. Each camera's consistency is learned (robust running median of its NIS);
+//!   gating uses the scaled covariance; the update covariance also counts the fixes within one
+//!   viewpoint-correlation interval and, for the excess a camera showed beyond its claim, within
+//!   `vision_systematic_s` ([`vision::CameraStats::update_covariance`]) — so hundreds of
+//!   correlated fixes, or a mis-calibrated camera, cannot drag a good odometry estimate.
+//! * ZUPT: `vx = vy = w = 0` while the static detector ([`imu`]) says the robot is still.
 //!
 //! # Robustness
 //! * Every measurement is χ²-gated against the prediction; rejections are counted per source.
-//! * Relocalisation ([`vision::RelocBuffer::decide`]): consecutive gated-out fixes that agree
-//!   with each other under one rigid correction move the filter to them (a robot picked up and
-//!   put down elsewhere); a heading change needs more evidence than a position change.
-//! * Slip/collision ([`Core::check_slip`]): wheel yaw rate vs gyro, wheel velocity vs an
-//!   accelerometer-propagated velocity, swerve modules disagreeing with one rigid motion; while
-//!   flagged (plus a hold time) the wheels' noise is raised to the order of the speed.
+//! * Relocalisation ([`vision::RelocBuffer::decide`]): consecutive gated-out fixes from trusted
+//!   cameras that agree with each other under one correction, over robot motion, move the
+//!   filter to them (a robot picked up and put down elsewhere); a heading change also needs
+//!   multi-tag fixes or two cameras, because a single tag's flipped pose stays self-consistent.
+//! * Slip/collision: wheel yaw rate vs gyro, wheel velocity vs an accelerometer-propagated
+//!   velocity, swerve modules disagreeing with one rigid motion, or a physically implausible
+//!   jump of the wheel speed; while flagged (plus a hold time) the wheels become a weak
+//!   measurement (σ of the order of the speed) instead of the input.
 //! * IMU yaw rejected many times in a row (re-zeroed gyro) re-learns the yaw offset.
 //!
 //! # Time
@@ -141,6 +148,8 @@ struct Core {
     imu: ImuPre,
     /// Twist of the current odometry interval (known when the next drive sample is in).
     twist: Option<Twist>,
+    /// The body velocity up to this instant is a known odometry input (not extrapolated).
+    input_until_us: u64,
     last_drive: Option<(u64, DriveReading)>,
     last_gyro_us: Option<u64>,
     last_accel_us: Option<u64>,
@@ -251,14 +260,14 @@ impl Ekf {
         let mut out = None;
         if !drive.is_finite() || !drive::reading_ok(&self.cfg, &drive.reading) {
             self.external.invalid += 1;
-        } else if self.clock_ok(drive.stamp) {
-            if let Some(seq) = self.insert(drive.stamp.t_us, Input::Drive(drive.reading)) {
-                out = self
-                    .entries
-                    .iter()
-                    .find(|e| e.seq == seq)
-                    .map(|e| e.after.estimate(self.clock.unwrap_or_default()));
-            }
+        } else if self.clock_ok(drive.stamp)
+            && let Some(seq) = self.insert(drive.stamp.t_us, Input::Drive(drive.reading))
+        {
+            out = self
+                .entries
+                .iter()
+                .find(|e| e.seq == seq)
+                .map(|e| e.after.estimate(self.clock.unwrap_or_default()));
         }
         self.finish();
         out
@@ -484,6 +493,7 @@ impl Core {
             psi_known: false,
             imu: ImuPre::default(),
             twist: None,
+            input_until_us: 0,
             last_drive: None,
             last_gyro_us: None,
             last_accel_us: None,
@@ -539,9 +549,11 @@ impl Core {
         let dt = (t_us - t0) as f64 * 1e-6;
         let steps = (dt / cfg.max_step_s).ceil().clamp(1.0, 200.0) as usize;
         let h = dt / steps as f64;
-        for _ in 0..steps {
+        for k in 0..steps {
             let before = (self.f.x[X], self.f.x[Y]);
-            self.f.predict_step(cfg, h);
+            let step_end = t0 as f64 + (k + 1) as f64 * h * 1e6;
+            let known = !self.slipping && step_end <= self.input_until_us as f64 + 0.5;
+            self.f.predict_step(cfg, h, known);
             self.odo_dist_m += (self.f.x[X] - before.0).hypot(self.f.x[Y] - before.1);
             self.odo_turn_rad += (self.f.x[W] * h).abs();
         }
@@ -576,9 +588,6 @@ impl Core {
         self.f.reset_state(PSI, 0.0, cfg.initial_sigma_rad.powi(2));
         self.psi_known = false;
         self.reloc.clear();
-        for c in self.cams.iter_mut() {
-            c.reset_consistency();
-        }
         self.flags = pose_flags::RESET;
         self.counters.set_pose_accepted += 1;
     }
@@ -614,6 +623,9 @@ impl Core {
             return;
         };
         self.twist = Some(tw);
+        if let (Some((t_next, _)), false) = (next, tw.kind == DriveKind::ChassisSpeeds) {
+            self.input_until_us = t_next;
+        }
         if tw.moving {
             self.flags &= !pose_flags::RESET;
         }
@@ -659,7 +671,15 @@ impl Core {
         h.set_row(2, &hw.row(0));
         let nu = Vector3::new(tw.vx_mps - x[VX], tw.vy_mps - x[VY], tw.w_rad_s - pred_w);
         let r = Matrix3::from_diagonal(&Vector3::new(sv * sv, sl * sl, sw * sw));
-        if let Ok(d2) = self.f.mahalanobis(&h, &nu, &r)
+        // Plausibility: the new interval's mean may differ from the last by what the robot can
+        // accelerate in between.
+        let dt_change = tw.dt_s.max(cfg.max_step_s);
+        let r_gate = r + Matrix3::from_diagonal(&Vector3::new(
+            cfg.accel_psd_m2_s3 * dt_change,
+            cfg.accel_psd_m2_s3 * dt_change,
+            0.0,
+        ));
+        if let Ok(d2) = self.f.mahalanobis(&h, &nu, &r_gate)
             && d2 > CHI2_3DOF_999
         {
             self.counters.rejected.wheels += 1;
@@ -676,6 +696,20 @@ impl Core {
         }
         self.f.reset_state(VX, tw.vx_mps, sv * sv);
         self.f.reset_state(VY, tw.vy_mps, sl * sl);
+        let gyro_recent = self
+            .last_gyro_us
+            .is_some_and(|t| t_us.saturating_sub(t) < 500_000);
+        if !gyro_recent {
+            // No gyro: the wheels are the only source of yaw rate, so they are its input too
+            // (as a measurement they would retroactively move the heading).
+            let k = if tw.kind == DriveKind::Differential {
+                x[KT].max(0.1)
+            } else {
+                1.0
+            };
+            self.f.reset_state(W, tw.w_rad_s / k, (sw / k).powi(2));
+            return;
+        }
         let nu_w = SVector::<f64, 1>::new(nu[2]);
         let r_w = SMatrix::<f64, 1, 1>::new(sw * sw);
         if self
@@ -842,8 +876,9 @@ impl Core {
 
     fn apply_vision(&mut self, cfg: &EkfConfig, t_us: u64, v: &VisionFix) {
         let cam = v.camera_id as usize;
-        self.cams[cam].observe_time(t_us);
         let x = self.f.x;
+        let tau = vision::correlation_interval_s(cfg, x[VX].hypot(x[VY]), x[W]);
+        self.cams[cam].observe_time(t_us, tau, cfg.vision_systematic_s);
         let (s, c) = x[TH].sin_cos();
         // Stamp uncertainty: the pose moves by v·δt.
         let vel = Vector3::new(c * x[VX] - s * x[VY], s * x[VX] + c * x[VY], x[W]);
@@ -859,29 +894,41 @@ impl Core {
             v.pose.y_m - x[Y],
             wrap(v.pose.yaw_rad - x[TH]),
         );
-        let d2_base = match self.f.mahalanobis(&h, &nu, &r_base) {
-            Ok(d2) => d2,
-            Err(_) => {
-                self.counters.invalid += 1;
-                return;
-            }
+        // The camera's own scatter: the innovation normalised by its claimed covariance alone
+        // (covariance matching: E[ννᵀ] = HPHᵀ + R, and HPHᵀ is the smaller term whenever the
+        // camera is judged; see `observe_nis`).
+        let Some(r_chol) = r_base.cholesky() else {
+            self.counters.invalid += 1;
+            return;
+        };
+        let d2_camera = nu.dot(&r_chol.solve(&nu));
+        let filter_knows_better = {
+            let p = self.f.p.fixed_view::<3, 3>(0, 0);
+            (r_chol.solve(&p.into_owned())).trace() < 3.0
         };
         let stats = self.cams[cam];
         let r_gate = r_base * stats.scale(cfg);
-        let speed = x[VX].hypot(x[VY]);
-        let r_upd = r_gate * stats.correlation_inflation(cfg, speed, x[W]);
-        match self
+        let r_upd = stats.update_covariance(cfg, &r_base);
+        let res = self
             .f
-            .update(&h, &nu, &r_upd, Some((cfg.vision_gate_chi2, &r_gate)))
-        {
+            .update(&h, &nu, &r_upd, Some((cfg.vision_gate_chi2, &r_gate)));
+        match res {
             Ok(_) => {
-                self.cams[cam].observe_nis(cfg, d2_base);
+                if filter_knows_better {
+                    self.cams[cam].observe_nis(cfg, d2_camera);
+                }
+                for c in self.cams.iter_mut() {
+                    c.settle_rejects(cfg);
+                }
                 self.counters.vision_accepted += 1;
                 self.flags |= pose_flags::ABSOLUTE;
                 self.reloc.clear();
             }
             Err(UpdateError::Gated(_)) => {
                 self.counters.rejected.vision[cam] += 1;
+                if filter_knows_better {
+                    self.cams[cam].observe_reject();
+                }
                 if !stats.trusted(cfg) {
                     return;
                 }
@@ -894,6 +941,7 @@ impl Core {
                         est: [x[X], x[Y], x[TH]],
                         cov,
                         multi_tag: v.tags_used >= 2,
+                        camera: v.camera_id,
                         odo_dist_m: self.odo_dist_m,
                         odo_turn_rad: self.odo_turn_rad,
                     },
@@ -908,7 +956,6 @@ impl Core {
     }
 
     fn relocalize(&mut self, rl: &Reloc) {
-        if std::env::var_os("PHIL_EKF_DEBUG").is_some() { eprintln!("RELOC t={:?} {:?} x={:?} scales={:?}", self.t_us, rl, &self.f.x.as_slice()[..3], self.cams.iter().map(|c| c.scale(&EkfConfig::default())).collect::<Vec<_>>()); }
         let x = self.f.x;
         match *rl {
             Reloc::Position { dx_m, dy_m, cov } => {
@@ -943,7 +990,7 @@ impl Core {
         }
         self.reloc.clear();
         for c in self.cams.iter_mut() {
-            c.reset_consistency();
+            c.discard_rejects();
         }
         self.flags |= pose_flags::ABSOLUTE;
         self.counters.relocalizations += 1;

@@ -82,7 +82,9 @@ impl Filter {
     /// Position integrates the body velocity along the mid-step heading (the same second-order
     /// rule the dead-reckoning baseline uses), so one odometry interval lands exactly where the
     /// wheels say when the velocity state equals the interval's mean wheel speed.
-    pub fn predict_step(&mut self, cfg: &EkfConfig, dt_s: f64) {
+    /// `velocity_known`: the body velocity over this step is the current odometry interval's
+    /// mean, already known (it was set as the input); then no acceleration noise applies.
+    pub fn predict_step(&mut self, cfg: &EkfConfig, dt_s: f64, velocity_known: bool) {
         if dt_s <= 0.0 {
             return;
         }
@@ -108,8 +110,10 @@ impl Filter {
         f[(TH, W)] = dt_s;
 
         let mut p = f * self.p * f.transpose();
-        p[(VX, VX)] += cfg.accel_psd_m2_s3 * dt_s;
-        p[(VY, VY)] += cfg.accel_psd_m2_s3 * dt_s;
+        if !velocity_known {
+            p[(VX, VX)] += cfg.accel_psd_m2_s3 * dt_s;
+            p[(VY, VY)] += cfg.accel_psd_m2_s3 * dt_s;
+        }
         p[(W, W)] += cfg.yaw_accel_psd_rad2_s3 * dt_s;
         p[(BG, BG)] += cfg.gyro_bias_psd_rad2_s3 * dt_s;
         p[(PSI, PSI)] += cfg.imu_yaw_drift_psd_rad2_s * dt_s;

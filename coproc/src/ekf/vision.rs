@@ -15,6 +15,16 @@ pub const CHI2_1DOF_999: f64 = 10.83;
 /// χ² with 3 degrees of freedom at 99.9 %.
 pub const CHI2_3DOF_999: f64 = 16.27;
 
+/// How long a camera's errors stay correlated: a camera's error depends on the viewpoint (which
+/// tags, at what range and angle, through which part of a mis-calibrated lens), so successive
+/// fixes are independent only once the robot has moved `vision_correlation_m` or turned
+/// `vision_correlation_rad` — or, standing still, after `vision_correlation_max_s`.
+pub fn correlation_interval_s(cfg: &EkfConfig, speed_mps: f64, rate_rad_s: f64) -> f64 {
+    let change_per_s = speed_mps.abs() / cfg.vision_correlation_m.max(1e-6)
+        + rate_rad_s.abs() / cfg.vision_correlation_rad.max(1e-6);
+    (1.0 / change_per_s.max(1e-9)).min(cfg.vision_correlation_max_s)
+}
+
 /// Median of a χ² variable with 3 degrees of freedom.
 pub const CHI2_3DOF_MEDIAN: f64 = 2.366;
 
@@ -22,29 +32,39 @@ pub const CHI2_3DOF_MEDIAN: f64 = 2.366;
 #[derive(Clone, Copy, Debug)]
 pub struct CameraStats {
     last_t_us: Option<u64>,
-    /// Mean time between this camera's fixes (several tags in one frame count as 0 s apart).
-    mean_dt_s: f64,
-    /// Running median of the normalised innovation squared of its accepted fixes.
+    /// Fixes of this camera within the current correlation interval (exponentially forgotten
+    /// with the interval as time constant), this one included.
+    recent: f64,
+    /// The same over `vision_systematic_s` (for the systematic part of the error).
+    recent_long: f64,
+    /// Running median of the normalised innovation squared of its fixes.
     nis_median: f64,
+    /// Gated-out fixes not yet counted: they count as "above the median" once another fix is
+    /// accepted (then the filter was right and the camera wrong); a relocalisation discards
+    /// them (then the filter was wrong).
+    pending_rejects: u32,
 }
 
 impl CameraStats {
-    pub fn new(_cfg: &EkfConfig) -> Self {
+    pub fn new(cfg: &EkfConfig) -> Self {
         Self {
             last_t_us: None,
-            mean_dt_s: 1.0,
-            nis_median: CHI2_3DOF_MEDIAN,
+            recent: 0.0,
+            recent_long: 0.0,
+            nis_median: CHI2_3DOF_MEDIAN * cfg.vision_initial_scale,
+            pending_rejects: 0,
         }
     }
 
-    pub fn observe_time(&mut self, t_us: u64) {
-        match self.last_t_us {
-            Some(last) => {
-                let dt = (t_us.saturating_sub(last) as f64 * 1e-6).min(1.0);
-                self.mean_dt_s += 0.05 * (dt - self.mean_dt_s);
-            }
-            None => self.mean_dt_s = 1.0,
-        }
+    /// Counts a fix at `t_us`; `tau_s` is the current correlation interval
+    /// ([`correlation_interval_s`]).
+    pub fn observe_time(&mut self, t_us: u64, tau_s: f64, systematic_s: f64) {
+        let dt = match self.last_t_us {
+            Some(last) => t_us.saturating_sub(last) as f64 * 1e-6,
+            None => f64::INFINITY,
+        };
+        self.recent = self.recent * (-dt / tau_s.max(1e-3)).exp() + 1.0;
+        self.recent_long = self.recent_long * (-dt / systematic_s.max(1e-3)).exp() + 1.0;
         self.last_t_us = Some(t_us);
     }
 
@@ -54,17 +74,18 @@ impl CameraStats {
         (self.nis_median / CHI2_3DOF_MEDIAN).clamp(1.0, cfg.vision_max_scale)
     }
 
-    /// Update-covariance multiplier for correlated errors: a camera's error depends on the
-    /// viewpoint (which tags, at what range and angle, through which part of a mis-calibrated
-    /// lens), so successive fixes are independent only once the robot has moved
-    /// `vision_correlation_m` or turned `vision_correlation_rad` (or, standing still,
-    /// after `vision_correlation_max_s`). `n` fixes within one such correlation interval
-    /// are scaled up by `n`, so together they carry the information of one.
-    pub fn correlation_inflation(&self, cfg: &EkfConfig, speed_mps: f64, rate_rad_s: f64) -> f64 {
-        let change_per_s = speed_mps.abs() / cfg.vision_correlation_m.max(1e-6)
-            + rate_rad_s.abs() / cfg.vision_correlation_rad.max(1e-6);
-        let tau_s = (1.0 / change_per_s.max(1e-9)).min(cfg.vision_correlation_max_s);
-        (tau_s / self.mean_dt_s.max(1e-4)).max(1.0)
+    /// Update covariance of one fix, from its claimed covariance `r` (stamp term included).
+    ///
+    /// Error model: the claimed part is independent between viewpoints, so the fixes within one
+    /// correlation interval share one fix's information (×`recent`); the excess the camera has
+    /// shown beyond its claim, `(scale − 1)·r`, is taken as systematic (mis-calibration, mount
+    /// error: it does not average out when the viewpoint changes) and shares one fix's
+    /// information over `vision_systematic_s` (×`recent_long`). A consistent camera (scale 1)
+    /// is averaged over viewpoints; a badly calibrated one cannot pull the filter further than
+    /// its own bias allows.
+    pub fn update_covariance(&self, cfg: &EkfConfig, r: &Matrix3<f64>) -> Matrix3<f64> {
+        let excess = self.scale(cfg) - 1.0;
+        r * (self.recent.max(1.0) + excess * self.recent_long.max(1.0))
     }
 
     /// Feeds the NIS of an accepted fix (stochastic-approximation median, steps of
@@ -79,13 +100,26 @@ impl CameraStats {
         self.nis_median = self.nis_median.clamp(0.1, 1e6);
     }
 
+    pub fn observe_reject(&mut self) {
+        self.pending_rejects = self.pending_rejects.saturating_add(1).min(10_000);
+    }
+
+    /// The filter agreed with some camera: this camera's pending rejections were its own fault.
+    pub fn settle_rejects(&mut self, cfg: &EkfConfig) {
+        let step = 1.0 + 1.0 / cfg.vision_consistency_fixes;
+        for _ in 0..self.pending_rejects {
+            self.nis_median = (self.nis_median * step).min(1e6);
+        }
+        self.pending_rejects = 0;
+    }
+
+    pub fn discard_rejects(&mut self) {
+        self.pending_rejects = 0;
+    }
+
     /// Whether this camera's fixes are consistent enough to overrule the filter.
     pub fn trusted(&self, cfg: &EkfConfig) -> bool {
         self.scale(cfg) <= cfg.reloc_max_camera_scale
-    }
-
-    pub fn reset_consistency(&mut self) {
-        self.nis_median = CHI2_3DOF_MEDIAN;
     }
 }
 
@@ -98,6 +132,7 @@ pub struct RelocSample {
     /// Fix covariance as gated (scaled, with the timing term).
     pub cov: [f64; 9],
     pub multi_tag: bool,
+    pub camera: u8,
     /// Filter's cumulative travelled distance / turned angle at the fix (viewpoint diversity).
     pub odo_dist_m: f64,
     pub odo_turn_rad: f64,
@@ -164,7 +199,7 @@ impl RelocBuffer {
 
     /// Decides whether the buffered fixes prove the filter wrong. They must be numerous, span
     /// enough time and robot motion, and agree with each other under one correction; a heading
-    /// change needs a longer span.
+    /// change also needs a longer span and multi-tag fixes or two cameras.
     pub fn decide(&self, cfg: &EkfConfig) -> Option<Reloc> {
         if self.len < cfg.reloc_min_fixes as usize {
             return None;
@@ -223,9 +258,15 @@ impl RelocBuffer {
                 cov: mean_cov,
             });
         }
-        // 2. Rigid correction including heading: more evidence (a longer span), because a
-        // single tag's flipped pose can look self-consistent for a while.
+        // 2. Rigid correction including heading. A single tag's flipped pose is a rotation about
+        // that tag, which stays self-consistent while the robot moves, so a heading change needs
+        // multi-tag solves or two cameras agreeing, and a longer span.
         if span_s < cfg.reloc_heading_min_span_s {
+            return None;
+        }
+        let multi = self.iter().any(|s| s.multi_tag);
+        let two_cameras = self.iter().any(|s| s.camera != first.camera);
+        if !(multi || two_cameras) {
             return None;
         }
         let (mut sn, mut cs) = (0.0, 0.0);

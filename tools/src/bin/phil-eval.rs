@@ -30,6 +30,9 @@ struct Args {
     /// Write the converted, time-aligned inputs as JSON (for peer estimators).
     #[arg(long, value_name = "FILE")]
     export_inputs: Option<PathBuf>,
+    /// Write the trajectories (t, estimate, baseline, truth) as CSV.
+    #[arg(long, value_name = "FILE")]
+    trajectory_csv: Option<PathBuf>,
     /// Filter config: a TOML file with the `[fusion]` keys (top level or under `[fusion]`).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -95,6 +98,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
     if let Some(p) = &args.export_inputs {
         eval::export::write(&report, p)?;
         println!("inputs: {}", p.display());
+    }
+    if let Some(p) = &args.trajectory_csv {
+        std::fs::write(p, report.trajectory_csv())
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", p.display()))?;
+        println!("trajectories: {}", p.display());
     }
     if args.json {
         println!("{}", report.json());

@@ -291,6 +291,23 @@ impl Report {
         o
     }
 
+    /// `t,x,y,yaw,baseline_x,baseline_y,baseline_yaw,truth_x,truth_y,truth_yaw` at every scored
+    /// wheel row.
+    pub fn trajectory_csv(&self) -> String {
+        let mut s = String::from(
+            "t,x,y,yaw,baseline_x,baseline_y,baseline_yaw,truth_x,truth_y,truth_yaw\n",
+        );
+        for (k, (t, e)) in self.estimate.iter().enumerate() {
+            let b = self.baseline_path.get(k).copied().unwrap_or([f64::NAN; 3]);
+            let tr = self.truth_path[k];
+            s += &format!(
+                "{t:.6},{:.5},{:.5},{:.6},{:.5},{:.5},{:.6},{:.5},{:.5},{:.6}\n",
+                e[0], e[1], e[2], b[0], b[1], b[2], tr[0], tr[1], tr[2]
+            );
+        }
+        s
+    }
+
     /// Human-readable summary.
     pub fn text(&self) -> String {
         let f = &self.filter;

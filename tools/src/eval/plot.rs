@@ -29,7 +29,7 @@ pub fn plot(report: &Report, path: &Path) -> Result<()> {
         .and_then(|e| e.to_str())
         .map(|e| e.to_ascii_lowercase())
         .unwrap_or_default();
-    let size = (1100u32, 1000u32);
+    let size = (1100u32, 1400u32);
     match ext.as_str() {
         "png" => {
             let root = BitMapBackend::new(path, size).into_drawing_area();
@@ -52,6 +52,81 @@ where
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e:?}");
     root.fill(&WHITE).map_err(err)?;
+    let (top, bottom) = root.split_vertically(1000);
+    draw_paths(report, &top)?;
+    draw_errors(report, &bottom)
+}
+
+/// Position error against time, phil vs baseline (the paths overlap at field scale).
+fn draw_errors<DB: DrawingBackend>(report: &Report, area: &DrawingArea<DB, Shift>) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e:?}");
+    let t0 = report.estimate.first().map(|e| e.0).unwrap_or(0.0);
+    let est: Vec<(f64, f64)> = report
+        .estimate
+        .iter()
+        .zip(report.truth_path.iter())
+        .map(|((t, e), tr)| (t - t0, 100.0 * (e[0] - tr[0]).hypot(e[1] - tr[1])))
+        .collect();
+    let base: Vec<(f64, f64)> = report
+        .baseline_path
+        .iter()
+        .zip(report.truth_path.iter())
+        .zip(report.estimate.iter())
+        .map(|((b, tr), (t, _))| (t - t0, 100.0 * (b[0] - tr[0]).hypot(b[1] - tr[1])))
+        .collect();
+    let t_max = est.last().map(|e| e.0).unwrap_or(1.0).max(1e-3);
+    let e_max = est
+        .iter()
+        .chain(base.iter())
+        .map(|e| e.1)
+        .fold(1.0, f64::max)
+        * 1.1;
+    let mut chart = ChartBuilder::on(area)
+        .caption("position error vs truth", ("sans-serif", 22))
+        .margin(20)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..t_max, 0.0..e_max)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("time since start (s)")
+        .y_desc("error (cm)")
+        .label_style(("sans-serif", 18))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()
+        .map_err(err)?;
+    let orange = RGBColor(230, 120, 0);
+    let blue = RGBColor(20, 90, 220);
+    chart
+        .draw_series(LineSeries::new(base, orange.stroke_width(2)))
+        .map_err(err)?
+        .label("baseline")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], orange.stroke_width(2)));
+    chart
+        .draw_series(LineSeries::new(est, blue.stroke_width(2)))
+        .map_err(err)?
+        .label("phil EKF")
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], blue.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 18))
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(err)?;
+    Ok(())
+}
+
+fn draw_paths<DB: DrawingBackend>(report: &Report, root: &DrawingArea<DB, Shift>) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e:?}");
     let truth: Vec<(f64, f64)> = report.truth_path.iter().map(|p| (p[0], p[1])).collect();
     let est: Vec<(f64, f64)> = report.estimate.iter().map(|(_, p)| (p[0], p[1])).collect();
     let base: Vec<(f64, f64)> = report.baseline_path.iter().map(|p| (p[0], p[1])).collect();
