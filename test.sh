@@ -6,6 +6,14 @@ cd "$(dirname "$0")"
 echo "== toolchain components"
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
+echo "== python peers (WPILib's own estimators and detectors, pinned, in .venv)"
+if [ ! -x .venv/bin/python ]; then
+  python3 -m venv .venv
+fi
+.venv/bin/pip install --quiet --disable-pip-version-check -r peers/requirements.txt
+# The peer comparisons must run in the test command, not be skipped quietly.
+export PHIL_REQUIRE_WPILIB=1
+
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 

@@ -23,6 +23,9 @@ pub struct Config {
     pub supervisor: SupervisorConfig,
     pub drive: DriveConfig,
     pub fusion: FusionConfig,
+    /// The EKF's noise model (used when `fusion.estimator = "ekf"`). Its `track_width_m` and
+    /// `module_positions_m` are taken from `[drive]`, whatever this section says.
+    pub ekf: crate::ekf::EkfConfig,
 }
 
 impl Default for Config {
@@ -34,6 +37,7 @@ impl Default for Config {
             supervisor: SupervisorConfig::default(),
             drive: DriveConfig::default(),
             fusion: FusionConfig::default(),
+            ekf: crate::ekf::EkfConfig::default(),
         }
     }
 }
@@ -108,6 +112,9 @@ impl Default for DriveConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FusionConfig {
+    /// Which estimator the fusion process runs: `"ekf"` (the filter: wheels, gyro, accelerometer
+    /// and camera fixes) or `"dead_reckoning"` (wheels + gyro only; a reference and fallback).
+    pub estimator: EstimatorKind,
     /// A drive sample newer than the last IMU sample extrapolates the gyro yaw with the last
     /// yaw rate for at most this long.
     pub gyro_extrapolate_max_ms: u64,
@@ -130,9 +137,19 @@ pub struct FusionConfig {
     pub set_pose_sigma_rad: f64,
 }
 
+/// See [`FusionConfig::estimator`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorKind {
+    #[default]
+    Ekf,
+    DeadReckoning,
+}
+
 impl Default for FusionConfig {
     fn default() -> Self {
         Self {
+            estimator: EstimatorKind::Ekf,
             gyro_extrapolate_max_ms: 50,
             gyro_timeout_ms: 500,
             imu_history_len: 64,
@@ -239,7 +256,19 @@ impl Config {
                 bail!("key `fusion.{key}`: must be a non-negative number");
             }
         }
+        if let Err(e) = self.effective_ekf().validate() {
+            bail!("section `[ekf]`: {e}");
+        }
         Ok(())
+    }
+
+    /// The EKF settings with the drivetrain geometry taken from `[drive]` (one source of truth).
+    pub fn effective_ekf(&self) -> crate::ekf::EkfConfig {
+        crate::ekf::EkfConfig {
+            track_width_m: self.drive.track_width_m,
+            module_positions_m: self.drive.module_positions_m.clone(),
+            ..self.ekf.clone()
+        }
     }
 }
 

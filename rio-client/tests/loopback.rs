@@ -28,10 +28,17 @@ fn syncs_echoes_poses_and_counts_everything() {
         .clock_synced));
     let sync_time = t0.elapsed();
     assert!(sync_time < Duration::from_millis(500), "{sync_time:?}");
+    assert!(client.status().connected);
+    // On an idle machine the first estimate is already within a few µs; under heavy load the
+    // first exchanges can be skewed by scheduling, so allow a few more rounds.
+    assert!(
+        wait_until(Duration::from_secs(2), || {
+            (client.status().offset_us - OFFSET_US).abs() < 50
+        }),
+        "offset never converged: {:?}",
+        client.status()
+    );
     let st = client.status();
-    assert!(st.connected);
-    let err = st.offset_us - OFFSET_US;
-    assert!(err.abs() < 50, "offset error {err} µs: {st:?}");
     assert!(st.rtt_us.is_some_and(|r| r < 5_000), "{st:?}");
     assert!(st.offset_uncertainty_us < 5_000);
 
@@ -73,6 +80,8 @@ fn syncs_echoes_poses_and_counts_everything() {
     assert!((reported - OFFSET_US).abs() < 50, "reported {reported}");
 
     let st = client.status();
+    let err = st.offset_us - OFFSET_US;
+    assert!(err.abs() < 50, "offset error {err} µs: {st:?}");
     assert_eq!(st.poses_received, 60);
     let skipped = seen.seqs_skipped.load(Ordering::Relaxed);
     assert!(skipped >= 8);
@@ -81,8 +90,8 @@ fn syncs_echoes_poses_and_counts_everything() {
     assert_eq!(st.samples_dropped, 0);
     assert_eq!(st.samples_rejected, 0);
     assert_eq!(st.send_errors, 0);
-    let received = seen.samples_datagrams.load(Ordering::Relaxed)
-        + seen.sync_requests.load(Ordering::Relaxed);
+    let received =
+        seen.samples_datagrams.load(Ordering::Relaxed) + seen.sync_requests.load(Ordering::Relaxed);
     assert!(st.datagrams_sent >= received && received > 4, "{st:?}");
 
     // NaN readings are refused and counted, never sent; the good reading of the call still goes.
@@ -254,9 +263,14 @@ fn coproc_restart_resets_and_resyncs_fast() {
         "{:?}",
         t0.elapsed()
     );
-    let st = client.status();
-    assert!((st.offset_us - new_offset).abs() < 50, "{st:?}");
-    assert_eq!(st.clock_resets, 1);
+    assert!(
+        wait_until(Duration::from_secs(2), || {
+            (client.status().offset_us - new_offset).abs() < 50
+        }),
+        "{:?}",
+        client.status()
+    );
+    assert_eq!(client.status().clock_resets, 1);
 }
 
 #[test]

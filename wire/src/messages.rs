@@ -390,3 +390,53 @@ impl Kind {
         })
     }
 }
+
+/// Most tags one [`TagDetections`] message carries. An FRC camera rarely sees more than ~8 field
+/// tags at once; extra accepted tags still feed the pose fix, they are only not listed.
+pub const MAX_FRAME_TAGS: usize = 16;
+
+/// One camera frame's accepted field-tag detections and the pose fix solved from them
+/// (co-processor internal, iceoryx2 only). The fix alone also goes to fusion as a [`VisionFix`];
+/// this message is the full record, for logging, tuning and tools. Arrays are parallel: entry `i`
+/// of `ids`, `hamming`, `margin` and `corners_px` is one tag, for `i < count`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct TagDetections {
+    /// Start of the frame's exposure (co-processor clock).
+    pub stamp: Stamp,
+    /// When the camera process published this message, co-processor clock:
+    /// `published_coproc_us - stamp.t_us` is the exposure-to-fix latency.
+    pub published_coproc_us: u64,
+    /// Frames this camera has processed since its process started (gaps show dropped frames).
+    pub frame_seq: u32,
+    /// Which camera (config order), as in [`VisionFix::camera_id`].
+    pub camera_id: u8,
+    /// Valid entries in the arrays below.
+    pub count: u8,
+    /// Accepted tags beyond [`MAX_FRAME_TAGS`], not listed.
+    pub overflow: u8,
+    /// Detections the filters rejected in this frame (hamming, margin, unknown or duplicate ID).
+    pub rejected: u8,
+    /// Field tag IDs (AprilTag 36h11).
+    pub ids: [u16; MAX_FRAME_TAGS],
+    /// Bit errors the decoder corrected.
+    pub hamming: [u8; MAX_FRAME_TAGS],
+    /// AprilTag decision margin: higher is a more confident decode.
+    pub margin: [f32; MAX_FRAME_TAGS],
+    /// Tag corners in the raw (distorted) image, pixels, pixel centres at integer coordinates
+    /// (OpenCV's convention), in the order bottom-left, bottom-right, top-right, top-left of the
+    /// tag seen from its front (counter-clockwise on screen for an upright tag).
+    pub corners_px: [[[f64; 2]; 4]; MAX_FRAME_TAGS],
+    /// True when `fix` (and the camera pose below) hold a solved pose.
+    pub has_fix: bool,
+    /// The robot pose fix, exactly as published to fusion.
+    pub fix: VisionFix,
+    /// The camera's field position (its optical centre).
+    pub camera_position_m: [f64; 3],
+    /// The camera's field orientation as a unit quaternion (w, x, y, z), WPILib camera axes:
+    /// x along the optical axis, y left, z up in the image.
+    pub camera_quaternion: [f64; 4],
+    /// RMS reprojection error of the solve over all corners used.
+    pub reprojection_error_px: f64,
+}

@@ -5,11 +5,13 @@
 //! ([`process`]).
 
 mod dead_reckoning;
+mod ekf_estimator;
 pub mod gyro;
 pub mod kinematics;
 pub mod process;
 
 pub use dead_reckoning::{DeadReckoning, DeadReckoningParams};
+pub use ekf_estimator::EkfEstimator;
 
 use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
 

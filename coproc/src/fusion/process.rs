@@ -6,9 +6,9 @@ use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use phil_wire::{DriveSample, ImuSample, SetPose, VisionFix};
 
-use super::{DeadReckoning, Estimator};
+use super::{DeadReckoning, EkfEstimator, Estimator};
 use crate::clock::monotonic_us;
-use crate::config::Config;
+use crate::config::{Config, EstimatorKind};
 use crate::ipc::{self, Ipc};
 use crate::logging::Log;
 use crate::signals::Signals;
@@ -61,11 +61,17 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         .attach_notification(signals.wake_fd())
         .context("cannot attach signal pipe to WaitSet")?;
 
-    let mut estimator: Box<dyn Estimator> = Box::new(DeadReckoning::from_config(config));
+    let (mut estimator, name): (Box<dyn Estimator>, &str) = match config.fusion.estimator {
+        EstimatorKind::Ekf => (Box::new(EkfEstimator::from_config(config)?), "ekf"),
+        EstimatorKind::DeadReckoning => (
+            Box::new(DeadReckoning::from_config(config)),
+            "dead reckoning",
+        ),
+    };
     let mut batch: Vec<Input> = Vec::with_capacity(1024);
     let mut seq: u32 = 0;
     let mut errors: u64 = 0;
-    log.say(format_args!("ready (dead reckoning)"));
+    log.say(format_args!("ready ({name})"));
 
     while !signals.terminate_requested() {
         // Any attachment firing (or the timeout) means: look at all inputs.

@@ -1,0 +1,54 @@
+//! The EKF behind the fusion process's [`Estimator`] interface.
+
+use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
+
+use super::{Estimator, EstimatorCounters};
+use crate::config::Config;
+use crate::ekf::{Ekf, EkfCounters};
+
+/// [`Ekf`] as an [`Estimator`].
+pub struct EkfEstimator {
+    ekf: Ekf,
+}
+
+impl EkfEstimator {
+    /// Builds the filter from the service config (geometry from `[drive]`, noise from `[ekf]`).
+    pub fn from_config(config: &Config) -> anyhow::Result<Self> {
+        let ekf = Ekf::new(config.effective_ekf()).map_err(|e| anyhow::anyhow!("[ekf]: {e}"))?;
+        Ok(Self { ekf })
+    }
+
+    pub fn ekf_counters(&self) -> &EkfCounters {
+        self.ekf.counters()
+    }
+}
+
+impl Estimator for EkfEstimator {
+    fn on_imu(&mut self, imu: &ImuSample) {
+        self.ekf.on_imu(imu);
+    }
+
+    fn on_drive(&mut self, drive: &DriveSample) -> Option<PoseEstimate> {
+        self.ekf.on_drive(drive)
+    }
+
+    fn on_set_pose(&mut self, set_pose: &SetPose) {
+        self.ekf.on_set_pose(set_pose);
+    }
+
+    fn on_vision(&mut self, fix: &VisionFix) {
+        self.ekf.on_vision(fix);
+    }
+
+    fn counters(&self) -> EstimatorCounters {
+        let c = self.ekf.counters();
+        EstimatorCounters {
+            imu_accepted: c.imu_accepted,
+            drive_accepted: c.drive_accepted,
+            drive_rejected: c.rejected.wheels,
+            set_pose_accepted: c.set_pose_accepted,
+            drive_out_of_order: c.too_old + c.duplicates,
+            ..EstimatorCounters::default()
+        }
+    }
+}
