@@ -6,6 +6,17 @@ cd "$(dirname "$0")"
 echo "== toolchain components"
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
+echo "== Debian packages the build and tests need"
+# libclang-dev: bindgen for the v4l2 bindings (camera capture).
+need=()
+for pkg in libclang-dev; do
+  dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
+done
+if [ "${#need[@]}" -gt 0 ]; then
+  apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}"
+fi
+
 echo "== python peers (WPILib's own estimators and detectors, pinned, in .venv)"
 if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
