@@ -46,6 +46,8 @@ pub enum Role {
     Fusion,
     /// Child: poses and health out to the robot over UDP.
     Publish,
+    /// Child: camera frames in, tag detections and pose fixes out (every `[[camera]]`).
+    Camera,
 }
 
 impl Role {
@@ -55,6 +57,7 @@ impl Role {
             Role::Gateway => "gateway",
             Role::Fusion => "fusion",
             Role::Publish => "publish",
+            Role::Camera => "camera",
         }
     }
 }
@@ -109,5 +112,6 @@ fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
         Role::Gateway => crate::gateway::run(config, &signals, log),
         Role::Fusion => crate::fusion::process::run(config, &signals, log),
         Role::Publish => crate::publish::run(config, &signals, log),
+        Role::Camera => crate::camera::process::run(config, &signals, log),
     }
 }

@@ -26,6 +26,9 @@ pub struct Config {
     /// The EKF's noise model (used when `fusion.estimator = "ekf"`). Its `track_width_m` and
     /// `module_positions_m` are taken from `[drive]`, whatever this section says.
     pub ekf: crate::ekf::EkfConfig,
+    /// The cameras (`[[camera]]` entries, in camera-ID order); none by default. All run in one
+    /// `camera` process, see [`crate::camera::process`].
+    pub camera: Vec<crate::camera::config::CameraConfig>,
 }
 
 impl Default for Config {
@@ -38,6 +41,7 @@ impl Default for Config {
             drive: DriveConfig::default(),
             fusion: FusionConfig::default(),
             ekf: crate::ekf::EkfConfig::default(),
+            camera: Vec::new(),
         }
     }
 }
@@ -258,6 +262,14 @@ impl Config {
         }
         if let Err(e) = self.effective_ekf().validate() {
             bail!("section `[ekf]`: {e}");
+        }
+        if self.camera.len() > u8::MAX as usize {
+            bail!("key `camera`: at most {} cameras", u8::MAX);
+        }
+        for (i, c) in self.camera.iter().enumerate() {
+            if let Err(e) = c.validate() {
+                bail!("key `camera[{i}]`: {e:#}");
+            }
         }
         Ok(())
     }

@@ -14,7 +14,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use phil_wire::{
-    ClientEndpoint, DriveSample, ImuSample, PoseEstimate, ServiceHealth, SetPose, VisionFix,
+    ClientEndpoint, DriveSample, ImuSample, PoseEstimate, ServiceHealth, SetPose, TagDetections,
+    VisionFix,
 };
 
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
@@ -49,6 +50,12 @@ pub const POSE: Topic<PoseEstimate> = Topic::new("pose", 256);
 /// Gateway → publish.
 pub const CLIENT_ENDPOINT: Topic<ClientEndpoint> = Topic::new("client_endpoint", 4);
 pub const HEALTH: Topic<ServiceHealth> = Topic::new("health", 8);
+/// Camera → tools: each frame's accepted tag detections and fix (the fix itself goes to fusion
+/// on [`VISION`], which the camera process publishes too).
+pub const TAG_DETECTIONS: Topic<TagDetections> = Topic::new("camera/detections", 64);
+/// Simulator (demo) → synthetic camera: the true robot pose each tick; see
+/// [`crate::camera::sim_truth`].
+pub const SIM_TRUTH: Topic<PoseEstimate> = Topic::new("sim/truth", 64);
 /// Supervisor → gateway: total child restarts. A plain counter until phil-wire has a message
 /// for supervisor status.
 pub const RESTARTS: Topic<u64> = Topic::new("supervisor/restarts", 1);
@@ -115,10 +122,12 @@ fn open_topic<T: Debug + ZeroCopySend + 'static>(
         .enable_safe_overflow(true)
         .subscriber_max_buffer_size(topic.buffer)
         .history_size(0)
-        // Room for a restarted process whose dead predecessor is not yet cleaned up, and tools.
-        .max_publishers(4)
-        .max_subscribers(8)
-        .max_nodes(16)
+        // Room for a restarted process whose dead predecessor is not yet cleaned up, and tools;
+        // `vision` has the gateway and one publisher per camera, `imu` and `pose` a subscriber
+        // per camera.
+        .max_publishers(16)
+        .max_subscribers(16)
+        .max_nodes(32)
         .open_or_create()
         .with_context(|| {
             format!(
@@ -156,9 +165,10 @@ type Event = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 fn open_event(node: &Node<Ipc>, instance: &str, suffix: &str) -> Result<Event> {
     node.service_builder(&service(instance, suffix)?)
         .event()
-        .max_notifiers(8)
+        // `fusion/wake` is notified by the gateway and every camera.
+        .max_notifiers(16)
         .max_listeners(4)
-        .max_nodes(16)
+        .max_nodes(32)
         .open_or_create()
         .with_context(|| {
             format!(

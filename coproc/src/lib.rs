@@ -9,6 +9,7 @@
 //!
 //! Every timestamp inside the service is on the co-processor clock ([`clock`]).
 
+pub mod camera;
 pub mod cli;
 pub mod clock;
 pub mod config;

@@ -25,6 +25,19 @@ use crate::signals::Signals;
 /// have somewhere to go.
 pub const ROLES: [&str; 3] = ["publish", "fusion", "gateway"];
 
+/// The camera process, started last and only when the config has `[[camera]]` entries: one
+/// process runs all of them (see [`crate::camera::process`]).
+pub const CAMERA_ROLE: &str = "camera";
+
+/// The roles this config runs, in start order.
+pub fn roles(config: &Config) -> Vec<&'static str> {
+    let mut r = ROLES.to_vec();
+    if !config.camera.is_empty() {
+        r.push(CAMERA_ROLE);
+    }
+    r
+}
+
 /// How often the restart count is re-published even when nothing changes.
 const HOUSEKEEPING: Duration = Duration::from_secs(1);
 
@@ -301,9 +314,9 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         _node: node,
         restarts_pub,
         restarts: 0,
-        children: ROLES
-            .iter()
-            .map(|&role| Supervised {
+        children: roles(config)
+            .into_iter()
+            .map(|role| Supervised {
                 role,
                 process: None,
                 started: now,

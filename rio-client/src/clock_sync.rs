@@ -2,19 +2,32 @@
 //! (NTP / Cristian): the local side sends at `t1`, the remote receives at `t2` and replies at
 //! `t3`, the local side receives at `t4`.
 //!
-//! - offset_i = ((t2 − t1) + (t3 − t4)) / 2 is exact when both network legs take equally long,
-//!   and off by at most rtt_i / 2 otherwise, where rtt_i = (t4 − t1) − (t3 − t2). So exchanges
-//!   with a low round trip are trusted more: the estimate uses only those near the minimum RTT.
-//! - With at least [`DRIFT_MIN_SPAN_US`] of history the offset is fitted against local time by
-//!   weighted least squares (crystals drift tens of ppm); with less, it is a weighted mean.
+//! Each exchange measures two one-way legs, both on mixed clocks: `up = t2 − t1` (request delay
+//! + offset) and `down = t4 − t3` (reply delay − offset). Every disturbance a leg suffers
+//! (queueing, a sleeping CPU, a preempted thread, a proxy's jitter) only makes it *longer*, so
+//! the estimator works from the fastest leg seen in each direction, separately:
+//!
+//! - offset = (min up − min down) / 2 over the history, with drift removed first. This is
+//!   filtering toward minimum delay per leg, which converges much faster than picking the single
+//!   exchange with the lowest round trip: that needs *both* legs fast at once, this needs each
+//!   leg fast once. It is exact when the two directions' *fastest* trips take equally long;
+//!   otherwise it is off by half that asymmetry, which no two-way method can observe.
+//! - With at least [`DRIFT_MIN_SPAN_US`] of history the drift (crystals differ by tens of ppm)
+//!   is the slope that maximises the detrended floor `min up + min down`: a wrong slope tilts the
+//!   two legs' clouds in opposite directions and lowers their floors. With less, drift is 0.
+//! - The stated uncertainty is the physical bound, half the floor round trip, combined with how
+//!   well the floors are pinned down (the gap to the next-fastest leg).
 //! - A new remote session (the peer restarted) or a confirmed clock step resets the estimate, so
-//!   a stale offset is never used.
+//!   a stale offset is never used; late replies from the previous session are refused.
 //!
 //! Pure and allocation-free: it never reads a clock itself, so it works for any pair of clocks
-//! and is deterministic under test.
+//! and is deterministic under test. [`fit`] is the same estimate over any slice of exchanges
+//! (`phil-latency` fits a whole run with it).
 
-/// Exchanges kept: with the client's two requests per 100 ms round, 6.4 s of history.
-pub const RING_LEN: usize = 128;
+/// Exchanges kept: with the client's two requests per 100 ms round, 25.6 s of history, long
+/// enough for the drift slope to be well determined (its error times the window is what limits
+/// the offset under jitter).
+pub const RING_LEN: usize = 512;
 /// Accepted exchanges (since the last reset) before [`ClockSync::is_synced`].
 pub const MIN_SYNC_EXCHANGES: usize = 4;
 /// History needed before drift is fitted: over shorter spans timing noise dominates the slope.
@@ -30,10 +43,6 @@ pub const STEP_CONFIRM: usize = 3;
 /// Extra slack before an exchange counts as inconsistent, so ordinary scheduling noise never
 /// triggers a reset.
 pub const STEP_MARGIN_US: f64 = 100.0;
-/// Exchanges with rtt ≤ min_rtt + max(this, half the spread to the 25th percentile) are used.
-const SELECT_SLACK_US: f64 = 50.0;
-/// Weight of an exchange is 1 / (1 + (rtt − min_rtt) / this)².
-const WEIGHT_SCALE_US: f64 = 10.0;
 
 /// What [`ClockSync::add_exchange`] did with an exchange.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -63,6 +72,9 @@ pub enum SyncReject {
     RttTooLarge,
     /// Disagrees with the estimate beyond its bounds; held back as evidence of a clock step.
     Inconsistent,
+    /// A late reply from the remote session before the current one (it restarted since): its
+    /// clock is not the current one.
+    StaleSession,
 }
 
 /// A fitted offset model: `remote = local + offset_us + drift_ppm·1e-6·(local − t_local_us)`.
@@ -119,12 +131,49 @@ fn to_u64(v: f64) -> Option<u64> {
     (r.is_finite() && r >= 0.0 && r < u64::MAX as f64).then_some(r as u64)
 }
 
-#[derive(Clone, Copy, Debug, Default)]
-struct Exchange {
-    /// Local time halfway through the exchange: where offset_i is measured.
-    t_mid_us: u64,
-    offset_us: f64,
-    rtt_us: f64,
+/// One two-way exchange, reduced to what the estimate needs.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Exchange {
+    /// Local time halfway through the exchange: where its offset is measured.
+    pub t_mid_us: u64,
+    /// ((t2 − t1) + (t3 − t4)) / 2: remote − local if both legs took equally long.
+    pub offset_us: f64,
+    /// Network round trip, (t4 − t1) − (t3 − t2): the remote's hold time excluded.
+    pub rtt_us: f64,
+}
+
+impl Exchange {
+    /// Checks and reduces one exchange: `t1`, `t4` on the local clock, `t2`, `t3` on the remote
+    /// clock, all µs.
+    pub fn new(t1: u64, t2: u64, t3: u64, t4: u64) -> Result<Exchange, SyncReject> {
+        if t4 < t1 || t3 < t2 {
+            return Err(SyncReject::TimeReversed);
+        }
+        let local_span = t4 - t1;
+        let remote_hold = t3 - t2;
+        if remote_hold > local_span {
+            return Err(SyncReject::TimeReversed);
+        }
+        let rtt = local_span - remote_hold;
+        if rtt > MAX_RTT_US {
+            return Err(SyncReject::RttTooLarge);
+        }
+        Ok(Exchange {
+            t_mid_us: t1 + local_span / 2,
+            offset_us: ((t2 as i128 - t1 as i128) + (t3 as i128 - t4 as i128)) as f64 / 2.0,
+            rtt_us: rtt as f64,
+        })
+    }
+
+    /// Request leg, `t2 − t1` (delay + offset), relative to `o0`.
+    fn up(&self, o0: f64) -> f64 {
+        self.offset_us - o0 + self.rtt_us / 2.0
+    }
+
+    /// Reply leg, `t4 − t3` (delay − offset), relative to `o0`.
+    fn down(&self, o0: f64) -> f64 {
+        self.rtt_us / 2.0 - (self.offset_us - o0)
+    }
 }
 
 /// Offset estimator over a fixed ring of recent exchanges. See the module docs.
@@ -135,7 +184,10 @@ pub struct ClockSync {
     head: usize,
     len: usize,
     session: Option<u32>,
-    resets: u32,
+    /// The session before `session`: its late replies are refused.
+    previous_session: Option<u32>,
+    new_sessions: u32,
+    clock_steps: u32,
     suspects: [Exchange; STEP_CONFIRM],
     n_suspects: usize,
     estimate: Option<OffsetEstimate>,
@@ -154,7 +206,9 @@ impl ClockSync {
             head: 0,
             len: 0,
             session: None,
-            resets: 0,
+            previous_session: None,
+            new_sessions: 0,
+            clock_steps: 0,
             suspects: [Exchange::default(); STEP_CONFIRM],
             n_suspects: 0,
             estimate: None,
@@ -170,27 +224,19 @@ impl ClockSync {
         t4: u64,
         server_session: u32,
     ) -> SyncEvent {
-        if t4 < t1 || t3 < t2 {
-            return SyncEvent::Rejected(SyncReject::TimeReversed);
-        }
-        let local_span = t4 - t1;
-        let remote_hold = t3 - t2;
-        if remote_hold > local_span {
-            return SyncEvent::Rejected(SyncReject::TimeReversed);
-        }
-        let rtt = local_span - remote_hold;
-        if rtt > MAX_RTT_US {
-            return SyncEvent::Rejected(SyncReject::RttTooLarge);
-        }
-        let x = Exchange {
-            t_mid_us: t1 + local_span / 2,
-            offset_us: ((t2 as i128 - t1 as i128) + (t3 as i128 - t4 as i128)) as f64 / 2.0,
-            rtt_us: rtt as f64,
+        let x = match Exchange::new(t1, t2, t3, t4) {
+            Ok(x) => x,
+            Err(reason) => return SyncEvent::Rejected(reason),
         };
 
         match self.session {
             Some(s) if s != server_session => {
+                if self.previous_session == Some(server_session) {
+                    return SyncEvent::Rejected(SyncReject::StaleSession);
+                }
                 self.reset();
+                self.new_sessions = self.new_sessions.saturating_add(1);
+                self.previous_session = Some(s);
                 self.session = Some(server_session);
                 self.push(x);
                 self.refit();
@@ -240,6 +286,7 @@ impl ClockSync {
         }
         let held = self.suspects;
         self.reset();
+        self.clock_steps = self.clock_steps.saturating_add(1);
         for s in held {
             self.push(s);
         }
@@ -254,7 +301,6 @@ impl ClockSync {
         self.len = 0;
         self.n_suspects = 0;
         self.estimate = None;
-        self.resets = self.resets.saturating_add(1);
     }
 
     fn push(&mut self, x: Exchange) {
@@ -269,82 +315,16 @@ impl ClockSync {
     }
 
     fn refit(&mut self) {
-        let entries = self.entries();
-        let n = entries.len();
-        if n == 0 {
-            self.estimate = None;
-            return;
-        }
-        let mut rtts = [0.0f64; RING_LEN];
-        for (r, e) in rtts.iter_mut().zip(entries) {
-            *r = e.rtt_us;
-        }
-        let rtts = &mut rtts[..n];
-        rtts.sort_unstable_by(f64::total_cmp);
-        let min_rtt = rtts[0];
-        let p25 = rtts[n / 4];
-        let threshold = min_rtt + SELECT_SLACK_US.max(0.5 * (p25 - min_rtt));
-
-        let newest = entries.iter().map(|e| e.t_mid_us).max().unwrap_or(0);
-        // Work relative to the newest time and the best exchange's offset so the sums stay small
-        // (absolute offsets between boot clocks can be ~1e11 µs).
-        let o0 = entries
-            .iter()
-            .find(|e| e.rtt_us == min_rtt)
-            .map_or(0.0, |e| e.offset_us);
-        let weight = |e: &Exchange| {
-            let k = 1.0 + (e.rtt_us - min_rtt) / WEIGHT_SCALE_US;
-            1.0 / (k * k)
+        let session = self.session.unwrap_or(0);
+        let mut legs = [Legs::default(); RING_LEN];
+        let mut hull_up = [Vertex::default(); RING_LEN];
+        let mut hull_down = [Vertex::default(); RING_LEN];
+        let scratch = Scratch {
+            legs: &mut legs,
+            hull_up: &mut hull_up,
+            hull_down: &mut hull_down,
         };
-        let selected = || entries.iter().filter(|e| e.rtt_us <= threshold);
-
-        let (mut sw, mut swt, mut swo, mut count) = (0.0, 0.0, 0.0, 0usize);
-        let (mut t_lo, mut t_hi) = (u64::MAX, 0u64);
-        for e in selected() {
-            let w = weight(e);
-            sw += w;
-            swt += w * signed_diff(e.t_mid_us, newest);
-            swo += w * (e.offset_us - o0);
-            t_lo = t_lo.min(e.t_mid_us);
-            t_hi = t_hi.max(e.t_mid_us);
-            count += 1;
-        }
-        let tm = swt / sw;
-        let om = swo / sw;
-
-        let mut slope = 0.0;
-        if count >= 3 && t_hi - t_lo >= DRIFT_MIN_SPAN_US {
-            let (mut stt, mut sto) = (0.0, 0.0);
-            for e in selected() {
-                let w = weight(e);
-                let dt = signed_diff(e.t_mid_us, newest) - tm;
-                stt += w * dt * dt;
-                sto += w * dt * (e.offset_us - o0 - om);
-            }
-            if stt > 0.0 {
-                let max = MAX_DRIFT_PPM * 1e-6;
-                slope = (sto / stt).clamp(-max, max);
-            }
-        }
-
-        let mut swr = 0.0;
-        for e in selected() {
-            let dt = signed_diff(e.t_mid_us, newest) - tm;
-            let r = e.offset_us - o0 - om - slope * dt;
-            swr += weight(e) * r * r;
-        }
-        let scatter = (swr / sw).sqrt();
-
-        self.estimate = Some(OffsetEstimate {
-            // Evaluate the line at the newest exchange (dt = 0 − tm from the centroid).
-            offset_us: o0 + om - slope * tm,
-            t_local_us: newest,
-            drift_ppm: slope * 1e6,
-            uncertainty_us: (min_rtt / 2.0).hypot(scatter),
-            best_rtt_us: min_rtt,
-            samples: count,
-            server_session: self.session.unwrap_or(0),
-        });
+        self.estimate = fit_in(self.entries(), session, scratch);
     }
 
     /// The current estimate (at the newest exchange), if any exchange has been accepted since
@@ -368,7 +348,17 @@ impl ClockSync {
 
     /// Resets so far (new sessions and clock steps).
     pub fn resets(&self) -> u32 {
-        self.resets
+        self.new_sessions.saturating_add(self.clock_steps)
+    }
+
+    /// Resets because the remote restarted (a new session id).
+    pub fn new_sessions(&self) -> u32 {
+        self.new_sessions
+    }
+
+    /// Resets because a clock stepped (on either side: the estimator cannot tell which).
+    pub fn clock_steps(&self) -> u32 {
+        self.clock_steps
     }
 
     /// Enough exchanges since the last reset for the estimate to be used.
@@ -389,6 +379,210 @@ impl ClockSync {
     pub fn server_session(&self) -> Option<u32> {
         self.session
     }
+}
+
+/// The estimate from any set of exchanges (see the module docs), evaluated at the newest one;
+/// `None` for an empty slice. Order does not matter. Allocates working space proportional to
+/// the slice (the [`ClockSync`] ring's own fit does not).
+pub fn fit(exchanges: &[Exchange], server_session: u32) -> Option<OffsetEstimate> {
+    let n = exchanges.len();
+    let mut legs = vec![Legs::default(); n];
+    let mut hull_up = vec![Vertex::default(); n];
+    let mut hull_down = vec![Vertex::default(); n];
+    fit_in(
+        exchanges,
+        server_session,
+        Scratch {
+            legs: &mut legs,
+            hull_up: &mut hull_up,
+            hull_down: &mut hull_down,
+        },
+    )
+}
+
+fn fit_in(
+    exchanges: &[Exchange],
+    server_session: u32,
+    scratch: Scratch<'_>,
+) -> Option<OffsetEstimate> {
+    let first = exchanges.first()?;
+    let newest = exchanges.iter().map(|e| e.t_mid_us).max().unwrap_or(0);
+    let oldest = exchanges.iter().map(|e| e.t_mid_us).min().unwrap_or(0);
+    // Work relative to the newest time and one exchange's offset so the sums stay small
+    // (absolute offsets between boot clocks can be ~1e11 µs).
+    let o0 = first.offset_us;
+    let span_us = newest - oldest;
+
+    let drift_fitted = exchanges.len() >= 3 && span_us >= DRIFT_MIN_SPAN_US;
+    let slope = if drift_fitted {
+        fit_slope(exchanges, newest, o0, scratch)
+    } else {
+        0.0
+    };
+    let f = floors(exchanges, newest, o0, slope);
+    let floor_rtt = (f.up + f.down).max(0.0);
+    // How far above the true floors the observed ones may sit: the gap to the runner-up leg
+    // (0 with a single exchange, which the `floor_rtt / 2` bound then covers alone).
+    let gap = |lo: f64, next: f64| if next.is_finite() { next - lo } else { 0.0 };
+    let pinning = gap(f.up, f.up_next).hypot(gap(f.down, f.down_next)) / 2.0;
+    // Unfitted drift: the offset is an average over the span, so it may be stale by half of it.
+    let unmodelled = if drift_fitted {
+        0.0
+    } else {
+        HOLDOVER_PPM * 1e-6 * span_us as f64 / 2.0
+    };
+    let best_rtt = exchanges
+        .iter()
+        .map(|e| e.rtt_us)
+        .fold(f64::INFINITY, f64::min);
+    Some(OffsetEstimate {
+        offset_us: o0 + (f.up - f.down) / 2.0,
+        t_local_us: newest,
+        drift_ppm: slope * 1e6,
+        uncertainty_us: (floor_rtt / 2.0).hypot(pinning) + unmodelled,
+        best_rtt_us: best_rtt,
+        samples: exchanges.len(),
+        server_session,
+    })
+}
+
+/// The fastest and second-fastest detrended legs.
+struct Floors {
+    up: f64,
+    up_next: f64,
+    down: f64,
+    down_next: f64,
+}
+
+/// Leg floors after removing `slope` (µs per µs of local time) around `newest`.
+fn floors(exchanges: &[Exchange], newest: u64, o0: f64, slope: f64) -> Floors {
+    let mut f = Floors {
+        up: f64::INFINITY,
+        up_next: f64::INFINITY,
+        down: f64::INFINITY,
+        down_next: f64::INFINITY,
+    };
+    let keep = |lo: &mut f64, next: &mut f64, v: f64| {
+        if v < *lo {
+            *next = *lo;
+            *lo = v;
+        } else if v < *next {
+            *next = v;
+        }
+    };
+    for e in exchanges {
+        let trend = slope * signed_diff(e.t_mid_us, newest);
+        keep(&mut f.up, &mut f.up_next, e.up(o0) - trend);
+        keep(&mut f.down, &mut f.down_next, e.down(o0) + trend);
+    }
+    f
+}
+
+/// One exchange as two points, (local time relative to the newest exchange, leg), for the
+/// drift fit.
+#[derive(Clone, Copy, Debug, Default)]
+struct Legs {
+    x: f64,
+    up: f64,
+    down: f64,
+}
+
+/// A vertex of a lower convex hull.
+#[derive(Clone, Copy, Debug, Default)]
+struct Vertex {
+    x: f64,
+    y: f64,
+}
+
+/// Working space for [`fit_slope`]: three arrays as long as the exchanges.
+struct Scratch<'a> {
+    legs: &'a mut [Legs],
+    hull_up: &'a mut [Vertex],
+    hull_down: &'a mut [Vertex],
+}
+
+/// The drift slope that maximises the detrended floor round trip
+/// `F(s) = min(up − s·x) + min(down + s·x)`.
+///
+/// `F` is concave and piecewise linear: `min(up − s·x)` is the lower convex hull of the
+/// (x, up) points seen along direction `s`, and its derivative is −x of the hull vertex a line
+/// of slope `s` touches (same for the down leg, mirrored). So the maximum is found exactly by
+/// walking both hulls' edges in order of slope until `F′` turns negative: O(n log n), no search
+/// tolerance. Where the maximum is a plateau (one exchange fastest on both legs), its middle is
+/// taken. Clamped to ±[`MAX_DRIFT_PPM`].
+fn fit_slope(exchanges: &[Exchange], newest: u64, o0: f64, scratch: Scratch<'_>) -> f64 {
+    let n = exchanges.len();
+    let legs = &mut scratch.legs[..n];
+    for (l, e) in legs.iter_mut().zip(exchanges) {
+        *l = Legs {
+            x: signed_diff(e.t_mid_us, newest),
+            up: e.up(o0),
+            down: e.down(o0),
+        };
+    }
+    legs.sort_unstable_by(|a, b| a.x.total_cmp(&b.x));
+    let p = lower_hull(legs.iter().map(|l| (l.x, l.up)), scratch.hull_up);
+    let q = lower_hull(legs.iter().map(|l| (l.x, l.down)), scratch.hull_down);
+    let max = MAX_DRIFT_PPM * 1e-6;
+    if p.is_empty() || q.is_empty() {
+        return 0.0;
+    }
+    let edge = |h: &[Vertex], i: usize| (h[i + 1].y - h[i].y) / (h[i + 1].x - h[i].x);
+    // At s → −∞ the up floor is set by the oldest hull vertex, the down floor by the newest.
+    let (mut v, mut w) = (0usize, q.len() - 1);
+    let mut left = f64::NEG_INFINITY;
+    let best = loop {
+        // Next slopes where the touching vertex changes, on either hull.
+        let next_p = if v + 1 < p.len() {
+            edge(p, v)
+        } else {
+            f64::INFINITY
+        };
+        let next_q = if w > 0 { -edge(q, w - 1) } else { f64::INFINITY };
+        let right = next_p.min(next_q);
+        let derivative = q[w].x - p[v].x;
+        if derivative < 0.0 {
+            break left; // F rose up to `left` and falls after it
+        }
+        if derivative == 0.0 {
+            break (left.max(-max) + right.min(max)) / 2.0; // a plateau
+        }
+        if right == f64::INFINITY {
+            break f64::INFINITY;
+        }
+        if next_p == right {
+            v += 1;
+        }
+        if next_q == right {
+            w -= 1;
+        }
+        left = right;
+    };
+    best.clamp(-max, max)
+}
+
+/// Lower convex hull of points sorted by x (for equal x only the lowest counts), into `out`.
+fn lower_hull(points: impl Iterator<Item = (f64, f64)>, out: &mut [Vertex]) -> &[Vertex] {
+    let mut len = 0usize;
+    for (x, y) in points {
+        if len > 0 && out[len - 1].x == x {
+            if y >= out[len - 1].y {
+                continue;
+            }
+            len -= 1;
+        }
+        while len >= 2 {
+            let (o, a) = (out[len - 2], out[len - 1]);
+            let cross = (a.x - o.x) * (y - o.y) - (a.y - o.y) * (x - o.x);
+            if cross > 0.0 {
+                break;
+            }
+            len -= 1;
+        }
+        out[len] = Vertex { x, y };
+        len += 1;
+    }
+    &out[..len]
 }
 
 #[cfg(test)]
@@ -676,5 +870,152 @@ mod tests {
         }
         assert_eq!(cs.len(), RING_LEN);
         assert!(cs.estimate().unwrap().offset_us.abs() < 1.0);
+    }
+
+    /// Uniform in [lo, hi).
+    fn uniform(rng: &mut Lcg, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * rng.next()
+    }
+
+    /// The client's pattern (two requests 300 µs apart every 100 ms) through a path with
+    /// 2 ms ± 1 ms uniform jitter on each leg and 5 % loss each way; returns |offset error| of
+    /// the estimate and of the best single exchange (the lowest round trip), µs.
+    fn jittered_run(seed: u64, remote: Remote, duration_us: u64) -> (f64, f64) {
+        let mut cs = ClockSync::new();
+        let mut rng = Lcg(seed);
+        let mut t = START_US;
+        let mut best = (f64::INFINITY, 0.0);
+        let mut k = 0u64;
+        while t < START_US + duration_us {
+            let up = uniform(&mut rng, 1000.0, 3000.0);
+            let down = uniform(&mut rng, 1000.0, 3000.0);
+            let lost = rng.next() < 0.05 || rng.next() < 0.05;
+            if !lost {
+                exchange(&mut cs, remote, t, up, 5.0, down, 1);
+                let x = Exchange::new(
+                    t,
+                    remote.at(t as f64 + up),
+                    remote.at(t as f64 + up + 5.0),
+                    (t as f64 + up + 5.0 + down).round() as u64,
+                )
+                .unwrap();
+                if x.rtt_us < best.0 {
+                    best = (x.rtt_us, x.offset_us - remote.true_offset(x.t_mid_us));
+                }
+            }
+            k += 1;
+            t += if k % 2 == 1 { 300 } else { 99_700 };
+        }
+        let est = cs.estimate().unwrap();
+        let err = est.offset_us - remote.true_offset(est.t_local_us);
+        assert!(est.uncertainty_us >= err.abs(), "{est:?} error {err}");
+        (err.abs(), best.1.abs())
+    }
+
+    #[test]
+    fn symmetric_jitter_converges_from_each_legs_floor() {
+        // Two crystals 50 ppm apart; 40 s of history (the ring holds the last 25.6 s).
+        let remote = Remote {
+            offset_us: 1e9,
+            drift_ppm: 50.0,
+        };
+        let (mut ours, mut single) = (Vec::new(), Vec::new());
+        for seed in 1..=20 {
+            let (e, b) = jittered_run(seed, remote, 40_000_000);
+            ours.push(e);
+            single.push(b);
+        }
+        ours.sort_by(f64::total_cmp);
+        single.sort_by(f64::total_cmp);
+        // A single both-legs-fast exchange is rare; each leg being fast once is not.
+        assert!(ours[10] < 15.0, "median error {} µs: {ours:?}", ours[10]);
+        assert!(ours[19] < 60.0, "worst error {} µs: {ours:?}", ours[19]);
+        assert!(
+            single[10] > 2.0 * ours[10],
+            "lowest-RTT exchange median {} µs vs {} µs",
+            single[10],
+            ours[10]
+        );
+        let est = {
+            let mut cs = ClockSync::new();
+            let mut rng = Lcg(99);
+            for i in 0..400u64 {
+                let j = uniform(&mut rng, 0.0, 2000.0);
+                exchange(&mut cs, remote, START_US + i * 50_000, 1000.0 + j, 5.0, 1000.0, 1);
+            }
+            cs.estimate().unwrap()
+        };
+        assert!((est.drift_ppm - 50.0).abs() < 0.5, "{est:?}");
+    }
+
+    #[test]
+    fn late_reply_from_the_previous_session_is_refused() {
+        let a = Remote {
+            offset_us: 5_000.0,
+            drift_ppm: 0.0,
+        };
+        let b = Remote {
+            offset_us: 7_000_000.0,
+            drift_ppm: 0.0,
+        };
+        let mut cs = ClockSync::new();
+        let mut t = START_US;
+        for _ in 0..5 {
+            exchange(&mut cs, a, t, 40.0, 5.0, 40.0, 1);
+            t += 10_000;
+        }
+        assert!(matches!(
+            exchange(&mut cs, b, t, 40.0, 5.0, 40.0, 2),
+            SyncEvent::Reset { .. }
+        ));
+        // A reply of the old session that the network held back: no flip back to its clock.
+        t += 10_000;
+        assert_eq!(
+            exchange(&mut cs, a, t, 40.0, 5.0, 40.0, 1),
+            SyncEvent::Rejected(SyncReject::StaleSession)
+        );
+        assert!((cs.estimate().unwrap().offset_us - 7_000_000.0).abs() < 1.0);
+        assert_eq!((cs.new_sessions(), cs.clock_steps(), cs.resets()), (1, 0, 1));
+        // A third session is new again, and counted.
+        assert!(matches!(
+            exchange(&mut cs, a, t + 10_000, 40.0, 5.0, 40.0, 3),
+            SyncEvent::Reset {
+                reason: ResetReason::NewSession
+            }
+        ));
+        assert_eq!(cs.new_sessions(), 2);
+    }
+
+    #[test]
+    fn fit_over_a_slice_matches_the_ring() {
+        let remote = Remote {
+            offset_us: -3e9,
+            drift_ppm: -20.0,
+        };
+        let mut cs = ClockSync::new();
+        let mut all = Vec::new();
+        let mut rng = Lcg(5);
+        for i in 0..300u64 {
+            let t1 = START_US + i * 20_000;
+            let (up, down) = (30.0 + 40.0 * rng.next(), 30.0 + 40.0 * rng.next());
+            let t2 = remote.at(t1 as f64 + up);
+            let t3 = remote.at(t1 as f64 + up + 4.0);
+            let t4 = (t1 as f64 + up + 4.0 + down).round() as u64;
+            cs.add_exchange(t1, t2, t3, t4, 9);
+            all.push(Exchange::new(t1, t2, t3, t4).unwrap());
+        }
+        // Reversed order: order must not matter.
+        all.reverse();
+        let ring = cs.estimate().unwrap();
+        let slice = fit(&all, 9).unwrap();
+        assert!((ring.offset_us - slice.offset_us).abs() < 1e-6, "{ring:?} {slice:?}");
+        assert!((ring.drift_ppm - slice.drift_ppm).abs() < 1e-9);
+        assert!((ring.drift_ppm + 20.0).abs() < 1.0, "{ring:?}");
+        assert_eq!(fit(&[], 1), None);
+        assert_eq!(
+            Exchange::new(10, 5, 4, 20),
+            Err(SyncReject::TimeReversed),
+            "t3 before t2"
+        );
     }
 }

@@ -6,3 +6,5 @@ pub mod coproc_process;
 pub mod eval;
 pub mod sim;
 pub mod stats;
+pub mod latency;
+pub mod netem;

@@ -40,6 +40,8 @@ pub struct EkfConfig {
     pub imu_yaw_drift_psd_rad2_s: f64,
     /// Drift of the effective-track scale (tyre wear, carpet changes): very slow.
     pub track_scale_psd_1_s: f64,
+    /// Drift of the wheel distance scale (tread wear, carpet changes): very slow.
+    pub wheel_scale_psd_1_s: f64,
 
     // ---------------------------------------------------------------- initial / reset
     /// σ of x and y before any SetPose or vision fix: anywhere on an FRC field.
@@ -53,13 +55,17 @@ pub struct EkfConfig {
     /// σ of the effective-track scale before it is learned: skid-steer drivetrains turn as if
     /// their track were 5–50 % wider than the geometric one.
     pub track_scale_sigma: f64,
+    /// σ of the wheel distance scale before it is learned (state `KS`): wheel radius and tread
+    /// wear are known to 1–2 %.
+    pub wheel_scale_sigma: f64,
     /// σ of the gyro bias at start (the IMU's own calibration is usually good to this).
     pub gyro_bias_sigma_rad_s: f64,
 
     // ---------------------------------------------------------------- wheels
-    /// Wheel-speed noise floor per odometry interval (encoder quantisation, stamp jitter).
+    /// Wheel-speed noise floor per odometry interval (vibration, uneven contact).
     pub wheel_speed_sigma_mps: f64,
-    /// Wheel-speed noise proportional to speed: wheel radius and tread wear are known to 1–2 %.
+    /// Wheel-speed noise proportional to speed, independent between intervals (slip under load,
+    /// uneven contact). The part of the error that persists, the wheel radius, is the state `KS`.
     pub wheel_speed_sigma_frac: f64,
     /// Differential drive: σ of the sideways speed (a tank drive does not slide sideways).
     pub wheel_lateral_sigma_mps: f64,
@@ -69,6 +75,15 @@ pub struct EkfConfig {
     pub wheel_yaw_rate_sigma_frac: f64,
     /// Below this wheel speed (each wheel) the wheels count as standing still.
     pub wheel_still_mps: f64,
+    /// σ of one wheel distance reading: encoder quantisation (an FRC integrated encoder counts
+    /// 0.05–0.25 mm of tread; σ = count/√12) plus backlash. A speed over an interval is the
+    /// difference of two readings divided by its length, so this noise grows as 1/dt: nothing
+    /// for a 20 ms loop, metres per second for samples microseconds apart (a late robot loop
+    /// catching up).
+    pub wheel_distance_sigma_m: f64,
+    /// σ of a drive reading's stamp against the instant its distances were measured (loop and
+    /// conversion jitter): it moves each reading by speed × this, again ∝ 1/dt in the speeds.
+    pub wheel_time_sigma_s: f64,
 
     // ---------------------------------------------------------------- IMU
     /// Gyro rate white noise per sample (MEMS gyros: ~0.005 rad/s at 50–200 Hz, plus vibration).
@@ -173,11 +188,13 @@ impl Default for EkfConfig {
             gyro_bias_psd_rad2_s3: 1e-8,
             imu_yaw_drift_psd_rad2_s: 5e-6,
             track_scale_psd_1_s: 1e-6,
+            wheel_scale_psd_1_s: 1e-6,
             initial_sigma_m: 10.0,
             initial_sigma_rad: std::f64::consts::PI,
             set_pose_sigma_m: 0.01,
             set_pose_sigma_rad: 0.01,
             track_scale_sigma: 0.2,
+            wheel_scale_sigma: 0.02,
             gyro_bias_sigma_rad_s: 0.01,
             wheel_speed_sigma_mps: 0.01,
             wheel_speed_sigma_frac: 0.02,
@@ -185,6 +202,8 @@ impl Default for EkfConfig {
             wheel_yaw_rate_sigma_rad_s: 0.02,
             wheel_yaw_rate_sigma_frac: 0.1,
             wheel_still_mps: 0.005,
+            wheel_distance_sigma_m: 1e-4,
+            wheel_time_sigma_s: 5e-4,
             gyro_rate_sigma_rad_s: 0.01,
             gyro_yaw_sigma_rad: 0.002,
             imu_time_sigma_s: 0.01,
@@ -273,10 +292,14 @@ impl EkfConfig {
             ("imu_yaw_drift_psd_rad2_s", self.imu_yaw_drift_psd_rad2_s),
             ("track_scale_psd_1_s", self.track_scale_psd_1_s),
             ("track_scale_sigma", self.track_scale_sigma),
+            ("wheel_scale_psd_1_s", self.wheel_scale_psd_1_s),
+            ("wheel_scale_sigma", self.wheel_scale_sigma),
             ("gyro_bias_sigma_rad_s", self.gyro_bias_sigma_rad_s),
             ("wheel_speed_sigma_frac", self.wheel_speed_sigma_frac),
             ("wheel_yaw_rate_sigma_frac", self.wheel_yaw_rate_sigma_frac),
             ("wheel_still_mps", self.wheel_still_mps),
+            ("wheel_distance_sigma_m", self.wheel_distance_sigma_m),
+            ("wheel_time_sigma_s", self.wheel_time_sigma_s),
             ("imu_time_sigma_s", self.imu_time_sigma_s),
             (
                 "static_min_accel_var_m2_s4",

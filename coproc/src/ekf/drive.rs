@@ -28,6 +28,21 @@ pub struct Twist {
     pub module_residual_mps: f64,
     /// Interval length (0 for instantaneous chassis speeds).
     pub dt_s: f64,
+    /// Variances of `vx`, `vy` and `w` from the noise of the two readings that bound the interval
+    /// ([`reading_speed_var`]): ∝ 1/dt², so huge for intervals of microseconds. It does not
+    /// accumulate into the position (consecutive intervals share a reading, so their errors
+    /// cancel), only into what the twist is compared with.
+    pub reading_var: [f64; 3],
+}
+
+/// Variance of one wheel's (or module's) mean speed over an interval of `dt_s` at about
+/// `speed_mps`, from the noise of the two distance readings that bound it: each is off by the
+/// encoder's quantisation (`wheel_distance_sigma_m`) and by the speed times the error of its
+/// stamp (`wheel_time_sigma_s`: when the distance was measured vs when it says it was).
+pub fn reading_speed_var(cfg: &EkfConfig, speed_mps: f64, dt_s: f64) -> f64 {
+    let per_reading =
+        cfg.wheel_distance_sigma_m.powi(2) + (speed_mps * cfg.wheel_time_sigma_s).powi(2);
+    2.0 * per_reading / (dt_s * dt_s).max(1e-18)
 }
 
 /// Why a reading pair gave no twist.
@@ -75,6 +90,10 @@ pub fn interval_twist(
                 vl = 0.5 * (lva + lvb);
                 vr = 0.5 * (rva + rvb);
             }
+            let (var_l, var_r) = (
+                reading_speed_var(cfg, vl, dt_s),
+                reading_speed_var(cfg, vr, dt_s),
+            );
             Ok(Twist {
                 vx_mps: 0.5 * (vl + vr),
                 vy_mps: 0.0,
@@ -83,6 +102,11 @@ pub fn interval_twist(
                 moving: vl.abs() > still || vr.abs() > still,
                 module_residual_mps: 0.0,
                 dt_s,
+                reading_var: [
+                    0.25 * (var_l + var_r),
+                    0.0,
+                    (var_l + var_r) / cfg.track_width_m.powi(2),
+                ],
             })
         }
         (
@@ -139,6 +163,16 @@ pub fn interval_twist(
                 .try_inverse()
                 .map(|inv| inv * atb)
                 .ok_or(TwistError::ModuleCount)?;
+            // Reading noise: every displacement component carries its module's speed variance
+            // (× dt², in distance units); least squares propagates it as var · (AᵀA)⁻¹.
+            let mean_var = (0..n)
+                .map(|i| {
+                    let speed = disp[i][0].hypot(disp[i][1]) / dt_s;
+                    reading_speed_var(cfg, speed, dt_s)
+                })
+                .sum::<f64>()
+                / n as f64;
+            let cov = ata.try_inverse().unwrap_or_else(Matrix3::identity) * mean_var;
             let mut sq = 0.0;
             for (i, d) in disp.iter().enumerate().take(n) {
                 let [px, py] = cfg.module_positions_m[i];
@@ -154,6 +188,7 @@ pub fn interval_twist(
                 moving,
                 module_residual_mps: (sq / n as f64).sqrt() / dt_s,
                 dt_s,
+                reading_var: [cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]],
             })
         }
         (DriveReading::ChassisSpeeds { .. }, DriveReading::ChassisSpeeds { .. }) => {
@@ -179,6 +214,7 @@ pub fn chassis_twist(cfg: &EkfConfig, r: &DriveReading) -> Twist {
                 || omega_rad_s.abs() * 0.3 > cfg.wheel_still_mps,
             module_residual_mps: 0.0,
             dt_s: 0.0,
+            reading_var: [0.0; 3],
         },
         _ => Twist {
             vx_mps: 0.0,
@@ -188,6 +224,7 @@ pub fn chassis_twist(cfg: &EkfConfig, r: &DriveReading) -> Twist {
             moving: false,
             module_residual_mps: 0.0,
             dt_s: 0.0,
+            reading_var: [0.0; 3],
         },
     }
 }

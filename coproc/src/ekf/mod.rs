@@ -5,14 +5,16 @@
 //! The motion is planar: one rotation angle, so there is no attitude manifold for an
 //! error-state formulation to protect, and wrapping the yaw residual is all the "manifold" care
 //! needed. The models are mildly non-linear (rotation by the heading) and the state is small
-//! (9), so analytic Jacobians are exact enough and cheap — cheap matters, because a late camera
+//! (10), so analytic Jacobians are exact enough and cheap — cheap matters, because a late camera
 //! fix makes the filter rewind and re-run everything after it. A UKF would cost 19 sigma points
 //! per step for no accuracy gain at these nonlinearities.
 //!
 //! # State
-//! `x, y, yaw` (field pose), `vx, vy` (body velocity), `w` (yaw rate), `bg` (gyro z bias),
-//! `psi` (IMU yaw offset: the IMU's zero is not the field's), `kt` (effective-track scale of a
-//! differential drive: skid-steer robots turn as if their track were wider). See [`state`].
+//! `x, y, yaw` (field pose), `vx, vy` (body velocity as the wheels measure it), `w` (yaw rate),
+//! `bg` (gyro z bias), `psi` (IMU yaw offset: the IMU's zero is not the field's), `kt`
+//! (effective-track scale of a differential drive: skid-steer robots turn as if their track were
+//! wider), `ks` (wheel distance scale: the robot travels `ks` × what the wheels say). See
+//! [`state`].
 //!
 //! # Models
 //! * Process: constant body velocity and yaw rate between inputs; yaw-rate, bias and offset
@@ -74,7 +76,7 @@ use serde::Serialize;
 pub use config::EkfConfig;
 use drive::{DriveKind, Twist};
 use imu::ImuPre;
-use state::{BG, Filter, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y, wrap};
+use state::{BG, Filter, KS, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y, wrap};
 use vision::{CHI2_1DOF_999, CHI2_3DOF_999, CameraStats, MAX_CAMERAS, Reloc, RelocBuffer};
 
 /// Measurements rejected by the χ² gate (or unusable), per source.
@@ -148,6 +150,8 @@ struct Core {
     imu: ImuPre,
     /// Twist of the current odometry interval (known when the next drive sample is in).
     twist: Option<Twist>,
+    /// Reading-noise variances of the twist last applied (`Twist::reading_var`).
+    reading_var: [f64; 3],
     /// The body velocity up to this instant is a known odometry input (not extrapolated).
     input_until_us: u64,
     last_drive: Option<(u64, DriveReading)>,
@@ -493,6 +497,7 @@ impl Core {
             psi_known: false,
             imu: ImuPre::default(),
             twist: None,
+            reading_var: [0.0; 3],
             input_until_us: 0,
             last_drive: None,
             last_gyro_us: None,
@@ -528,8 +533,8 @@ impl Core {
             },
             pose: Pose2d::new(x[X], x[Y], wrap(x[TH])),
             covariance: cov,
-            vx_mps: c * x[VX] - s * x[VY],
-            vy_mps: s * x[VX] + c * x[VY],
+            vx_mps: x[KS] * (c * x[VX] - s * x[VY]),
+            vy_mps: x[KS] * (s * x[VX] + c * x[VY]),
             omega_rad_s: x[W],
             published_coproc_us: 0,
             seq: 0,
@@ -629,7 +634,9 @@ impl Core {
         if tw.moving {
             self.flags &= !pose_flags::RESET;
         }
-        if tw.module_residual_mps > cfg.slip_speed_mismatch_mps {
+        if tw.module_residual_mps
+            > cfg.slip_speed_mismatch_mps + 3.0 * (tw.reading_var[0] + tw.reading_var[1]).sqrt()
+        {
             self.flag_slip(cfg, t_us);
         }
         self.slipping = t_us < self.slip_until_us;
@@ -673,12 +680,19 @@ impl Core {
         let r = Matrix3::from_diagonal(&Vector3::new(sv * sv, sl * sl, sw * sw));
         // Plausibility: the new interval's mean may differ from the last by what the robot can
         // accelerate in between.
+        // The readings' own noise (∝ 1/dt, see `drive::reading_speed_var`) is left out of the
+        // velocity input, whose position it does not move, but not out of the comparisons: the
+        // previous interval's speed (the prediction) carries that interval's reading noise.
+        let read = Vector3::from(tw.reading_var);
+        let read_prev = Vector3::from(self.reading_var);
         let dt_change = tw.dt_s.max(cfg.max_step_s);
         let r_gate = r + Matrix3::from_diagonal(&Vector3::new(
-            cfg.accel_psd_m2_s3 * dt_change,
-            cfg.accel_psd_m2_s3 * dt_change,
-            0.0,
+            cfg.accel_psd_m2_s3 * dt_change + read[0] + read_prev[0],
+            cfg.accel_psd_m2_s3 * dt_change + read[1] + read_prev[1],
+            read[2],
         ));
+        let r_gate = if std::env::var_os("NO_GATE").is_some() { r + Matrix3::from_diagonal(&Vector3::new(cfg.accel_psd_m2_s3 * dt_change, cfg.accel_psd_m2_s3 * dt_change, 0.0)) } else { r_gate };
+        self.reading_var = tw.reading_var;
         if let Ok(d2) = self.f.mahalanobis(&h, &nu, &r_gate)
             && d2 > CHI2_3DOF_999
         {
@@ -686,12 +700,21 @@ impl Core {
             self.flag_slip(cfg, t_us);
         }
         if self.slipping {
+            // A slipping wheel's error persists for the slip (a spinning wheel, a shove the
+            // wheels never feel), so the intervals within one `slip_hold_s` share one reading's
+            // worth of information; as independent readings, a hundred weak ones would add up
+            // to a strong one. And slipping wheels say nothing about the no-slip kinematics:
+            // the track scale is not touched.
+            let share = (cfg.slip_hold_s / tw.dt_s.max(1e-6)).max(1.0);
             let r = Matrix3::from_diagonal(&Vector3::new(
                 cfg.slip_wheel_sigma_mps.powi(2),
                 cfg.slip_wheel_sigma_mps.powi(2),
                 cfg.slip_wheel_yaw_rate_sigma_rad_s.powi(2),
-            ));
-            let _ = self.f.update(&h, &nu, &r, None);
+            )) * share
+                + Matrix3::from_diagonal(&read);
+            let mut h_slip = h;
+            h_slip[(2, KT)] = 0.0;
+            let _ = self.f.update(&h_slip, &nu, &r, None);
             return;
         }
         self.f.reset_state(VX, tw.vx_mps, sv * sv);
@@ -711,7 +734,7 @@ impl Core {
             return;
         }
         let nu_w = SVector::<f64, 1>::new(nu[2]);
-        let r_w = SMatrix::<f64, 1, 1>::new(sw * sw);
+        let r_w = SMatrix::<f64, 1, 1>::new(sw * sw + if std::env::var_os("NO_RW").is_some() {0.0} else {read[2]});
         if self
             .f
             .update(&hw, &nu_w, &r_w, Some((CHI2_1DOF_999, &r_w)))
@@ -842,8 +865,10 @@ impl Core {
         } else {
             gyro_w
         };
+        // Beyond three σ of the wheel readings' own noise.
+        let reading = if std::env::var_os("NO_SY").is_some() {0.0} else {3.0 * tw.reading_var[2].sqrt()};
         if (tw.w_rad_s - pred).abs()
-            > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs()
+            > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs() + reading
         {
             self.flag_slip(cfg, t_us);
         }
@@ -869,7 +894,8 @@ impl Core {
         self.v_cf[0] += ax * dt + (tw.vx_mps - self.v_cf[0]) * k;
         self.v_cf[1] += ay * dt + (tw.vy_mps - self.v_cf[1]) * k;
         let mismatch = (tw.vx_mps - self.v_cf[0]).hypot(tw.vy_mps - self.v_cf[1]);
-        if self.imu.learned && mismatch > cfg.slip_speed_mismatch_mps {
+        let reading = if std::env::var_os("NO_SA").is_some() {0.0} else {3.0 * (tw.reading_var[0] + tw.reading_var[1]).sqrt()};
+        if self.imu.learned && mismatch > cfg.slip_speed_mismatch_mps + reading {
             self.flag_slip(cfg, t_us);
         }
     }
@@ -877,11 +903,12 @@ impl Core {
     fn apply_vision(&mut self, cfg: &EkfConfig, t_us: u64, v: &VisionFix) {
         let cam = v.camera_id as usize;
         let x = self.f.x;
-        let tau = vision::correlation_interval_s(cfg, x[VX].hypot(x[VY]), x[W]);
+        let tau = vision::correlation_interval_s(cfg, x[KS] * x[VX].hypot(x[VY]), x[W]);
         self.cams[cam].observe_time(t_us, tau, cfg.vision_systematic_s);
         let (s, c) = x[TH].sin_cos();
         // Stamp uncertainty: the pose moves by v·δt.
-        let vel = Vector3::new(c * x[VX] - s * x[VY], s * x[VX] + c * x[VY], x[W]);
+        let (vx, vy) = (x[KS] * x[VX], x[KS] * x[VY]);
+        let vel = Vector3::new(c * vx - s * vy, s * vx + c * vy, x[W]);
         let r_fix = Matrix3::from_row_slice(&v.covariance);
         let r_fix = (r_fix + r_fix.transpose()) * 0.5;
         let r_base = r_fix + vel * vel.transpose() * cfg.vision_time_sigma_s.powi(2);
@@ -894,31 +921,39 @@ impl Core {
             v.pose.y_m - x[Y],
             wrap(v.pose.yaw_rad - x[TH]),
         );
-        // The camera's own scatter: the innovation normalised by its claimed covariance alone
-        // (covariance matching: E[ννᵀ] = HPHᵀ + R, and HPHᵀ is the smaller term whenever the
-        // camera is judged; see `observe_nis`).
         let Some(r_chol) = r_base.cholesky() else {
             self.counters.invalid += 1;
             return;
         };
-        let d2_camera = nu.dot(&r_chol.solve(&nu));
-        let filter_knows_better = {
-            let p = self.f.p.fixed_view::<3, 3>(0, 0);
-            (r_chol.solve(&p.into_owned())).trace() < 3.0
-        };
+        let p_pose = self.f.p.fixed_view::<3, 3>(0, 0).into_owned();
+        // The camera is judged only while the filter knows the pose better than the fix claims
+        // to (then the innovation is mostly the camera's own error; see `observe_nis`).
+        let filter_knows_better = r_chol.solve(&p_pose).trace() < 3.0;
+        let d2_learn = (p_pose + r_base * self.cams[cam].raw_scale())
+            .cholesky()
+            .map(|ch| nu.dot(&ch.solve(&nu)));
         let stats = self.cams[cam];
+        let x_p00 = self.f.p[(0, 0)];
         let r_gate = r_base * stats.scale(cfg);
         let r_upd = stats.update_covariance(cfg, &r_base);
         let res = self
             .f
             .update(&h, &nu, &r_upd, Some((cfg.vision_gate_chi2, &r_gate)));
+        if std::env::var_os("EKF_DBG").is_some() {
+            eprintln!("DBG t {} nu [{:.3} {:.3} {:.3}] rb {:.5} rupd {:.5} rgate {:.5} p {:.5} recent {:?} res {:?}", t_us, nu[0], nu[1], nu[2], r_base[(0,0)], r_upd[(0,0)], r_gate[(0,0)], x_p00, stats, res);
+        }
         match res {
             Ok(_) => {
-                if filter_knows_better {
-                    self.cams[cam].observe_nis(cfg, d2_camera);
+                if filter_knows_better && let Some(d2) = d2_learn {
+                    self.cams[cam].observe_nis(cfg, d2);
                 }
+                let filter_was_wrong = self.reloc.blames_filter(cfg);
                 for c in self.cams.iter_mut() {
-                    c.settle_rejects(cfg);
+                    if filter_was_wrong {
+                        c.discard_rejects();
+                    } else {
+                        c.settle_rejects(cfg);
+                    }
                 }
                 self.counters.vision_accepted += 1;
                 self.flags |= pose_flags::ABSOLUTE;

@@ -5,16 +5,16 @@ use nalgebra::{Cholesky, SMatrix, SVector};
 use super::config::EkfConfig;
 
 /// Number of states.
-pub const N: usize = 9;
+pub const N: usize = 10;
 /// Field x of the robot's turning centre (m).
 pub const X: usize = 0;
 /// Field y (m).
 pub const Y: usize = 1;
 /// Field yaw, CCW from field +x (rad, wrapped).
 pub const TH: usize = 2;
-/// Body-frame forward speed (m/s).
+/// Body-frame forward speed as the wheels measure it (m/s); the robot moves at `KS · VX`.
 pub const VX: usize = 3;
-/// Body-frame leftward speed (m/s).
+/// Body-frame leftward speed as the wheels measure it (m/s); the robot moves at `KS · VY`.
 pub const VY: usize = 4;
 /// Yaw rate (rad/s).
 pub const W: usize = 5;
@@ -24,6 +24,11 @@ pub const BG: usize = 6;
 pub const PSI: usize = 7;
 /// Effective-track scale of a differential drive: `wheel_yaw_rate = KT · W`.
 pub const KT: usize = 8;
+/// Wheel distance scale: true travel = `KS` × what the wheels (encoders × nominal radius) say.
+/// Wheel radius, tread wear and carpet compression make it differ from 1 by a few per cent, the
+/// same for every interval: a bias, which white per-interval speed noise cannot represent (the
+/// position error it causes grows with distance, not with √time).
+pub const KS: usize = 9;
 
 pub type Vec9 = SVector<f64, N>;
 pub type Mat9 = SMatrix<f64, N, N>;
@@ -59,6 +64,7 @@ impl Filter {
     pub fn new(cfg: &EkfConfig) -> Self {
         let mut x = Vec9::zeros();
         x[KT] = 1.0;
+        x[KS] = 1.0;
         let mut p = Mat9::zeros();
         let diag = [
             cfg.initial_sigma_m.powi(2),
@@ -70,6 +76,7 @@ impl Filter {
             cfg.gyro_bias_sigma_rad_s.powi(2),
             cfg.initial_sigma_rad.powi(2),
             cfg.track_scale_sigma.powi(2).max(1e-12),
+            cfg.wheel_scale_sigma.powi(2).max(1e-12),
         ];
         for (i, d) in diag.iter().enumerate() {
             p[(i, i)] = *d;
@@ -81,7 +88,8 @@ impl Filter {
     ///
     /// Position integrates the body velocity along the mid-step heading (the same second-order
     /// rule the dead-reckoning baseline uses), so one odometry interval lands exactly where the
-    /// wheels say when the velocity state equals the interval's mean wheel speed.
+    /// wheels say (times the learned wheel scale `KS`) when the velocity state equals the
+    /// interval's mean wheel speed.
     /// `velocity_known`: the body velocity over this step is the current odometry interval's
     /// mean, already known (it was set as the input); then no acceleration noise applies.
     pub fn predict_step(&mut self, cfg: &EkfConfig, dt_s: f64, velocity_known: bool) {
@@ -89,11 +97,13 @@ impl Filter {
             return;
         }
         let x = &mut self.x;
-        let (vx, vy, w) = (x[VX], x[VY], x[W]);
+        let (vx, vy, w, ks) = (x[VX], x[VY], x[W], x[KS]);
         let th_m = x[TH] + 0.5 * w * dt_s;
         let (s, c) = th_m.sin_cos();
-        let dxf = (vx * c - vy * s) * dt_s;
-        let dyf = (vx * s + vy * c) * dt_s;
+        // Field-frame displacement at the wheels' scale, and at the true scale.
+        let dxw = (vx * c - vy * s) * dt_s;
+        let dyw = (vx * s + vy * c) * dt_s;
+        let (dxf, dyf) = (ks * dxw, ks * dyw);
         x[X] += dxf;
         x[Y] += dyf;
         x[TH] = wrap(x[TH] + w * dt_s);
@@ -101,12 +111,14 @@ impl Filter {
         let mut f = Mat9::identity();
         f[(X, TH)] = -dyf;
         f[(X, W)] = -dyf * 0.5 * dt_s;
-        f[(X, VX)] = c * dt_s;
-        f[(X, VY)] = -s * dt_s;
+        f[(X, VX)] = ks * c * dt_s;
+        f[(X, VY)] = -ks * s * dt_s;
+        f[(X, KS)] = dxw;
         f[(Y, TH)] = dxf;
         f[(Y, W)] = dxf * 0.5 * dt_s;
-        f[(Y, VX)] = s * dt_s;
-        f[(Y, VY)] = c * dt_s;
+        f[(Y, VX)] = ks * s * dt_s;
+        f[(Y, VY)] = ks * c * dt_s;
+        f[(Y, KS)] = dyw;
         f[(TH, W)] = dt_s;
 
         let mut p = f * self.p * f.transpose();
@@ -118,6 +130,7 @@ impl Filter {
         p[(BG, BG)] += cfg.gyro_bias_psd_rad2_s3 * dt_s;
         p[(PSI, PSI)] += cfg.imu_yaw_drift_psd_rad2_s * dt_s;
         p[(KT, KT)] += cfg.track_scale_psd_1_s * dt_s;
+        p[(KS, KS)] += cfg.wheel_scale_psd_1_s * dt_s;
         self.p = symmetrize(&p);
     }
 

@@ -37,8 +37,9 @@ pub struct CameraStats {
     recent: f64,
     /// The same over `vision_systematic_s` (for the systematic part of the error).
     recent_long: f64,
-    /// Running median of the normalised innovation squared of its fixes.
-    nis_median: f64,
+    /// Covariance-matching estimate of how much more its fixes scatter than they claim (not
+    /// clamped; [`Self::scale`] is).
+    nis_scale: f64,
     /// Gated-out fixes not yet counted: they count as "above the median" once another fix is
     /// accepted (then the filter was right and the camera wrong); a relocalisation discards
     /// them (then the filter was wrong).
@@ -51,7 +52,7 @@ impl CameraStats {
             last_t_us: None,
             recent: 0.0,
             recent_long: 0.0,
-            nis_median: CHI2_3DOF_MEDIAN * cfg.vision_initial_scale,
+            nis_scale: cfg.vision_initial_scale,
             pending_rejects: 0,
         }
     }
@@ -71,7 +72,12 @@ impl CameraStats {
     /// Covariance scale for gating and updating: how much more an accepted fix of this camera
     /// scatters than its covariance claims (robust: a median, so flipped poses do not drive it).
     pub fn scale(&self, cfg: &EkfConfig) -> f64 {
-        (self.nis_median / CHI2_3DOF_MEDIAN).clamp(1.0, cfg.vision_max_scale)
+        self.nis_scale.clamp(1.0, cfg.vision_max_scale)
+    }
+
+    /// The unclamped estimate, for the NIS of the next fix ([`Self::observe_nis`]).
+    pub fn raw_scale(&self) -> f64 {
+        self.nis_scale
     }
 
     /// Update covariance of one fix, from its claimed covariance `r` (stamp term included).
@@ -88,27 +94,31 @@ impl CameraStats {
         r * (self.recent.max(1.0) + excess * self.recent_long.max(1.0))
     }
 
-    /// Feeds the NIS of an accepted fix (stochastic-approximation median, steps of
-    /// `1/vision_consistency_fixes` in log space).
+    /// Feeds the NIS of an accepted fix, `d2 = νᵀ (H P Hᵀ + s·R)⁻¹ ν` with `s` =
+    /// [`Self::raw_scale`]: covariance matching (Mehra 1972), `E[ν νᵀ] = H P Hᵀ + s·R`, solved
+    /// for `s` by a stochastic-approximation median (the median NIS of a consistent camera is
+    /// the χ²₃ median; steps of `1/vision_consistency_fixes` in log space). The filter's own
+    /// uncertainty is part of `S`: leaving it out would blame the camera for it.
     pub fn observe_nis(&mut self, cfg: &EkfConfig, d2: f64) {
         let step = 1.0 + 1.0 / cfg.vision_consistency_fixes;
-        if d2 > self.nis_median {
-            self.nis_median *= step;
+        if d2 > CHI2_3DOF_MEDIAN {
+            self.nis_scale *= step;
         } else {
-            self.nis_median /= step;
+            self.nis_scale /= step;
         }
-        self.nis_median = self.nis_median.clamp(0.1, 1e6);
+        self.nis_scale = self.nis_scale.clamp(0.01, 1e6);
     }
 
     pub fn observe_reject(&mut self) {
         self.pending_rejects = self.pending_rejects.saturating_add(1).min(10_000);
     }
 
-    /// The filter agreed with some camera: this camera's pending rejections were its own fault.
+    /// The filter agreed with some camera after rejecting fixes that did not point at the filter
+    /// ([`RelocBuffer::blames_filter`]): this camera's pending rejections were its own fault.
     pub fn settle_rejects(&mut self, cfg: &EkfConfig) {
         let step = 1.0 + 1.0 / cfg.vision_consistency_fixes;
         for _ in 0..self.pending_rejects {
-            self.nis_median = (self.nis_median * step).min(1e6);
+            self.nis_scale = (self.nis_scale * step).min(1e6);
         }
         self.pending_rejects = 0;
     }
@@ -197,6 +207,49 @@ impl RelocBuffer {
         (0..self.len).map(move |k| &self.items[(self.head + k) % RELOC_CAPACITY])
     }
 
+    /// Mean position offset (fix − estimate) of the buffered fixes.
+    fn mean_offset(&self) -> (f64, f64) {
+        let n = self.len.max(1) as f64;
+        let (mut dx, mut dy) = (0.0, 0.0);
+        for s in self.iter() {
+            dx += (s.fix[0] - s.est[0]) / n;
+            dy += (s.fix[1] - s.est[1]) / n;
+        }
+        (dx, dy)
+    }
+
+    /// Every buffered fix agrees with the estimate moved by one rigid correction (rotation by
+    /// `dyaw` about the field origin, then translation by `(tx, ty)`).
+    fn consistent(&self, cfg: &EkfConfig, dyaw: f64, tx: f64, ty: f64) -> bool {
+        let (sn, cs) = dyaw.sin_cos();
+        self.iter().all(|s| {
+            let px = cs * s.est[0] - sn * s.est[1] + tx;
+            let py = sn * s.est[0] + cs * s.est[1] + ty;
+            let nu = Vector3::new(
+                s.fix[0] - px,
+                s.fix[1] - py,
+                wrap(s.fix[2] - s.est[2] - dyaw),
+            );
+            let r = Matrix3::from_row_slice(&s.cov);
+            match r.cholesky() {
+                Some(ch) => nu.dot(&ch.solve(&nu)) <= cfg.vision_gate_chi2,
+                None => false,
+            }
+        })
+    }
+
+    /// Whether the gated-out fixes since the last accepted one point at the filter rather than
+    /// at the cameras: several of them, agreeing with each other under one position correction.
+    /// (Outliers scatter independently; fixes rejected because the filter was off all show the
+    /// same offset.)
+    pub fn blames_filter(&self, cfg: &EkfConfig) -> bool {
+        if self.len < 2 {
+            return false;
+        }
+        let (dx, dy) = self.mean_offset();
+        self.consistent(cfg, 0.0, dx, dy)
+    }
+
     /// Decides whether the buffered fixes prove the filter wrong. They must be numerous, span
     /// enough time and robot motion, and agree with each other under one correction; a heading
     /// change also needs a longer span and multi-tag fixes or two cameras.
@@ -221,28 +274,8 @@ impl RelocBuffer {
             c
         };
         // 1. Pure translation (heading agrees).
-        let (mut dx, mut dy) = (0.0, 0.0);
-        for s in self.iter() {
-            dx += (s.fix[0] - s.est[0]) / n;
-            dy += (s.fix[1] - s.est[1]) / n;
-        }
-        let consistent = |dyaw: f64, tx: f64, ty: f64| {
-            self.iter().all(|s| {
-                let (sn, cs) = dyaw.sin_cos();
-                let px = cs * s.est[0] - sn * s.est[1] + tx;
-                let py = sn * s.est[0] + cs * s.est[1] + ty;
-                let nu = Vector3::new(
-                    s.fix[0] - px,
-                    s.fix[1] - py,
-                    wrap(s.fix[2] - s.est[2] - dyaw),
-                );
-                let r = Matrix3::from_row_slice(&s.cov);
-                match r.cholesky() {
-                    Some(ch) => nu.dot(&ch.solve(&nu)) <= cfg.vision_gate_chi2,
-                    None => false,
-                }
-            })
-        };
+        let (dx, dy) = self.mean_offset();
+        let consistent = |dyaw: f64, tx: f64, ty: f64| self.consistent(cfg, dyaw, tx, ty);
         // The evidence must span a change of viewpoint: a mis-calibrated camera's error changes
         // when the robot moves, a wrong filter pose's correction does not. (A robot put down
         // elsewhere re-localises once it moves.)

@@ -1,0 +1,25 @@
+//! The camera process: frames in, time-stamped AprilTag detections and a field pose fix with its
+//! covariance out, on iceoryx2, for every camera of the co-processor.
+//!
+//! Per camera: a [`source`] (V4L2 device, recorded files, or the synthetic [`render`]er) on its
+//! own capture thread hands the newest [`frame::Frame`] to a detection thread, which runs the
+//! [`pipeline`]: [`detect`] (AprilTag 36h11, the reference C library) → corners undistorted by the
+//! [`model`] → [`pose`] against the [`field`] layout → robot pose through the mount
+//! ([`geometry`]), gyro-constrained ([`yaw`]) when one tag alone is ambiguous → `VisionFix` to
+//! fusion and `TagDetections` for tools ([`process`]).
+
+pub mod calib;
+pub mod config;
+pub mod detect;
+pub mod family;
+pub mod field;
+pub mod frame;
+pub mod geometry;
+pub mod model;
+pub mod pipeline;
+pub mod pose;
+pub mod process;
+pub mod render;
+pub mod sim_truth;
+pub mod source;
+pub mod yaw;

@@ -1,0 +1,393 @@
+//! One camera's per-frame work: detect, filter, undistort, solve, sanity-check, and the messages.
+//!
+//! Decision rules, in order:
+//! - two or more field tags: multi-tag PnP, unambiguous; its heading also teaches the gyro offset;
+//! - one tag with a gyro heading available: the gyro-constrained planar solve (robot level on the
+//!   floor, yaw prior), which picks the right one of IPPE's two poses;
+//! - one tag without gyro: the better IPPE pose, dropped when its ambiguity ratio is too high;
+//! - any fix whose reprojection error, robot height, tilt or position is implausible is dropped.
+//!
+//! Every rejection is counted by reason.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use nalgebra::{Isometry3, Matrix3};
+use phil_wire::{MAX_FRAME_TAGS, Pose2d, TagDetections, VisionFix};
+use serde::{Deserialize, Serialize};
+
+use super::detect::{Detection, Detector, DetectorConfig, Rejections, TagFilter};
+use super::field::FieldLayout;
+use super::frame::Frame;
+use super::geometry::{Mount, field_from_camera, isometry_from_pose2d, pose2d_from_isometry};
+use super::model::CameraModel;
+use super::pose::{self, CameraSolve, TagObservation, planar};
+use super::yaw::GyroHeading;
+
+/// Pose-solve settings and sanity limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PoseConfig {
+    /// Floor on the corner noise behind the covariance, px. The noise itself is estimated from
+    /// the solve's residual; the floor keeps a lucky near-zero residual (one tag leaves only two
+    /// degrees of freedom) from claiming more than the detector can deliver.
+    pub min_corner_sigma_px: f64,
+    /// Single tag without gyro: drop the fix when best/second-best reprojection error exceeds
+    /// this (PhotonVision advises 0.2).
+    pub max_ambiguity: f64,
+    /// Drop fixes whose RMS reprojection error exceeds this, px.
+    pub max_reprojection_error_px: f64,
+    /// Drop 6-DoF fixes that put the robot's origin this far above or below the floor, m.
+    pub max_height_error_m: f64,
+    /// Drop 6-DoF fixes that tilt the robot more than this, rad.
+    pub max_tilt_rad: f64,
+    /// Drop fixes more than this outside the field, m.
+    pub field_margin_m: f64,
+    /// Use the gyro-constrained solve for single-tag frames when a heading is available.
+    pub use_gyro: bool,
+    /// σ added to the gyro heading (drift and timing over the offset window), rad.
+    pub gyro_sigma_rad: f64,
+    /// How long offset samples (fused pose, multi-tag fixes) are averaged, s.
+    pub gyro_offset_window_s: f64,
+    /// Multi-tag fixes teach the gyro offset only when their yaw σ is below this, rad.
+    pub learn_offset_max_sigma_rad: f64,
+}
+
+impl Default for PoseConfig {
+    fn default() -> Self {
+        Self {
+            min_corner_sigma_px: 0.2,
+            max_ambiguity: 0.2,
+            max_reprojection_error_px: 2.5,
+            max_height_error_m: 0.5,
+            max_tilt_rad: 0.35,
+            field_margin_m: 1.0,
+            use_gyro: true,
+            gyro_sigma_rad: 0.02,
+            gyro_offset_window_s: 30.0,
+            learn_offset_max_sigma_rad: 0.02,
+        }
+    }
+}
+
+impl PoseConfig {
+    pub fn validate(&self) -> Result<()> {
+        for (k, v) in [
+            ("min_corner_sigma_px", self.min_corner_sigma_px),
+            ("max_ambiguity", self.max_ambiguity),
+            ("max_reprojection_error_px", self.max_reprojection_error_px),
+            ("max_height_error_m", self.max_height_error_m),
+            ("max_tilt_rad", self.max_tilt_rad),
+            ("field_margin_m", self.field_margin_m),
+            ("gyro_sigma_rad", self.gyro_sigma_rad),
+            ("gyro_offset_window_s", self.gyro_offset_window_s),
+            ("learn_offset_max_sigma_rad", self.learn_offset_max_sigma_rad),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                anyhow::bail!("{k} must be a non-negative number");
+            }
+        }
+        if self.gyro_sigma_rad <= 0.0 {
+            anyhow::bail!("gyro_sigma_rad must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// Why a frame with tags gave no fix.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FixRejections {
+    /// A corner could not be undistorted (outside the calibrated lens model).
+    pub undistort: u64,
+    /// The solver found no usable pose (degenerate geometry).
+    pub solve: u64,
+    /// Single tag, no gyro, ambiguity above the limit.
+    pub ambiguous: u64,
+    pub reprojection: u64,
+    /// Robot off the floor, tilted, or off the field.
+    pub implausible: u64,
+}
+
+impl FixRejections {
+    pub fn total(&self) -> u64 {
+        self.undistort + self.solve + self.ambiguous + self.reprojection + self.implausible
+    }
+}
+
+/// Running totals of one camera.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub frames: u64,
+    pub frames_with_tags: u64,
+    pub tags_accepted: u64,
+    pub tags_rejected: Rejections,
+    pub fixes: u64,
+    pub multi_tag_fixes: u64,
+    pub gyro_fixes: u64,
+    pub fixes_rejected: FixRejections,
+}
+
+/// The pose part of a frame's result.
+#[derive(Clone, Copy, Debug)]
+pub struct Fix {
+    pub vision: VisionFix,
+    /// Optical-frame camera pose in the field.
+    pub field_from_optical: Isometry3<f64>,
+    pub reprojection_error_px: f64,
+    /// The single-tag ambiguity was settled by the gyro-constrained solve.
+    pub used_gyro: bool,
+}
+
+/// Everything one frame produced.
+#[derive(Clone, Debug, Default)]
+pub struct FrameResult {
+    pub accepted: Vec<Detection>,
+    pub rejected: Rejections,
+    pub fix: Option<Fix>,
+    /// The 6-DoF solve, when one ran (also for frames whose fix was then rejected).
+    pub solve: Option<CameraSolve>,
+    pub detect_us: u64,
+    pub solve_us: u64,
+}
+
+/// Static description of one camera for the pipeline.
+pub struct Pipeline {
+    pub camera_id: u8,
+    detector: Detector,
+    filter: TagFilter,
+    model: CameraModel,
+    field: FieldLayout,
+    mount: Mount,
+    tag_size_m: f64,
+    cfg: PoseConfig,
+    pub counters: Counters,
+}
+
+impl Pipeline {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        camera_id: u8,
+        detector: &DetectorConfig,
+        model: CameraModel,
+        field: FieldLayout,
+        mount: Mount,
+        tag_size_m: f64,
+        cfg: PoseConfig,
+    ) -> Result<Self> {
+        model.validate()?;
+        cfg.validate()?;
+        if !(tag_size_m.is_finite() && tag_size_m > 0.0) {
+            anyhow::bail!("tag_size_m must be a positive number of metres");
+        }
+        let filter = TagFilter::new(detector, field.tags.iter().map(|t| t.id));
+        Ok(Self {
+            camera_id,
+            detector: Detector::new(detector)?,
+            filter,
+            model,
+            field,
+            mount,
+            tag_size_m,
+            cfg,
+            counters: Counters::default(),
+        })
+    }
+
+    pub fn model(&self) -> &CameraModel {
+        &self.model
+    }
+
+    pub fn field(&self) -> &FieldLayout {
+        &self.field
+    }
+
+    pub fn mount(&self) -> &Mount {
+        &self.mount
+    }
+
+    pub fn pose_config(&self) -> &PoseConfig {
+        &self.cfg
+    }
+
+    /// Detects and solves one frame. `heading` (the gyro) is used for single-tag frames and
+    /// learns its offset from multi-tag ones.
+    pub fn process(&mut self, frame: &Frame, mut heading: Option<&mut GyroHeading>) -> Result<FrameResult> {
+        let t0 = Instant::now();
+        let raw = self.detector.detect(frame.width, frame.height, &frame.data)?;
+        let mut out = FrameResult::default();
+        out.accepted = self.filter.apply(&raw, &mut out.rejected);
+        out.detect_us = t0.elapsed().as_micros() as u64;
+        self.counters.frames += 1;
+        self.counters.tags_rejected.add(&out.rejected);
+        self.counters.tags_accepted += out.accepted.len() as u64;
+        if out.accepted.is_empty() {
+            return Ok(out);
+        }
+        self.counters.frames_with_tags += 1;
+        let t1 = Instant::now();
+        let result = self.solve(frame, &out.accepted, heading.as_deref_mut());
+        out.solve_us = t1.elapsed().as_micros() as u64;
+        match result {
+            Ok((fix, solve)) => {
+                out.solve = solve;
+                self.counters.fixes += 1;
+                self.counters.multi_tag_fixes += (fix.vision.tags_used >= 2) as u64;
+                self.counters.gyro_fixes += fix.used_gyro as u64;
+                if fix.vision.tags_used >= 2
+                    && let Some(h) = heading
+                {
+                    let yaw_sigma = fix.vision.covariance[8].sqrt();
+                    if yaw_sigma <= self.cfg.learn_offset_max_sigma_rad {
+                        h.on_fix(frame.exposure.t_us, fix.vision.pose.yaw_rad, yaw_sigma);
+                    }
+                }
+                out.fix = Some(fix);
+            }
+            Err((reason, solve)) => {
+                out.solve = solve;
+                reason(&mut self.counters.fixes_rejected);
+            }
+        }
+        Ok(out)
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn solve(
+        &self,
+        frame: &Frame,
+        accepted: &[Detection],
+        heading: Option<&mut GyroHeading>,
+    ) -> Result<(Fix, Option<CameraSolve>), (fn(&mut FixRejections), Option<CameraSolve>)> {
+        let mut obs = Vec::with_capacity(accepted.len());
+        for d in accepted {
+            let Some(tag) = self.field.tag(d.id) else {
+                continue;
+            };
+            let mut corners = [[0.0; 2]; 4];
+            let mut ok = true;
+            for (c, px) in corners.iter_mut().zip(&d.corners_px) {
+                match self.model.undistort(*px) {
+                    Some(n) => *c = n,
+                    None => ok = false,
+                }
+            }
+            if !ok {
+                return Err((|r| r.undistort += 1, None));
+            }
+            obs.push(TagObservation {
+                id: d.id,
+                corners_norm: corners,
+                field_from_tag: tag.field_from_tag,
+            });
+        }
+        let focal = [self.model.fx_px, self.model.fy_px];
+        let Some(solve) = pose::solve(&obs, self.tag_size_m, focal, self.cfg.min_corner_sigma_px) else {
+            return Err((|r| r.solve += 1, None));
+        };
+        let stamp = frame.exposure;
+        let make = |pose: Pose2d, cov: &Matrix3<f64>, field_from_optical: Isometry3<f64>, rms: f64, used_gyro: bool| {
+            let mut covariance = [0.0; 9];
+            for r in 0..3 {
+                for c in 0..3 {
+                    covariance[3 * r + c] = cov[(r, c)];
+                }
+            }
+            Fix {
+                vision: VisionFix {
+                    stamp,
+                    camera_id: self.camera_id,
+                    tags_used: solve.tags_used.min(u8::MAX as usize) as u8,
+                    pose,
+                    covariance,
+                    ambiguity: solve.ambiguity,
+                },
+                field_from_optical,
+                reprojection_error_px: rms,
+                used_gyro,
+            }
+        };
+        // Single tag with a gyro heading: the constrained solve settles the ambiguity.
+        if solve.tags_used == 1
+            && self.cfg.use_gyro
+            && let Some(h) = heading
+            && let Some((yaw, sigma)) = h.field_yaw_at(stamp.t_us)
+        {
+            let (points, norm) = pose::flatten(&obs, self.tag_size_m);
+            let mut starts = vec![self.robot_pose2d(&solve.optical_from_field)];
+            if let Some(alt) = &solve.alternative {
+                starts.push(self.robot_pose2d(alt));
+            }
+            let prior = planar::YawPrior {
+                yaw_rad: yaw,
+                sigma_rad: sigma,
+            };
+            let Some(p) = planar::solve(&points, &norm, focal, &self.mount, prior, &starts, self.cfg.min_corner_sigma_px)
+            else {
+                return Err((|r| r.solve += 1, Some(solve)));
+            };
+            if p.rms_px > self.cfg.max_reprojection_error_px {
+                return Err((|r| r.reprojection += 1, Some(solve)));
+            }
+            if !self.field.on_field(p.pose.x_m, p.pose.y_m, self.cfg.field_margin_m) {
+                return Err((|r| r.implausible += 1, Some(solve)));
+            }
+            let cam = self.mount.field_from_optical(&isometry_from_pose2d(&p.pose));
+            return Ok((make(p.pose, &p.covariance, cam, p.rms_px, true), Some(solve)));
+        }
+        if solve.tags_used == 1 && solve.ambiguity > self.cfg.max_ambiguity {
+            return Err((|r| r.ambiguous += 1, Some(solve)));
+        }
+        if solve.rms_px > self.cfg.max_reprojection_error_px {
+            return Err((|r| r.reprojection += 1, Some(solve)));
+        }
+        let field_from_optical = solve.field_from_optical();
+        let robot = self.mount.field_from_robot(&field_from_optical);
+        let (pose, cov) = pose::robot_pose(&solve.optical_from_field, &solve.covariance, &self.mount);
+        let up = robot.rotation * nalgebra::Vector3::z();
+        let tilt = up.z.clamp(-1.0, 1.0).acos();
+        if robot.translation.z.abs() > self.cfg.max_height_error_m
+            || tilt > self.cfg.max_tilt_rad
+            || !self.field.on_field(pose.x_m, pose.y_m, self.cfg.field_margin_m)
+            || !pose.is_finite()
+            || !cov.iter().all(|v| v.is_finite())
+        {
+            return Err((|r| r.implausible += 1, Some(solve)));
+        }
+        Ok((make(pose, &cov, field_from_optical, solve.rms_px, false), Some(solve)))
+    }
+
+    fn robot_pose2d(&self, optical_from_field: &Isometry3<f64>) -> Pose2d {
+        pose2d_from_isometry(&self.mount.field_from_robot(&optical_from_field.inverse()))
+    }
+
+    /// The per-frame record for iceoryx2.
+    pub fn message(&self, frame: &Frame, r: &FrameResult, published_coproc_us: u64) -> TagDetections {
+        let mut m = TagDetections {
+            stamp: frame.exposure,
+            published_coproc_us,
+            frame_seq: frame.seq as u32,
+            camera_id: self.camera_id,
+            count: r.accepted.len().min(MAX_FRAME_TAGS) as u8,
+            overflow: r.accepted.len().saturating_sub(MAX_FRAME_TAGS).min(255) as u8,
+            rejected: r.rejected.total().min(255) as u8,
+            ..Default::default()
+        };
+        for (i, d) in r.accepted.iter().take(MAX_FRAME_TAGS).enumerate() {
+            m.ids[i] = d.id;
+            m.hamming[i] = d.hamming;
+            m.margin[i] = d.decision_margin;
+            m.corners_px[i] = d.corners_px;
+        }
+        if let Some(f) = &r.fix {
+            m.has_fix = true;
+            m.fix = f.vision;
+            let cam = field_from_camera(&f.field_from_optical);
+            let t = cam.translation.vector;
+            let q = cam.rotation;
+            m.camera_position_m = [t.x, t.y, t.z];
+            m.camera_quaternion = [q.w, q.i, q.j, q.k];
+            m.reprojection_error_px = f.reprojection_error_px;
+        }
+        m
+    }
+}

@@ -1,0 +1,275 @@
+//! The camera process (`phil-coproc camera`): every `[[camera]]` of the config in one process,
+//! each camera on two threads of its own.
+//!
+//! - The **capture** thread owns the source (re-opened on failure, see
+//!   [`super::source::Reopening`]) and hands over only the newest frame: if detection is still
+//!   busy, the waiting frame is replaced (and counted as dropped), so latency never builds up.
+//! - The **detection** thread owns the detector (single-threaded) and its own iceoryx2 node: it
+//!   reads the gyro (`imu`) and the fused pose (`pose`) for the heading, runs the pipeline,
+//!   publishes the fix on `vision` (the same service the gateway feeds fusion through) and wakes
+//!   fusion, and publishes the frame's record on `camera/detections`.
+//!
+//! One process for all cameras keeps the supervisor's bookkeeping unchanged; a camera's own
+//! failures (unplugged, bad frames) stay inside its threads, and only a failure to set up
+//! iceoryx2 ends the process, which the supervisor then restarts.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use crossbeam_channel::{RecvTimeoutError, TrySendError};
+
+use super::config::{CameraConfig, Loaded};
+use super::frame::Frame;
+use super::source::{SourceError, SourceEvent};
+use super::yaw::{GyroHeading, ImuYawHistory};
+use crate::clock::monotonic_us;
+use crate::config::Config;
+use crate::ipc;
+use crate::logging::Log;
+use crate::signals::Signals;
+
+/// How often each camera logs its rates, latency and counters.
+const REPORT_PERIOD: Duration = Duration::from_secs(10);
+
+/// Runs every configured camera until SIGINT/SIGTERM.
+pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
+    if config.camera.is_empty() {
+        log.say(format_args!("no [[camera]] configured; idle"));
+        while !signals.terminate_requested() {
+            signals.wait(Duration::from_secs(1));
+        }
+        return Ok(());
+    }
+    // Files first, for every camera: a bad calibration is one clear error at start.
+    let mut setups = Vec::with_capacity(config.camera.len());
+    for (i, c) in config.camera.iter().enumerate() {
+        let loaded = c.load(i).with_context(|| format!("camera[{i}]"))?;
+        setups.push((i, c.clone(), loaded));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut workers = Vec::with_capacity(setups.len());
+    for (i, c, loaded) in setups {
+        let stop = stop.clone();
+        let instance = config.instance.clone();
+        let log = log.clone();
+        let w = thread::Builder::new()
+            .name(format!("camera{i}"))
+            .spawn(move || detection_thread(i, &c, loaded, &instance, &stop, &log))
+            .context("cannot start a camera thread")?;
+        workers.push(w);
+    }
+    let mut died = false;
+    while !signals.terminate_requested() {
+        signals.wait(Duration::from_millis(500));
+        if workers.iter().any(|w| w.is_finished()) {
+            died = true;
+            break;
+        }
+    }
+    stop.store(true, Ordering::SeqCst);
+    let mut error = None;
+    for w in workers {
+        match w.join() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                error.get_or_insert(e);
+            }
+            Err(_) => {
+                error.get_or_insert(anyhow!("a camera thread panicked"));
+            }
+        }
+    }
+    match error {
+        Some(e) => Err(e),
+        None if died => Err(anyhow!("a camera thread ended unexpectedly")),
+        None => Ok(()),
+    }
+}
+
+/// Per-period figures for the log.
+#[derive(Default)]
+struct Period {
+    started: Option<Instant>,
+    processed: u64,
+    latency_us: Vec<u64>,
+    work_us: u64,
+}
+
+fn percentile(sorted: &[u64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[i] as f64 / 1000.0
+}
+
+fn detection_thread(
+    index: usize,
+    cfg: &CameraConfig,
+    loaded: Loaded,
+    instance: &str,
+    stop: &Arc<AtomicBool>,
+    log: &Log,
+) -> Result<()> {
+    let name = loaded.name.clone();
+    let mut pipeline = cfg.pipeline(index, &loaded)?;
+    let opener = cfg.opener(instance, index, &loaded)?;
+    let node = ipc::create_node(instance, &format!("camera-{index}"))?;
+    let vision = ipc::publisher(&node, instance, &ipc::VISION)?;
+    let records = ipc::publisher(&node, instance, &ipc::TAG_DETECTIONS)?;
+    let wake_fusion = ipc::notifier(&node, instance, ipc::FUSION_WAKE)?;
+    let imu = ipc::subscriber(&node, instance, &ipc::IMU)?;
+    let poses = ipc::subscriber(&node, instance, &ipc::POSE)?;
+    let window_us = (cfg.pose.gyro_offset_window_s * 1e6) as u64;
+    let mut heading = GyroHeading::new(ImuYawHistory::new(2048, 100_000, 50_000), window_us, cfg.pose.gyro_sigma_rad);
+
+    // Capture → detection: a one-slot hand-over where the newest frame wins.
+    let (tx, rx) = crossbeam_channel::bounded::<Frame>(1);
+    let evict = rx.clone();
+    let captured = Arc::new(AtomicU64::new(0));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let capture = {
+        let stop = stop.clone();
+        let log = log.clone();
+        let name = name.clone();
+        let (captured, dropped) = (captured.clone(), dropped.clone());
+        thread::Builder::new()
+            .name(format!("capture{index}"))
+            .spawn(move || {
+                let mut source = CameraConfig::reopening(opener);
+                while !stop.load(Ordering::SeqCst) {
+                    let r = source.next_frame(|e| match e {
+                        SourceEvent::Opened(d) => log.say(format_args!("{name}: opened {d}")),
+                        SourceEvent::OpenFailed(m) => log.say(format_args!("{name}: cannot open source: {m}")),
+                        SourceEvent::Lost(m) => log.say(format_args!("{name}: {m}; re-opening")),
+                        // Counted; reported with the period figures.
+                        SourceEvent::BadFrame(_) => {}
+                    });
+                    match r {
+                        Ok(Some(f)) => {
+                            captured.fetch_add(1, Ordering::Relaxed);
+                            if let Err(TrySendError::Full(f)) = tx.try_send(f) {
+                                let _ = evict.try_recv();
+                                dropped.fetch_add(1, Ordering::Relaxed);
+                                let _ = tx.try_send(f);
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(SourceError::Finished) => {
+                            log.say(format_args!("{name}: source has no more frames"));
+                            break;
+                        }
+                        Err(e) => log.say(format_args!("{name}: {e}")),
+                    }
+                }
+                source.bad_frames
+            })
+            .context("cannot start a capture thread")?
+    };
+    log.say(format_args!(
+        "{name}: camera {index} ready ({} tags of field {:?}, {}x{}, fx {:.1} px)",
+        pipeline.field().tags.len(),
+        cfg.field,
+        pipeline.model().width_px,
+        pipeline.model().height_px,
+        pipeline.model().fx_px
+    ));
+
+    let mut period = Period::default();
+    let mut errors: u64 = 0;
+    while !stop.load(Ordering::SeqCst) {
+        let frame = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(f) => Some(f),
+            Err(RecvTimeoutError::Timeout) => None,
+            // The source has no more frames (files played once): idle until stopped.
+            Err(RecvTimeoutError::Disconnected) => {
+                thread::sleep(Duration::from_millis(100));
+                None
+            }
+        };
+        // Gyro and fused pose first, so the heading covers this frame's exposure.
+        while let Ok(Some(s)) = imu.receive() {
+            heading.imu.push(&s);
+        }
+        while let Ok(Some(p)) = poses.receive() {
+            heading.on_fused_pose(&p);
+        }
+        let Some(frame) = frame else {
+            report(&name, &mut period, &pipeline, &captured, &dropped, errors, log, false);
+            continue;
+        };
+        let result = match pipeline.process(&frame, cfg.pose.use_gyro.then_some(&mut heading)) {
+            Ok(r) => r,
+            Err(e) => {
+                errors += 1;
+                log.say(format_args!("{name}: frame {} skipped: {e:#}", frame.seq));
+                continue;
+            }
+        };
+        if let Some(fix) = &result.fix {
+            errors += vision.send_copy(fix.vision).is_err() as u64;
+            errors += wake_fusion.notify().is_err() as u64;
+        }
+        let now = monotonic_us();
+        errors += records.send_copy(pipeline.message(&frame, &result, now)).is_err() as u64;
+        period.processed += 1;
+        period.latency_us.push(now.saturating_sub(frame.exposure.t_us));
+        period.work_us += result.detect_us + result.solve_us;
+        report(&name, &mut period, &pipeline, &captured, &dropped, errors, log, false);
+    }
+    report(&name, &mut period, &pipeline, &captured, &dropped, errors, log, true);
+    drop(rx);
+    let bad = capture.join().unwrap_or(0);
+    if bad > 0 {
+        log.say(format_args!("{name}: {bad} unreadable frames skipped"));
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn report(
+    name: &str,
+    p: &mut Period,
+    pipeline: &super::pipeline::Pipeline,
+    captured: &AtomicU64,
+    dropped: &AtomicU64,
+    errors: u64,
+    log: &Log,
+    last: bool,
+) {
+    let started = *p.started.get_or_insert_with(Instant::now);
+    let elapsed = started.elapsed();
+    if elapsed < REPORT_PERIOD && !last {
+        return;
+    }
+    let s = elapsed.as_secs_f64().max(1e-3);
+    p.latency_us.sort_unstable();
+    let c = &pipeline.counters;
+    log.say(format_args!(
+        "{name}: {:.1} fps captured, {:.1} processed ({} dropped in total), exposure→fix latency \
+         p50 {:.1} ms p95 {:.1} ms max {:.1} ms, detect+solve {:.1} ms/frame; totals: {} frames, \
+         {} with tags, {} fixes ({} multi-tag, {} gyro), tags rejected {:?}, fixes rejected {:?}, \
+         {errors} iceoryx2 errors",
+        captured.swap(0, Ordering::Relaxed) as f64 / s,
+        p.processed as f64 / s,
+        dropped.load(Ordering::Relaxed),
+        percentile(&p.latency_us, 0.5),
+        percentile(&p.latency_us, 0.95),
+        percentile(&p.latency_us, 1.0),
+        p.work_us as f64 / 1000.0 / p.processed.max(1) as f64,
+        c.frames,
+        c.frames_with_tags,
+        c.fixes,
+        c.multi_tag_fixes,
+        c.gyro_fixes,
+        c.tags_rejected,
+        c.fixes_rejected,
+    ));
+    *p = Period {
+        started: Some(Instant::now()),
+        ..Default::default()
+    };
+}

@@ -1,0 +1,537 @@
+//! The measuring side of `phil-latency`: sends probes on a fixed schedule from one thread,
+//! receives replies on another (stamping t4 the moment `recv` returns), and feeds every first
+//! reply to the same [`ClockSync`] estimator the rio-client runs.
+//!
+//! Local times (t1, t4) are this host's `CLOCK_MONOTONIC` (`phil_rio::monotonic_us`, the robot
+//! clock when run on the roboRIO); remote times (t2, t3) are the responder's clock.
+
+use std::io::{IsTerminal, Write};
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use phil_rio::clock_sync::{
+    ClockSync, Exchange, OffsetEstimate, ResetReason, STEP_CONFIRM, SyncEvent, SyncReject,
+};
+use phil_rio::monotonic_us;
+use phil_wire::{MAX_DATAGRAM_BYTES, RejectCounters};
+
+use super::probe::{
+    MIN_PROBE_BYTES, NotAReply, PAD_EXCHANGE, ProbeHeader, encode_probe, parse_reply, team_filter,
+};
+
+/// Most probes one run may send (a day at 100 Hz is 8.6 M; this bounds memory at ~1 GB).
+pub const MAX_COUNT: u32 = 10_000_000;
+/// Highest probe rate: beyond this the sender's own timing dominates.
+pub const MAX_RATE_HZ: f64 = 20_000.0;
+/// With no reply at all for this long, say what usually causes it.
+const NO_REPLY_HINT_US: u64 = 1_500_000;
+const RECV_POLL: Duration = Duration::from_millis(20);
+
+/// What to measure.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ProbeOptions {
+    pub target: SocketAddr,
+    /// Local address to send from (default any interface, any port).
+    pub bind: SocketAddr,
+    pub count: u32,
+    pub rate_hz: f64,
+    /// Request datagram size, bytes.
+    pub size_bytes: usize,
+    /// Team number in the probes' header; 0 passes a gateway with the default `team = 0`.
+    pub team: u16,
+    /// How long to wait for late replies after the last probe.
+    pub timeout_us: u64,
+    /// Print a progress line on stderr.
+    pub progress: bool,
+}
+
+impl ProbeOptions {
+    pub fn validate(&self) -> Result<()> {
+        if self.count == 0 || self.count > MAX_COUNT {
+            bail!("--count must be between 1 and {MAX_COUNT}");
+        }
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= MAX_RATE_HZ) {
+            bail!("--rate must be more than 0 and at most {MAX_RATE_HZ} Hz");
+        }
+        if !(MIN_PROBE_BYTES..=MAX_DATAGRAM_BYTES).contains(&self.size_bytes) {
+            bail!(
+                "--size must be between {MIN_PROBE_BYTES} and {MAX_DATAGRAM_BYTES} bytes \
+                 (phil's datagrams stay under the path MTU)"
+            );
+        }
+        if u32::from(self.team) > u32::from(phil_wire::frc::MAX_TEAM) {
+            bail!(
+                "--team must be 0 (any) or a team number up to {}",
+                phil_wire::frc::MAX_TEAM
+            );
+        }
+        if self.target.port() == 0 || self.target.ip().is_unspecified() {
+            bail!("the target {} is not a concrete address", self.target);
+        }
+        if self.target.is_ipv4() != self.bind.is_ipv4() {
+            bail!("--bind and the target must both be IPv4 or both IPv6");
+        }
+        Ok(())
+    }
+}
+
+/// The first reply to one probe.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReplyRecord {
+    /// Responder receive time, responder clock.
+    pub t2_remote_us: u64,
+    /// Responder send time, responder clock.
+    pub t3_remote_us: u64,
+    /// Reply arrival, local clock.
+    pub t4_local_us: u64,
+    pub server_session: u32,
+}
+
+/// One probe and what became of it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ProbeRecord {
+    /// 1-based probe number (the request's `exchange`).
+    pub exchange: u32,
+    /// Send time, local clock; 0 if it was never sent.
+    pub t1_local_us: u64,
+    /// Request datagram size.
+    pub request_bytes: u32,
+    pub reply: Option<ReplyRecord>,
+    /// Replies received for this probe (more than 1: duplicated on the way).
+    pub copies: u32,
+    /// The reply came after a reply to a later probe.
+    pub reordered: bool,
+    /// What the estimator made of it.
+    pub sync: Option<SyncEvent>,
+    /// The estimator's offset right after this reply (remote − local at `t4`), and its
+    /// uncertainty, µs.
+    pub online_offset_us: Option<(f64, f64)>,
+}
+
+impl ProbeRecord {
+    /// Network round trip, the responder's hold time excluded, µs.
+    pub fn rtt_us(&self) -> Option<f64> {
+        let r = self.reply?;
+        let span = r.t4_local_us.checked_sub(self.t1_local_us)?;
+        let hold = r.t3_remote_us.checked_sub(r.t2_remote_us)?;
+        span.checked_sub(hold).map(|v| v as f64)
+    }
+
+    /// This exchange's own offset estimate, remote − local, µs.
+    pub fn offset_us(&self) -> Option<f64> {
+        let r = self.reply?;
+        Some(
+            ((r.t2_remote_us as i128 - self.t1_local_us as i128)
+                + (r.t3_remote_us as i128 - r.t4_local_us as i128)) as f64
+                / 2.0,
+        )
+    }
+}
+
+/// A reset of the estimator during the run.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ClockReset {
+    pub exchange: u32,
+    /// Local time of the reply that caused it.
+    pub t_local_us: u64,
+    pub reason: ResetReason,
+    /// Local time the estimator was synced again, if it was.
+    pub synced_local_us: Option<u64>,
+}
+
+/// Everything one run measured.
+#[derive(Clone, Debug)]
+pub struct Run {
+    pub options: ProbeOptions,
+    /// This run's datagram session id.
+    pub session_id: u32,
+    pub started_local_us: u64,
+    pub finished_local_us: u64,
+    /// One per probe, in send order (`probes[i].exchange == i + 1`).
+    pub probes: Vec<ProbeRecord>,
+    pub sent: u32,
+    pub send_errors: u64,
+    /// ICMP "port unreachable" reports: nothing listens at the target.
+    pub refused: u64,
+    /// Replies to padding messages (expected: the responder answers each request message).
+    pub pad_replies: u64,
+    /// Replies that match no probe of this run (wrong exchange or t1).
+    pub foreign_replies: u64,
+    /// Received datagrams that were not valid replies, by reason.
+    pub rejected: RejectCounters,
+    /// Valid phil datagrams of other kinds (poses, health) that arrived on our port.
+    pub other_kinds: u64,
+    pub resets: Vec<ClockReset>,
+    /// Exchanges the estimator accepted since its last reset: what the run's fit uses.
+    pub segment: Vec<Exchange>,
+    /// The estimator's own (windowed) estimate at the end.
+    pub online: Option<OffsetEstimate>,
+    pub server_session: Option<u32>,
+    /// Stopped early (Ctrl-C).
+    pub interrupted: bool,
+}
+
+/// Runs the measurement. `stop` (e.g. set by Ctrl-C) ends sending early; the run is still
+/// reported.
+pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
+    options.validate()?;
+    let socket = UdpSocket::bind(options.bind)
+        .with_context(|| format!("cannot bind UDP {}", options.bind))?;
+    // Connected: only the target's datagrams reach us, and ICMP errors are reported.
+    socket
+        .connect(options.target)
+        .with_context(|| format!("cannot reach {}", options.target))?;
+    socket.set_read_timeout(Some(RECV_POLL))?;
+    let send_socket = socket.try_clone()?;
+    let n = options.count as usize;
+    let session_id = super::responder::random_nonzero();
+    let t1s: Vec<AtomicU64> = (0..n).map(|_| AtomicU64::new(0)).collect();
+    let sizes: Vec<AtomicU32> = (0..n).map(|_| AtomicU32::new(0)).collect();
+    let shared = SendState {
+        sent: AtomicU32::new(0),
+        send_errors: AtomicU64::new(0),
+        done: AtomicBool::new(false),
+        last_send_us: AtomicU64::new(0),
+    };
+    let started = monotonic_us();
+    let mut rx = Receiver::new(options, session_id, started);
+    std::thread::scope(|scope| -> Result<()> {
+        let sender = std::thread::Builder::new()
+            .name("latency-send".into())
+            .spawn_scoped(scope, || {
+                send_probes(options, &send_socket, session_id, &t1s, &sizes, &shared, stop)
+            })
+            .context("cannot start the sender thread")?;
+        rx.receive(&socket, &t1s, &shared, stop);
+        let _ = sender.join();
+        Ok(())
+    })?;
+    let mut probes = rx.probes;
+    for (i, p) in probes.iter_mut().enumerate() {
+        p.exchange = i as u32 + 1;
+        p.t1_local_us = t1s[i].load(Ordering::Acquire);
+        p.request_bytes = sizes[i].load(Ordering::Relaxed);
+    }
+    if rx.progress_drawn {
+        eprintln!();
+    }
+    Ok(Run {
+        options: options.clone(),
+        session_id,
+        started_local_us: started,
+        finished_local_us: monotonic_us(),
+        probes,
+        sent: shared.sent.load(Ordering::Acquire),
+        send_errors: shared.send_errors.load(Ordering::Relaxed),
+        refused: rx.refused,
+        pad_replies: rx.pad_replies,
+        foreign_replies: rx.foreign,
+        rejected: rx.rejected,
+        other_kinds: rx.other_kinds,
+        resets: rx.resets,
+        segment: rx.segment,
+        online: rx.clock.estimate(),
+        server_session: rx.clock.server_session(),
+        interrupted: stop.load(Ordering::Acquire),
+    })
+}
+
+struct SendState {
+    sent: AtomicU32,
+    send_errors: AtomicU64,
+    done: AtomicBool,
+    last_send_us: AtomicU64,
+}
+
+fn send_probes(
+    o: &ProbeOptions,
+    socket: &UdpSocket,
+    session_id: u32,
+    t1s: &[AtomicU64],
+    sizes: &[AtomicU32],
+    st: &SendState,
+    stop: &AtomicBool,
+) {
+    // Tight wake-ups keep the schedule even (default timer slack is 50 µs).
+    // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+    let period_us = 1e6 / o.rate_hz;
+    let start = monotonic_us() + 1000;
+    let mut buf = [0u8; MAX_DATAGRAM_BYTES];
+    for k in 0..o.count {
+        let due = start + (f64::from(k) * period_us).round() as u64;
+        loop {
+            if stop.load(Ordering::Acquire) {
+                st.done.store(true, Ordering::Release);
+                return;
+            }
+            let now = monotonic_us();
+            if now >= due {
+                break;
+            }
+            // Sleep in slices so Ctrl-C is noticed even at very low rates.
+            std::thread::sleep(Duration::from_micros((due - now).min(100_000)));
+        }
+        let header = ProbeHeader {
+            team: o.team,
+            session_id,
+            seq: k,
+        };
+        let t1 = monotonic_us();
+        // Published before the send: the reply can come back before `send` returns.
+        t1s[k as usize].store(t1, Ordering::Release);
+        let bytes = encode_probe(&mut buf, header, k + 1, t1, o.size_bytes);
+        sizes[k as usize].store(bytes.len() as u32, Ordering::Relaxed);
+        match socket.send(bytes) {
+            Ok(_) => {
+                st.sent.fetch_add(1, Ordering::Release);
+            }
+            Err(_) => {
+                // ECONNREFUSED from an earlier ICMP error also lands here; the probe is lost.
+                st.send_errors.fetch_add(1, Ordering::Relaxed);
+                st.sent.fetch_add(1, Ordering::Release);
+            }
+        }
+        st.last_send_us.store(monotonic_us(), Ordering::Release);
+    }
+    st.done.store(true, Ordering::Release);
+}
+
+struct Receiver<'a> {
+    o: &'a ProbeOptions,
+    started: u64,
+    probes: Vec<ProbeRecord>,
+    clock: ClockSync,
+    segment: Vec<Exchange>,
+    /// Inconsistent exchanges the estimator holds as evidence of a step (mirrored, so a step's
+    /// confirming exchanges join the new segment as they join the estimator's ring).
+    pending: Vec<Exchange>,
+    resets: Vec<ClockReset>,
+    max_exchange: u32,
+    answered: u32,
+    rtts_seen: Vec<f64>,
+    refused: u64,
+    pad_replies: u64,
+    foreign: u64,
+    other_kinds: u64,
+    rejected: RejectCounters,
+    next_progress_us: u64,
+    progress_drawn: bool,
+    hinted: bool,
+    tty: bool,
+}
+
+impl<'a> Receiver<'a> {
+    fn new(o: &'a ProbeOptions, _session: u32, started: u64) -> Self {
+        Receiver {
+            o,
+            started,
+            probes: vec![ProbeRecord::default(); o.count as usize],
+            clock: ClockSync::new(),
+            segment: Vec::new(),
+            pending: Vec::new(),
+            resets: Vec::new(),
+            max_exchange: 0,
+            answered: 0,
+            rtts_seen: Vec::new(),
+            refused: 0,
+            pad_replies: 0,
+            foreign: 0,
+            other_kinds: 0,
+            rejected: RejectCounters::default(),
+            next_progress_us: started + 500_000,
+            progress_drawn: false,
+            hinted: false,
+            tty: std::io::stderr().is_terminal(),
+        }
+    }
+
+    fn receive(&mut self, socket: &UdpSocket, t1s: &[AtomicU64], st: &SendState, stop: &AtomicBool) {
+        let mut buf = [0u8; 2 * MAX_DATAGRAM_BYTES];
+        loop {
+            let now = monotonic_us();
+            if st.done.load(Ordering::Acquire) {
+                let sent = st.sent.load(Ordering::Acquire);
+                let last = st.last_send_us.load(Ordering::Acquire);
+                let waited = now.saturating_sub(last.max(self.started));
+                let all = self.answered >= sent;
+                // After Ctrl-C, wait at most a little for replies in flight.
+                let limit = if stop.load(Ordering::Acquire) {
+                    self.o.timeout_us.min(200_000)
+                } else {
+                    self.o.timeout_us
+                };
+                if all || waited >= limit {
+                    break;
+                }
+            }
+            self.progress(now, st);
+            match socket.recv(&mut buf) {
+                Ok(n) => {
+                    let t4 = monotonic_us();
+                    self.handle(&buf[..n], t4, t1s);
+                }
+                Err(e) => match e.kind() {
+                    std::io::ErrorKind::ConnectionRefused => self.refused += 1,
+                    std::io::ErrorKind::WouldBlock
+                    | std::io::ErrorKind::TimedOut
+                    | std::io::ErrorKind::Interrupted => {}
+                    _ => std::thread::sleep(Duration::from_millis(1)),
+                },
+            }
+        }
+    }
+
+    fn handle(&mut self, bytes: &[u8], t4: u64, t1s: &[AtomicU64]) {
+        let rd = match parse_reply(bytes, team_filter(self.o.team)) {
+            Ok(r) => r,
+            Err(NotAReply::Rejected(r)) => return self.rejected.record(r),
+            Err(NotAReply::OtherKind(_)) => {
+                self.other_kinds += 1;
+                return;
+            }
+        };
+        let r = rd.reply;
+        if r.exchange == PAD_EXCHANGE {
+            self.pad_replies += 1;
+            return;
+        }
+        let idx = r.exchange as usize - 1;
+        let t1 = match t1s.get(idx).map(|t| t.load(Ordering::Acquire)) {
+            Some(t1) if t1 != 0 && t1 == r.t1_robot_us => t1,
+            _ => {
+                self.foreign += 1;
+                return;
+            }
+        };
+        let rec = &mut self.probes[idx];
+        rec.copies += 1;
+        if rec.copies > 1 {
+            return;
+        }
+        rec.reordered = r.exchange < self.max_exchange;
+        self.max_exchange = self.max_exchange.max(r.exchange);
+        self.answered += 1;
+        rec.reply = Some(ReplyRecord {
+            t2_remote_us: r.t2_coproc_us,
+            t3_remote_us: r.t3_coproc_us,
+            t4_local_us: t4,
+            server_session: r.server_session,
+        });
+        let ev = self
+            .clock
+            .add_exchange(t1, r.t2_coproc_us, r.t3_coproc_us, t4, r.server_session);
+        rec.sync = Some(ev);
+        if let Ok(x) = Exchange::new(t1, r.t2_coproc_us, r.t3_coproc_us, t4) {
+            self.rtts_seen.push(x.rtt_us);
+            match ev {
+                SyncEvent::Accepted => {
+                    self.pending.clear();
+                    self.segment.push(x);
+                }
+                SyncEvent::Rejected(SyncReject::Inconsistent) => {
+                    if self.pending.len() + 1 >= STEP_CONFIRM {
+                        self.pending.remove(0);
+                    }
+                    self.pending.push(x);
+                }
+                SyncEvent::Rejected(_) => {}
+                SyncEvent::Reset { reason } => {
+                    self.segment.clear();
+                    if reason == ResetReason::ClockStep {
+                        self.segment.append(&mut self.pending);
+                    }
+                    self.pending.clear();
+                    self.segment.push(x);
+                    self.resets.push(ClockReset {
+                        exchange: r.exchange,
+                        t_local_us: t4,
+                        reason,
+                        synced_local_us: None,
+                    });
+                }
+            }
+        }
+        if self.clock.is_synced()
+            && let Some(last) = self.resets.last_mut()
+            && last.synced_local_us.is_none()
+        {
+            last.synced_local_us = Some(t4);
+        }
+        rec.online_offset_us = self
+            .clock
+            .estimate()
+            .map(|e| (e.offset_at(t4), e.uncertainty_at(t4)));
+    }
+
+    fn progress(&mut self, now: u64, st: &SendState) {
+        if now < self.next_progress_us {
+            return;
+        }
+        let sent = st.sent.load(Ordering::Acquire);
+        if self.answered == 0
+            && !self.hinted
+            && sent > 0
+            && now.saturating_sub(self.started) > NO_REPLY_HINT_US
+        {
+            self.hinted = true;
+            if self.progress_drawn {
+                eprintln!();
+                self.progress_drawn = false;
+            }
+            eprintln!("{}", no_reply_hint(self.o, self.refused > 0, &self.rejected));
+        }
+        if !self.o.progress {
+            self.next_progress_us = now + 500_000;
+            return;
+        }
+        // The recent RTTs only: the line must stay cheap in a long run.
+        let tail = self.rtts_seen.len().saturating_sub(5000);
+        let mut rtts = self.rtts_seen[tail..].to_vec();
+        let p50 = crate::stats::percentile(&mut rtts, 50.0);
+        let lost = sent.saturating_sub(self.answered);
+        let offset = match self.clock.estimate() {
+            Some(e) if self.clock.is_synced() => {
+                format!("offset {:+.1} µs ± {:.1}", e.offset_at(now), e.uncertainty_at(now))
+            }
+            _ => "offset: not synced yet".into(),
+        };
+        let line = format!(
+            "phil-latency: {sent:>7}/{} sent, {:>7} replies, rtt p50 {}, in flight or lost {lost}, {offset}",
+            self.o.count,
+            self.answered,
+            p50.map_or("-".into(), |v| format!("{v:.0} µs")),
+        );
+        if self.tty {
+            eprint!("\r{line:<120}");
+            let _ = std::io::stderr().flush();
+            self.progress_drawn = true;
+            self.next_progress_us = now + 250_000;
+        } else {
+            eprintln!("{line}");
+            self.next_progress_us = now + 2_000_000;
+        }
+    }
+}
+
+/// What to check when nothing answers.
+pub fn no_reply_hint(o: &ProbeOptions, refused: bool, rejected: &RejectCounters) -> String {
+    let mut s = format!("phil-latency: no replies from {} yet.", o.target);
+    if refused {
+        s.push_str(" The host answered \"port unreachable\": nothing listens on that port (is phil-coproc or `phil-latency --serve` running there?).");
+    } else {
+        s.push_str(" Check the address and port, that the gateway (or `phil-latency --serve`) runs there, and any firewall.");
+    }
+    if o.team == 0 {
+        s.push_str(" If the gateway's config sets `team = N`, it drops other teams' datagrams silently: pass --team N.");
+    }
+    if rejected.total() > 0 {
+        s.push_str(&format!(
+            " {} datagrams arrived but were not valid replies (version mismatch?).",
+            rejected.total()
+        ));
+    }
+    s
+}
