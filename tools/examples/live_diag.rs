@@ -38,7 +38,7 @@ fn main() {
         k += 1;
         let j = if jitter_us > 0.0 { let u: f64 = rng.random(); (jitter_us * u * u * u) as u64 } else { 0 };
         let nominal = base + k * 10_000 + j;
-        if stall_ms > 0.0 && rng.random::<f64>() < 0.002 { clock = clock.max(nominal) + (stall_ms * 1e3) as u64; }
+        if stall_ms > 0.0 && rng.random::<f64>() < 0.002 { clock = clock.max(nominal) + (stall_ms * 1e3) as u64; if a.iter().any(|x| x == "--show-stalls") { println!("STALL at {:.2}", (clock - base) as f64 * 1e-6); } }
         clock = (clock + 20).max(nominal);
         let t_robot = clock;
         let dt_real = if consistent { (t_robot - prev_t) as f64 * 1e-6 } else { 0.01 };

@@ -139,8 +139,9 @@ pub struct Simulator {
     /// What the IMU's own yaw integrator holds (true yaw + integrated bias).
     gyro_yaw_rad: f64,
     accel_mps2: f64,
-    /// Lateral (robot-frame y) acceleration from a shove, for the accelerometer.
+    /// Lateral (robot-frame y) acceleration and velocity from a shove, for the accelerometer.
     shove_accel_mps2: f64,
+    shove_vel_mps: f64,
     t_s: f64,
 }
 
@@ -168,6 +169,7 @@ impl Simulator {
             gyro_yaw_rad: 0.0,
             accel_mps2: 0.0,
             shove_accel_mps2: 0.0,
+            shove_vel_mps: 0.0,
             t_s: 0.0,
         }
     }
@@ -185,12 +187,15 @@ impl Simulator {
         self.truth.pose
     }
 
-    /// Advance by `dt_s` and return the readings at the end of it.
+    /// Advance by `dt_s` and return the readings at the end of it (`dt_s` ≤ 0: read again
+    /// without moving).
     pub fn step(&mut self, dt_s: f64) -> Readings {
-        let n = self.cfg.substeps.max(1);
-        let h = dt_s / n as f64;
-        for _ in 0..n {
-            self.substep(h);
+        if dt_s > 0.0 {
+            let n = self.cfg.substeps.max(1);
+            let h = dt_s / n as f64;
+            for _ in 0..n {
+                self.substep(h);
+            }
         }
         self.read(dt_s)
     }
@@ -245,6 +250,7 @@ impl Simulator {
         // A shove: a smooth sideways displacement the wheels never register.
         let mut pose = pose;
         self.shove_accel_mps2 = 0.0;
+        self.shove_vel_mps = 0.0;
         const SHOVE_S: f64 = 0.3;
         for c in &self.cfg.collisions {
             let tau = self.t_s - c.t_s;
@@ -253,6 +259,7 @@ impl Simulator {
                 let w = core::f64::consts::PI / SHOVE_S;
                 let vel = c.lateral_m * 0.5 * w * (w * tau).sin();
                 self.shove_accel_mps2 += c.lateral_m * 0.5 * w * w * (w * tau).cos();
+                self.shove_vel_mps += vel;
                 pose.x_m -= vel * h * pose.yaw_rad.sin();
                 pose.y_m += vel * h * pose.yaw_rad.cos();
             }
@@ -297,8 +304,12 @@ impl Simulator {
                 rate_n.sample(&mut self.rng),
                 t.omega_rad_s + self.gyro_bias_rad_s + rate_n.sample(&mut self.rng),
             ],
+            // Specific force in the robot frame (x forward, y left, z up): the body-frame
+            // velocity's rate plus ω × v (centripetal v·ω on y; −ω·v_y on x while shoved
+            // sideways), plus gravity's reaction on z.
             accel_m_s2: [
-                self.accel_mps2 + acc_n.sample(&mut self.rng),
+                self.accel_mps2 - t.omega_rad_s * self.shove_vel_mps
+                    + acc_n.sample(&mut self.rng),
                 t.v_mps * t.omega_rad_s + self.shove_accel_mps2 + acc_n.sample(&mut self.rng),
                 9.81 + acc_n.sample(&mut self.rng),
             ],

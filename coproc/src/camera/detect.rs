@@ -9,6 +9,8 @@ use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
 use super::frame::check_size;
+use super::model::CameraModel;
+use super::refine::refine_corners;
 
 /// The C library's corner convention minus OpenCV's, px.
 pub const C_LIBRARY_CORNER_OFFSET_PX: f64 = 0.5;
@@ -24,8 +26,14 @@ pub struct DetectorConfig {
     pub decimate: f32,
     /// Gaussian blur σ applied before the quad search (0 = none); helps very noisy sensors.
     pub blur_sigma_px: f32,
-    /// Snap quad edges to the full-resolution gradient (recovers accuracy lost to decimation).
+    /// The C library's own edge refinement. Off by default: in 3.4.5 it moves the quads of
+    /// small tags enough that some no longer decode; [`super::refine`] refines the corners of
+    /// the decoded tags instead (`subpixel_refine`).
     pub refine_edges: bool,
+    /// phil's sub-pixel corner refinement on the full-resolution image, after decoding: edges
+    /// re-located at the half-way intensity, straight lines fitted (in undistorted coordinates
+    /// when the pipeline knows the lens), corners intersected.
+    pub subpixel_refine: bool,
     /// Sharpening of the decoded bit image; helps small tags.
     pub decode_sharpening: f64,
     /// Smallest connected edge cluster considered a quad candidate, pixels.
@@ -50,7 +58,8 @@ impl Default for DetectorConfig {
         Self {
             decimate: 1.0,
             blur_sigma_px: 0.0,
-            refine_edges: true,
+            refine_edges: false,
+            subpixel_refine: true,
             decode_sharpening: 0.25,
             min_cluster_pixels: 5,
             critical_angle_rad: 10f32.to_radians(),
@@ -112,6 +121,8 @@ pub struct Detector {
     td: *mut apriltag_sys::apriltag_detector_t,
     family: *mut apriltag_sys::apriltag_family_t,
     config: DetectorConfig,
+    /// Lens for the corner refinement (edges are straight only once undistorted).
+    lens: Option<CameraModel>,
 }
 
 // SAFETY: the detector and family are owned exclusively by this value and only touched through
@@ -149,12 +160,19 @@ impl Detector {
                 td,
                 family,
                 config: config.clone(),
+                lens: None,
             })
         }
     }
 
     pub fn config(&self) -> &DetectorConfig {
         &self.config
+    }
+
+    /// The lens the images come through, so corner refinement fits straight edges where they
+    /// really are straight; `None` fits them in raw pixels.
+    pub fn set_lens(&mut self, lens: Option<CameraModel>) {
+        self.lens = lens.filter(|m| !m.distortion.is_zero());
     }
 
     /// Every 36h11 decode in a packed 8-bit grayscale image (up to `max_hamming` bit errors), in
@@ -205,6 +223,11 @@ impl Detector {
                 });
             }
             apriltag_sys::apriltag_detections_destroy(za);
+        }
+        if self.config.subpixel_refine {
+            for d in &mut out {
+                refine_corners(luma, width, height, &mut d.corners_px, self.lens.as_ref());
+            }
         }
         Ok(out)
     }

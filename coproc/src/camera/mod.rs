@@ -18,6 +18,7 @@ pub mod geometry;
 pub mod model;
 pub mod pipeline;
 pub mod pose;
+pub mod refine;
 pub mod process;
 pub mod render;
 pub mod sim_truth;

@@ -180,9 +180,11 @@ impl Pipeline {
             anyhow::bail!("tag_size_m must be a positive number of metres");
         }
         let filter = TagFilter::new(detector, field.tags.iter().map(|t| t.id));
+        let mut tag_detector = Detector::new(detector)?;
+        tag_detector.set_lens(Some(model));
         Ok(Self {
             camera_id,
-            detector: Detector::new(detector)?,
+            detector: tag_detector,
             filter,
             model,
             field,

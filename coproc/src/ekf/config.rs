@@ -62,14 +62,16 @@ pub struct EkfConfig {
     pub gyro_bias_sigma_rad_s: f64,
 
     // ---------------------------------------------------------------- wheels
-    /// Wheel-speed noise floor per odometry interval (vibration, uneven contact).
+    /// Wheel-speed noise floor per odometry interval at a normal loop period (encoder
+    /// quantisation, stamp jitter, vibration); shorter intervals add their readings' excess noise
+    /// (`wheel_distance_sigma_m`, `wheel_time_sigma_s`).
     pub wheel_speed_sigma_mps: f64,
     /// Wheel-speed noise proportional to speed, independent between intervals (slip under load,
     /// uneven contact). The part of the error that persists, the wheel radius, is the state `KS`.
     pub wheel_speed_sigma_frac: f64,
     /// Differential drive: σ of the sideways speed (a tank drive does not slide sideways).
     pub wheel_lateral_sigma_mps: f64,
-    /// Wheel yaw-rate noise floor.
+    /// Wheel yaw-rate noise floor (at a normal loop period, like `wheel_speed_sigma_mps`).
     pub wheel_yaw_rate_sigma_rad_s: f64,
     /// Wheel yaw-rate noise proportional to the rate (scrub, uneven contact).
     pub wheel_yaw_rate_sigma_frac: f64,
@@ -202,8 +204,8 @@ impl Default for EkfConfig {
             wheel_yaw_rate_sigma_rad_s: 0.02,
             wheel_yaw_rate_sigma_frac: 0.1,
             wheel_still_mps: 0.005,
-            wheel_distance_sigma_m: 1e-4,
-            wheel_time_sigma_s: 5e-4,
+            wheel_distance_sigma_m: 5e-5,
+            wheel_time_sigma_s: 1e-5,
             gyro_rate_sigma_rad_s: 0.01,
             gyro_yaw_sigma_rad: 0.002,
             imu_time_sigma_s: 0.01,

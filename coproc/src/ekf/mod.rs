@@ -150,8 +150,12 @@ struct Core {
     imu: ImuPre,
     /// Twist of the current odometry interval (known when the next drive sample is in).
     twist: Option<Twist>,
-    /// Reading-noise variances of the twist last applied (`Twist::reading_var`).
-    reading_var: [f64; 3],
+    /// The twist before `twist`, and where `twist`'s interval starts.
+    prev_twist: Option<Twist>,
+    twist_from_us: u64,
+    /// Reading-noise variances beyond the floors of the twist last applied
+    /// ([`reading_excess_var`]).
+    reading_excess: [f64; 3],
     /// The body velocity up to this instant is a known odometry input (not extrapolated).
     input_until_us: u64,
     last_drive: Option<(u64, DriveReading)>,
@@ -489,6 +493,28 @@ fn cov_ok(c: &[f64; 9]) -> bool {
         && ((m + m.transpose()) * 0.5).cholesky().is_some()
 }
 
+/// Variances of one odometry interval's `vx`, `vy`, `w` at the configured noise floors (wheel
+/// speed, lateral, yaw rate; they cover the readings' quantisation at a normal loop period).
+fn wheel_floor_var(cfg: &EkfConfig, tw: &Twist) -> [f64; 3] {
+    let sv2 =
+        |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
+    let sl2 = match tw.kind {
+        DriveKind::Differential => cfg.wheel_lateral_sigma_mps.powi(2),
+        _ => sv2(tw.vy_mps),
+    };
+    let sw2 = cfg.wheel_yaw_rate_sigma_rad_s.powi(2)
+        + (cfg.wheel_yaw_rate_sigma_frac * tw.w_rad_s).powi(2);
+    [sv2(tw.vx_mps), sl2, sw2]
+}
+
+/// The part of an interval's reading noise ([`Twist::reading_var`], ∝ 1/dt²) that the floors
+/// do not already cover: zero at a normal loop period, dominant for samples microseconds apart
+/// (a late robot loop catching up), where one encoder count is metres per second.
+fn reading_excess_var(cfg: &EkfConfig, tw: &Twist) -> [f64; 3] {
+    let floor = wheel_floor_var(cfg, tw);
+    std::array::from_fn(|i| (tw.reading_var[i] - floor[i]).max(0.0))
+}
+
 impl Core {
     fn new(cfg: &EkfConfig) -> Self {
         Self {
@@ -497,7 +523,9 @@ impl Core {
             psi_known: false,
             imu: ImuPre::default(),
             twist: None,
-            reading_var: [0.0; 3],
+            prev_twist: None,
+            twist_from_us: 0,
+            reading_excess: [0.0; 3],
             input_until_us: 0,
             last_drive: None,
             last_gyro_us: None,
@@ -627,16 +655,17 @@ impl Core {
             // The interval after this sample is not known yet: keep extrapolating.
             return;
         };
+        self.prev_twist = self.twist;
         self.twist = Some(tw);
+        self.twist_from_us = t_us;
         if let (Some((t_next, _)), false) = (next, tw.kind == DriveKind::ChassisSpeeds) {
             self.input_until_us = t_next;
         }
         if tw.moving {
             self.flags &= !pose_flags::RESET;
         }
-        if tw.module_residual_mps
-            > cfg.slip_speed_mismatch_mps + 3.0 * (tw.reading_var[0] + tw.reading_var[1]).sqrt()
-        {
+        let [ex, ey, _] = reading_excess_var(cfg, &tw);
+        if tw.module_residual_mps > cfg.slip_speed_mismatch_mps + 3.0 * (ex + ey).sqrt() {
             self.flag_slip(cfg, t_us);
         }
         self.slipping = t_us < self.slip_until_us;
@@ -652,16 +681,8 @@ impl Core {
     /// prediction is physically implausible (slip, collision): it flags slip, and while slipping
     /// the wheels become an ordinary, heavily inflated measurement of a persistent velocity.
     fn wheel_update(&mut self, cfg: &EkfConfig, t_us: u64, tw: &Twist) {
-        let sv2 =
-            |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
-        let sl = match tw.kind {
-            DriveKind::Differential => cfg.wheel_lateral_sigma_mps,
-            _ => sv2(tw.vy_mps).sqrt(),
-        };
-        let sw = (cfg.wheel_yaw_rate_sigma_rad_s.powi(2)
-            + (cfg.wheel_yaw_rate_sigma_frac * tw.w_rad_s).powi(2))
-        .sqrt();
-        let sv = sv2(tw.vx_mps).sqrt();
+        let [sv2, sl2, sw2] = wheel_floor_var(cfg, tw);
+        let (sv, sl, sw) = (sv2.sqrt(), sl2.sqrt(), sw2.sqrt());
         let x = self.f.x;
         let mut h = SMatrix::<f64, 3, N>::zeros();
         h[(0, VX)] = 1.0;
@@ -680,19 +701,19 @@ impl Core {
         let r = Matrix3::from_diagonal(&Vector3::new(sv * sv, sl * sl, sw * sw));
         // Plausibility: the new interval's mean may differ from the last by what the robot can
         // accelerate in between.
-        // The readings' own noise (∝ 1/dt, see `drive::reading_speed_var`) is left out of the
-        // velocity input, whose position it does not move, but not out of the comparisons: the
-        // previous interval's speed (the prediction) carries that interval's reading noise.
-        let read = Vector3::from(tw.reading_var);
-        let read_prev = Vector3::from(self.reading_var);
+        // The readings' own noise beyond what the floors cover (short intervals, see
+        // `reading_excess_var`) is left out of the velocity input, whose position it does not
+        // move (consecutive intervals share a reading: their errors cancel), but not out of the
+        // comparisons, where the previous interval's speed (the prediction) carries it too.
+        let read = Vector3::from(reading_excess_var(cfg, tw));
+        let read_prev = Vector3::from(self.reading_excess);
         let dt_change = tw.dt_s.max(cfg.max_step_s);
         let r_gate = r + Matrix3::from_diagonal(&Vector3::new(
             cfg.accel_psd_m2_s3 * dt_change + read[0] + read_prev[0],
             cfg.accel_psd_m2_s3 * dt_change + read[1] + read_prev[1],
             read[2],
         ));
-        let r_gate = if std::env::var_os("NO_GATE").is_some() { r + Matrix3::from_diagonal(&Vector3::new(cfg.accel_psd_m2_s3 * dt_change, cfg.accel_psd_m2_s3 * dt_change, 0.0)) } else { r_gate };
-        self.reading_var = tw.reading_var;
+        self.reading_excess = read.into();
         if let Ok(d2) = self.f.mahalanobis(&h, &nu, &r_gate)
             && d2 > CHI2_3DOF_999
         {
@@ -734,7 +755,7 @@ impl Core {
             return;
         }
         let nu_w = SVector::<f64, 1>::new(nu[2]);
-        let r_w = SMatrix::<f64, 1, 1>::new(sw * sw + if std::env::var_os("NO_RW").is_some() {0.0} else {read[2]});
+        let r_w = SMatrix::<f64, 1, 1>::new(sw * sw + read[2]);
         if self
             .f
             .update(&hw, &nu_w, &r_w, Some((CHI2_1DOF_999, &r_w)))
@@ -833,8 +854,7 @@ impl Core {
         if let Some(lin) = frame.accel_level_m_s2 {
             let dt = self
                 .last_accel_us
-                .map(|t0| (t_us.saturating_sub(t0) as f64 * 1e-6).min(0.1))
-                .unwrap_or(0.0);
+                .map(|t0| (t_us.saturating_sub(t0) as f64 * 1e-6).min(0.1));
             self.last_accel_us = Some(t_us);
             self.check_slip_accel(cfg, t_us, lin, dt);
         }
@@ -866,7 +886,7 @@ impl Core {
             gyro_w
         };
         // Beyond three σ of the wheel readings' own noise.
-        let reading = if std::env::var_os("NO_SY").is_some() {0.0} else {3.0 * tw.reading_var[2].sqrt()};
+        let reading = 3.0 * reading_excess_var(cfg, &tw)[2].sqrt();
         if (tw.w_rad_s - pred).abs()
             > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs() + reading
         {
@@ -877,24 +897,37 @@ impl Core {
     /// Wheel velocity vs the accelerometer: a velocity propagated with the measured
     /// acceleration and pulled toward the wheels with time constant τ stays within noise of
     /// the wheels unless they spin, lock, or the robot is hit.
-    fn check_slip_accel(&mut self, cfg: &EkfConfig, t_us: u64, lin: [f64; 3], dt: f64) {
-        let Some(tw) = self.twist else {
+    fn check_slip_accel(&mut self, cfg: &EkfConfig, t_us: u64, lin: [f64; 3], dt: Option<f64>) {
+        // The wheels' mean speed over the interval the accelerometer just integrated: at a drive
+        // sample's own stamp that is the interval that ends there, not the one that starts.
+        let tw = if t_us <= self.twist_from_us {
+            self.prev_twist.or(self.twist)
+        } else {
+            self.twist
+        };
+        let (Some(tw), Some(dt)) = (tw, dt) else {
             self.v_cf = [self.f.x[VX], self.f.x[VY]];
             return;
         };
         if dt <= 0.0 {
-            self.v_cf = [tw.vx_mps, tw.vy_mps];
+            // Same instant as the last sample: nothing elapsed to integrate or compare.
             return;
         }
         let w = self.f.x[W];
         // Body-frame dv/dt = a − ω × v.
         let ax = lin[0] + w * self.v_cf[1];
         let ay = lin[1] - w * self.v_cf[0];
+        // Compare like with like: the wheels give the interval's mean, so the accelerometer's
+        // velocity at the middle of the elapsed time (not at its end: a robot accelerating at
+        // 4 m/s² would "mismatch" by 0.2 m/s over a 100 ms loop).
+        let ex = tw.vx_mps - (self.v_cf[0] + 0.5 * ax * dt);
+        let ey = tw.vy_mps - (self.v_cf[1] + 0.5 * ay * dt);
         let k = (dt / cfg.slip_cf_tau_s).min(1.0);
-        self.v_cf[0] += ax * dt + (tw.vx_mps - self.v_cf[0]) * k;
-        self.v_cf[1] += ay * dt + (tw.vy_mps - self.v_cf[1]) * k;
-        let mismatch = (tw.vx_mps - self.v_cf[0]).hypot(tw.vy_mps - self.v_cf[1]);
-        let reading = if std::env::var_os("NO_SA").is_some() {0.0} else {3.0 * (tw.reading_var[0] + tw.reading_var[1]).sqrt()};
+        self.v_cf[0] += ax * dt + ex * k;
+        self.v_cf[1] += ay * dt + ey * k;
+        let mismatch = ex.hypot(ey) * (1.0 - k);
+        let [vx_read, vy_read, _] = reading_excess_var(cfg, &tw);
+        let reading = 3.0 * (vx_read + vy_read).sqrt();
         if self.imu.learned && mismatch > cfg.slip_speed_mismatch_mps + reading {
             self.flag_slip(cfg, t_us);
         }

@@ -188,6 +188,8 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         }
     };
 
+    // The robot-clock instant the simulator has been advanced to.
+    let mut sim_t_us = client.now_us();
     for k in 1..=ticks {
         let deadline = start + Duration::from_secs_f64(k as f64 * dt_s);
         // Score the pose from the previous tick's reads, then wait for this tick.
@@ -195,8 +197,13 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         if let Some(wait) = deadline.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
-        let reads = sim.step(dt_s);
+        // A real robot reads its sensors when its loop runs: a late loop reads the motion of a
+        // longer interval, and a loop catching up reads almost none. So the simulated robot
+        // moves by the robot-clock time that really passed since the last read, not by a fixed
+        // tick (which would put 10 ms of motion between stamps microseconds apart).
         let t_us = client.now_us();
+        let reads = sim.step(t_us.saturating_sub(sim_t_us) as f64 * 1e-6);
+        sim_t_us = t_us;
         let imu = ImuReading {
             yaw_rad: Some(reads.yaw_rad),
             rate_rad_s: Some(reads.rate_rad_s),

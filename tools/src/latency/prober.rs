@@ -1,13 +1,14 @@
-//! The measuring side of `phil-latency`: sends probes on a fixed schedule from one thread,
-//! receives replies on another (stamping t4 the moment `recv` returns), and feeds every first
-//! reply to the same [`ClockSync`] estimator the rio-client runs.
+//! The measuring side of `phil-latency`: one thread sends probes on a fixed schedule and, between
+//! sends, waits for replies (stamping t4 the moment `recv` returns), like a bare ping-pong does:
+//! no hand-over between threads adds to what is measured. Every first reply goes to the same
+//! [`ClockSync`] estimator the rio-client runs.
 //!
 //! Local times (t1, t4) are this host's `CLOCK_MONOTONIC` (`phil_rio::monotonic_us`, the robot
 //! clock when run on the roboRIO); remote times (t2, t3) are the responder's clock.
 
 use std::io::{IsTerminal, Write};
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -173,8 +174,8 @@ pub struct Run {
     pub interrupted: bool,
 }
 
-/// Runs the measurement. `stop` (e.g. set by Ctrl-C) ends sending early; the run is still
-/// reported.
+/// Runs the measurement on the calling thread. `stop` (e.g. set by Ctrl-C) ends sending early;
+/// the run is still reported.
 pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
     options.validate()?;
     let socket = UdpSocket::bind(options.bind)
@@ -183,36 +184,65 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
     socket
         .connect(options.target)
         .with_context(|| format!("cannot reach {}", options.target))?;
-    socket.set_read_timeout(Some(RECV_POLL))?;
-    let send_socket = socket.try_clone()?;
-    let n = options.count as usize;
+    socket.set_nonblocking(true)?;
     let session_id = super::responder::random_nonzero();
-    let t1s: Vec<AtomicU64> = (0..n).map(|_| AtomicU64::new(0)).collect();
-    let sizes: Vec<AtomicU32> = (0..n).map(|_| AtomicU32::new(0)).collect();
-    let shared = SendState {
-        sent: AtomicU32::new(0),
-        send_errors: AtomicU64::new(0),
-        done: AtomicBool::new(false),
-        last_send_us: AtomicU64::new(0),
-    };
     let started = monotonic_us();
-    let mut rx = Receiver::new(options, session_id, started);
-    std::thread::scope(|scope| -> Result<()> {
-        let sender = std::thread::Builder::new()
-            .name("latency-send".into())
-            .spawn_scoped(scope, || {
-                send_probes(options, &send_socket, session_id, &t1s, &sizes, &shared, stop)
-            })
-            .context("cannot start the sender thread")?;
-        rx.receive(&socket, &t1s, &shared, stop);
-        let _ = sender.join();
-        Ok(())
-    })?;
-    let mut probes = rx.probes;
-    for (i, p) in probes.iter_mut().enumerate() {
-        p.exchange = i as u32 + 1;
-        p.t1_local_us = t1s[i].load(Ordering::Acquire);
-        p.request_bytes = sizes[i].load(Ordering::Relaxed);
+    let _slack = TimerSlack::tight();
+    let mut rx = Receiver::new(options, started);
+    let mut tx = Sender {
+        next: 0,
+        start_us: started + 1000,
+        period_us: 1e6 / options.rate_hz,
+        session_id,
+        send_errors: 0,
+        last_send_us: started,
+        buf: [0u8; MAX_DATAGRAM_BYTES],
+    };
+    let mut buf = [0u8; 2 * MAX_DATAGRAM_BYTES];
+    loop {
+        let now = monotonic_us();
+        let sending = tx.next < options.count && !stop.load(Ordering::Acquire);
+        if sending && now >= tx.due(tx.next) {
+            tx.send(options, &socket, &mut rx.probes);
+            continue;
+        }
+        if !sending {
+            let waited = now.saturating_sub(tx.last_send_us);
+            // After Ctrl-C, wait only a little for replies in flight.
+            let limit = if stop.load(Ordering::Acquire) {
+                options.timeout_us.min(200_000)
+            } else {
+                options.timeout_us
+            };
+            if rx.answered >= tx.next || waited >= limit {
+                break;
+            }
+        }
+        rx.progress(now, tx.next);
+        let until = if sending {
+            tx.due(tx.next)
+        } else {
+            tx.last_send_us + options.timeout_us
+        };
+        if !wait_readable(&socket, until.saturating_sub(now).min(MAX_WAIT_US)) {
+            continue;
+        }
+        loop {
+            match socket.recv(&mut buf) {
+                Ok(n) => {
+                    let t4 = monotonic_us();
+                    rx.handle(&buf[..n], t4);
+                }
+                Err(e) => {
+                    match e.kind() {
+                        std::io::ErrorKind::ConnectionRefused => rx.refused += 1,
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted => {}
+                        _ => std::thread::sleep(Duration::from_millis(1)),
+                    }
+                    break;
+                }
+            }
+        }
     }
     if rx.progress_drawn {
         eprintln!();
@@ -222,9 +252,8 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
         session_id,
         started_local_us: started,
         finished_local_us: monotonic_us(),
-        probes,
-        sent: shared.sent.load(Ordering::Acquire),
-        send_errors: shared.send_errors.load(Ordering::Relaxed),
+        sent: tx.next,
+        send_errors: tx.send_errors,
         refused: rx.refused,
         pad_replies: rx.pad_replies,
         foreign_replies: rx.foreign,
@@ -235,68 +264,94 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
         online: rx.clock.estimate(),
         server_session: rx.clock.server_session(),
         interrupted: stop.load(Ordering::Acquire),
+        probes: rx.probes,
     })
 }
 
-struct SendState {
-    sent: AtomicU32,
-    send_errors: AtomicU64,
-    done: AtomicBool,
-    last_send_us: AtomicU64,
+/// Longest single wait, so Ctrl-C and the progress line are never held up long.
+const MAX_WAIT_US: u64 = 100_000;
+
+/// Waits until `socket` is readable or `timeout_us` passed (ppoll: sub-millisecond timeouts,
+/// unlike `SO_RCVTIMEO`, which the kernel rounds to scheduler ticks). True if readable (or the
+/// wait failed, so the caller just tries to read).
+fn wait_readable(socket: &UdpSocket, timeout_us: u64) -> bool {
+    use std::os::fd::AsRawFd;
+    let mut fd = libc::pollfd {
+        fd: socket.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: (timeout_us / 1_000_000) as libc::time_t,
+        tv_nsec: ((timeout_us % 1_000_000) * 1000) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+    let rc = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+    rc != 0
 }
 
-fn send_probes(
-    o: &ProbeOptions,
-    socket: &UdpSocket,
-    session_id: u32,
-    t1s: &[AtomicU64],
-    sizes: &[AtomicU32],
-    st: &SendState,
-    stop: &AtomicBool,
-) {
-    // Tight wake-ups keep the schedule even (default timer slack is 50 µs).
-    // SAFETY: prctl(PR_SET_TIMERSLACK) only changes this thread's timer slack.
-    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
-    let period_us = 1e6 / o.rate_hz;
-    let start = monotonic_us() + 1000;
-    let mut buf = [0u8; MAX_DATAGRAM_BYTES];
-    for k in 0..o.count {
-        let due = start + (f64::from(k) * period_us).round() as u64;
-        loop {
-            if stop.load(Ordering::Acquire) {
-                st.done.store(true, Ordering::Release);
-                return;
-            }
-            let now = monotonic_us();
-            if now >= due {
-                break;
-            }
-            // Sleep in slices so Ctrl-C is noticed even at very low rates.
-            std::thread::sleep(Duration::from_micros((due - now).min(100_000)));
+/// Sets this thread's timer slack to 1 ns (default 50 µs) so sends go out on schedule, and
+/// restores it on drop (the prober may run on a caller's thread).
+struct TimerSlack(Option<libc::c_ulong>);
+
+impl TimerSlack {
+    fn tight() -> TimerSlack {
+        // SAFETY: prctl(PR_GET/SET_TIMERSLACK) only reads or changes this thread's timer slack.
+        unsafe {
+            let old = libc::prctl(libc::PR_GET_TIMERSLACK);
+            let ok = old >= 0 && libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) == 0;
+            TimerSlack(ok.then_some(old as libc::c_ulong))
         }
+    }
+}
+
+impl Drop for TimerSlack {
+    fn drop(&mut self) {
+        if let Some(old) = self.0 {
+            // SAFETY: as above.
+            unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, old) };
+        }
+    }
+}
+
+struct Sender {
+    /// Probes sent so far (the next one's index).
+    next: u32,
+    start_us: u64,
+    period_us: f64,
+    session_id: u32,
+    send_errors: u64,
+    last_send_us: u64,
+    buf: [u8; MAX_DATAGRAM_BYTES],
+}
+
+impl Sender {
+    /// When probe `k` is due, local clock.
+    fn due(&self, k: u32) -> u64 {
+        self.start_us + (f64::from(k) * self.period_us).round() as u64
+    }
+
+    fn send(&mut self, o: &ProbeOptions, socket: &UdpSocket, probes: &mut [ProbeRecord]) {
+        let k = self.next;
         let header = ProbeHeader {
             team: o.team,
-            session_id,
+            session_id: self.session_id,
             seq: k,
         };
         let t1 = monotonic_us();
-        // Published before the send: the reply can come back before `send` returns.
-        t1s[k as usize].store(t1, Ordering::Release);
-        let bytes = encode_probe(&mut buf, header, k + 1, t1, o.size_bytes);
-        sizes[k as usize].store(bytes.len() as u32, Ordering::Relaxed);
-        match socket.send(bytes) {
-            Ok(_) => {
-                st.sent.fetch_add(1, Ordering::Release);
-            }
-            Err(_) => {
-                // ECONNREFUSED from an earlier ICMP error also lands here; the probe is lost.
-                st.send_errors.fetch_add(1, Ordering::Relaxed);
-                st.sent.fetch_add(1, Ordering::Release);
-            }
+        let bytes = encode_probe(&mut self.buf, header, k + 1, t1, o.size_bytes);
+        let rec = &mut probes[k as usize];
+        rec.exchange = k + 1;
+        rec.request_bytes = bytes.len() as u32;
+        if socket.send(bytes).is_ok() {
+            rec.t1_local_us = t1;
+        } else {
+            // ECONNREFUSED from an earlier ICMP error also lands here; the probe is lost.
+            self.send_errors += 1;
         }
-        st.last_send_us.store(monotonic_us(), Ordering::Release);
+        self.next += 1;
+        self.last_send_us = monotonic_us();
     }
-    st.done.store(true, Ordering::Release);
 }
 
 struct Receiver<'a> {
@@ -324,7 +379,7 @@ struct Receiver<'a> {
 }
 
 impl<'a> Receiver<'a> {
-    fn new(o: &'a ProbeOptions, _session: u32, started: u64) -> Self {
+    fn new(o: &'a ProbeOptions, started: u64) -> Self {
         Receiver {
             o,
             started,
@@ -348,43 +403,7 @@ impl<'a> Receiver<'a> {
         }
     }
 
-    fn receive(&mut self, socket: &UdpSocket, t1s: &[AtomicU64], st: &SendState, stop: &AtomicBool) {
-        let mut buf = [0u8; 2 * MAX_DATAGRAM_BYTES];
-        loop {
-            let now = monotonic_us();
-            if st.done.load(Ordering::Acquire) {
-                let sent = st.sent.load(Ordering::Acquire);
-                let last = st.last_send_us.load(Ordering::Acquire);
-                let waited = now.saturating_sub(last.max(self.started));
-                let all = self.answered >= sent;
-                // After Ctrl-C, wait at most a little for replies in flight.
-                let limit = if stop.load(Ordering::Acquire) {
-                    self.o.timeout_us.min(200_000)
-                } else {
-                    self.o.timeout_us
-                };
-                if all || waited >= limit {
-                    break;
-                }
-            }
-            self.progress(now, st);
-            match socket.recv(&mut buf) {
-                Ok(n) => {
-                    let t4 = monotonic_us();
-                    self.handle(&buf[..n], t4, t1s);
-                }
-                Err(e) => match e.kind() {
-                    std::io::ErrorKind::ConnectionRefused => self.refused += 1,
-                    std::io::ErrorKind::WouldBlock
-                    | std::io::ErrorKind::TimedOut
-                    | std::io::ErrorKind::Interrupted => {}
-                    _ => std::thread::sleep(Duration::from_millis(1)),
-                },
-            }
-        }
-    }
-
-    fn handle(&mut self, bytes: &[u8], t4: u64, t1s: &[AtomicU64]) {
+    fn handle(&mut self, bytes: &[u8], t4: u64) {
         let rd = match parse_reply(bytes, team_filter(self.o.team)) {
             Ok(r) => r,
             Err(NotAReply::Rejected(r)) => return self.rejected.record(r),
@@ -399,7 +418,7 @@ impl<'a> Receiver<'a> {
             return;
         }
         let idx = r.exchange as usize - 1;
-        let t1 = match t1s.get(idx).map(|t| t.load(Ordering::Acquire)) {
+        let t1 = match self.probes.get(idx).map(|p| p.t1_local_us) {
             Some(t1) if t1 != 0 && t1 == r.t1_robot_us => t1,
             _ => {
                 self.foreign += 1;
@@ -466,11 +485,10 @@ impl<'a> Receiver<'a> {
             .map(|e| (e.offset_at(t4), e.uncertainty_at(t4)));
     }
 
-    fn progress(&mut self, now: u64, st: &SendState) {
+    fn progress(&mut self, now: u64, sent: u32) {
         if now < self.next_progress_us {
             return;
         }
-        let sent = st.sent.load(Ordering::Acquire);
         if self.answered == 0
             && !self.hinted
             && sent > 0

@@ -207,6 +207,17 @@ impl ToolProcess {
         }
     }
 
+    /// Sends SIGTERM and waits for a clean exit (up to `timeout`); its stdout lines then (a
+    /// tool's closing counts).
+    pub fn terminate(
+        &mut self,
+        timeout: Duration,
+    ) -> Result<(std::process::ExitStatus, Vec<String>)> {
+        // SAFETY: kill(2) on a pid we started (or its direct child).
+        unsafe { libc::kill(self.pid as i32, libc::SIGTERM) };
+        self.wait(timeout)
+    }
+
     /// Sends SIGTERM to the program and waits up to `timeout`, then SIGKILL.
     pub fn stop(&mut self, timeout: Duration) {
         if matches!(self.child.try_wait(), Ok(Some(_))) {

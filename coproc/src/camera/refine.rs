@@ -1,0 +1,288 @@
+//! Sub-pixel corner refinement: each tag edge re-located on the full-resolution image and the
+//! corners re-computed as the intersections of straight lines fitted to those edges.
+//!
+//! Why our own: the reference library's `refine_edges` (3.4.5, with bilinear sampling) moves
+//! the quads of small tags enough that some then fail to decode, so the detector runs with it
+//! off and the corners are refined here instead, after decoding. Each edge point is where the
+//! intensity profile across the edge crosses half-way between the tag's black border and the
+//! white quiet zone next to it — unbiased for any symmetric blur — and with a lens model the lines
+//! are fitted in undistorted coordinates, where tag edges really are straight.
+
+use super::model::CameraModel;
+
+/// Corners move at most this much (px), or by 10 % of the shorter side, before a refinement is
+/// distrusted and the detector's corners kept.
+const MAX_SHIFT_PX: f64 = 1.5;
+/// Least black-to-white step (DN) for an edge sample to count.
+const MIN_CONTRAST_DN: f64 = 12.0;
+
+/// Refines four corners (canonical order, OpenCV pixel convention) in place; returns whether they
+/// were changed. `lens`, when given, straightens the edges before fitting.
+pub fn refine_corners(luma: &[u8], width: u32, height: u32, corners: &mut [[f64; 2]; 4], lens: Option<&CameraModel>) -> bool {
+    let img = Image {
+        data: luma,
+        w: width as usize,
+        h: height as usize,
+    };
+    let centre = [
+        corners.iter().map(|c| c[0]).sum::<f64>() / 4.0,
+        corners.iter().map(|c| c[1]).sum::<f64>() / 4.0,
+    ];
+    let mut lines = [Line::default(); 4];
+    for (e, line) in lines.iter_mut().enumerate() {
+        let Some(l) = fit_edge(&img, corners, e, centre, lens) else {
+            return false;
+        };
+        *line = l;
+    }
+    let mut out = *corners;
+    let side = (0..4)
+        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
+        .fold(f64::INFINITY, f64::min);
+    let limit = MAX_SHIFT_PX.max(0.1 * side).min(0.25 * side);
+    for k in 0..4 {
+        // Corner k joins edge k−1 (from corner k−1 to k) and edge k (from k to k+1).
+        let Some(p) = intersect(&lines[(k + 3) % 4], &lines[k]) else {
+            return false;
+        };
+        let p = match lens {
+            Some(m) => {
+                let n = [(p[0] - m.cx_px) / m.fx_px, (p[1] - m.cy_px) / m.fy_px];
+                match m.project(&nalgebra::Vector3::new(n[0], n[1], 1.0)) {
+                    Some(px) => px,
+                    None => return false,
+                }
+            }
+            None => p,
+        };
+        if !(p[0].is_finite() && p[1].is_finite()) || dist(p, corners[k]) > limit {
+            return false;
+        }
+        out[k] = p;
+    }
+    *corners = out;
+    true
+}
+
+struct Image<'a> {
+    data: &'a [u8],
+    w: usize,
+    h: usize,
+}
+
+impl Image<'_> {
+    /// Bilinear sample with pixel centres at integers; `None` outside the image.
+    fn sample(&self, x: f64, y: f64) -> Option<f64> {
+        if !(x >= 0.0 && y >= 0.0 && x <= (self.w - 1) as f64 && y <= (self.h - 1) as f64) {
+            return None;
+        }
+        let x0 = (x.floor() as usize).min(self.w - 2);
+        let y0 = (y.floor() as usize).min(self.h - 2);
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let p = |xx: usize, yy: usize| self.data[yy * self.w + xx] as f64;
+        Some(
+            (1.0 - fx) * (1.0 - fy) * p(x0, y0)
+                + fx * (1.0 - fy) * p(x0 + 1, y0)
+                + (1.0 - fx) * fy * p(x0, y0 + 1)
+                + fx * fy * p(x0 + 1, y0 + 1),
+        )
+    }
+}
+
+/// A line through `p` with unit normal `n` (in the fitting coordinates).
+#[derive(Clone, Copy, Debug, Default)]
+struct Line {
+    p: [f64; 2],
+    n: [f64; 2],
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// Edge points along edge `e` (corner e to e+1), then a weighted total-least-squares line
+/// through them (one round of outlier rejection).
+fn fit_edge(img: &Image, corners: &[[f64; 2]; 4], e: usize, centre: [f64; 2], lens: Option<&CameraModel>) -> Option<Line> {
+    let (a, b) = (corners[e], corners[(e + 1) % 4]);
+    let len = dist(a, b);
+    if len < 4.0 {
+        return None;
+    }
+    let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+    // Outward normal: away from the tag's centre.
+    let mut n = [-u[1], u[0]];
+    let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+    if n[0] * (mid[0] - centre[0]) + n[1] * (mid[1] - centre[1]) < 0.0 {
+        n = [-n[0], -n[1]];
+    }
+    // Half a cell of the 8-cell black square, measured across this edge (to the opposite edge,
+    // so foreshortening counts): the profile stays within the black border on the inside and the
+    // white quiet zone on the outside.
+    let (c, d) = (corners[(e + 2) % 4], corners[(e + 3) % 4]);
+    let opposite = [(c[0] + d[0]) / 2.0, (c[1] + d[1]) / 2.0];
+    let across = ((mid[0] - opposite[0]) * n[0] + (mid[1] - opposite[1]) * n[1]).abs();
+    let half = (0.5 * across / 8.0).clamp(0.75, 3.0);
+    let step = 0.25;
+    let nsteps = (2.0 * half / step).round() as usize;
+    let count = (len as usize).clamp(8, 64);
+    let mut pts: Vec<([f64; 2], f64)> = Vec::with_capacity(count);
+    let mut profile = Vec::with_capacity(nsteps + 1);
+    for i in 0..count {
+        // Keep off the corners, where two edges blur into each other.
+        let t = 0.12 + 0.76 * (i as f64 + 0.5) / count as f64;
+        let q = [a[0] + t * len * u[0], a[1] + t * len * u[1]];
+        profile.clear();
+        let mut ok = true;
+        for k in 0..=nsteps {
+            let s = -half + k as f64 * step;
+            match img.sample(q[0] + s * n[0], q[1] + s * n[1]) {
+                Some(v) => profile.push(v),
+                None => {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        if !ok {
+            continue;
+        }
+        let m = profile.len();
+        let dark = (profile[0] + profile[1]) / 2.0;
+        let bright = (profile[m - 1] + profile[m - 2]) / 2.0;
+        let contrast = bright - dark;
+        if contrast < MIN_CONTRAST_DN {
+            continue;
+        }
+        let thr = 0.5 * (dark + bright);
+        // The crossing nearest the middle of the window.
+        let mut best: Option<f64> = None;
+        for k in 0..m - 1 {
+            let (v0, v1) = (profile[k], profile[k + 1]);
+            if (v0 - thr) * (v1 - thr) <= 0.0 && v1 != v0 {
+                let s = -half + (k as f64 + (thr - v0) / (v1 - v0)) * step;
+                if best.is_none_or(|b: f64| s.abs() < b.abs()) {
+                    best = Some(s);
+                }
+            }
+        }
+        let Some(s) = best else {
+            continue;
+        };
+        let p = [q[0] + s * n[0], q[1] + s * n[1]];
+        let p = match lens {
+            // Ideal (undistorted) pixel coordinates.
+            Some(mdl) => match mdl.undistort(p) {
+                Some(x) => [x[0] * mdl.fx_px + mdl.cx_px, x[1] * mdl.fy_px + mdl.cy_px],
+                None => continue,
+            },
+            None => p,
+        };
+        pts.push((p, contrast));
+    }
+    if pts.len() < 5 {
+        return None;
+    }
+    let line = tls(&pts)?;
+    // Drop points far off the first fit (a bit edge, a glint), refit.
+    let mut res: Vec<f64> = pts
+        .iter()
+        .map(|(p, _)| ((p[0] - line.p[0]) * line.n[0] + (p[1] - line.p[1]) * line.n[1]).abs())
+        .collect();
+    let mut sorted = res.clone();
+    sorted.sort_by(f64::total_cmp);
+    let cut = (3.0 * sorted[sorted.len() / 2]).max(0.05);
+    let kept: Vec<([f64; 2], f64)> = pts
+        .iter()
+        .zip(res.drain(..))
+        .filter(|(_, r)| *r <= cut)
+        .map(|(p, _)| *p)
+        .collect();
+    if kept.len() < 5 {
+        return Some(line);
+    }
+    tls(&kept)
+}
+
+/// Weighted total least squares line.
+fn tls(pts: &[([f64; 2], f64)]) -> Option<Line> {
+    let wsum: f64 = pts.iter().map(|(_, w)| w).sum();
+    if wsum <= 0.0 {
+        return None;
+    }
+    let mx = pts.iter().map(|(p, w)| w * p[0]).sum::<f64>() / wsum;
+    let my = pts.iter().map(|(p, w)| w * p[1]).sum::<f64>() / wsum;
+    let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
+    for (p, w) in pts {
+        let (dx, dy) = (p[0] - mx, p[1] - my);
+        cxx += w * dx * dx;
+        cxy += w * dx * dy;
+        cyy += w * dy * dy;
+    }
+    // Normal = eigenvector of the smaller eigenvalue of the scatter matrix.
+    let theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+    let n = [-theta.sin(), theta.cos()];
+    (n[0].is_finite() && n[1].is_finite()).then_some(Line { p: [mx, my], n })
+}
+
+fn intersect(l1: &Line, l2: &Line) -> Option<[f64; 2]> {
+    // n1·x = n1·p1, n2·x = n2·p2.
+    let (a, b) = (l1.n, l2.n);
+    let det = a[0] * b[1] - a[1] * b[0];
+    if det.abs() < 1e-6 {
+        return None;
+    }
+    let c1 = a[0] * l1.p[0] + a[1] * l1.p[1];
+    let c2 = b[0] * l2.p[0] + b[1] * l2.p[1];
+    Some([(c1 * b[1] - a[1] * c2) / det, (a[0] * c2 - c1 * b[0]) / det])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A dark square on white, anti-aliased by 8×8 supersampling.
+    fn square(w: usize, h: usize, c: [[f64; 2]; 4]) -> Vec<u8> {
+        let inside = |x: f64, y: f64| {
+            (0..4).all(|i| {
+                let (a, b) = (c[i], c[(i + 1) % 4]);
+                (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]) <= 0.0
+            })
+        };
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut k = 0;
+                for sy in 0..8 {
+                    for sx in 0..8 {
+                        let px = x as f64 - 0.5 + (sx as f64 + 0.5) / 8.0;
+                        let py = y as f64 - 0.5 + (sy as f64 + 0.5) / 8.0;
+                        k += inside(px, py) as u32;
+                    }
+                }
+                img[y * w + x] = (220.0 - 200.0 * k as f64 / 64.0).round() as u8;
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn moves_rough_corners_onto_the_true_ones() {
+        // Canonical order on screen: BL, BR, TR, TL (y down), which winds so that the cross
+        // product test above means "inside".
+        let truth = [[20.3, 61.7], [63.1, 58.2], [60.6, 18.4], [17.9, 21.1]];
+        let img = square(80, 80, truth);
+        let mut c = truth.map(|p| [p[0] + 0.6, p[1] - 0.5]);
+        assert!(refine_corners(&img, 80, 80, &mut c, None));
+        let errs: Vec<f64> = (0..4).map(|k| dist(c[k], truth[k])).collect();
+        assert!(errs.iter().all(|e| *e < 0.08), "{c:?} vs {truth:?}: {errs:?}");
+    }
+
+    #[test]
+    fn refuses_what_it_cannot_see() {
+        let img = vec![128u8; 64 * 64];
+        let mut c = [[10.0, 50.0], [50.0, 50.0], [50.0, 10.0], [10.0, 10.0]];
+        let before = c;
+        assert!(!refine_corners(&img, 64, 64, &mut c, None));
+        assert_eq!(c, before);
+    }
+}
