@@ -18,7 +18,13 @@ fn corners_are_in_canonical_order_and_opencv_pixel_convention() {
     // Tag 26 (blue hub, facing −x) seen square-on from 1.5 m, sharp and noise-free.
     let tag = field.tag(26).unwrap().field_from_tag;
     let pos = tag * nalgebra::Point3::new(1.5, 0.0, 0.0);
-    let cam = aim(&model, &pos.coords, &tag.translation.vector, [330.0, 250.0], 0.0);
+    let cam = aim(
+        &model,
+        &pos.coords,
+        &tag.translation.vector,
+        [330.0, 250.0],
+        0.0,
+    );
     let imaging = Imaging {
         blur_sigma_px: 0.0,
         read_noise_dn: 0.0,
@@ -36,7 +42,12 @@ fn corners_are_in_canonical_order_and_opencv_pixel_convention() {
         let e = ((d.corners_px[k][0] - truth.corners_px[k][0]).powi(2)
             + (d.corners_px[k][1] - truth.corners_px[k][1]).powi(2))
         .sqrt();
-        assert!(e < 0.15, "corner {k}: {:?} vs truth {:?}", d.corners_px[k], truth.corners_px[k]);
+        assert!(
+            e < 0.15,
+            "corner {k}: {:?} vs truth {:?}",
+            d.corners_px[k],
+            truth.corners_px[k]
+        );
     }
     // Bottom-left first, then bottom-right: for an upright tag, x grows and y stays the larger.
     assert!(d.corners_px[1][0] > d.corners_px[0][0] && d.corners_px[0][1] > d.corners_px[3][1]);
@@ -48,9 +59,17 @@ fn recall_and_corner_error_match_or_beat_wpilib_on_250_frames() {
     let field = field();
     let cfg = DetectorConfig::default();
     let mut det = Detector::new(&cfg).unwrap();
+    // As the pipeline runs it: corners refined knowing the lens.
+    det.set_lens(Some(lens()));
     let ours: Vec<_> = frames
         .iter()
-        .map(|(_, r)| accept(&cfg, &field, &det.detect(r.width, r.height, &r.luma).unwrap()))
+        .map(|(_, r)| {
+            accept(
+                &cfg,
+                &field,
+                &det.detect(r.width, r.height, &r.luma).unwrap(),
+            )
+        })
         .collect();
     let truth: Vec<_> = frames.iter().map(|(_, r)| r.truth.clone()).collect();
     let s = score(&truth, &ours);
@@ -86,9 +105,21 @@ fn recall_and_corner_error_match_or_beat_wpilib_on_250_frames() {
     write_frames(&dir, &frames);
     // WPILib tuned like phil (same thresholds), and with its own defaults for reference.
     let wb = cfg.min_white_black_diff.to_string();
-    let tuned = run_peer(&python, &dir, &["--settings", "tuned", "--white-black", &wb], 0.0);
+    let tuned = run_peer(
+        &python,
+        &dir,
+        &["--settings", "tuned", "--white-black", &wb],
+        0.0,
+    );
     let defaults = run_peer(&python, &dir, &["--settings", "wpilib"], 0.0);
-    let raw = score(&truth, &tuned.frames.iter().map(|d| accept(&cfg, &field, d)).collect::<Vec<_>>());
+    let raw = score(
+        &truth,
+        &tuned
+            .frames
+            .iter()
+            .map(|d| accept(&cfg, &field, d))
+            .collect::<Vec<_>>(),
+    );
     // WPILib reports the C library's corners as they are (+0.5 px from the pixel-centre
     // convention); compare both as reported and convention-corrected, and hold phil to the
     // better of the two.
@@ -107,7 +138,14 @@ fn recall_and_corner_error_match_or_beat_wpilib_on_250_frames() {
         })
         .collect();
     let fixed = score(&truth, &shifted_frames);
-    let def = score(&truth, &defaults.frames.iter().map(|d| accept(&cfg, &field, d)).collect::<Vec<_>>());
+    let def = score(
+        &truth,
+        &defaults
+            .frames
+            .iter()
+            .map(|d| accept(&cfg, &field, d))
+            .collect::<Vec<_>>(),
+    );
     for (name, x) in [
         ("WPILib tuned, corners as reported", &raw),
         ("WPILib tuned, corners −0.5 px", &fixed),
@@ -139,7 +177,10 @@ fn recall_and_corner_error_match_or_beat_wpilib_on_250_frames() {
         best_peer_rms
     );
     assert!(s.recall() >= best_peer_recall);
-    assert!(s.found > def.found, "WPILib's defaults should drop small / tilted tags");
+    assert!(
+        s.found > def.found,
+        "WPILib's defaults should drop small / tilted tags"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -172,7 +213,13 @@ fn no_false_ids_among_tag_like_clutter() {
         pct(s.recall()),
         s.false_ids
     );
-    assert_eq!(s.false_ids, 0, "a field ID was reported where that tag is not");
-    assert!(rejected.unknown_id > 0, "the non-field 36h11 decoys were decoded and rejected");
+    assert_eq!(
+        s.false_ids, 0,
+        "a field ID was reported where that tag is not"
+    );
+    assert!(
+        rejected.unknown_id > 0,
+        "the non-field 36h11 decoys were decoded and rejected"
+    );
     assert!(s.recall() > 0.6);
 }

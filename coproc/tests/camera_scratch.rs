@@ -1,34 +1,63 @@
 mod camera_common;
 use camera_common::*;
 use phil_coproc::camera::detect::*;
-use phil_coproc::camera::render::{Renderer, rng::Rng, scenario::*};
+use phil_coproc::camera::refine::refine_corners;
+use phil_coproc::camera::render::scenario::aim;
+use phil_coproc::camera::render::{Imaging, Renderer, Scene};
 #[test]
 fn scratch() {
     let field = field();
     let model = lens();
-    let renderer = Renderer::new(model, 7);
-    for (ss, noise, blur, lens_on, sharp) in [(3u32, true, true, false, 0.25), (3, true, true, true, 0.25), (6, true, true, true, 0.25), (3, false, true, true, 0.25), (6, false, true, true, 0.25), (6, false, false, true, 0.25), (6,true,true,true,0.0)] {
-        let mut rng = Rng::new(2026);
-        let mut frames = vec![];
-        for _ in 0..150 {
-            let mut v = random_view(&field, &model, TAG_SIZE_M, &ViewRanges::default(), &mut rng).unwrap();
-            v.imaging.supersample = ss;
-            if !noise { v.imaging.read_noise_dn = 0.0; v.imaging.shot_noise_dn = 0.0; }
-            if !blur { v.imaging.blur_sigma_px = 0.0; }
-            let r = renderer.render(&v.scene, &v.field_from_optical, &v.imaging);
-            frames.push((v, r));
-        }
-        let truth: Vec<_> = frames.iter().map(|(_, r)| r.truth.clone()).collect();
-        for refine in [false, true] {
-            let cfg = DetectorConfig { subpixel_refine: refine, decode_sharpening: sharp, ..Default::default() };
-            let mut det = Detector::new(&cfg).unwrap();
-            if lens_on { det.set_lens(Some(model)); }
-            let ours: Vec<_> = frames.iter().map(|(_, r)| accept(&cfg, &field, &det.detect(r.width, r.height, &r.luma).unwrap())).collect();
-            let a = score(&truth, &ours);
-            let mut bins = [(0.0f64, 0usize); 4];
-            for ((fi, id), rms) in &a.per_tag_rms { let t = truth[*fi].iter().find(|t| t.id == *id).unwrap(); let b = if t.min_side_px < 20.0 {0} else if t.min_side_px < 40.0 {1} else if t.min_side_px < 80.0 {2} else {3}; bins[b].0 += rms*rms; bins[b].1 += 1; }
-            println!("   by side <20/<40/<80/>=80: {:?}", bins.iter().map(|(s, n)| format!("{:.3} ({n})", (s / *n.max(&1) as f64).sqrt())).collect::<Vec<_>>());
-            println!("ss {ss} noise {noise} blur {blur} lens {lens_on} sharp {sharp} refine {refine}: found {} rms {:.4} off {:?}", a.found, a.corner_rms_px(), a.mean_offset_px);
-        }
+    let renderer = Renderer::new(model, 1);
+    let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
+    let tag = field.tag(26).unwrap().field_from_tag;
+    let pos = tag * nalgebra::Point3::new(1.5, 0.0, 0.0);
+    let cam = aim(
+        &model,
+        &pos.coords,
+        &tag.translation.vector,
+        [330.0, 250.0],
+        0.0,
+    );
+    for blur in [0.0, 0.5, 1.0] {
+        let imaging = Imaging {
+            blur_sigma_px: blur,
+            read_noise_dn: 0.0,
+            shot_noise_dn: 0.0,
+            supersample: 6,
+            vignetting: 0.0,
+            ..Default::default()
+        };
+        let r = renderer.render(&scene, &cam, &imaging);
+        let truth = r.truth.iter().find(|t| t.id == 26 && t.in_view).unwrap();
+        println!(
+            "row 250 x 300..312: {:?}",
+            (300..312)
+                .map(|x| r.luma[250 * 640 + x])
+                .collect::<Vec<_>>()
+        );
+        println!(
+            "col 330 y 218..230: {:?}",
+            (218..230)
+                .map(|y| r.luma[y * 640 + 330])
+                .collect::<Vec<_>>()
+        );
+        let mut det = Detector::new(&DetectorConfig {
+            subpixel_refine: false,
+            ..Default::default()
+        })
+        .unwrap();
+        let found = det.detect(r.width, r.height, &r.luma).unwrap();
+        let d = found.iter().find(|d| d.id == 26).unwrap();
+        println!(
+            "blur {blur} truth {:?}\nraw   {:?}",
+            truth.corners_px, d.corners_px
+        );
+        let mut c = d.corners_px;
+        let ok = refine_corners(&r.luma, r.width, r.height, &mut c, None);
+        println!("refined {ok} {:?}", c);
+        let mut c = d.corners_px;
+        let ok = refine_corners(&r.luma, r.width, r.height, &mut c, Some(&model));
+        println!("refined lens {ok} {:?}", c);
     }
 }

@@ -2,10 +2,10 @@
 //! (NTP / Cristian): the local side sends at `t1`, the remote receives at `t2` and replies at
 //! `t3`, the local side receives at `t4`.
 //!
-//! Each exchange measures two one-way legs, both on mixed clocks: `up = t2 − t1` (request delay
-//! + offset) and `down = t4 − t3` (reply delay − offset). Every disturbance a leg suffers
-//! (queueing, a sleeping CPU, a preempted thread, a proxy's jitter) only makes it *longer*, so
-//! the estimator works from the fastest leg seen in each direction, separately:
+//! Each exchange measures two one-way legs, both on mixed clocks: `up = t2 − t1` is the request
+//! delay plus the offset, `down = t4 − t3` the reply delay minus the offset. Every disturbance a
+//! leg suffers (queueing, a sleeping CPU, a preempted thread, a proxy's jitter) only makes it
+//! *longer*, so the estimator works from the fastest leg seen in each direction, separately:
 //!
 //! - offset = (min up − min down) / 2 over the history, with drift removed first. This is
 //!   filtering toward minimum delay per leg, which converges much faster than picking the single
@@ -538,7 +538,11 @@ fn fit_slope(exchanges: &[Exchange], newest: u64, o0: f64, scratch: Scratch<'_>)
         } else {
             f64::INFINITY
         };
-        let next_q = if w > 0 { -edge(q, w - 1) } else { f64::INFINITY };
+        let next_q = if w > 0 {
+            -edge(q, w - 1)
+        } else {
+            f64::INFINITY
+        };
         let right = next_p.min(next_q);
         let derivative = q[w].x - p[v].x;
         if derivative < 0.0 {
@@ -941,7 +945,15 @@ mod tests {
             let mut rng = Lcg(99);
             for i in 0..400u64 {
                 let j = uniform(&mut rng, 0.0, 2000.0);
-                exchange(&mut cs, remote, START_US + i * 50_000, 1000.0 + j, 5.0, 1000.0, 1);
+                exchange(
+                    &mut cs,
+                    remote,
+                    START_US + i * 50_000,
+                    1000.0 + j,
+                    5.0,
+                    1000.0,
+                    1,
+                );
             }
             cs.estimate().unwrap()
         };
@@ -975,7 +987,10 @@ mod tests {
             SyncEvent::Rejected(SyncReject::StaleSession)
         );
         assert!((cs.estimate().unwrap().offset_us - 7_000_000.0).abs() < 1.0);
-        assert_eq!((cs.new_sessions(), cs.clock_steps(), cs.resets()), (1, 0, 1));
+        assert_eq!(
+            (cs.new_sessions(), cs.clock_steps(), cs.resets()),
+            (1, 0, 1)
+        );
         // A third session is new again, and counted.
         assert!(matches!(
             exchange(&mut cs, a, t + 10_000, 40.0, 5.0, 40.0, 3),
@@ -1008,7 +1023,10 @@ mod tests {
         all.reverse();
         let ring = cs.estimate().unwrap();
         let slice = fit(&all, 9).unwrap();
-        assert!((ring.offset_us - slice.offset_us).abs() < 1e-6, "{ring:?} {slice:?}");
+        assert!(
+            (ring.offset_us - slice.offset_us).abs() < 1e-6,
+            "{ring:?} {slice:?}"
+        );
         assert!((ring.drift_ppm - slice.drift_ppm).abs() < 1e-9);
         assert!((ring.drift_ppm + 20.0).abs() < 1.0, "{ring:?}");
         assert_eq!(fit(&[], 1), None);

@@ -150,12 +150,8 @@ fn bare_ping_pong(n: u32) -> Vec<f64> {
 
 /// `phil-latency --serve`'s responder on a thread of this process.
 fn serve_in_thread() -> (std::net::SocketAddr, Arc<AtomicBool>) {
-    let mut r = Responder::bind(
-        "127.0.0.1:0".parse().unwrap(),
-        0,
-        SimulatedClock::default(),
-    )
-    .unwrap();
+    let mut r =
+        Responder::bind("127.0.0.1:0".parse().unwrap(), 0, SimulatedClock::default()).unwrap();
     let addr = r.local_addr().unwrap();
     let stop = Arc::new(AtomicBool::new(false));
     let st = Arc::clone(&stop);

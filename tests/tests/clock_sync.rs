@@ -133,7 +133,10 @@ fn wait_until_answering(addr: SocketAddr, timeout: Duration) -> Instant {
         seq: 0,
     };
     while Instant::now() < deadline {
-        let _ = s.send_to(encode_probe(&mut buf, h, 1, phil_rio::monotonic_us(), 0), addr);
+        let _ = s.send_to(
+            encode_probe(&mut buf, h, 1, phil_rio::monotonic_us(), 0),
+            addr,
+        );
         if let Ok((n, _)) = s.recv_from(&mut rx)
             && parse_reply(&rx[..n], TeamFilter::Any).is_ok()
         {
@@ -152,9 +155,7 @@ fn client(to: SocketAddr) -> Client {
 fn client_error(c: &Client, truth_us: f64) -> Option<f64> {
     let now = c.now_us();
     let e = c.clock_estimate()?;
-    c.status()
-        .clock_synced
-        .then(|| e.offset_at(now) - truth_us)
+    c.status().clock_synced.then(|| e.offset_at(now) - truth_us)
 }
 
 /// Time until the client is synced with an offset within `TOLERANCE_US` of `truth_us`.
@@ -184,7 +185,14 @@ fn tool_and_client_find_the_shifted_gateway_clock_within_50us() {
     );
     let (j, lines) = latency(
         service.addr,
-        &["--count", "1000", "--rate", "200", "--expect-offset-us", "1e9"],
+        &[
+            "--count",
+            "1000",
+            "--rate",
+            "200",
+            "--expect-offset-us",
+            "1e9",
+        ],
     );
     let err = f(&j, "offset_error_us");
     eprintln!(
@@ -278,7 +286,14 @@ fn asymmetric_path_reads_exactly_half_the_asymmetry() {
     let c = client(via);
     let (j, lines) = latency(
         via,
-        &["--count", "600", "--rate", "100", "--expect-offset-us", "1e9"],
+        &[
+            "--count",
+            "600",
+            "--rate",
+            "100",
+            "--expect-offset-us",
+            "1e9",
+        ],
     );
     // Request leg 2 ms slower than the reply leg: the offset reads +1 ms.
     let err = f(&j, "offset_error_us");
@@ -290,7 +305,10 @@ fn asymmetric_path_reads_exactly_half_the_asymmetry() {
     );
     assert!((err - 1000.0).abs() < TOLERANCE_US, "{j}");
     assert!((asym - 2000.0).abs() < 2.0 * TOLERANCE_US, "{j}");
-    assert!((client_err - 1000.0).abs() < TOLERANCE_US, "client error {client_err}");
+    assert!(
+        (client_err - 1000.0).abs() < TOLERANCE_US,
+        "client error {client_err}"
+    );
     // Inside the stated bound (half the 4 ms floor round trip), and said plainly.
     assert!(f(&j, "offset_uncertainty_us") >= err);
     let text = lines.join("\n");
@@ -298,7 +316,10 @@ fn asymmetric_path_reads_exactly_half_the_asymmetry() {
         text.contains("half the asymmetry") && text.contains("path to the responder slower"),
         "{text}"
     );
-    assert!(text.contains("cannot see which direction is slower"), "{text}");
+    assert!(
+        text.contains("cannot see which direction is slower"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -337,9 +358,14 @@ fn service_restart_on_another_clock_reconverges_within_2s_without_a_stale_offset
         );
         std::thread::sleep(Duration::from_millis(1));
     };
-    eprintln!("service restart (+1000 s → +2000 s): client re-converged {took:?} after the new gateway answered");
+    eprintln!(
+        "service restart (+1000 s → +2000 s): client re-converged {took:?} after the new gateway answered"
+    );
     assert!(took < Duration::from_secs(2), "{took:?}");
-    assert_eq!(stale, 0, "the old offset was reported as synced after the reset");
+    assert_eq!(
+        stale, 0,
+        "the old offset was reported as synced after the reset"
+    );
     assert!(c.status().clock_resets > resets_before);
 }
 
@@ -355,7 +381,10 @@ fn gateway_crash_and_new_client_sessions_reconverge_within_2s() {
         let t0 = Instant::now();
         let c = client(service.addr);
         let took = time_to_converge(&c, SHIFT_US, Duration::from_secs(5));
-        eprintln!("new client session {n}: converged in {took:?} (started {:?} ago)", t0.elapsed());
+        eprintln!(
+            "new client session {n}: converged in {took:?} (started {:?} ago)",
+            t0.elapsed()
+        );
         assert!(took.is_some_and(|t| t < Duration::from_secs(2)), "{took:?}");
     }
     let c = client(service.addr);
@@ -368,11 +397,15 @@ fn gateway_crash_and_new_client_sessions_reconverge_within_2s() {
     let t0 = Instant::now();
     let took = loop {
         let s = c.status();
-        if s.clock_resets > resets && client_error(&c, SHIFT_US).is_some_and(|e| e.abs() < TOLERANCE_US)
+        if s.clock_resets > resets
+            && client_error(&c, SHIFT_US).is_some_and(|e| e.abs() < TOLERANCE_US)
         {
             break t0.elapsed();
         }
-        assert!(t0.elapsed() < Duration::from_secs(10), "no re-sync after the crash: {s:?}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "no re-sync after the crash: {s:?}"
+        );
         std::thread::sleep(Duration::from_millis(1));
     };
     eprintln!("gateway SIGKILL → restarted by the supervisor → client re-synced after {took:?}");
@@ -390,7 +423,14 @@ fn tool_reports_a_restarted_responder_and_its_new_offset() {
     let tool = std::thread::spawn(move || {
         latency(
             addr,
-            &["--count", "800", "--rate", "100", "--expect-offset-us", "2e9"],
+            &[
+                "--count",
+                "800",
+                "--rate",
+                "100",
+                "--expect-offset-us",
+                "2e9",
+            ],
         )
     });
     std::thread::sleep(Duration::from_secs(3));
@@ -413,10 +453,18 @@ fn tool_reports_a_restarted_responder_and_its_new_offset() {
 fn simulated_drift_is_fitted_and_a_clock_step_is_detected_and_counted() {
     // No namespace needed: the responder simulates its clock.
     let (_drifting, addr) = {
-        let args = ["--serve", "--bind", "127.0.0.1:0", "--simulate-drift-ppm", "40"]
-            .map(String::from);
+        let args = [
+            "--serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--simulate-drift-ppm",
+            "40",
+        ]
+        .map(String::from);
         let mut p = ToolProcess::spawn(&latency_bin(), &args, None, false).unwrap();
-        let a = p.wait_for_addr("serving on", Duration::from_secs(10)).unwrap();
+        let a = p
+            .wait_for_addr("serving on", Duration::from_secs(10))
+            .unwrap();
         (p, a)
     };
     let (j, _) = latency(addr, &["--count", "1000", "--rate", "200"]);
@@ -436,12 +484,21 @@ fn simulated_drift_is_fitted_and_a_clock_step_is_detected_and_counted() {
         ]
         .map(String::from);
         let mut p = ToolProcess::spawn(&latency_bin(), &args, None, false).unwrap();
-        let a = p.wait_for_addr("serving on", Duration::from_secs(10)).unwrap();
+        let a = p
+            .wait_for_addr("serving on", Duration::from_secs(10))
+            .unwrap();
         (p, a)
     };
     let (j, lines) = latency(
         addr,
-        &["--count", "500", "--rate", "100", "--expect-offset-us", "20000"],
+        &[
+            "--count",
+            "500",
+            "--rate",
+            "100",
+            "--expect-offset-us",
+            "20000",
+        ],
     );
     eprintln!("simulated 20 ms step: {}", j["resets"]);
     assert_eq!(j["clock_steps"], 1, "{j}");

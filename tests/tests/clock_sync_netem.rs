@@ -125,7 +125,10 @@ fn impairments_are_as_configured_and_the_same_for_the_same_seed() {
 
     let back = a.len() as f64 / 1000.0;
     // 10 % loss each way.
-    assert!((0.76..0.86).contains(&back), "{back} of round trips came back");
+    assert!(
+        (0.76..0.86).contains(&back),
+        "{back} of round trips came back"
+    );
     let extra: u32 = a.values().map(|&k| k - 1).sum();
     // A 5 % duplicate chance each way: about 2 × 5 % extra copies of what survives.
     assert!((50..150).contains(&extra), "{extra} duplicates");
@@ -199,7 +202,10 @@ fn phil_latency_counts_what_the_relay_did() {
     let (_, relay_lines) = relay.terminate(Duration::from_secs(5)).unwrap();
     let stopped = relay_lines.iter().find(|l| l.contains("stopped")).unwrap();
     let (up, down) = (counts_of(stopped, "up"), counts_of(stopped, "down"));
-    eprintln!("relay: {stopped}\nphil-latency: duplicates {} reordered {}", j["duplicates"], j["reordered"]);
+    eprintln!(
+        "relay: {stopped}\nphil-latency: duplicates {} reordered {}",
+        j["duplicates"], j["reordered"]
+    );
     assert_eq!(j["samples"], 1000, "no loss configured: {j}");
     // Every copy the relay delivered back reached the tool: 1000 first replies + duplicates.
     let copies = 1000 + j["duplicates"].as_u64().unwrap();
@@ -208,6 +214,80 @@ fn phil_latency_counts_what_the_relay_did() {
     // Each held-back datagram (either way) makes its reply arrive after the next one's.
     let held = up["reordered"] + down["reordered"];
     let seen = j["reordered"].as_u64().unwrap();
-    assert!(seen <= held && seen * 10 >= held * 7, "tool {seen}, relay {held}");
+    assert!(
+        seen <= held && seen * 10 >= held * 7,
+        "tool {seen}, relay {held}"
+    );
     assert!(held > 40, "{stopped}");
+}
+
+#[test]
+fn bad_arguments_are_refused_with_a_clear_reason() {
+    let latency = find_binary("phil-latency", "PHIL_LATENCY_BIN").expect("phil-latency binary");
+    let netem = find_binary("phil-netem", "PHIL_NETEM_BIN").expect("phil-netem binary");
+    let cases: &[(&std::path::Path, &[&str], &str)] = &[
+        (&latency, &[], "--team N"),
+        (&latency, &["--count", "0", "127.0.0.1:9"], "--count"),
+        (&latency, &["--rate", "0", "127.0.0.1:9"], "--rate"),
+        (&latency, &["--size", "5000", "127.0.0.1:9"], "--size"),
+        (&latency, &["--team", "30000", "127.0.0.1:9"], "1..=25599"),
+        (&latency, &["no.such.host.invalid"], "cannot resolve"),
+        (
+            &latency,
+            &["--simulate-drift-ppm", "5", "127.0.0.1:9"],
+            "--serve",
+        ),
+        (
+            &netem,
+            &[
+                "--listen",
+                "127.0.0.1:0",
+                "--upstream",
+                "127.0.0.1:9",
+                "--loss",
+                "5",
+            ],
+            "0..=1",
+        ),
+        (
+            &netem,
+            &["--listen", "127.0.0.1:0", "--upstream", "nowhere"],
+            "HOST:PORT",
+        ),
+    ];
+    for (bin, args, expect) in cases {
+        let out = std::process::Command::new(bin)
+            .args(*args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(err.contains(expect), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    // Nothing listening: a report with 100 % loss, the reason, and a failing exit status.
+    let port = UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let out = std::process::Command::new(&latency)
+        .args([
+            "--count",
+            "20",
+            "--rate",
+            "100",
+            "--timeout-ms",
+            "100",
+            "--json",
+        ])
+        .arg(format!("127.0.0.1:{port}"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("port unreachable"), "{err}");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let j: Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(j["loss_ratio"], 1.0);
 }

@@ -4,7 +4,7 @@
 
 pub mod coproc_process;
 pub mod eval;
-pub mod sim;
-pub mod stats;
 pub mod latency;
 pub mod netem;
+pub mod sim;
+pub mod stats;

@@ -63,7 +63,10 @@ fn from_tree(obj: &Map<String, Value>) -> Result<CameraModel> {
     })?;
     let k = numbers(k).with_context(|| format!("key `{mkey}`"))?;
     if k.len() != 9 {
-        bail!("key `{mkey}`: camera matrix has {} entries, need 9 (3x3)", k.len());
+        bail!(
+            "key `{mkey}`: camera matrix has {} entries, need 9 (3x3)",
+            k.len()
+        );
     }
     if k[1] != 0.0 && (k[1] / k[0]).abs() > 1e-3 {
         bail!("key `{mkey}`: skewed camera matrices are not supported");
@@ -95,7 +98,10 @@ fn from_tree(obj: &Map<String, Value>) -> Result<CameraModel> {
     Ok(model)
 }
 
-fn find<'a>(obj: &'a Map<String, Value>, keys: &[&'static str]) -> Option<(&'static str, &'a Value)> {
+fn find<'a>(
+    obj: &'a Map<String, Value>,
+    keys: &[&'static str],
+) -> Option<(&'static str, &'a Value)> {
     keys.iter().find_map(|&k| obj.get(k).map(|v| (k, v)))
 }
 
@@ -193,10 +199,7 @@ fn parse_yaml_subset(text: &str) -> Result<Value> {
         let value = if rest.is_empty() {
             None
         } else {
-            Some(
-                parse_flow(&rest)
-                    .map_err(|e| anyhow!("line {}: {e}", i + 1))?,
-            )
+            Some(parse_flow(&rest).map_err(|e| anyhow!("line {}: {e}", i + 1))?)
         };
         if indent == 0 {
             match value {
@@ -344,7 +347,10 @@ mod tests {
     fn opencv_yaml() {
         let m = parse(OPENCV).unwrap();
         assert_eq!((m.width_px, m.height_px), (640, 480));
-        assert_eq!((m.fx_px, m.fy_px, m.cx_px, m.cy_px), (600.0, 601.0, 320.0, 240.0));
+        assert_eq!(
+            (m.fx_px, m.fy_px, m.cx_px, m.cy_px),
+            (600.0, 601.0, 320.0, 240.0)
+        );
         assert_eq!(m.distortion.k1, -0.28);
         assert_eq!(m.distortion.k3, -0.012);
     }

@@ -150,11 +150,19 @@ impl CameraConfig {
         if !(self.tag_size_m.is_finite() && self.tag_size_m > 0.0 && self.tag_size_m < 2.0) {
             bail!("tag_size_m must be a positive number of metres");
         }
-        if self.mount_translation_m.iter().chain(&self.mount_rotation_rad).any(|v| !v.is_finite()) {
+        if self
+            .mount_translation_m
+            .iter()
+            .chain(&self.mount_rotation_rad)
+            .any(|v| !v.is_finite())
+        {
             bail!("mount_translation_m / mount_rotation_rad must be finite numbers");
         }
         if self.source != SourceKind::Synthetic && self.calibration.is_empty() {
-            bail!("calibration: a calibration file is required for a {:?} camera", self.source);
+            bail!(
+                "calibration: a calibration file is required for a {:?} camera",
+                self.source
+            );
         }
         if matches!(self.source, SourceKind::V4l2 | SourceKind::Files) && self.device.is_empty() {
             bail!("device must name a device or path");
@@ -185,7 +193,11 @@ impl CameraConfig {
     /// Reads the calibration and field files and builds the mount.
     pub fn load(&self, index: usize) -> Result<Loaded> {
         let model = if self.calibration.is_empty() {
-            CameraModel::ideal(self.width_px, self.height_px, self.synthetic.hfov_deg.to_radians())
+            CameraModel::ideal(
+                self.width_px,
+                self.height_px,
+                self.synthetic.hfov_deg.to_radians(),
+            )
         } else {
             calib::load(Path::new(&self.calibration))?
                 .scaled_to(self.width_px, self.height_px)
@@ -193,7 +205,11 @@ impl CameraConfig {
         };
         let field = FieldLayout::resolve(&self.field).context("field")?;
         Ok(Loaded {
-            name: if self.name.is_empty() { format!("camera{index}") } else { self.name.clone() },
+            name: if self.name.is_empty() {
+                format!("camera{index}")
+            } else {
+                self.name.clone()
+            },
             model,
             field,
             mount: Mount::new(self.mount_translation_m, self.mount_rotation_rad),
@@ -241,26 +257,28 @@ impl CameraConfig {
                 let s = FilesSource::open(Path::new(&cfg.device), cfg.fps, cfg.loop_files)?;
                 Ok(Box::new(s) as Box<dyn FrameSource>)
             }),
-            SourceKind::Synthetic => {
-                Box::new(move || {
-                    let renderer = Renderer::new(model, cfg.synthetic.seed);
-                    let scene = Scene::field(&field, cfg.tag_size_m)?;
-                    let s = &cfg.synthetic;
-                    let imaging = Imaging {
-                        blur_sigma_px: s.blur_sigma_px,
-                        read_noise_dn: s.read_noise_dn,
-                        exposure_gain: s.exposure_gain,
-                        seed: s.seed,
-                        ..Imaging::default()
-                    };
-                    let truth = match s.fixed_robot_pose {
-                        Some([x, y, yaw]) => Truth::Fixed(Pose2d::new(x, y, yaw)),
-                        None => Truth::Stream(TruthSubscriber::new(&instance, &format!("camera-{index}-truth"))?),
-                    };
-                    Ok(Box::new(SyntheticSource::new(renderer, scene, mount, imaging, truth, cfg.fps))
-                        as Box<dyn FrameSource>)
-                })
-            }
+            SourceKind::Synthetic => Box::new(move || {
+                let renderer = Renderer::new(model, cfg.synthetic.seed);
+                let scene = Scene::field(&field, cfg.tag_size_m)?;
+                let s = &cfg.synthetic;
+                let imaging = Imaging {
+                    blur_sigma_px: s.blur_sigma_px,
+                    read_noise_dn: s.read_noise_dn,
+                    exposure_gain: s.exposure_gain,
+                    seed: s.seed,
+                    ..Imaging::default()
+                };
+                let truth = match s.fixed_robot_pose {
+                    Some([x, y, yaw]) => Truth::Fixed(Pose2d::new(x, y, yaw)),
+                    None => Truth::Stream(TruthSubscriber::new(
+                        &instance,
+                        &format!("camera-{index}-truth"),
+                    )?),
+                };
+                Ok(Box::new(SyntheticSource::new(
+                    renderer, scene, mount, imaging, truth, cfg.fps,
+                )) as Box<dyn FrameSource>)
+            }),
         };
         Ok(open)
     }

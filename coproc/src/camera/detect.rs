@@ -80,8 +80,7 @@ impl DetectorConfig {
         if !(self.blur_sigma_px.is_finite() && (0.0..=10.0).contains(&self.blur_sigma_px)) {
             bail!("blur_sigma_px must be 0..=10");
         }
-        if !(self.decode_sharpening.is_finite() && (0.0..=10.0).contains(&self.decode_sharpening))
-        {
+        if !(self.decode_sharpening.is_finite() && (0.0..=10.0).contains(&self.decode_sharpening)) {
             bail!("decode_sharpening must be 0..=10");
         }
         if !(self.critical_angle_rad.is_finite()
@@ -180,7 +179,11 @@ impl Detector {
     pub fn detect(&mut self, width: u32, height: u32, luma: &[u8]) -> Result<Vec<Detection>> {
         check_size(width, height)?;
         if luma.len() != width as usize * height as usize {
-            bail!("{width}x{height} image needs {} bytes, got {}", width as usize * height as usize, luma.len());
+            bail!(
+                "{width}x{height} image needs {} bytes, got {}",
+                width as usize * height as usize,
+                luma.len()
+            );
         }
         let mut image = apriltag_sys::image_u8_t {
             width: width as i32,
@@ -316,7 +319,11 @@ impl TagFilter {
         }
         let mut ids: Vec<u16> = kept.iter().map(|d| d.id).collect();
         ids.sort_unstable();
-        let dup: Vec<u16> = ids.windows(2).filter(|w| w[0] == w[1]).map(|w| w[0]).collect();
+        let dup: Vec<u16> = ids
+            .windows(2)
+            .filter(|w| w[0] == w[1])
+            .map(|w| w[0])
+            .collect();
         if !dup.is_empty() {
             kept.retain(|d| {
                 let bad = dup.contains(&d.id);
@@ -410,8 +417,23 @@ mod tests {
 
     #[test]
     fn self_intersecting_quads_are_degenerate() {
-        assert!(well_formed(&[[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]));
-        assert!(!well_formed(&[[0.0, 0.0], [10.0, 10.0], [10.0, 0.0], [0.0, 10.0]]));
-        assert!(!well_formed(&[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]));
+        assert!(well_formed(&[
+            [0.0, 0.0],
+            [10.0, 0.0],
+            [10.0, 10.0],
+            [0.0, 10.0]
+        ]));
+        assert!(!well_formed(&[
+            [0.0, 0.0],
+            [10.0, 10.0],
+            [10.0, 0.0],
+            [0.0, 10.0]
+        ]));
+        assert!(!well_formed(&[
+            [0.0, 0.0],
+            [1.0, 0.0],
+            [1.0, 1.0],
+            [0.0, 1.0]
+        ]));
     }
 }

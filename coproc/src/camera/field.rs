@@ -123,7 +123,10 @@ impl FieldLayout {
         let mut tags = Vec::with_capacity(j.tags.len());
         for t in &j.tags {
             if !(0..=MAX_TAG_ID as i64).contains(&t.id) {
-                bail!("tag ID {} is outside AprilTag 36h11's 0..={MAX_TAG_ID}", t.id);
+                bail!(
+                    "tag ID {} is outside AprilTag 36h11's 0..={MAX_TAG_ID}",
+                    t.id
+                );
             }
             let id = t.id as u16;
             let tr = &t.pose.translation;
@@ -157,7 +160,10 @@ impl FieldLayout {
         let mut index = vec![None; MAX_TAG_ID as usize + 1];
         for (i, t) in tags.iter().enumerate() {
             if t.id > MAX_TAG_ID {
-                bail!("tag ID {} is outside AprilTag 36h11's 0..={MAX_TAG_ID}", t.id);
+                bail!(
+                    "tag ID {} is outside AprilTag 36h11's 0..={MAX_TAG_ID}",
+                    t.id
+                );
             }
             if index[t.id as usize].is_some() {
                 bail!("tag ID {} appears twice", t.id);

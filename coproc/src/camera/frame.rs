@@ -51,9 +51,12 @@ impl Frame {
 
 /// Frame sizes the pipeline accepts.
 pub fn check_size(width: u32, height: u32) -> Result<()> {
-    if !(MIN_SIDE_PX..=MAX_SIDE_PX).contains(&width) || !(MIN_SIDE_PX..=MAX_SIDE_PX).contains(&height)
+    if !(MIN_SIDE_PX..=MAX_SIDE_PX).contains(&width)
+        || !(MIN_SIDE_PX..=MAX_SIDE_PX).contains(&height)
     {
-        bail!("frame size {width}x{height} is outside {MIN_SIDE_PX}..={MAX_SIDE_PX} pixels per side");
+        bail!(
+            "frame size {width}x{height} is outside {MIN_SIDE_PX}..={MAX_SIDE_PX} pixels per side"
+        );
     }
     Ok(())
 }
@@ -63,7 +66,10 @@ pub fn luma_from_yuyv(width: u32, height: u32, stride: usize, src: &[u8]) -> Res
     check_size(width, height)?;
     let (w, h) = (width as usize, height as usize);
     if stride < 2 * w || src.len() < stride * (h - 1) + 2 * w {
-        bail!("YUYV buffer of {} bytes is too small for {width}x{height}", src.len());
+        bail!(
+            "YUYV buffer of {} bytes is too small for {width}x{height}",
+            src.len()
+        );
     }
     let mut out = Vec::with_capacity(w * h);
     for row in 0..h {
@@ -78,7 +84,10 @@ pub fn luma_from_grey(width: u32, height: u32, stride: usize, src: &[u8]) -> Res
     check_size(width, height)?;
     let (w, h) = (width as usize, height as usize);
     if stride < w || src.len() < stride * (h - 1) + w {
-        bail!("GREY buffer of {} bytes is too small for {width}x{height}", src.len());
+        bail!(
+            "GREY buffer of {} bytes is too small for {width}x{height}",
+            src.len()
+        );
     }
     if stride == w {
         return Ok(src[..w * h].to_vec());
@@ -115,7 +124,10 @@ pub fn luma_from_jpeg(jpeg: &[u8]) -> Result<(u32, u32, Vec<u8>)> {
     let (w, h) = (w as u32, h as u32);
     check_size(w, h)?;
     if pixels.len() != w as usize * h as usize {
-        bail!("MJPEG frame decoded to {} bytes, expected {w}x{h}", pixels.len());
+        bail!(
+            "MJPEG frame decoded to {} bytes, expected {w}x{h}",
+            pixels.len()
+        );
     }
     Ok((w, h, pixels))
 }

@@ -109,7 +109,8 @@ impl Mount {
     }
 
     pub fn robot_from_optical(&self) -> Isometry3<f64> {
-        self.robot_from_camera * Isometry3::from_parts(Translation3::identity(), camera_from_optical())
+        self.robot_from_camera
+            * Isometry3::from_parts(Translation3::identity(), camera_from_optical())
     }
 
     /// The robot's field pose given the camera's optical-frame field pose.

@@ -138,7 +138,11 @@ impl CameraModel {
             }
         }
         if self.fx_px <= 0.0 || self.fy_px <= 0.0 {
-            bail!("focal lengths must be positive (fx {}, fy {})", self.fx_px, self.fy_px);
+            bail!(
+                "focal lengths must be positive (fx {}, fy {})",
+                self.fx_px,
+                self.fy_px
+            );
         }
         Ok(())
     }
@@ -228,8 +232,8 @@ mod tests {
     #[test]
     fn rational_model_round_trips() {
         let mut m = lens();
-        m.distortion = Distortion::from_opencv(&[0.1, -0.05, 0.0, 0.0, 0.01, 0.05, 0.0, 0.001])
-            .unwrap();
+        m.distortion =
+            Distortion::from_opencv(&[0.1, -0.05, 0.0, 0.0, 0.01, 0.05, 0.0, 0.001]).unwrap();
         let n = m.undistort([10.0, 470.0]).unwrap();
         let back = m.project(&Vector3::new(n[0], n[1], 1.0)).unwrap();
         assert!((back[0] - 10.0).abs() < 1e-6 && (back[1] - 470.0).abs() < 1e-6);

@@ -81,7 +81,10 @@ impl PoseConfig {
             ("field_margin_m", self.field_margin_m),
             ("gyro_sigma_rad", self.gyro_sigma_rad),
             ("gyro_offset_window_s", self.gyro_offset_window_s),
-            ("learn_offset_max_sigma_rad", self.learn_offset_max_sigma_rad),
+            (
+                "learn_offset_max_sigma_rad",
+                self.learn_offset_max_sigma_rad,
+            ),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 anyhow::bail!("{k} must be a non-negative number");
@@ -213,9 +216,15 @@ impl Pipeline {
 
     /// Detects and solves one frame. `heading` (the gyro) is used for single-tag frames and
     /// learns its offset from multi-tag ones.
-    pub fn process(&mut self, frame: &Frame, mut heading: Option<&mut GyroHeading>) -> Result<FrameResult> {
+    pub fn process(
+        &mut self,
+        frame: &Frame,
+        mut heading: Option<&mut GyroHeading>,
+    ) -> Result<FrameResult> {
         let t0 = Instant::now();
-        let raw = self.detector.detect(frame.width, frame.height, &frame.data)?;
+        let raw = self
+            .detector
+            .detect(frame.width, frame.height, &frame.data)?;
         let mut out = FrameResult::default();
         out.accepted = self.filter.apply(&raw, &mut out.rejected);
         out.detect_us = t0.elapsed().as_micros() as u64;
@@ -283,11 +292,16 @@ impl Pipeline {
             });
         }
         let focal = [self.model.fx_px, self.model.fy_px];
-        let Some(solve) = pose::solve(&obs, self.tag_size_m, focal, self.cfg.min_corner_sigma_px) else {
+        let Some(solve) = pose::solve(&obs, self.tag_size_m, focal, self.cfg.min_corner_sigma_px)
+        else {
             return Err((|r| r.solve += 1, None));
         };
         let stamp = frame.exposure;
-        let make = |pose: Pose2d, cov: &Matrix3<f64>, field_from_optical: Isometry3<f64>, rms: f64, used_gyro: bool| {
+        let make = |pose: Pose2d,
+                    cov: &Matrix3<f64>,
+                    field_from_optical: Isometry3<f64>,
+                    rms: f64,
+                    used_gyro: bool| {
             let mut covariance = [0.0; 9];
             for r in 0..3 {
                 for c in 0..3 {
@@ -323,18 +337,33 @@ impl Pipeline {
                 yaw_rad: yaw,
                 sigma_rad: sigma,
             };
-            let Some(p) = planar::solve(&points, &norm, focal, &self.mount, prior, &starts, self.cfg.min_corner_sigma_px)
-            else {
+            let Some(p) = planar::solve(
+                &points,
+                &norm,
+                focal,
+                &self.mount,
+                prior,
+                &starts,
+                self.cfg.min_corner_sigma_px,
+            ) else {
                 return Err((|r| r.solve += 1, Some(solve)));
             };
             if p.rms_px > self.cfg.max_reprojection_error_px {
                 return Err((|r| r.reprojection += 1, Some(solve)));
             }
-            if !self.field.on_field(p.pose.x_m, p.pose.y_m, self.cfg.field_margin_m) {
+            if !self
+                .field
+                .on_field(p.pose.x_m, p.pose.y_m, self.cfg.field_margin_m)
+            {
                 return Err((|r| r.implausible += 1, Some(solve)));
             }
-            let cam = self.mount.field_from_optical(&isometry_from_pose2d(&p.pose));
-            return Ok((make(p.pose, &p.covariance, cam, p.rms_px, true), Some(solve)));
+            let cam = self
+                .mount
+                .field_from_optical(&isometry_from_pose2d(&p.pose));
+            return Ok((
+                make(p.pose, &p.covariance, cam, p.rms_px, true),
+                Some(solve),
+            ));
         }
         if solve.tags_used == 1 && solve.ambiguity > self.cfg.max_ambiguity {
             return Err((|r| r.ambiguous += 1, Some(solve)));
@@ -344,18 +373,24 @@ impl Pipeline {
         }
         let field_from_optical = solve.field_from_optical();
         let robot = self.mount.field_from_robot(&field_from_optical);
-        let (pose, cov) = pose::robot_pose(&solve.optical_from_field, &solve.covariance, &self.mount);
+        let (pose, cov) =
+            pose::robot_pose(&solve.optical_from_field, &solve.covariance, &self.mount);
         let up = robot.rotation * nalgebra::Vector3::z();
         let tilt = up.z.clamp(-1.0, 1.0).acos();
         if robot.translation.z.abs() > self.cfg.max_height_error_m
             || tilt > self.cfg.max_tilt_rad
-            || !self.field.on_field(pose.x_m, pose.y_m, self.cfg.field_margin_m)
+            || !self
+                .field
+                .on_field(pose.x_m, pose.y_m, self.cfg.field_margin_m)
             || !pose.is_finite()
             || !cov.iter().all(|v| v.is_finite())
         {
             return Err((|r| r.implausible += 1, Some(solve)));
         }
-        Ok((make(pose, &cov, field_from_optical, solve.rms_px, false), Some(solve)))
+        Ok((
+            make(pose, &cov, field_from_optical, solve.rms_px, false),
+            Some(solve),
+        ))
     }
 
     fn robot_pose2d(&self, optical_from_field: &Isometry3<f64>) -> Pose2d {
@@ -363,7 +398,12 @@ impl Pipeline {
     }
 
     /// The per-frame record for iceoryx2.
-    pub fn message(&self, frame: &Frame, r: &FrameResult, published_coproc_us: u64) -> TagDetections {
+    pub fn message(
+        &self,
+        frame: &Frame,
+        r: &FrameResult,
+        published_coproc_us: u64,
+    ) -> TagDetections {
         let mut m = TagDetections {
             stamp: frame.exposure,
             published_coproc_us,

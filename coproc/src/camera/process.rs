@@ -124,7 +124,11 @@ fn detection_thread(
     let imu = ipc::subscriber(&node, instance, &ipc::IMU)?;
     let poses = ipc::subscriber(&node, instance, &ipc::POSE)?;
     let window_us = (cfg.pose.gyro_offset_window_s * 1e6) as u64;
-    let mut heading = GyroHeading::new(ImuYawHistory::new(2048, 100_000, 50_000), window_us, cfg.pose.gyro_sigma_rad);
+    let mut heading = GyroHeading::new(
+        ImuYawHistory::new(2048, 100_000, 50_000),
+        window_us,
+        cfg.pose.gyro_sigma_rad,
+    );
 
     // Capture → detection: a one-slot hand-over where the newest frame wins.
     let (tx, rx) = crossbeam_channel::bounded::<Frame>(1);
@@ -143,7 +147,9 @@ fn detection_thread(
                 while !stop.load(Ordering::SeqCst) {
                     let r = source.next_frame(|e| match e {
                         SourceEvent::Opened(d) => log.say(format_args!("{name}: opened {d}")),
-                        SourceEvent::OpenFailed(m) => log.say(format_args!("{name}: cannot open source: {m}")),
+                        SourceEvent::OpenFailed(m) => {
+                            log.say(format_args!("{name}: cannot open source: {m}"))
+                        }
                         SourceEvent::Lost(m) => log.say(format_args!("{name}: {m}; re-opening")),
                         // Counted; reported with the period figures.
                         SourceEvent::BadFrame(_) => {}
@@ -198,7 +204,16 @@ fn detection_thread(
             heading.on_fused_pose(&p);
         }
         let Some(frame) = frame else {
-            report(&name, &mut period, &pipeline, &captured, &dropped, errors, log, false);
+            report(
+                &name,
+                &mut period,
+                &pipeline,
+                &captured,
+                &dropped,
+                errors,
+                log,
+                false,
+            );
             continue;
         };
         let result = match pipeline.process(&frame, cfg.pose.use_gyro.then_some(&mut heading)) {
@@ -214,13 +229,35 @@ fn detection_thread(
             errors += wake_fusion.notify().is_err() as u64;
         }
         let now = monotonic_us();
-        errors += records.send_copy(pipeline.message(&frame, &result, now)).is_err() as u64;
+        errors += records
+            .send_copy(pipeline.message(&frame, &result, now))
+            .is_err() as u64;
         period.processed += 1;
-        period.latency_us.push(now.saturating_sub(frame.exposure.t_us));
+        period
+            .latency_us
+            .push(now.saturating_sub(frame.exposure.t_us));
         period.work_us += result.detect_us + result.solve_us;
-        report(&name, &mut period, &pipeline, &captured, &dropped, errors, log, false);
+        report(
+            &name,
+            &mut period,
+            &pipeline,
+            &captured,
+            &dropped,
+            errors,
+            log,
+            false,
+        );
     }
-    report(&name, &mut period, &pipeline, &captured, &dropped, errors, log, true);
+    report(
+        &name,
+        &mut period,
+        &pipeline,
+        &captured,
+        &dropped,
+        errors,
+        log,
+        true,
+    );
     drop(rx);
     let bad = capture.join().unwrap_or(0);
     if bad > 0 {

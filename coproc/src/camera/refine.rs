@@ -3,10 +3,10 @@
 //!
 //! Why our own: the reference library's `refine_edges` (3.4.5, with bilinear sampling) moves
 //! the quads of small tags enough that some then fail to decode, so the detector runs with it
-//! off and the corners are refined here instead, after decoding. Each edge point is where the
-//! intensity profile across the edge crosses half-way between the tag's black border and the
-//! white quiet zone next to it — unbiased for any symmetric blur — and with a lens model the lines
-//! are fitted in undistorted coordinates, where tag edges really are straight.
+//! off and the corners are refined here instead, after decoding. Each edge point comes from the
+//! intensity profile across the edge, between the tag's black border and the white quiet zone
+//! next to it (see `fit_edge`), and with a lens model the lines are fitted in undistorted
+//! coordinates, where tag edges really are straight.
 
 use super::model::CameraModel;
 
@@ -18,7 +18,13 @@ const MIN_CONTRAST_DN: f64 = 12.0;
 
 /// Refines four corners (canonical order, OpenCV pixel convention) in place; returns whether they
 /// were changed. `lens`, when given, straightens the edges before fitting.
-pub fn refine_corners(luma: &[u8], width: u32, height: u32, corners: &mut [[f64; 2]; 4], lens: Option<&CameraModel>) -> bool {
+pub fn refine_corners(
+    luma: &[u8],
+    width: u32,
+    height: u32,
+    corners: &mut [[f64; 2]; 4],
+    lens: Option<&CameraModel>,
+) -> bool {
     let img = Image {
         data: luma,
         w: width as usize,
@@ -102,7 +108,13 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 
 /// Edge points along edge `e` (corner e to e+1), then a weighted total-least-squares line
 /// through them (one round of outlier rejection).
-fn fit_edge(img: &Image, corners: &[[f64; 2]; 4], e: usize, centre: [f64; 2], lens: Option<&CameraModel>) -> Option<Line> {
+fn fit_edge(
+    img: &Image,
+    corners: &[[f64; 2]; 4],
+    e: usize,
+    centre: [f64; 2],
+    lens: Option<&CameraModel>,
+) -> Option<Line> {
     let (a, b) = (corners[e], corners[(e + 1) % 4]);
     let len = dist(a, b);
     if len < 4.0 {
@@ -153,8 +165,18 @@ fn fit_edge(img: &Image, corners: &[[f64; 2]; 4], e: usize, centre: [f64; 2], le
         if contrast < MIN_CONTRAST_DN {
             continue;
         }
+        // Two estimates of the edge: the half-way crossing of the interpolated profile (unbiased
+        // for a blurred edge, up to ~0.1 px off for one sharper than a pixel, whose bilinear
+        // interpolation is lopsided), and where a perfect step would hold the same amount of
+        // "white", s_out − ∫ (I − dark)/(bright − dark) ds (exact for a sharp, box-filtered edge;
+        // biased when the window cuts a wide blur's tails). Their mean is good for both.
+        let mut area = 0.0;
+        for k in 0..m - 1 {
+            area += 0.5 * (profile[k] + profile[k + 1]) * step;
+        }
+        let white = (area - dark * (m - 1) as f64 * step) / contrast;
+        let s_area = half - white;
         let thr = 0.5 * (dark + bright);
-        // The crossing nearest the middle of the window.
         let mut best: Option<f64> = None;
         for k in 0..m - 1 {
             let (v0, v1) = (profile[k], profile[k + 1]);
@@ -165,9 +187,13 @@ fn fit_edge(img: &Image, corners: &[[f64; 2]; 4], e: usize, centre: [f64; 2], le
                 }
             }
         }
-        let Some(s) = best else {
+        let Some(s_cross) = best else {
             continue;
         };
+        let s = 0.5 * (s_area + s_cross);
+        if !(-half..=half).contains(&s) {
+            continue;
+        }
         let p = [q[0] + s * n[0], q[1] + s * n[1]];
         let p = match lens {
             // Ideal (undistorted) pixel coordinates.
@@ -274,7 +300,10 @@ mod tests {
         let mut c = truth.map(|p| [p[0] + 0.6, p[1] - 0.5]);
         assert!(refine_corners(&img, 80, 80, &mut c, None));
         let errs: Vec<f64> = (0..4).map(|k| dist(c[k], truth[k])).collect();
-        assert!(errs.iter().all(|e| *e < 0.08), "{c:?} vs {truth:?}: {errs:?}");
+        assert!(
+            errs.iter().all(|e| *e < 0.08),
+            "{c:?} vs {truth:?}: {errs:?}"
+        );
     }
 
     #[test]

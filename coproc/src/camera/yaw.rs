@@ -134,7 +134,9 @@ impl GyroHeading {
 
     /// Learns the offset from a fused pose that is anchored to the field.
     pub fn on_fused_pose(&mut self, p: &PoseEstimate) {
-        if p.flags & (pose_flags::ABSOLUTE | pose_flags::RESET) == 0 || p.stamp.clock != Clock::Coproc {
+        if p.flags & (pose_flags::ABSOLUTE | pose_flags::RESET) == 0
+            || p.stamp.clock != Clock::Coproc
+        {
             return;
         }
         let var = p.covariance[8];
@@ -142,7 +144,8 @@ impl GyroHeading {
             return;
         }
         if let Some(g) = self.imu.yaw_at(p.stamp.t_us) {
-            self.offset.add(p.stamp.t_us, p.pose.yaw_rad - g, var.sqrt());
+            self.offset
+                .add(p.stamp.t_us, p.pose.yaw_rad - g, var.sqrt());
         }
     }
 
@@ -209,7 +212,11 @@ mod tests {
             ..Default::default()
         };
         g.on_fused_pose(&p);
-        assert_eq!(g.field_yaw_at(50_000), None, "dead-reckoned pose has no field anchor");
+        assert_eq!(
+            g.field_yaw_at(50_000),
+            None,
+            "dead-reckoned pose has no field anchor"
+        );
         p.flags = pose_flags::ABSOLUTE;
         g.on_fused_pose(&p);
         let (yaw, sigma) = g.field_yaw_at(90_000).unwrap();

@@ -496,8 +496,7 @@ fn cov_ok(c: &[f64; 9]) -> bool {
 /// Variances of one odometry interval's `vx`, `vy`, `w` at the configured noise floors (wheel
 /// speed, lateral, yaw rate; they cover the readings' quantisation at a normal loop period).
 fn wheel_floor_var(cfg: &EkfConfig, tw: &Twist) -> [f64; 3] {
-    let sv2 =
-        |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
+    let sv2 = |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
     let sl2 = match tw.kind {
         DriveKind::Differential => cfg.wheel_lateral_sigma_mps.powi(2),
         _ => sv2(tw.vy_mps),
@@ -966,15 +965,11 @@ impl Core {
             .cholesky()
             .map(|ch| nu.dot(&ch.solve(&nu)));
         let stats = self.cams[cam];
-        let x_p00 = self.f.p[(0, 0)];
         let r_gate = r_base * stats.scale(cfg);
         let r_upd = stats.update_covariance(cfg, &r_base);
         let res = self
             .f
             .update(&h, &nu, &r_upd, Some((cfg.vision_gate_chi2, &r_gate)));
-        if std::env::var_os("EKF_DBG").is_some() {
-            eprintln!("DBG t {} nu [{:.3} {:.3} {:.3}] rb {:.5} rupd {:.5} rgate {:.5} p {:.5} recent {:?} res {:?}", t_us, nu[0], nu[1], nu[2], r_base[(0,0)], r_upd[(0,0)], r_gate[(0,0)], x_p00, stats, res);
-        }
         match res {
             Ok(_) => {
                 if filter_knows_better && let Some(d2) = d2_learn {

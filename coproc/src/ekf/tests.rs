@@ -45,14 +45,18 @@ impl Sim {
     }
     /// Advances 5 ms with body speed `v` and yaw rate `w`.
     fn step(&mut self, v: f64, w: f64) {
-        let dt = 0.005;
+        self.advance(v, w, 5_000);
+    }
+    /// Advances `dt_us` with body speed `v` and yaw rate `w`.
+    fn advance(&mut self, v: f64, w: f64, dt_us: u64) {
+        let dt = dt_us as f64 * 1e-6;
         let ym = self.yaw + 0.5 * w * dt;
         self.x += v * dt * ym.cos();
         self.y += v * dt * ym.sin();
         self.yaw = state::wrap(self.yaw + w * dt);
         self.left += (v - 0.5 * w * self.track) * dt;
         self.right += (v + 0.5 * w * self.track) * dt;
-        self.t_us += 5_000;
+        self.t_us += dt_us;
     }
     fn stamp(&self) -> Stamp {
         Stamp::coproc(self.t_us)
@@ -537,4 +541,71 @@ fn swerve_and_chassis_speeds_integrate() {
     }
     let e = ekf.estimate();
     assert!((e.pose.x_m - 1.0).abs() < 0.05, "{:?}", e.pose);
+}
+
+/// A real-time robot loop that runs late reads its sensors once after the stall and then several
+/// times microseconds apart while it catches up. Every reading is right for its stamp, but over
+/// 20 µs one encoder count (0.2 mm) is a wheel speed of 10 m/s and a yaw rate of 17 rad/s: the
+/// wheels' speeds over such intervals are noise the plausibility tests must allow for, not slip
+/// (flagged as slip, they became ungated measurements that drove the track scale negative and
+/// the filter to divergence), and the accelerometer's velocity over a stall must be compared
+/// with the wheels of the interval it spans.
+#[test]
+fn late_loop_catching_up_is_not_slip() {
+    const COUNT_M: f64 = 0.0002;
+    let quantize = |d: f64| (d / COUNT_M).round() * COUNT_M;
+    let mut sim = Sim::new();
+    sim.t_us = 3_600_000_000; // co-processor clock: system uptime
+    let mut n = Noise(5);
+    let mut ekf = Ekf::new(cfg()).unwrap();
+    ekf.on_set_pose(&sim.set_pose());
+    let mut t = 0.0;
+    let mut k = 0u64;
+    while t < 30.0 {
+        // 2 s standing still (the IMU learns its noise and tilt), then speeding up and slowing
+        // down at up to 2.4 m/s² while turning.
+        let moving = t >= 2.0;
+        let (v, w) = if moving {
+            (1.5 - 1.5 * (0.8 * (t - 2.0)).cos(), 0.4 * (0.2 * t).cos())
+        } else {
+            (0.0, 0.0)
+        };
+        let accel = if moving { 1.2 * (0.8 * (t - 2.0)).sin() } else { 0.0 };
+        // A 10 ms loop; every 0.5 s it stalls for 70 ms and then catches up with six reads
+        // 20 µs apart.
+        let dt_us = match k % 57 {
+            50 => 70_000,
+            51..=56 => 20,
+            _ => 10_000,
+        };
+        k += 1;
+        sim.advance(v, w, dt_us);
+        t += dt_us as f64 * 1e-6;
+        let mut d = sim.drive();
+        if let DriveReading::Differential { left_m, right_m, .. } = &mut d.reading {
+            *left_m = quantize(*left_m);
+            *right_m = quantize(*right_m);
+        }
+        ekf.on_drive(&d);
+        ekf.on_imu(&sim.imu(
+            w + 0.002 * n.gauss(),
+            [
+                accel + 0.02 * n.gauss(),
+                v * w + 0.02 * n.gauss(),
+                G + 0.02 * n.gauss(),
+            ],
+            imu_valid::YAW | imu_valid::RATE | imu_valid::ACCEL,
+            0.4,
+        ));
+    }
+    let c = ekf.counters();
+    let (x, _) = ekf.state();
+    let e = ekf.estimate();
+    let pos_err = (e.pose.x_m - sim.x).hypot(e.pose.y_m - sim.y);
+    let yaw_err = state::wrap(e.pose.yaw_rad - sim.yaw).abs();
+    assert!(ekf.is_static() || c.static_intervals > 0, "{c:?}");
+    assert_eq!(c.slip_events, 0, "catching up flagged as slip: {c:?}");
+    assert!((x[KT] - 1.0).abs() < 0.02, "track scale {}", x[KT]);
+    assert!(pos_err < 0.05, "position error {pos_err} m ({c:?})");
+    assert!(yaw_err < 0.01, "heading error {yaw_err} rad");
 }

@@ -27,6 +27,17 @@ pub fn correlation_interval_s(cfg: &EkfConfig, speed_mps: f64, rate_rad_s: f64) 
 
 /// Median of a χ² variable with 3 degrees of freedom.
 pub const CHI2_3DOF_MEDIAN: f64 = 2.366;
+/// `f(m)·m` of the χ²₃ density `f` at its median `m`.
+const CHI2_3DOF_MEDIAN_DENSITY_X_MEDIAN: f64 = 0.445;
+
+/// The largest covariance scale a camera whose claims are exact still shows: the
+/// stochastic-approximation median of [`CameraStats::observe_nis`] (steps `δ = ln(1 + 1/n)` in
+/// log scale) wanders about the truth with σ² = δ / (4 f(m) m); this is `exp(2σ)` (1.24 for
+/// n = 50). Below it, an excess is not evidence of a systematic error.
+pub fn scale_resolution(cfg: &EkfConfig) -> f64 {
+    let step = (1.0 / cfg.vision_consistency_fixes).ln_1p();
+    (2.0 * (step / (4.0 * CHI2_3DOF_MEDIAN_DENSITY_X_MEDIAN)).sqrt()).exp()
+}
 
 /// What the filter has learned about one camera.
 #[derive(Clone, Copy, Debug)]
@@ -89,8 +100,12 @@ impl CameraStats {
     /// information over `vision_systematic_s` (×`recent_long`). A consistent camera (scale 1)
     /// is averaged over viewpoints; a badly calibrated one cannot pull the filter further than
     /// its own bias allows.
+    ///
+    /// Hundreds of fixes share the systematic part, so even a small excess costs a camera most
+    /// of its weight; only the excess beyond what the estimate itself wanders for a camera whose
+    /// claims are exact counts ([`scale_resolution`]).
     pub fn update_covariance(&self, cfg: &EkfConfig, r: &Matrix3<f64>) -> Matrix3<f64> {
-        let excess = self.scale(cfg) - 1.0;
+        let excess = (self.scale(cfg) - scale_resolution(cfg)).max(0.0);
         r * (self.recent.max(1.0) + excess * self.recent_long.max(1.0))
     }
 

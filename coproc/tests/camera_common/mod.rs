@@ -57,8 +57,13 @@ pub fn render_set(n: usize, seed: u64, ranges: &ViewRanges) -> Vec<(View, Render
 /// Writes the frames as `frame_0000.pgm`, … (the peer reads them in name order).
 pub fn write_frames(dir: &Path, frames: &[(View, Rendered)]) {
     for (i, (_, r)) in frames.iter().enumerate() {
-        phil_coproc::camera::source::files::write_pgm(&dir.join(format!("frame_{i:04}.pgm")), r.width, r.height, &r.luma)
-            .unwrap();
+        phil_coproc::camera::source::files::write_pgm(
+            &dir.join(format!("frame_{i:04}.pgm")),
+            r.width,
+            r.height,
+            &r.luma,
+        )
+        .unwrap();
     }
 }
 
@@ -108,7 +113,8 @@ pub fn run_peer(python: &Path, dir: &Path, args: &[&str], shift_px: f64) -> Peer
     let mut frames = Vec::new();
     let mut summary = Value::Null;
     for line in text.lines() {
-        let v: Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("bad peer JSON ({e}): {line}"));
+        let v: Value =
+            serde_json::from_str(line).unwrap_or_else(|e| panic!("bad peer JSON ({e}): {line}"));
         if let Some(s) = v.get("summary") {
             summary = s.clone();
             continue;
@@ -121,7 +127,10 @@ pub fn run_peer(python: &Path, dir: &Path, args: &[&str], shift_px: f64) -> Peer
                 let c = d["corners"].as_array().unwrap();
                 let mut corners = [[0.0; 2]; 4];
                 for (k, p) in c.iter().enumerate() {
-                    corners[k] = [p[0].as_f64().unwrap() + shift_px, p[1].as_f64().unwrap() + shift_px];
+                    corners[k] = [
+                        p[0].as_f64().unwrap() + shift_px,
+                        p[1].as_f64().unwrap() + shift_px,
+                    ];
                 }
                 Detection {
                     id: d["id"].as_u64().unwrap() as u16,
@@ -148,7 +157,10 @@ pub fn accept(config: &DetectorConfig, field: &FieldLayout, dets: &[Detection]) 
 /// envelope (0.5–6 m, at most 60° off the tag's normal). Farther or steeper tags that happen to
 /// be in a frame are neither counted nor held against a detector.
 pub fn eligible(t: &TagTruth) -> bool {
-    t.in_view && t.occluded_fraction == 0.0 && t.distance_m <= 6.0 && t.view_angle_rad <= 60f64.to_radians()
+    t.in_view
+        && t.occluded_fraction == 0.0
+        && t.distance_m <= 6.0
+        && t.view_angle_rad <= 60f64.to_radians()
 }
 
 /// Recall, false IDs and corner error of one detector over a frame set.
@@ -193,7 +205,9 @@ pub fn score(truth: &[Vec<TagTruth>], dets: &[Vec<Detection>]) -> Score {
                 Some(t) if mean_dist(&t.corners_px, &d.corners_px) < MATCH_PX => {}
                 // Occluded or out-of-view truth seen anyway is not a false ID if it is where the
                 // tag really is.
-                _ if tt.iter().any(|t| t.id == d.id && mean_dist(&t.corners_px, &d.corners_px) < MATCH_PX) => {}
+                _ if tt.iter().any(|t| {
+                    t.id == d.id && mean_dist(&t.corners_px, &d.corners_px) < MATCH_PX
+                }) => {}
                 _ => s.false_ids += 1,
             }
         }
@@ -210,7 +224,10 @@ pub fn score(truth: &[Vec<TagTruth>], dets: &[Vec<Detection>]) -> Score {
             };
             s.by_distance[band_d].0 += 1;
             s.by_angle[band_a].0 += 1;
-            let Some(d) = dd.iter().find(|d| d.id == t.id && mean_dist(&t.corners_px, &d.corners_px) < MATCH_PX) else {
+            let Some(d) = dd
+                .iter()
+                .find(|d| d.id == t.id && mean_dist(&t.corners_px, &d.corners_px) < MATCH_PX)
+            else {
                 continue;
             };
             s.found += 1;

@@ -109,7 +109,10 @@ fn resolve(target: &str) -> Result<SocketAddr> {
         target.to_string()
     } else if target.parse::<std::net::Ipv6Addr>().is_ok() {
         format!("[{target}]:{}", frc::DEFAULT_PORT)
-    } else if target.rsplit_once(':').is_some_and(|(_, p)| p.parse::<u16>().is_ok()) {
+    } else if target
+        .rsplit_once(':')
+        .is_some_and(|(_, p)| p.parse::<u16>().is_ok())
+    {
         target.to_string()
     } else {
         format!("{target}:{}", frc::DEFAULT_PORT)

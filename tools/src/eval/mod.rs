@@ -180,7 +180,6 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
     if opts.progress {
         eprintln!(" ({:.2} s)", started.elapsed().as_secs_f64());
     }
-    if std::env::var_os("TMPSTATE").is_some() { let (x, p) = ekf.state(); eprintln!("STATE kt {:.4} ks {:.4}±{:.4} bg {:.5}", x[8], x[9], p[(9,9)].sqrt(), x[6]); }
 
     let truth_path: Vec<[f64; 3]> = estimate
         .iter()

@@ -140,7 +140,10 @@ where
     let answered: Vec<_> = run
         .probes
         .iter()
-        .filter(|p| p.reply.is_some_and(|r| r.server_session == f.server_session))
+        .filter(|p| {
+            p.reply
+                .is_some_and(|r| r.server_session == f.server_session)
+        })
         .collect();
     let step = answered.len().div_ceil(MAX_POINTS).max(1);
     let mut raw = Vec::new();
@@ -204,7 +207,10 @@ where
     for sign in [-1.0, 1.0] {
         chart
             .draw_series(LineSeries::new(
-                [(0.0, sign * f.uncertainty_us), (t_max, sign * f.uncertainty_us)],
+                [
+                    (0.0, sign * f.uncertainty_us),
+                    (t_max, sign * f.uncertainty_us),
+                ],
                 green.stroke_width(1),
             ))
             .map_err(err)?;

@@ -26,13 +26,13 @@ const MIN_PAD_MESSAGE: usize = 3;
 
 /// Encodes probe `exchange` sent at `t1_local_us`, padded to `size_bytes` (or within 2 bytes
 /// below it where the exact size cannot be encoded). Returns the datagram.
-pub fn encode_probe<'a>(
-    buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+pub fn encode_probe(
+    buf: &mut [u8; MAX_DATAGRAM_BYTES],
     header: ProbeHeader,
     exchange: u32,
     t1_local_us: u64,
     size_bytes: usize,
-) -> &'a [u8] {
+) -> &[u8] {
     let mut w = DatagramWriter::new(
         buf,
         Header {

@@ -28,7 +28,6 @@ pub const MAX_COUNT: u32 = 10_000_000;
 pub const MAX_RATE_HZ: f64 = 20_000.0;
 /// With no reply at all for this long, say what usually causes it.
 const NO_REPLY_HINT_US: u64 = 1_500_000;
-const RECV_POLL: Duration = Duration::from_millis(20);
 
 /// What to measure.
 #[derive(Clone, Debug, PartialEq)]
@@ -499,7 +498,10 @@ impl<'a> Receiver<'a> {
                 eprintln!();
                 self.progress_drawn = false;
             }
-            eprintln!("{}", no_reply_hint(self.o, self.refused > 0, &self.rejected));
+            eprintln!(
+                "{}",
+                no_reply_hint(self.o, self.refused > 0, &self.rejected)
+            );
         }
         if !self.o.progress {
             self.next_progress_us = now + 500_000;
@@ -512,7 +514,11 @@ impl<'a> Receiver<'a> {
         let lost = sent.saturating_sub(self.answered);
         let offset = match self.clock.estimate() {
             Some(e) if self.clock.is_synced() => {
-                format!("offset {:+.1} µs ± {:.1}", e.offset_at(now), e.uncertainty_at(now))
+                format!(
+                    "offset {:+.1} µs ± {:.1}",
+                    e.offset_at(now),
+                    e.uncertainty_at(now)
+                )
             }
             _ => "offset: not synced yet".into(),
         };

@@ -42,9 +42,11 @@ pub fn find_binary(name: &str, env_var: &str) -> Result<PathBuf> {
 /// `unshare` tool (util-linux ≥ 2.36) and the privilege to create namespaces (root here).
 pub fn time_namespaces_available() -> std::result::Result<(), String> {
     if !Path::new("/proc/self/ns/time").exists() {
-        return Err("this kernel has no time namespaces (/proc/self/ns/time is missing; \
+        return Err(
+            "this kernel has no time namespaces (/proc/self/ns/time is missing; \
                     Linux ≥ 5.6 with CONFIG_TIME_NS is needed)"
-            .into());
+                .into(),
+        );
     }
     let out = Command::new("unshare")
         .args(["--time", "--fork", "--monotonic", "1", "--", "true"])
@@ -194,7 +196,11 @@ impl ToolProcess {
                 // Let the reader thread drain what is left.
                 let t = Instant::now();
                 while t.elapsed() < Duration::from_millis(500) {
-                    if self.new_line.recv_timeout(Duration::from_millis(50)).is_err() {
+                    if self
+                        .new_line
+                        .recv_timeout(Duration::from_millis(50))
+                        .is_err()
+                    {
                         break;
                     }
                 }

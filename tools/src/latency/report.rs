@@ -231,7 +231,8 @@ impl Summary {
             "interrupted": self.interrupted,
             "verdicts": verdicts,
         });
-        if let (Some(map), Value::Object(c), Value::Object(r)) = (o.as_object_mut(), clock_part, rest)
+        if let (Some(map), Value::Object(c), Value::Object(r)) =
+            (o.as_object_mut(), clock_part, rest)
         {
             map.extend(c);
             map.extend(r);
@@ -269,10 +270,7 @@ impl Summary {
         ));
         match self.rtt {
             Some(r) => {
-                line(
-                    "  round trip   min       p50       p90       p99       max      (µs)"
-                        .into(),
-                );
+                line("  round trip   min       p50       p90       p99       max      (µs)".into());
                 line(format!(
                     "               {:<9.0} {:<9.0} {:<9.0} {:<9.0} {:<9.0}",
                     r.min, r.p50, r.p90, r.p99, r.max
@@ -340,10 +338,11 @@ impl Summary {
                         "{} at {:.2} s{}",
                         reason_name(r.reason).replace('_', " "),
                         r.t_local_us.saturating_sub(self.started_local_us) as f64 / 1e6,
-                        r.synced_local_us.map_or(", never re-synced".into(), |s| format!(
-                            ", synced again {:.0} ms later",
-                            s.saturating_sub(r.t_local_us) as f64 / 1e3
-                        ))
+                        r.synced_local_us
+                            .map_or(", never re-synced".into(), |s| format!(
+                                ", synced again {:.0} ms later",
+                                s.saturating_sub(r.t_local_us) as f64 / 1e3
+                            ))
                     )
                 })
                 .collect();

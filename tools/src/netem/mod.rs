@@ -162,7 +162,10 @@ mod tests {
         let (lo, hi) = a.iter().fold((u64::MAX, 0), |(lo, hi), f| {
             (lo.min(f.delay_us), hi.max(f.delay_us))
         });
-        assert!((1000..1010).contains(&lo) && (2990..=3000).contains(&hi), "{lo} {hi}");
+        assert!(
+            (1000..1010).contains(&lo) && (2990..=3000).contains(&hi),
+            "{lo} {hi}"
+        );
         let mean = a.iter().map(|f| f.delay_us as f64).sum::<f64>() / a.len() as f64;
         assert!((mean - 2000.0).abs() < 15.0, "{mean}");
     }

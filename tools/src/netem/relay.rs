@@ -491,7 +491,10 @@ mod tests {
         let min = *rtts.iter().min().unwrap();
         assert!(min >= 4000, "{rtts:?}");
         let s = n.stop();
-        assert_eq!((s.up.received, s.up.delivered, s.down.delivered), (20, 20, 20));
+        assert_eq!(
+            (s.up.received, s.up.delivered, s.down.delivered),
+            (20, 20, 20)
+        );
         assert_eq!(s.clients, 1);
         stop.store(true, Ordering::Relaxed);
         t.join().unwrap();

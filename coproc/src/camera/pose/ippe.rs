@@ -5,11 +5,16 @@
 //! of sight; IPPE returns both, so the caller can score them (the ambiguity ratio) or break the
 //! tie with other knowledge (the gyro, see [`super::planar`]).
 
-use nalgebra::{Isometry3, Matrix2, Matrix3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix2, Matrix3, Rotation3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3,
+};
 
 /// The two poses of the square (plane frame: corners at (±s/2, ±s/2, 0)) in the optical frame,
 /// best first, with their RMS reprojection errors in normalised image units.
-pub fn square_poses(corners_norm: &[[f64; 2]; 4], plane_corners: &[[f64; 2]; 4]) -> Option<[(Isometry3<f64>, f64); 2]> {
+pub fn square_poses(
+    corners_norm: &[[f64; 2]; 4],
+    plane_corners: &[[f64; 2]; 4],
+) -> Option<[(Isometry3<f64>, f64); 2]> {
     // Homography from the unit-scaled model plane: better conditioned than metres.
     let half = (plane_corners[1][0] - plane_corners[0][0]).abs() * 0.5;
     if !(half.is_finite() && half > 0.0) {
@@ -28,13 +33,22 @@ pub fn square_poses(corners_norm: &[[f64; 2]; 4], plane_corners: &[[f64; 2]; 4])
     let [r1, r2] = rotations(&j, p, q)?;
     let mut out = [r1, r2].map(|r| {
         let t = translation(&r, plane_corners, corners_norm);
-        let pose = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)));
+        let pose = Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        );
         let err = rms_error(&pose, plane_corners, corners_norm);
         (pose, err)
     });
-    if out.iter().any(|(p, e)| !e.is_finite() || p.translation.z <= 0.0) {
+    if out
+        .iter()
+        .any(|(p, e)| !e.is_finite() || p.translation.z <= 0.0)
+    {
         // Keep only a usable solution, duplicated, rather than none.
-        let good = out.iter().find(|(p, e)| e.is_finite() && p.translation.z > 0.0).copied()?;
+        let good = out
+            .iter()
+            .find(|(p, e)| e.is_finite() && p.translation.z > 0.0)
+            .copied()?;
         return Some([good, (good.0, f64::INFINITY)]);
     }
     if out[1].1 < out[0].1 {
@@ -44,7 +58,11 @@ pub fn square_poses(corners_norm: &[[f64; 2]; 4], plane_corners: &[[f64; 2]; 4])
 }
 
 /// RMS distance between projected model corners and the observations, normalised units.
-pub fn rms_error(optical_from_plane: &Isometry3<f64>, plane: &[[f64; 2]; 4], obs: &[[f64; 2]; 4]) -> f64 {
+pub fn rms_error(
+    optical_from_plane: &Isometry3<f64>,
+    plane: &[[f64; 2]; 4],
+    obs: &[[f64; 2]; 4],
+) -> f64 {
     let mut ss = 0.0;
     for (m, o) in plane.iter().zip(obs) {
         let p = optical_from_plane * nalgebra::Point3::new(m[0], m[1], 0.0);
@@ -64,8 +82,10 @@ fn homography(from: &[[f64; 2]; 4], to: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> 
         let [x, y] = from[i];
         let [u, v] = to[i];
         let r = 2 * i;
-        a.row_mut(r).copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]);
-        a.row_mut(r + 1).copy_from_slice(&[0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]);
+        a.row_mut(r)
+            .copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]);
+        a.row_mut(r + 1)
+            .copy_from_slice(&[0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]);
         b[r] = u;
         b[r + 1] = v;
     }
@@ -73,7 +93,9 @@ fn homography(from: &[[f64; 2]; 4], to: &[[f64; 2]; 4]) -> Option<Matrix3<f64>> 
     if h.iter().any(|v| !v.is_finite()) {
         return None;
     }
-    Some(Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0))
+    Some(Matrix3::new(
+        h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0,
+    ))
 }
 
 /// The two rotations compatible with Jacobian `j` of the plane→image map at the point that
@@ -101,8 +123,12 @@ fn rotations(j: &Matrix2<f64>, p: f64, q: f64) -> Option<[Matrix3<f64>; 2]> {
         return None;
     }
     let r = a / gamma2.sqrt();
-    let b0 = (1.0 - r[(0, 0)].powi(2) - r[(1, 0)].powi(2)).max(0.0).sqrt();
-    let mut b1 = (1.0 - r[(0, 1)].powi(2) - r[(1, 1)].powi(2)).max(0.0).sqrt();
+    let b0 = (1.0 - r[(0, 0)].powi(2) - r[(1, 0)].powi(2))
+        .max(0.0)
+        .sqrt();
+    let mut b1 = (1.0 - r[(0, 1)].powi(2) - r[(1, 1)].powi(2))
+        .max(0.0)
+        .sqrt();
     if -r[(0, 0)] * r[(0, 1)] - r[(1, 0)] * r[(1, 1)] < 0.0 {
         b1 = -b1;
     }
@@ -132,7 +158,9 @@ fn translation(r: &Matrix3<f64>, plane: &[[f64; 2]; 4], obs: &[[f64; 2]; 4]) -> 
             atb += row * rhs;
         }
     }
-    ata.try_inverse().map(|inv| inv * atb).unwrap_or_else(Vector3::zeros)
+    ata.try_inverse()
+        .map(|inv| inv * atb)
+        .unwrap_or_else(Vector3::zeros)
 }
 
 #[cfg(test)]

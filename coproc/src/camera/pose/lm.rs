@@ -209,7 +209,11 @@ mod tests {
             let cp = cost(&apply_step(&truth, &d), &pts, &obs, f).unwrap();
             let cm = cost(&apply_step(&truth, &(-d)), &pts, &obs, f).unwrap();
             let g = (cp - cm) / 2e-7;
-            assert!((g - 2.0 * jtr[k]).abs() < 1e-4 * (1.0 + g.abs()), "{k}: {g} vs {}", 2.0 * jtr[k]);
+            assert!(
+                (g - 2.0 * jtr[k]).abs() < 1e-4 * (1.0 + g.abs()),
+                "{k}: {g} vs {}",
+                2.0 * jtr[k]
+            );
         }
         assert!(c0 > 0.0);
     }
@@ -224,7 +228,9 @@ mod tests {
         let mut gauss = move || {
             // Box–Muller on a 64-bit LCG: enough for a statistics check.
             let mut u = || {
-                rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                rng = rng
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 ((rng >> 11) as f64 + 0.5) / (1u64 << 53) as f64
             };
             let (a, b) = (u(), u());
@@ -236,7 +242,12 @@ mod tests {
         for _ in 0..n {
             let obs: Vec<[f64; 2]> = clean
                 .iter()
-                .map(|o| [o[0] + sigma_px * gauss() / f[0], o[1] + sigma_px * gauss() / f[1]])
+                .map(|o| {
+                    [
+                        o[0] + sigma_px * gauss() / f[0],
+                        o[1] + sigma_px * gauss() / f[1],
+                    ]
+                })
                 .collect();
             let r = refine(&truth, &pts, &obs, f, 50).unwrap();
             tz.push(r.optical_from_field.translation.z);
@@ -248,6 +259,9 @@ mod tests {
         let mean = tz.iter().sum::<f64>() / n as f64;
         let var = tz.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
         let ratio = var / (predicted / n as f64);
-        assert!((0.6..1.6).contains(&ratio), "empirical / predicted variance {ratio}");
+        assert!(
+            (0.6..1.6).contains(&ratio),
+            "empirical / predicted variance {ratio}"
+        );
     }
 }

@@ -9,7 +9,9 @@ pub mod planar;
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, SMatrix, Translation3, Vector6};
 use phil_wire::Pose2d;
 
-use super::geometry::{Mount, plane_corners, pose2d_from_isometry, tag_corners, tag_from_plane, wrap_angle};
+use super::geometry::{
+    Mount, plane_corners, pose2d_from_isometry, tag_corners, tag_from_plane, wrap_angle,
+};
 
 /// Iterations LM may take; it converges in a handful from an IPPE start.
 const MAX_ITERATIONS: usize = 30;
@@ -167,7 +169,12 @@ mod tests {
     use crate::camera::field::FieldLayout;
     use crate::camera::geometry::isometry_from_pose2d;
 
-    fn observe(field: &FieldLayout, ids: &[u16], field_from_optical: &Isometry3<f64>, s: f64) -> Vec<TagObservation> {
+    fn observe(
+        field: &FieldLayout,
+        ids: &[u16],
+        field_from_optical: &Isometry3<f64>,
+        s: f64,
+    ) -> Vec<TagObservation> {
         let optical_from_field = field_from_optical.inverse();
         ids.iter()
             .map(|&id| {

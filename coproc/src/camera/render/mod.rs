@@ -23,7 +23,7 @@ pub use scene::{Content, Scene, Surface};
 /// How the sensor turns radiance into 8-bit pixels.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Imaging {
-    /// Subsamples per pixel side (anti-aliasing of edges).
+    /// Subsamples per pixel side (n² per pixel, anti-aliasing edges to ~1/n² px).
     pub supersample: u32,
     /// Gaussian optics / defocus blur, px (0 = sharp).
     pub blur_sigma_px: f64,
@@ -43,7 +43,7 @@ pub struct Imaging {
 impl Default for Imaging {
     fn default() -> Self {
         Self {
-            supersample: 3,
+            supersample: 4,
             blur_sigma_px: 0.5,
             read_noise_dn: 2.0,
             shot_noise_dn: 0.05,
@@ -148,13 +148,17 @@ impl Renderer {
     }
 
     /// Renders `scene` from the camera at `field_from_optical`.
-    pub fn render(&self, scene: &Scene, field_from_optical: &Isometry3<f64>, imaging: &Imaging) -> Rendered {
+    pub fn render(
+        &self,
+        scene: &Scene,
+        field_from_optical: &Isometry3<f64>,
+        imaging: &Imaging,
+    ) -> Rendered {
         let (w, h) = (self.model.width_px as usize, self.model.height_px as usize);
         let mut radiance = self.background.clone();
         let mut depth = vec![f32::INFINITY; w * h];
         let optical_from_field = field_from_optical.inverse();
-        let n = imaging.supersample.clamp(1, 8) as usize;
-        let offsets: Vec<f32> = (0..n).map(|k| ((k as f32 + 0.5) / n as f32) - 0.5).collect();
+        let offsets = subsample_offsets(imaging.supersample.clamp(1, 8) as usize);
         for s in &scene.surfaces {
             self.draw_surface(s, &optical_from_field, &offsets, &mut radiance, &mut depth);
         }
@@ -179,7 +183,7 @@ impl Renderer {
         &self,
         s: &Surface,
         optical_from_field: &Isometry3<f64>,
-        offsets: &[f32],
+        offsets: &[(f32, f32)],
         radiance: &mut [f32],
         depth: &mut [f32],
     ) {
@@ -206,7 +210,7 @@ impl Renderer {
             [rt[(2, 0)] as f32, rt[(2, 1)] as f32, rt[(2, 2)] as f32],
         ];
         let (hx, hy) = (s.half_extent_m[0] as f32, s.half_extent_m[1] as f32);
-        let nsub = (offsets.len() * offsets.len()) as f32;
+        let nsub = offsets.len() as f32;
         for v in y0..=y1 {
             for u in x0..=x1 {
                 let i = v * w + u;
@@ -217,8 +221,8 @@ impl Renderer {
                 let mut sum = 0.0f32;
                 let mut hits = 0u32;
                 let mut zsum = 0.0f32;
-                for &dy in offsets {
-                    for &dx in offsets {
+                for &(dx, dy) in offsets {
+                    {
                         let rx = ray[0] + ray[2] * dx + ray[4] * dy;
                         let ry = ray[1] + ray[3] * dx + ray[5] * dy;
                         let denom = n0 * rx + n1 * ry + n2;
@@ -256,7 +260,11 @@ impl Renderer {
 
     /// Pixel bounding box of a surface, from its outline projected with distortion; the whole
     /// image when part of it is behind the camera.
-    fn bbox(&self, optical_from_plane: &Isometry3<f64>, half: [f64; 2]) -> Option<(usize, usize, usize, usize)> {
+    fn bbox(
+        &self,
+        optical_from_plane: &Isometry3<f64>,
+        half: [f64; 2],
+    ) -> Option<(usize, usize, usize, usize)> {
         let (w, h) = (self.model.width_px as f64, self.model.height_px as f64);
         let mut lo = [f64::INFINITY; 2];
         let mut hi = [f64::NEG_INFINITY; 2];
@@ -306,7 +314,9 @@ impl Renderer {
         let optical_from_tag = optical_from_field * field_from_tag;
         let cam_in_tag = optical_from_tag.inverse().translation.vector;
         let distance_m = cam_in_tag.norm();
-        let view_angle_rad = (cam_in_tag.x / distance_m.max(1e-12)).clamp(-1.0, 1.0).acos();
+        let view_angle_rad = (cam_in_tag.x / distance_m.max(1e-12))
+            .clamp(-1.0, 1.0)
+            .acos();
         let facing = cam_in_tag.x > 0.0;
         let mut corners = [[f64::NAN; 2]; 4];
         let mut in_front = true;
@@ -336,14 +346,24 @@ impl Renderer {
             corners_px: corners,
             in_view: in_front && inside && facing,
             occluded_fraction,
-            min_side_px: if min_side_px.is_finite() { min_side_px } else { 0.0 },
+            min_side_px: if min_side_px.is_finite() {
+                min_side_px
+            } else {
+                0.0
+            },
             distance_m,
             view_angle_rad,
         })
     }
 
     /// Share of sample points inside the tag quad that an occluder or a nearer surface covers.
-    fn occlusion(&self, c: &[[f64; 2]; 4], optical_from_tag: &Isometry3<f64>, imaging: &Imaging, depth: &[f32]) -> f64 {
+    fn occlusion(
+        &self,
+        c: &[[f64; 2]; 4],
+        optical_from_tag: &Isometry3<f64>,
+        imaging: &Imaging,
+        depth: &[f32],
+    ) -> f64 {
         let w = self.model.width_px as usize;
         let k = 8;
         let mut covered = 0;
@@ -353,11 +373,21 @@ impl Renderer {
                 let (a, b) = ((i as f64 + 0.5) / k as f64, (j as f64 + 0.5) / k as f64);
                 // Bilinear point of the quad (BL, BR, TR, TL).
                 let p = [
-                    (1.0 - a) * (1.0 - b) * c[0][0] + a * (1.0 - b) * c[1][0] + a * b * c[2][0] + (1.0 - a) * b * c[3][0],
-                    (1.0 - a) * (1.0 - b) * c[0][1] + a * (1.0 - b) * c[1][1] + a * b * c[2][1] + (1.0 - a) * b * c[3][1],
+                    (1.0 - a) * (1.0 - b) * c[0][0]
+                        + a * (1.0 - b) * c[1][0]
+                        + a * b * c[2][0]
+                        + (1.0 - a) * b * c[3][0],
+                    (1.0 - a) * (1.0 - b) * c[0][1]
+                        + a * (1.0 - b) * c[1][1]
+                        + a * b * c[2][1]
+                        + (1.0 - a) * b * c[3][1],
                 ];
                 total += 1;
-                if imaging.occluders.iter().any(|o| inside_convex(&o.polygon_px, p)) {
+                if imaging
+                    .occluders
+                    .iter()
+                    .any(|o| inside_convex(&o.polygon_px, p))
+                {
                     covered += 1;
                     continue;
                 }
@@ -394,7 +424,30 @@ fn inside_convex(poly: &[[f64; 2]], p: [f64; 2]) -> bool {
     true
 }
 
-fn draw_occluder(o: &Occluder, w: usize, h: usize, offsets: &[f32], radiance: &mut [f32], depth: &mut [f32]) {
+/// Subsample positions within a pixel: an n×n grid sheared so that all n² samples have distinct
+/// x and distinct y offsets. A plain grid puts an axis-aligned edge on only n coverage levels
+/// (a 1/n px position error); this one resolves it to 1/n² px.
+fn subsample_offsets(n: usize) -> Vec<(f32, f32)> {
+    let n = n.max(1);
+    let mut v = Vec::with_capacity(n * n);
+    for i in 0..n {
+        for j in 0..n {
+            let x = (i as f32 + (j as f32 + 0.5) / n as f32) / n as f32 - 0.5;
+            let y = (j as f32 + (i as f32 + 0.5) / n as f32) / n as f32 - 0.5;
+            v.push((x, y));
+        }
+    }
+    v
+}
+
+fn draw_occluder(
+    o: &Occluder,
+    w: usize,
+    h: usize,
+    offsets: &[(f32, f32)],
+    radiance: &mut [f32],
+    depth: &mut [f32],
+) {
     if o.polygon_px.len() < 3 {
         return;
     }
@@ -410,15 +463,13 @@ fn draw_occluder(o: &Occluder, w: usize, h: usize, offsets: &[f32], radiance: &m
     let y0 = (lo[1].floor() - 1.0).max(0.0) as usize;
     let x1 = (hi[0].ceil() + 1.0).min(w as f64 - 1.0).max(0.0) as usize;
     let y1 = (hi[1].ceil() + 1.0).min(h as f64 - 1.0).max(0.0) as usize;
-    let nsub = (offsets.len() * offsets.len()) as f32;
+    let nsub = offsets.len() as f32;
     for v in y0..=y1 {
         for u in x0..=x1 {
             let mut hits = 0u32;
-            for &dy in offsets {
-                for &dx in offsets {
-                    if inside_convex(&o.polygon_px, [u as f64 + dx as f64, v as f64 + dy as f64]) {
-                        hits += 1;
-                    }
+            for &(dx, dy) in offsets {
+                if inside_convex(&o.polygon_px, [u as f64 + dx as f64, v as f64 + dy as f64]) {
+                    hits += 1;
                 }
             }
             if hits > 0 {
@@ -441,7 +492,8 @@ fn clutter_background(w: usize, h: usize, seed: u64) -> Vec<f32> {
     let mut bg = vec![0.0f32; w * h];
     for v in 0..h {
         for u in 0..w {
-            bg[v * w + u] = g0 + gx * (u as f32 / w as f32 - 0.5) + gy * (v as f32 / h as f32 - 0.5);
+            bg[v * w + u] =
+                g0 + gx * (u as f32 / w as f32 - 0.5) + gy * (v as f32 / h as f32 - 0.5);
         }
     }
     for _ in 0..40 {
@@ -483,7 +535,11 @@ fn form_image(radiance: &[f32], w: usize, h: usize, im: &Imaging) -> Vec<u8> {
         .map(|&x| {
             let x = x.clamp(0.0, 255.0);
             let sigma = (read2 + shot * x).sqrt();
-            let n = if sigma > 0.0 { rng.gaussian() as f32 * sigma } else { 0.0 };
+            let n = if sigma > 0.0 {
+                rng.gaussian() as f32 * sigma
+            } else {
+                0.0
+            };
             (x + n).round().clamp(0.0, 255.0) as u8
         })
         .collect()

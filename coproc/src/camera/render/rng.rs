@@ -68,7 +68,10 @@ mod tests {
         let xs: Vec<f64> = (0..n).map(|_| a.gaussian()).collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
         let mut b = Rng::new(7);
         assert_eq!(b.gaussian(), xs[0]);
         assert!((0..1000).all(|_| a.below(5) < 5));

@@ -85,7 +85,8 @@ pub fn aim(
         .undistort(at_px)
         .map(|n| Vector3::new(n[0], n[1], 1.0).normalize())
         .unwrap_or_else(Vector3::z);
-    let q = UnitQuaternion::rotation_between(&Vector3::z(), &ray).unwrap_or_else(UnitQuaternion::identity);
+    let q = UnitQuaternion::rotation_between(&Vector3::z(), &ray)
+        .unwrap_or_else(UnitQuaternion::identity);
     Isometry3::from_parts(Translation3::from(*position), look * q.inverse())
 }
 
@@ -101,7 +102,9 @@ pub fn random_view(
     let distance_m = rng.range(ranges.distance_m.0, ranges.distance_m.1);
     let theta = rng.range(-1.0, 1.0) * ranges.max_view_angle_rad;
     // Elevation within the same cone, mostly from below (cameras sit lower than most tags).
-    let max_phi = (ranges.max_view_angle_rad.powi(2) - theta * theta).max(0.0).sqrt();
+    let max_phi = (ranges.max_view_angle_rad.powi(2) - theta * theta)
+        .max(0.0)
+        .sqrt();
     let phi = rng.range(-max_phi.min(0.6), 0.3 * max_phi.min(0.6));
     let dir = Vector3::new(phi.cos() * theta.cos(), phi.cos() * theta.sin(), phi.sin());
     let view_angle_rad = dir.x.clamp(-1.0, 1.0).acos();
@@ -122,7 +125,7 @@ pub fn random_view(
         s.illumination = rng.range(0.7, 1.15) as f32;
     }
     let mut imaging = Imaging {
-        supersample: 3,
+        supersample: 4,
         blur_sigma_px: rng.range(ranges.blur_sigma_px.0, ranges.blur_sigma_px.1),
         read_noise_dn: rng.range(ranges.read_noise_dn.0, ranges.read_noise_dn.1),
         shot_noise_dn: 0.05,
@@ -135,7 +138,9 @@ pub fn random_view(
         imaging.occluders.push(edge_occluder(at_px, half_px, rng));
     }
     for _ in 0..ranges.decoys {
-        scene.surfaces.push(decoy(field, &field_from_optical, tag_size_m, rng)?);
+        scene
+            .surfaces
+            .push(decoy(field, &field_from_optical, tag_size_m, rng)?);
     }
     Ok(View {
         field_from_optical,
@@ -153,10 +158,30 @@ fn edge_occluder(at_px: [f64; 2], half_px: f64, rng: &mut Rng) -> Occluder {
     let (x, y) = (at_px[0], at_px[1]);
     let far = 4.0 * half_px;
     let polygon_px = match rng.below(4) {
-        0 => vec![[x - far, y + half_px - depth], [x + far, y + half_px - depth], [x + far, y + far], [x - far, y + far]],
-        1 => vec![[x - far, y - far], [x + far, y - far], [x + far, y - half_px + depth], [x - far, y - half_px + depth]],
-        2 => vec![[x - far, y - far], [x - half_px + depth, y - far], [x - half_px + depth, y + far], [x - far, y + far]],
-        _ => vec![[x + half_px - depth, y - far], [x + far, y - far], [x + far, y + far], [x + half_px - depth, y + far]],
+        0 => vec![
+            [x - far, y + half_px - depth],
+            [x + far, y + half_px - depth],
+            [x + far, y + far],
+            [x - far, y + far],
+        ],
+        1 => vec![
+            [x - far, y - far],
+            [x + far, y - far],
+            [x + far, y - half_px + depth],
+            [x - far, y - half_px + depth],
+        ],
+        2 => vec![
+            [x - far, y - far],
+            [x - half_px + depth, y - far],
+            [x - half_px + depth, y + far],
+            [x - far, y + far],
+        ],
+        _ => vec![
+            [x + half_px - depth, y - far],
+            [x + far, y - far],
+            [x + far, y + far],
+            [x + half_px - depth, y + far],
+        ],
     };
     Occluder {
         polygon_px,
@@ -166,13 +191,22 @@ fn edge_occluder(at_px: [f64; 2], half_px: f64, rng: &mut Rng) -> Occluder {
 
 /// A tag-like surface 1–4 m in front of the camera: random bits inside a proper 36h11 border, a
 /// real 36h11 tag whose ID the field does not have, or a checkerboard.
-fn decoy(field: &FieldLayout, field_from_optical: &Isometry3<f64>, tag_size_m: f64, rng: &mut Rng) -> anyhow::Result<Surface> {
+fn decoy(
+    field: &FieldLayout,
+    field_from_optical: &Isometry3<f64>,
+    tag_size_m: f64,
+    rng: &mut Rng,
+) -> anyhow::Result<Surface> {
     let d = rng.range(1.0, 4.0);
     let off = Vector3::new(rng.range(-0.5, 0.5) * d, rng.range(-0.35, 0.35) * d, d);
     let centre = field_from_optical * nalgebra::Point3::from(off);
     // Facing the camera within ±40°.
     let to_cam = (field_from_optical.translation.vector - centre.coords).normalize();
-    let tilt = UnitQuaternion::from_euler_angles(rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), rng.range(-0.7, 0.7));
+    let tilt = UnitQuaternion::from_euler_angles(
+        rng.range(-0.5, 0.5),
+        rng.range(-0.5, 0.5),
+        rng.range(-0.7, 0.7),
+    );
     let normal = tilt * to_cam;
     let z = normal;
     let mut x = Vector3::z().cross(&z);
@@ -181,7 +215,9 @@ fn decoy(field: &FieldLayout, field_from_optical: &Isometry3<f64>, tag_size_m: f
     }
     let x = x.normalize();
     let y = z.cross(&x);
-    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])));
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+        Matrix3::from_columns(&[x, y, z]),
+    ));
     let field_from_plane = Isometry3::from_parts(Translation3::from(centre.coords), rot);
     let size_m = tag_size_m * rng.range(0.6, 1.4);
     let content = match rng.below(3) {
@@ -192,7 +228,12 @@ fn decoy(field: &FieldLayout, field_from_optical: &Isometry3<f64>, tag_size_m: f
                     *c = rng.chance(0.5);
                 }
             }
-            Content::Cells { cells, size_m, black: 0.06, white: 0.85 }
+            Content::Cells {
+                cells,
+                size_m,
+                black: 0.06,
+                white: 0.85,
+            }
         }
         1 => {
             // 36h11 IDs the field does not use.
@@ -200,7 +241,12 @@ fn decoy(field: &FieldLayout, field_from_optical: &Isometry3<f64>, tag_size_m: f
             while field.contains(id) {
                 id = rng.below(family::NCODES as usize) as u16;
             }
-            Content::Cells { cells: family::pattern(id)?, size_m, black: 0.06, white: 0.85 }
+            Content::Cells {
+                cells: family::pattern(id)?,
+                size_m,
+                black: 0.06,
+                white: 0.85,
+            }
         }
         _ => Content::Checker {
             cell_m: size_m / rng.range(3.0, 8.0),

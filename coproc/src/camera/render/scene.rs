@@ -41,9 +41,15 @@ pub struct Surface {
 
 impl Surface {
     /// A 36h11 tag on a white panel `panel_scale` × its size.
-    pub fn tag(id: u16, field_from_tag: &Isometry3<f64>, size_m: f64, panel_scale: f64) -> anyhow::Result<Self> {
+    pub fn tag(
+        id: u16,
+        field_from_tag: &Isometry3<f64>,
+        size_m: f64,
+        panel_scale: f64,
+    ) -> anyhow::Result<Self> {
         Ok(Self {
-            field_from_plane: field_from_tag * Isometry3::from_parts(Translation3::identity(), tag_from_plane()),
+            field_from_plane: field_from_tag
+                * Isometry3::from_parts(Translation3::identity(), tag_from_plane()),
             half_extent_m: [0.5 * size_m * panel_scale; 2],
             content: Content::Cells {
                 cells: family::pattern(id)?,
@@ -75,13 +81,23 @@ impl Surface {
                 let half = 0.5 * TOTAL_CELLS as f64;
                 let col = (lx / cell + half).floor();
                 let row = (half - ly / cell).floor();
-                if (0.0..TOTAL_CELLS as f64).contains(&col) && (0.0..TOTAL_CELLS as f64).contains(&row) {
-                    if cells[row as usize][col as usize] { *white } else { *black }
+                if (0.0..TOTAL_CELLS as f64).contains(&col)
+                    && (0.0..TOTAL_CELLS as f64).contains(&row)
+                {
+                    if cells[row as usize][col as usize] {
+                        *white
+                    } else {
+                        *black
+                    }
                 } else {
                     self.panel
                 }
             }
-            Content::Checker { cell_m, dark, light } => {
+            Content::Checker {
+                cell_m,
+                dark,
+                light,
+            } => {
                 let k = (lx / cell_m).floor() as i64 + (ly / cell_m).floor() as i64;
                 if k & 1 == 0 { *dark } else { *light }
             }

@@ -118,7 +118,8 @@ impl FrameSource for FilesSource {
         self.next += 1;
         let exposure = Stamp::coproc(monotonic_us());
         let (w, h, luma) = load_luma(&path).map_err(|e| SourceError::BadFrame(format!("{e:#}")))?;
-        let frame = Frame::new(w, h, luma, exposure, self.seq).map_err(|e| SourceError::BadFrame(format!("{e:#}")))?;
+        let frame = Frame::new(w, h, luma, exposure, self.seq)
+            .map_err(|e| SourceError::BadFrame(format!("{e:#}")))?;
         self.seq += 1;
         Ok(Some(frame))
     }

@@ -88,7 +88,10 @@ impl Reopening {
 
     /// The next frame, opening the source first if needed. Never blocks longer than the source
     /// does or than ~100 ms while waiting to retry.
-    pub fn next_frame(&mut self, mut on_event: impl FnMut(SourceEvent)) -> Result<Option<Frame>, SourceError> {
+    pub fn next_frame(
+        &mut self,
+        mut on_event: impl FnMut(SourceEvent),
+    ) -> Result<Option<Frame>, SourceError> {
         if self.source.is_none() {
             let now = Instant::now();
             if now < self.retry_at {

@@ -39,7 +39,14 @@ pub struct SyntheticSource {
 }
 
 impl SyntheticSource {
-    pub fn new(renderer: Renderer, scene: Scene, mount: Mount, imaging: Imaging, truth: Truth, fps: f64) -> Self {
+    pub fn new(
+        renderer: Renderer,
+        scene: Scene,
+        mount: Mount,
+        imaging: Imaging,
+        truth: Truth,
+        fps: f64,
+    ) -> Self {
         let m = renderer.model();
         let describe = format!(
             "synthetic {}x{} at {fps:.0} fps, {} surfaces, truth {}",
@@ -47,7 +54,10 @@ impl SyntheticSource {
             m.height_px,
             scene.surfaces.len(),
             match &truth {
-                Truth::Fixed(p) => format!("fixed at ({:.2}, {:.2}, {:.2} rad)", p.x_m, p.y_m, p.yaw_rad),
+                Truth::Fixed(p) => format!(
+                    "fixed at ({:.2}, {:.2}, {:.2} rad)",
+                    p.x_m, p.y_m, p.yaw_rad
+                ),
                 Truth::Stream(_) => "from sim/truth".to_string(),
             }
         );

@@ -19,7 +19,7 @@ use v4l::control::{Control, Value};
 use v4l::io::mmap::Stream;
 use v4l::io::traits::CaptureStream;
 use v4l::video::Capture;
-use v4l::{Device, FourCC, Format};
+use v4l::{Device, Format, FourCC};
 
 use super::{FrameSource, SourceError};
 use crate::camera::frame::{Frame, luma_from_grey, luma_from_jpeg, luma_from_yuyv};
@@ -115,8 +115,11 @@ pub fn list_devices() -> Vec<std::path::PathBuf> {
 
 impl V4l2Source {
     pub fn open(s: &V4l2Settings) -> Result<Self> {
-        let dev = Device::with_path(&s.device).with_context(|| format!("cannot open {}", s.device))?;
-        let caps = dev.query_caps().with_context(|| format!("{}: not a V4L2 device", s.device))?;
+        let dev =
+            Device::with_path(&s.device).with_context(|| format!("cannot open {}", s.device))?;
+        let caps = dev
+            .query_caps()
+            .with_context(|| format!("{}: not a V4L2 device", s.device))?;
         let wanted = match s.format {
             Some(f) => f,
             None => {
@@ -133,7 +136,11 @@ impl V4l2Source {
                         format!(
                             "{}: offers none of GREY, YUYV, MJPG (has {})",
                             s.device,
-                            offered.iter().map(|f| f.to_string()).collect::<Vec<_>>().join(", ")
+                            offered
+                                .iter()
+                                .map(|f| f.to_string())
+                                .collect::<Vec<_>>()
+                                .join(", ")
                         )
                     })?
             }
@@ -142,7 +149,12 @@ impl V4l2Source {
             .set_format(&Format::new(s.width_px, s.height_px, wanted.fourcc()))
             .with_context(|| format!("{}: cannot set format", s.device))?;
         if fmt.fourcc != wanted.fourcc() {
-            bail!("{}: asked for {}, camera gave {}", s.device, wanted.fourcc(), fmt.fourcc);
+            bail!(
+                "{}: asked for {}, camera gave {}",
+                s.device,
+                wanted.fourcc(),
+                fmt.fourcc
+            );
         }
         if fmt.width != s.width_px || fmt.height != s.height_px {
             bail!(
@@ -164,9 +176,16 @@ impl V4l2Source {
         if let Some(us) = s.exposure_us {
             for (id, v, what) in [
                 (CID_EXPOSURE_AUTO, EXPOSURE_MANUAL, "manual exposure"),
-                (CID_EXPOSURE_ABSOLUTE, (us as i64 / 100).max(1), "exposure time"),
+                (
+                    CID_EXPOSURE_ABSOLUTE,
+                    (us as i64 / 100).max(1),
+                    "exposure time",
+                ),
             ] {
-                if let Err(e) = dev.set_control(Control { id, value: Value::Integer(v) }) {
+                if let Err(e) = dev.set_control(Control {
+                    id,
+                    value: Value::Integer(v),
+                }) {
                     warnings.push(format!("cannot set {what}: {e}"));
                 }
             }
@@ -223,7 +242,10 @@ impl V4l2Source {
                 return t;
             }
             // End of frame: back off by the exposure (or, unknown, one frame interval).
-            let exposure = self.exposure_us.map(u64::from).unwrap_or(self.frame_interval_us);
+            let exposure = self
+                .exposure_us
+                .map(u64::from)
+                .unwrap_or(self.frame_interval_us);
             return t.saturating_sub(exposure);
         }
         self.fallback_stamps += 1;
@@ -235,9 +257,15 @@ impl FrameSource for V4l2Source {
     fn next_frame(&mut self) -> Result<Option<Frame>, SourceError> {
         let (buf, meta) = match CaptureStream::next(&mut *self.stream) {
             Ok(x) => x,
-            Err(e) if e.kind() == io::ErrorKind::TimedOut || e.kind() == io::ErrorKind::Interrupted => {
+            Err(e)
+                if e.kind() == io::ErrorKind::TimedOut
+                    || e.kind() == io::ErrorKind::Interrupted =>
+            {
                 if self.last_frame.elapsed() > STALL {
-                    return Err(SourceError::Lost(format!("no frame for {} s", STALL.as_secs())));
+                    return Err(SourceError::Lost(format!(
+                        "no frame for {} s",
+                        STALL.as_secs()
+                    )));
                 }
                 return Ok(None);
             }
@@ -247,7 +275,9 @@ impl FrameSource for V4l2Source {
         self.last_frame = Instant::now();
         let meta = *meta;
         if meta.flags.contains(Flags::ERROR) {
-            return Err(SourceError::BadFrame("driver flagged the buffer as corrupt".into()));
+            return Err(SourceError::BadFrame(
+                "driver flagged the buffer as corrupt".into(),
+            ));
         }
         let used = (meta.bytesused as usize).min(buf.len());
         let data = &buf[..used];
@@ -263,8 +293,14 @@ impl FrameSource for V4l2Source {
             }),
         }
         .map_err(|e| SourceError::BadFrame(format!("{e:#}")))?;
-        let t = self.exposure_start_us(meta.flags, meta.timestamp.sec as i64, meta.timestamp.usec as i64, dequeued_us);
-        let frame = Frame::new(w, h, luma, Stamp::coproc(t), self.seq).map_err(|e| SourceError::BadFrame(format!("{e:#}")))?;
+        let t = self.exposure_start_us(
+            meta.flags,
+            meta.timestamp.sec as i64,
+            meta.timestamp.usec as i64,
+            dequeued_us,
+        );
+        let frame = Frame::new(w, h, luma, Stamp::coproc(t), self.seq)
+            .map_err(|e| SourceError::BadFrame(format!("{e:#}")))?;
         self.seq += 1;
         Ok(Some(frame))
     }
