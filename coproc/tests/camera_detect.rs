@@ -15,7 +15,7 @@ fn corners_are_in_canonical_order_and_opencv_pixel_convention() {
     let model = lens();
     let renderer = Renderer::new(model, 1);
     let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
-    // Tag 26 (blue hub, facing −x) seen square-on from 1.5 m, sharp and noise-free.
+    // Tag 26 (blue hub, facing −x) seen square-on from 1.5 m, noise-free, light optics blur.
     let tag = field.tag(26).unwrap().field_from_tag;
     let pos = tag * nalgebra::Point3::new(1.5, 0.0, 0.0);
     let cam = aim(
@@ -26,7 +26,7 @@ fn corners_are_in_canonical_order_and_opencv_pixel_convention() {
         0.0,
     );
     let imaging = Imaging {
-        blur_sigma_px: 0.0,
+        blur_sigma_px: 0.6,
         read_noise_dn: 0.0,
         shot_noise_dn: 0.0,
         supersample: 6,
@@ -36,6 +36,7 @@ fn corners_are_in_canonical_order_and_opencv_pixel_convention() {
     let r = renderer.render(&scene, &cam, &imaging);
     let truth = r.truth.iter().find(|t| t.id == 26 && t.in_view).unwrap();
     let mut det = Detector::new(&DetectorConfig::default()).unwrap();
+    det.set_lens(Some(model));
     let found = det.detect(r.width, r.height, &r.luma).unwrap();
     let d = found.iter().find(|d| d.id == 26).expect("tag 26 detected");
     for k in 0..4 {

@@ -308,8 +308,7 @@ impl Simulator {
             // velocity's rate plus ω × v (centripetal v·ω on y; −ω·v_y on x while shoved
             // sideways), plus gravity's reaction on z.
             accel_m_s2: [
-                self.accel_mps2 - t.omega_rad_s * self.shove_vel_mps
-                    + acc_n.sample(&mut self.rng),
+                self.accel_mps2 - t.omega_rad_s * self.shove_vel_mps + acc_n.sample(&mut self.rng),
                 t.v_mps * t.omega_rad_s + self.shove_accel_mps2 + acc_n.sample(&mut self.rng),
                 9.81 + acc_n.sample(&mut self.rng),
             ],

@@ -165,17 +165,10 @@ fn fit_edge(
         if contrast < MIN_CONTRAST_DN {
             continue;
         }
-        // Two estimates of the edge: the half-way crossing of the interpolated profile (unbiased
-        // for a blurred edge, up to ~0.1 px off for one sharper than a pixel, whose bilinear
-        // interpolation is lopsided), and where a perfect step would hold the same amount of
-        // "white", s_out − ∫ (I − dark)/(bright − dark) ds (exact for a sharp, box-filtered edge;
-        // biased when the window cuts a wide blur's tails). Their mean is good for both.
-        let mut area = 0.0;
-        for k in 0..m - 1 {
-            area += 0.5 * (profile[k] + profile[k + 1]) * step;
-        }
-        let white = (area - dark * (m - 1) as f64 * step) / contrast;
-        let s_area = half - white;
+        // The half-way crossing nearest the window's middle: unbiased for any symmetric blur.
+        // (For an edge sharper than a pixel the interpolated profile is lopsided and the crossing
+        // can be ~0.1 px off; real optics blur more than that. An area-based estimate fixes that
+        // case but is worse on oblique, blurred edges, so it is not used.)
         let thr = 0.5 * (dark + bright);
         let mut best: Option<f64> = None;
         for k in 0..m - 1 {
@@ -187,10 +180,9 @@ fn fit_edge(
                 }
             }
         }
-        let Some(s_cross) = best else {
+        let Some(s) = best else {
             continue;
         };
-        let s = 0.5 * (s_area + s_cross);
         if !(-half..=half).contains(&s) {
             continue;
         }
@@ -266,7 +258,8 @@ fn intersect(l1: &Line, l2: &Line) -> Option<[f64; 2]> {
 mod tests {
     use super::*;
 
-    /// A dark square on white, anti-aliased by 8×8 supersampling.
+    /// A dark square on white, anti-aliased by 16×16 supersampling, then a [1 2 1]² blur (a
+    /// little optics, as every real image has).
     fn square(w: usize, h: usize, c: [[f64; 2]; 4]) -> Vec<u8> {
         let inside = |x: f64, y: f64| {
             (0..4).all(|i| {
@@ -274,18 +267,30 @@ mod tests {
                 (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]) <= 0.0
             })
         };
-        let mut img = vec![0u8; w * h];
+        let mut sharp = vec![0f64; w * h];
         for y in 0..h {
             for x in 0..w {
                 let mut k = 0;
-                for sy in 0..8 {
-                    for sx in 0..8 {
-                        let px = x as f64 - 0.5 + (sx as f64 + 0.5) / 8.0;
-                        let py = y as f64 - 0.5 + (sy as f64 + 0.5) / 8.0;
+                for sy in 0..16 {
+                    for sx in 0..16 {
+                        let px = x as f64 - 0.5 + (sx as f64 + 0.5) / 16.0;
+                        let py = y as f64 - 0.5 + (sy as f64 + 0.5) / 16.0;
                         k += inside(px, py) as u32;
                     }
                 }
-                img[y * w + x] = (220.0 - 200.0 * k as f64 / 64.0).round() as u8;
+                sharp[y * w + x] = 220.0 - 200.0 * k as f64 / 256.0;
+            }
+        }
+        let mut img = vec![0u8; w * h];
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let mut acc = 0.0;
+                for (dy, wy) in [(-1i32, 1.0), (0, 2.0), (1, 1.0)] {
+                    for (dx, wx) in [(-1i32, 1.0), (0, 2.0), (1, 1.0)] {
+                        acc += wy * wx * sharp[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize];
+                    }
+                }
+                img[y * w + x] = (acc / 16.0).round() as u8;
             }
         }
         img

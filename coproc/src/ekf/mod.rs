@@ -23,16 +23,26 @@
 //! * Wheels: each odometry interval `(t_k, t_k+1]` gives the robot's *mean* body twist from the
 //!   integrated distances. It is the process *input* for the body velocity over that interval
 //!   (`v := v_wheels`, variance = wheel noise, correlations dropped), so the position advances
-//!   by exactly the wheel distance along the filter's heading, and a new interval's speed never
-//!   moves the past. That twist is only known when the next reading arrives, so every drive
-//!   sample rewinds to the previous one (usually one or two IMU samples of replay). The wheel
-//!   yaw rate is a measurement of `kt · w` (or the yaw-rate input when there is no gyro).
+//!   by exactly `ks` × the wheel distance along the filter's heading, and a new interval's speed
+//!   never moves the past. The wheel scale `ks` is a state because the wheels' dominant error
+//!   is a bias (radius, tread wear: 1–2 %), which white per-interval noise would hide from the
+//!   covariance; the camera learns it. That twist is only known when the next reading arrives,
+//!   so every drive sample rewinds to the previous one (usually one or two IMU samples of
+//!   replay). The wheel yaw rate is a measurement of `kt · w` (or the yaw-rate input when there
+//!   is no gyro). A speed over an interval is a difference of two readings over its length, so
+//!   the readings' quantisation and stamp noise grow as 1/dt ([`drive::reading_speed_var`]):
+//!   negligible at a loop period, metres per second for reads microseconds apart (a late loop
+//!   catching up). That noise enters every comparison of the twist (gates, slip tests, the yaw
+//!   rate measurement) but not the velocity input, whose position it does not move.
 //! * Gyro: rate `= w + bg`; yaw `= yaw + psi`, with the stamp uncertainty as extra noise.
 //! * Vision: `(x, y, yaw)` with the fix's own full 3×3 covariance (a single-tag fix whose
 //!   heading is off also moves its position the way a rotated solve does) plus stamp
-//!   uncertainty. Each camera's consistency is learned (robust running median of its NIS);
-//!   gating uses the scaled covariance; the update covariance also counts the fixes within one
-//!   viewpoint-correlation interval and, for the excess a camera showed beyond its claim, within
+//!   uncertainty. Each camera's consistency is learned by covariance matching (robust running
+//!   median of its NIS against `H P Hᵀ + s·R`, so the filter's own uncertainty is not blamed on
+//!   the camera; gated-out fixes count against the camera unless they agreed with each other,
+//!   i.e. the filter was off); gating uses the scaled covariance; the update covariance also
+//!   counts the fixes within one viewpoint-correlation interval and, for the excess a camera
+//!   showed beyond its claim (and beyond what the estimate wanders for an exact camera), within
 //!   `vision_systematic_s` ([`vision::CameraStats::update_covariance`]) — so hundreds of
 //!   correlated fixes, or a mis-calibrated camera, cannot drag a good odometry estimate.
 //! * ZUPT: `vx = vy = w = 0` while the static detector ([`imu`]) says the robot is still.
@@ -46,7 +56,9 @@
 //! * Slip/collision: wheel yaw rate vs gyro, wheel velocity vs an accelerometer-propagated
 //!   velocity, swerve modules disagreeing with one rigid motion, or a physically implausible
 //!   jump of the wheel speed; while flagged (plus a hold time) the wheels become a weak
-//!   measurement (σ of the order of the speed) instead of the input.
+//!   measurement (σ of the order of the speed, one reading's worth of information per hold
+//!   time, and not of the track scale) instead of the input. The IMU-based tests compare an IMU
+//!   sample with the wheels of the interval that ends at it.
 //! * IMU yaw rejected many times in a row (re-zeroed gyro) re-learns the yaw offset.
 //!
 //! # Time
@@ -876,9 +888,22 @@ impl Core {
         }
     }
 
+    /// The wheels' twist over the time just before `t_us`, which an IMU sample at `t_us`
+    /// describes: at a drive sample's own stamp that is the interval that ends there, not the one
+    /// that starts (after a 100 ms stall they differ by the whole stall's acceleration).
+    fn twist_before(&self, t_us: u64) -> Option<Twist> {
+        if t_us <= self.twist_from_us {
+            self.prev_twist.or(self.twist)
+        } else {
+            self.twist
+        }
+    }
+
     /// Wheels turning the robot at a different rate than the gyro measures → slip.
     fn check_slip_yaw(&mut self, cfg: &EkfConfig, t_us: u64, gyro_w: f64) {
-        let Some(tw) = self.twist else { return };
+        let Some(tw) = self.twist_before(t_us) else {
+            return;
+        };
         let pred = if tw.kind == DriveKind::Differential {
             self.f.x[KT] * gyro_w
         } else {
@@ -897,14 +922,7 @@ impl Core {
     /// acceleration and pulled toward the wheels with time constant τ stays within noise of
     /// the wheels unless they spin, lock, or the robot is hit.
     fn check_slip_accel(&mut self, cfg: &EkfConfig, t_us: u64, lin: [f64; 3], dt: Option<f64>) {
-        // The wheels' mean speed over the interval the accelerometer just integrated: at a drive
-        // sample's own stamp that is the interval that ends there, not the one that starts.
-        let tw = if t_us <= self.twist_from_us {
-            self.prev_twist.or(self.twist)
-        } else {
-            self.twist
-        };
-        let (Some(tw), Some(dt)) = (tw, dt) else {
+        let (Some(tw), Some(dt)) = (self.twist_before(t_us), dt) else {
             self.v_cf = [self.f.x[VX], self.f.x[VY]];
             return;
         };

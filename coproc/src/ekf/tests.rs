@@ -543,51 +543,61 @@ fn swerve_and_chassis_speeds_integrate() {
     assert!((e.pose.x_m - 1.0).abs() < 0.05, "{:?}", e.pose);
 }
 
-/// A real-time robot loop that runs late reads its sensors once after the stall and then several
-/// times microseconds apart while it catches up. Every reading is right for its stamp, but over
-/// 20 µs one encoder count (0.2 mm) is a wheel speed of 10 m/s and a yaw rate of 17 rad/s: the
-/// wheels' speeds over such intervals are noise the plausibility tests must allow for, not slip
-/// (flagged as slip, they became ungated measurements that drove the track scale negative and
-/// the filter to divergence), and the accelerometer's velocity over a stall must be compared
-/// with the wheels of the interval it spans.
-#[test]
-fn late_loop_catching_up_is_not_slip() {
+/// A 30 s drive read by a real-time loop that stalls for 70 ms every 0.5 s and then catches up
+/// with six reads 20 µs apart, on the co-processor clock (an hour of uptime), with 0.2 mm
+/// encoder counts. `consistent`: each read holds the motion up to its stamp (a real robot);
+/// otherwise every read holds one 10 ms tick of motion whatever its stamp says (values older
+/// than their stamps, as from a simulator stepped by fixed ticks). Returns the final position
+/// and heading errors, the track scale and the counters.
+fn catch_up_run(consistent: bool) -> (f64, f64, f64, EkfCounters) {
     const COUNT_M: f64 = 0.0002;
     let quantize = |d: f64| (d / COUNT_M).round() * COUNT_M;
     let mut sim = Sim::new();
-    sim.t_us = 3_600_000_000; // co-processor clock: system uptime
+    sim.t_us = 3_600_000_000;
     let mut n = Noise(5);
     let mut ekf = Ekf::new(cfg()).unwrap();
     ekf.on_set_pose(&sim.set_pose());
-    let mut t = 0.0;
+    let mut stamp_us = sim.t_us;
+    let mut t = 0.0f64;
     let mut k = 0u64;
     while t < 30.0 {
         // 2 s standing still (the IMU learns its noise and tilt), then speeding up and slowing
-        // down at up to 2.4 m/s² while turning.
+        // down at up to 1.2 m/s² while turning.
         let moving = t >= 2.0;
         let (v, w) = if moving {
-            (1.5 - 1.5 * (0.8 * (t - 2.0)).cos(), 0.4 * (0.2 * t).cos())
+            (
+                1.5 - 1.5 * (0.8 * (t - 2.0)).cos(),
+                0.4 * (0.5 * (t - 2.0)).sin(),
+            )
         } else {
             (0.0, 0.0)
         };
-        let accel = if moving { 1.2 * (0.8 * (t - 2.0)).sin() } else { 0.0 };
-        // A 10 ms loop; every 0.5 s it stalls for 70 ms and then catches up with six reads
-        // 20 µs apart.
+        let accel = if moving {
+            1.2 * (0.8 * (t - 2.0)).sin()
+        } else {
+            0.0
+        };
         let dt_us = match k % 57 {
             50 => 70_000,
             51..=56 => 20,
             _ => 10_000,
         };
         k += 1;
-        sim.advance(v, w, dt_us);
-        t += dt_us as f64 * 1e-6;
+        stamp_us += dt_us;
+        let motion_us = if consistent { dt_us } else { 10_000 };
+        sim.advance(v, w, motion_us);
+        t += motion_us as f64 * 1e-6;
         let mut d = sim.drive();
-        if let DriveReading::Differential { left_m, right_m, .. } = &mut d.reading {
+        d.stamp.t_us = stamp_us;
+        if let DriveReading::Differential {
+            left_m, right_m, ..
+        } = &mut d.reading
+        {
             *left_m = quantize(*left_m);
             *right_m = quantize(*right_m);
         }
         ekf.on_drive(&d);
-        ekf.on_imu(&sim.imu(
+        let mut imu = sim.imu(
             w + 0.002 * n.gauss(),
             [
                 accel + 0.02 * n.gauss(),
@@ -596,16 +606,47 @@ fn late_loop_catching_up_is_not_slip() {
             ],
             imu_valid::YAW | imu_valid::RATE | imu_valid::ACCEL,
             0.4,
-        ));
+        );
+        imu.stamp.t_us = stamp_us;
+        ekf.on_imu(&imu);
     }
-    let c = ekf.counters();
-    let (x, _) = ekf.state();
     let e = ekf.estimate();
-    let pos_err = (e.pose.x_m - sim.x).hypot(e.pose.y_m - sim.y);
-    let yaw_err = state::wrap(e.pose.yaw_rad - sim.yaw).abs();
-    assert!(ekf.is_static() || c.static_intervals > 0, "{c:?}");
+    assert!(e.pose.is_finite() && ekf.latest().f.covariance_ok());
+    (
+        (e.pose.x_m - sim.x).hypot(e.pose.y_m - sim.y),
+        state::wrap(e.pose.yaw_rad - sim.yaw).abs(),
+        ekf.state().0[KT],
+        *ekf.counters(),
+    )
+}
+
+/// A real-time robot loop that runs late reads its sensors once after the stall and then several
+/// times microseconds apart while it catches up. Every reading is right for its stamp, but over
+/// 20 µs one encoder count (0.2 mm) is a wheel speed of 10 m/s and a yaw rate of 17 rad/s: the
+/// wheels' speeds over such intervals are noise the plausibility tests must allow for, not slip
+/// (flagged as slip, they became ungated measurements that pulled the track scale and the
+/// velocity away), and the accelerometer's velocity over a stall must be compared with the
+/// wheels of the interval it spans.
+#[test]
+fn late_loop_catching_up_is_not_slip() {
+    let (pos_err, yaw_err, kt, c) = catch_up_run(true);
+    assert!(c.static_intervals > 0, "{c:?}");
     assert_eq!(c.slip_events, 0, "catching up flagged as slip: {c:?}");
-    assert!((x[KT] - 1.0).abs() < 0.02, "track scale {}", x[KT]);
+    assert!((kt - 1.0).abs() < 0.02, "track scale {kt}");
     assert!(pos_err < 0.05, "position error {pos_err} m ({c:?})");
     assert!(yaw_err < 0.01, "heading error {yaw_err} rad");
+}
+
+/// The live demo's divergence: readings whose stamps do not match their values (10 ms of motion
+/// between stamps 20 µs apart: 1000 m/s) are slip by any test, and the filter must survive them
+/// as such. Slipping wheels used to be a hundred independent weak measurements per second, which
+/// added up to a strong one of an absurd speed, and they taught the track scale: it went
+/// negative, the heading followed the wheels' yaw rate, and the pose ran off by kilometres.
+#[test]
+fn readings_older_than_their_stamps_do_not_diverge() {
+    let (pos_err, yaw_err, kt, c) = catch_up_run(false);
+    assert!(c.slip_events > 0, "{c:?}");
+    assert!((kt - 1.0).abs() < 0.05, "track scale {kt}");
+    assert!(pos_err < 1.0, "position error {pos_err} m ({c:?})");
+    assert!(yaw_err < 0.05, "heading error {yaw_err} rad");
 }

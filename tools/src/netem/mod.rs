@@ -8,6 +8,8 @@
 //!   the same traffic gets the same impairments on every run. (Timing itself is real time.)
 //! - Each client gets its own upstream socket, like a NAT: replies go back to the client they
 //!   belong to, and several clients (a rio-client and `phil-latency`) can share one relay.
+//!   Whatever reaches that socket, from any port, goes back to its client: phil's poses come from
+//!   the publish process, not the gateway's port, and take the impaired path too.
 //! - Reordering: a datagram picked for it is held until the next datagram in the same direction
 //!   has gone out (or [`NetemConfig::reorder_hold_max_us`] passed), so it really arrives late.
 //!

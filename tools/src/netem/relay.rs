@@ -179,7 +179,7 @@ impl Shared {
     fn send(&self, s: &Scheduled) {
         let c = &self.counters[s.dir];
         let sent = match &s.via {
-            Some(sock) => sock.send(&s.bytes),
+            Some(sock) => sock.send_to(&s.bytes, self.config.upstream),
             None => self.listen.send_to(&s.bytes, s.client),
         };
         match sent {
@@ -336,8 +336,10 @@ fn new_client(shared: &Arc<Shared>, client: SocketAddr) -> Result<Arc<UdpSocket>
         SocketAddr::V4(_) => Ipv4Addr::UNSPECIFIED.into(),
         SocketAddr::V6(_) => Ipv6Addr::UNSPECIFIED.into(),
     };
+    // Not connected: the service may answer from more than one port (phil's poses come from
+    // the publish process, not the gateway), and everything that reaches this socket is for
+    // this client.
     let sock = UdpSocket::bind(SocketAddr::new(any, 0))?;
-    sock.connect(shared.config.upstream)?;
     sock.set_read_timeout(Some(POLL))?;
     let sock = Arc::new(sock);
     let rx = Arc::clone(&sock);
@@ -358,12 +360,9 @@ fn from_upstream(shared: &Shared, sock: &UdpSocket, client: SocketAddr) {
     let mut buf = vec![0u8; BUF_BYTES];
     let imp: Impairment = shared.config.down;
     while !shared.stop.load(Ordering::Acquire) {
-        let n = match sock.recv(&mut buf) {
-            Ok(n) => n,
-            // ICMP "port unreachable" for an earlier send: upstream is down for now.
-            Err(e) if transient(&e) || e.kind() == std::io::ErrorKind::ConnectionRefused => {
-                continue;
-            }
+        let n = match sock.recv_from(&mut buf) {
+            Ok((n, _from)) => n,
+            Err(e) if transient(&e) => continue,
             Err(_) => {
                 std::thread::sleep(Duration::from_millis(1));
                 continue;

@@ -1,0 +1,224 @@
+//! Pose from rendered frames of known poses, through the whole pipeline (detect, refine,
+//! undistort, solve): multi-tag accuracy at 3 m, an honest covariance, and single-tag ambiguity
+//! settled by the gyro-constrained solve.
+
+mod camera_common;
+
+use camera_common::*;
+use nalgebra::{Isometry3, Vector3};
+use phil_coproc::camera::detect::DetectorConfig;
+use phil_coproc::camera::frame::Frame;
+use phil_coproc::camera::geometry::{Mount, isometry_from_pose2d, wrap_angle};
+use phil_coproc::camera::pipeline::{Pipeline, PoseConfig};
+use phil_coproc::camera::render::rng::Rng;
+use phil_coproc::camera::render::scenario::look_rotation;
+use phil_coproc::camera::render::{Imaging, Renderer, Scene};
+use phil_coproc::camera::yaw::{GyroHeading, ImuYawHistory};
+use phil_wire::{ImuSample, Pose2d, Stamp, imu_valid};
+
+/// Forward-facing camera 0.25 m ahead of the robot centre, 0.45 m up, tilted up 12°.
+fn mount() -> Mount {
+    Mount::new([0.25, 0.05, 0.45], [0.0, (-12f64).to_radians(), 0.0])
+}
+
+fn pipeline(cfg: PoseConfig) -> Pipeline {
+    Pipeline::new(0, &DetectorConfig::default(), lens(), field(), mount(), TAG_SIZE_M, cfg).unwrap()
+}
+
+fn frame(r: &phil_coproc::camera::render::Rendered, t_us: u64, seq: u64) -> Frame {
+    Frame::new(r.width, r.height, r.luma.clone(), Stamp::coproc(t_us), seq).unwrap()
+}
+
+fn imaging(rng: &mut Rng) -> Imaging {
+    Imaging {
+        blur_sigma_px: rng.range(0.3, 0.9),
+        read_noise_dn: rng.range(1.0, 3.0),
+        exposure_gain: rng.range(0.8, 1.2),
+        seed: rng.next_u64(),
+        ..Imaging::default()
+    }
+}
+
+/// A robot pose from which the camera, 3 m from the midpoint of tags `a` and `b`, looks at them.
+fn robot_facing(field: &phil_coproc::camera::field::FieldLayout, a: u16, b: u16, dist_m: f64, offset_rad: f64) -> Pose2d {
+    let ta = field.tag(a).unwrap().field_from_tag;
+    let tb = field.tag(b).unwrap().field_from_tag;
+    let mid = 0.5 * (ta.translation.vector + tb.translation.vector);
+    let normal = ta.rotation * Vector3::x();
+    let dir = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), offset_rad) * Vector3::new(normal.x, normal.y, 0.0).normalize();
+    let cam = mid + dir * dist_m;
+    let yaw = (-dir.y).atan2(-dir.x);
+    // The camera sits 0.25 m ahead of the robot centre.
+    Pose2d::new(cam.x - 0.25 * yaw.cos(), cam.y - 0.25 * yaw.sin(), yaw)
+}
+
+#[test]
+fn multi_tag_pose_within_2_cm_and_half_a_degree_at_3_m() {
+    let field = field();
+    let model = lens();
+    let renderer = Renderer::new(model, 3);
+    let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
+    let mut pipe = pipeline(PoseConfig::default());
+    let mut rng = Rng::new(99);
+    // Pairs of tags on one face, 2026 field: red hub (9, 10), red outpost (15, 16), blue hub
+    // (25, 26), blue tower wall (31, 32), and the trench pairs (7, 12 are far apart: skipped).
+    let pairs = [(9u16, 10u16), (15, 16), (25, 26), (31, 32), (3, 4), (19, 20)];
+    let (mut worst_pos, mut worst_rot, mut n) = (0.0f64, 0.0f64, 0);
+    let mut nees = Vec::new();
+    for k in 0..60 {
+        let (a, b) = pairs[k % pairs.len()];
+        let dist = rng.range(2.9, 3.1);
+        let truth = robot_facing(&field, a, b, dist, rng.range(-0.35, 0.35));
+        let truth = Pose2d::new(truth.x_m, truth.y_m, truth.yaw_rad + rng.range(-0.08, 0.08));
+        let cam = mount().field_from_optical(&isometry_from_pose2d(&truth));
+        let r = renderer.render(&scene, &cam, &imaging(&mut rng));
+        let out = pipe.process(&frame(&r, 1000, k as u64), None).unwrap();
+        let fix = out.fix.unwrap_or_else(|| panic!("view {k} of tags {a},{b}: no fix ({:?})", pipe.counters));
+        assert!(fix.vision.tags_used >= 2, "view {k}: {} tags", fix.vision.tags_used);
+        let pos_err = (fix.field_from_optical.translation.vector - cam.translation.vector).norm();
+        let rot_err = fix.field_from_optical.rotation.angle_to(&cam.rotation);
+        if pos_err > 0.01 {
+            println!("view {k} tags {a},{b}: used {} rms {:.3} px, err {:.1} mm {:.2} deg, ids {:?}", fix.vision.tags_used, fix.reprojection_error_px, pos_err * 1e3, rot_err.to_degrees(), out.accepted.iter().map(|d| d.id).collect::<Vec<_>>());
+        }
+        worst_pos = worst_pos.max(pos_err);
+        worst_rot = worst_rot.max(rot_err);
+        n += 1;
+        // Normalised estimation error squared of the robot's (x, y, yaw), for the covariance.
+        let p = fix.vision.pose;
+        let e = nalgebra::Vector3::new(p.x_m - truth.x_m, p.y_m - truth.y_m, wrap_angle(p.yaw_rad - truth.yaw_rad));
+        let c = nalgebra::Matrix3::from_row_slice(&fix.vision.covariance);
+        nees.push((e.transpose() * c.try_inverse().unwrap() * e)[(0, 0)]);
+    }
+    nees.sort_by(f64::total_cmp);
+    let median_nees = nees[nees.len() / 2];
+    println!(
+        "multi-tag at 3 m, {n} views: worst camera position error {:.1} mm, worst rotation error {:.3} deg; \
+         robot (x, y, yaw) NEES median {median_nees:.2} (χ²₃ median 2.37)",
+        worst_pos * 1e3,
+        worst_rot.to_degrees()
+    );
+    assert!(worst_pos < 0.02, "position error {worst_pos} m");
+    assert!(worst_rot < 0.5f64.to_radians(), "rotation error {} deg", worst_rot.to_degrees());
+    // The covariance comes from the solve: errors are of the size it claims (within ~×3 in
+    // variance), neither wildly overconfident nor uselessly loose.
+    assert!((0.4..8.0).contains(&median_nees), "median NEES {median_nees}");
+}
+
+/// IMU readings whose yaw has its own zero (`offset`) and a little noise.
+fn gyro_at(heading: &mut GyroHeading, t_us: u64, field_yaw: f64, offset: f64) {
+    for dt in [-20_000i64, -10_000, 0, 10_000, 20_000] {
+        heading.imu.push(&ImuSample {
+            stamp: Stamp::coproc((t_us as i64 + dt) as u64),
+            valid: imu_valid::YAW,
+            yaw_rad: field_yaw - offset,
+            ..Default::default()
+        });
+    }
+}
+
+#[test]
+fn single_tag_ambiguity_is_settled_by_the_gyro() {
+    let field = field();
+    let model = lens();
+    let renderer = Renderer::new(model, 5);
+    let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
+    let mut rng = Rng::new(4242);
+    // One tag, far and nearly head-on: where IPPE's two poses fit the corners almost equally.
+    let lone = [1u16, 6, 7, 12, 17, 22, 23, 28];
+    let gyro_offset = 1.234; // the IMU was zeroed somewhere else
+    let (mut unconstrained_wrong, mut gyro_wrong, mut gyro_fixes, mut ambiguous_seen, mut trials) = (0, 0, 0, 0, 0);
+    let mut worst_gyro_pos = 0.0f64;
+    let mut t_us = 1_000_000u64;
+    for k in 0..48 {
+        let id = lone[k % lone.len()];
+        let tag = field.tag(id).unwrap().field_from_tag;
+        let normal = tag.rotation * Vector3::x();
+        let d = rng.range(3.5, 5.5);
+        let off = rng.range(-0.25, 0.25);
+        let dir = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), off) * Vector3::new(normal.x, normal.y, 0.0).normalize();
+        let cam_pos = tag.translation.vector + dir * d;
+        let yaw = (-dir.y).atan2(-dir.x) + rng.range(-0.05, 0.05);
+        let truth = Pose2d::new(cam_pos.x - 0.25 * yaw.cos(), cam_pos.y - 0.25 * yaw.sin(), yaw);
+        if !field.on_field(truth.x_m, truth.y_m, 0.0) {
+            continue;
+        }
+        let cam = mount().field_from_optical(&isometry_from_pose2d(&truth));
+        let r = renderer.render(&scene, &cam, &imaging(&mut rng));
+        let visible: Vec<u16> = r.truth.iter().filter(|t| t.in_view && t.min_side_px > 8.0).map(|t| t.id).collect();
+        if visible != [id] {
+            continue;
+        }
+        trials += 1;
+        t_us += 100_000;
+        let f = frame(&r, t_us, k as u64);
+        // Without the gyro, and accepting any ambiguity, to see how often the best IPPE pose lies.
+        let mut plain = pipeline(PoseConfig {
+            max_ambiguity: 1.0,
+            use_gyro: false,
+            ..PoseConfig::default()
+        });
+        let out = plain.process(&f, None).unwrap();
+        let Some(solve) = out.solve else {
+            continue;
+        };
+        ambiguous_seen += (solve.ambiguity > 0.2) as u32;
+        let robot = mount().field_from_robot(&solve.field_from_optical());
+        let yaw_err = wrap_angle(phil_coproc::camera::geometry::pose2d_from_isometry(&robot).yaw_rad - truth.yaw_rad);
+        unconstrained_wrong += (yaw_err.abs() > 3f64.to_radians()) as u32;
+
+        // With the gyro: heading known through an offset learned from an anchored fused pose.
+        let mut heading = GyroHeading::new(ImuYawHistory::new(64, 50_000, 50_000), 30_000_000, 0.02);
+        gyro_at(&mut heading, t_us, truth.yaw_rad + rng.range(-0.01, 0.01), gyro_offset);
+        heading.on_fused_pose(&phil_wire::PoseEstimate {
+            stamp: Stamp::coproc(t_us - 20_000),
+            pose: truth,
+            covariance: [1e-4, 0.0, 0.0, 0.0, 1e-4, 0.0, 0.0, 0.0, 1e-4],
+            flags: phil_wire::pose_flags::ABSOLUTE,
+            ..Default::default()
+        });
+        let mut constrained = pipeline(PoseConfig::default());
+        let out = constrained.process(&f, Some(&mut heading)).unwrap();
+        let fix = out.fix.expect("gyro-constrained fix");
+        assert!(fix.used_gyro);
+        gyro_fixes += 1;
+        let p = fix.vision.pose;
+        let pos_err = ((p.x_m - truth.x_m).powi(2) + (p.y_m - truth.y_m).powi(2)).sqrt();
+        let yaw_err = wrap_angle(p.yaw_rad - truth.yaw_rad);
+        worst_gyro_pos = worst_gyro_pos.max(pos_err);
+        gyro_wrong += (yaw_err.abs() > 3f64.to_radians() || pos_err > 0.25) as u32;
+    }
+    println!(
+        "single tag, 3.5–5.5 m head-on, {trials} frames: ambiguity > 0.2 in {ambiguous_seen}; best IPPE pose \
+         wrong (yaw > 3°) in {unconstrained_wrong}; gyro-constrained wrong in {gyro_wrong} of {gyro_fixes} \
+         (worst position error {:.1} cm)",
+        worst_gyro_pos * 100.0
+    );
+    assert!(trials >= 20, "only {trials} usable single-tag views");
+    assert!(unconstrained_wrong > 0, "no ambiguous case among the views: the test proves nothing");
+    assert_eq!(gyro_wrong, 0);
+}
+
+#[test]
+fn implausible_and_ambiguous_fixes_are_rejected_and_counted() {
+    let field = field();
+    let model = lens();
+    let renderer = Renderer::new(model, 8);
+    let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
+    // A camera 2 m above where the mount says it is: every fix puts the robot in the air.
+    let truth = robot_facing(&field, 25, 26, 3.0, 0.0);
+    let cam = mount().field_from_optical(&isometry_from_pose2d(&truth));
+    let lifted = Isometry3::from_parts(
+        nalgebra::Translation3::from(cam.translation.vector + Vector3::new(0.0, 0.0, 1.0)),
+        look_rotation(&(field.tag(25).unwrap().field_from_tag.translation.vector - cam.translation.vector - Vector3::new(0.0, 0.0, 1.0)), 0.0),
+    );
+    let r = renderer.render(&scene, &lifted, &Imaging::default());
+    let mut pipe = pipeline(PoseConfig::default());
+    let out = pipe.process(&frame(&r, 5, 0), None).unwrap();
+    assert!(!out.accepted.is_empty());
+    assert!(out.fix.is_none());
+    assert_eq!(pipe.counters.fixes_rejected.implausible, 1, "{:?}", pipe.counters);
+    // Garbage frames: no detections, no panic.
+    let noise: Vec<u8> = (0..640 * 480).map(|i| ((i * 7919) % 251) as u8).collect();
+    let f = Frame::new(640, 480, noise, Stamp::coproc(6), 1).unwrap();
+    assert!(pipe.process(&f, None).unwrap().fix.is_none());
+}
