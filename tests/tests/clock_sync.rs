@@ -241,13 +241,14 @@ fn through_2ms_jitter_and_5pct_loss_both_stay_within_50us() {
             "11",
         ],
     );
-    // The client with its default config, next to the tool, for as long as the tool runs.
+    // The client with its default config, next to the tool, for as long as the tool runs (30 s:
+    // the client's history, two exchanges per 100 ms, spans 25.6 s).
     let c = client(via);
     let (j, _) = latency(
         via,
         &[
             "--count",
-            "4000",
+            "6000",
             "--rate",
             "200",
             "--size",
@@ -295,9 +296,9 @@ fn asymmetric_path_reads_exactly_half_the_asymmetry() {
         via,
         &[
             "--count",
-            "600",
+            "1500",
             "--rate",
-            "100",
+            "150",
             "--expect-offset-us",
             "1e9",
         ],

@@ -291,3 +291,31 @@ fn bad_arguments_are_refused_with_a_clear_reason() {
     let j: Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
     assert_eq!(j["loss_ratio"], 1.0);
 }
+
+#[test]
+fn the_whole_pipeline_runs_through_the_relay_poses_included() {
+    // Poses come from the publish process, not the gateway's port; the relay sends whatever
+    // reaches a client's upstream socket back to that client.
+    let service = phil_tests::start_service("netem-pipeline");
+    let (_relay, via) = netem(service.addr, &["--delay-ms", "1"]);
+    let client = phil_rio::Client::start(
+        phil_rio::Config::for_team(u32::from(phil_tests::TEAM))
+            .unwrap()
+            .with_coproc(via),
+    )
+    .unwrap();
+    assert!(phil_tests::wait_for(Duration::from_secs(10), || client
+        .status()
+        .clock_synced));
+    client.set_pose(phil_wire::Pose2d::new(1.0, 2.0, 0.0), None);
+    phil_tests::drive_straight(&client, 0.0, 1.0, 50);
+    assert!(
+        phil_tests::wait_for(Duration::from_secs(3), || client.status().poses_received
+            >= 40),
+        "{:?}",
+        client.status()
+    );
+    // The offset through a symmetric 1 ms + 1 ms path is still the same-host offset.
+    let s = client.status();
+    assert!(s.offset_us.abs() < 100, "{s:?}");
+}

@@ -143,7 +143,7 @@ fn numbers(v: &Value) -> Result<Vec<f64>> {
 fn image_size(obj: &Map<String, Value>) -> Result<(u32, u32)> {
     let dim = |v: Option<&Value>| -> Option<u32> {
         let x = v?.as_f64()?;
-        (x >= 1.0 && x <= 65536.0 && x.fract() == 0.0).then_some(x as u32)
+        ((1.0..=65536.0).contains(&x) && x.fract() == 0.0).then_some(x as u32)
     };
     if let Some(Value::Object(r)) = obj.get("resolution").or_else(|| obj.get("imageSize")) {
         if let (Some(w), Some(h)) = (dim(r.get("width")), dim(r.get("height"))) {

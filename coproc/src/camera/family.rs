@@ -55,6 +55,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::needless_range_loop)] // rows and columns of the same index, both needed
     fn patterns_have_the_36h11_frame() {
         for id in [0u16, 1, 7, 586] {
             let p = pattern(id).unwrap();

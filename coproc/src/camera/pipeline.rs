@@ -97,7 +97,7 @@ impl PoseConfig {
     }
 }
 
-/// Why a frame with tags gave no fix.
+/// Frames with tags that gave no fix, by reason.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FixRejections {
     /// A corner could not be undistorted (outside the calibrated lens model).
@@ -111,7 +111,27 @@ pub struct FixRejections {
     pub implausible: u64,
 }
 
+/// Why one frame with tags gave no fix.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reject {
+    Undistort,
+    Solve,
+    Ambiguous,
+    Reprojection,
+    Implausible,
+}
+
 impl FixRejections {
+    pub fn count(&mut self, r: Reject) {
+        match r {
+            Reject::Undistort => self.undistort += 1,
+            Reject::Solve => self.solve += 1,
+            Reject::Ambiguous => self.ambiguous += 1,
+            Reject::Reprojection => self.reprojection += 1,
+            Reject::Implausible => self.implausible += 1,
+        }
+    }
+
     pub fn total(&self) -> u64 {
         self.undistort + self.solve + self.ambiguous + self.reprojection + self.implausible
     }
@@ -236,11 +256,11 @@ impl Pipeline {
         }
         self.counters.frames_with_tags += 1;
         let t1 = Instant::now();
-        let result = self.solve(frame, &out.accepted, heading.as_deref_mut());
+        let (solve, result) = self.solve(frame, &out.accepted, heading.as_deref_mut());
         out.solve_us = t1.elapsed().as_micros() as u64;
+        out.solve = solve;
         match result {
-            Ok((fix, solve)) => {
-                out.solve = solve;
+            Ok(fix) => {
                 self.counters.fixes += 1;
                 self.counters.multi_tag_fixes += (fix.vision.tags_used >= 2) as u64;
                 self.counters.gyro_fixes += fix.used_gyro as u64;
@@ -254,21 +274,18 @@ impl Pipeline {
                 }
                 out.fix = Some(fix);
             }
-            Err((reason, solve)) => {
-                out.solve = solve;
-                reason(&mut self.counters.fixes_rejected);
-            }
+            Err(reason) => self.counters.fixes_rejected.count(reason),
         }
         Ok(out)
     }
 
-    #[allow(clippy::type_complexity)]
+    /// The 6-DoF solve (when one ran) and the fix, or why there is none.
     fn solve(
         &self,
         frame: &Frame,
         accepted: &[Detection],
         heading: Option<&mut GyroHeading>,
-    ) -> Result<(Fix, Option<CameraSolve>), (fn(&mut FixRejections), Option<CameraSolve>)> {
+    ) -> (Option<CameraSolve>, Result<Fix, Reject>) {
         let mut obs = Vec::with_capacity(accepted.len());
         for d in accepted {
             let Some(tag) = self.field.tag(d.id) else {
@@ -283,7 +300,7 @@ impl Pipeline {
                 }
             }
             if !ok {
-                return Err((|r| r.undistort += 1, None));
+                return (None, Err(Reject::Undistort));
             }
             obs.push(TagObservation {
                 id: d.id,
@@ -294,7 +311,7 @@ impl Pipeline {
         let focal = [self.model.fx_px, self.model.fy_px];
         let Some(solve) = pose::solve(&obs, self.tag_size_m, focal, self.cfg.min_corner_sigma_px)
         else {
-            return Err((|r| r.solve += 1, None));
+            return (None, Err(Reject::Solve));
         };
         let stamp = frame.exposure;
         let make = |pose: Pose2d,
@@ -346,30 +363,30 @@ impl Pipeline {
                 &starts,
                 self.cfg.min_corner_sigma_px,
             ) else {
-                return Err((|r| r.solve += 1, Some(solve)));
+                return (Some(solve), Err(Reject::Solve));
             };
             if p.rms_px > self.cfg.max_reprojection_error_px {
-                return Err((|r| r.reprojection += 1, Some(solve)));
+                return (Some(solve), Err(Reject::Reprojection));
             }
             if !self
                 .field
                 .on_field(p.pose.x_m, p.pose.y_m, self.cfg.field_margin_m)
             {
-                return Err((|r| r.implausible += 1, Some(solve)));
+                return (Some(solve), Err(Reject::Implausible));
             }
             let cam = self
                 .mount
                 .field_from_optical(&isometry_from_pose2d(&p.pose));
-            return Ok((
-                make(p.pose, &p.covariance, cam, p.rms_px, true),
+            return (
                 Some(solve),
-            ));
+                Ok(make(p.pose, &p.covariance, cam, p.rms_px, true)),
+            );
         }
         if solve.tags_used == 1 && solve.ambiguity > self.cfg.max_ambiguity {
-            return Err((|r| r.ambiguous += 1, Some(solve)));
+            return (Some(solve), Err(Reject::Ambiguous));
         }
         if solve.rms_px > self.cfg.max_reprojection_error_px {
-            return Err((|r| r.reprojection += 1, Some(solve)));
+            return (Some(solve), Err(Reject::Reprojection));
         }
         let field_from_optical = solve.field_from_optical();
         let robot = self.mount.field_from_robot(&field_from_optical);
@@ -385,12 +402,12 @@ impl Pipeline {
             || !pose.is_finite()
             || !cov.iter().all(|v| v.is_finite())
         {
-            return Err((|r| r.implausible += 1, Some(solve)));
+            return (Some(solve), Err(Reject::Implausible));
         }
-        Ok((
-            make(pose, &cov, field_from_optical, solve.rms_px, false),
+        (
             Some(solve),
-        ))
+            Ok(make(pose, &cov, field_from_optical, solve.rms_px, false)),
+        )
     }
 
     fn robot_pose2d(&self, optical_from_field: &Isometry3<f64>) -> Pose2d {

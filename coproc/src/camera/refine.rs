@@ -287,7 +287,9 @@ mod tests {
                 let mut acc = 0.0;
                 for (dy, wy) in [(-1i32, 1.0), (0, 2.0), (1, 1.0)] {
                     for (dx, wx) in [(-1i32, 1.0), (0, 2.0), (1, 1.0)] {
-                        acc += wy * wx * sharp[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize];
+                        acc += wy
+                            * wx
+                            * sharp[(y as i32 + dy) as usize * w + (x as i32 + dx) as usize];
                     }
                 }
                 img[y * w + x] = (acc / 16.0).round() as u8;

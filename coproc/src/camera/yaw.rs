@@ -140,7 +140,7 @@ impl GyroHeading {
             return;
         }
         let var = p.covariance[8];
-        if !(var.is_finite() && var > 0.0) || !p.pose.yaw_rad.is_finite() {
+        if !(var.is_finite() && var > 0.0 && p.pose.yaw_rad.is_finite()) {
             return;
         }
         if let Some(g) = self.imu.yaw_at(p.stamp.t_us) {

@@ -744,6 +744,11 @@ impl Core {
                 cfg.slip_wheel_yaw_rate_sigma_rad_s.powi(2),
             )) * share
                 + Matrix3::from_diagonal(&read);
+            // The velocity carried over from the last input holds that interval's reading noise,
+            // harmless while the next input replaces it; a slipping interval does not, so it
+            // gets that variance back (or one junk interval's speed would carry on).
+            self.f.p[(VX, VX)] += read_prev[0];
+            self.f.p[(VY, VY)] += read_prev[1];
             let mut h_slip = h;
             h_slip[(2, KT)] = 0.0;
             let _ = self.f.update(&h_slip, &nu, &r, None);

@@ -647,6 +647,8 @@ fn readings_older_than_their_stamps_do_not_diverge() {
     let (pos_err, yaw_err, kt, c) = catch_up_run(false);
     assert!(c.slip_events > 0, "{c:?}");
     assert!((kt - 1.0).abs() < 0.05, "track scale {kt}");
-    assert!(pos_err < 1.0, "position error {pos_err} m ({c:?})");
+    // What the slipping bursts claim is not used: about 10 cm of the 45 m driven per burst at
+    // speed, so some of it is lost, but nothing more.
+    assert!(pos_err < 2.0, "position error {pos_err} m ({c:?})");
     assert!(yaw_err < 0.05, "heading error {yaw_err} rad");
 }

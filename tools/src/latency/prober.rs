@@ -22,8 +22,8 @@ use super::probe::{
     MIN_PROBE_BYTES, NotAReply, PAD_EXCHANGE, ProbeHeader, encode_probe, parse_reply, team_filter,
 };
 
-/// Most probes one run may send (a day at 100 Hz is 8.6 M; this bounds memory at ~1 GB).
-pub const MAX_COUNT: u32 = 10_000_000;
+/// Most probes one run may send: 2.8 h at 100 Hz, about 200 MB of records and fit.
+pub const MAX_COUNT: u32 = 1_000_000;
 /// Highest probe rate: beyond this the sender's own timing dominates.
 pub const MAX_RATE_HZ: f64 = 20_000.0;
 /// With no reply at all for this long, say what usually causes it.

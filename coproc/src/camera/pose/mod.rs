@@ -54,7 +54,7 @@ pub fn solve(
     focal_px: [f64; 2],
     min_sigma_px: f64,
 ) -> Option<CameraSolve> {
-    if obs.is_empty() || !(tag_size_m > 0.0) {
+    if obs.is_empty() || tag_size_m.is_nan() || tag_size_m <= 0.0 {
         return None;
     }
     let plane = plane_corners(tag_size_m);

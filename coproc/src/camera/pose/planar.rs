@@ -70,7 +70,11 @@ pub fn solve(
     starts: &[Pose2d],
     sigma_px: f64,
 ) -> Option<PlanarSolution> {
-    if points.len() != obs.len() || points.len() < 2 || !(prior.sigma_rad > 0.0) {
+    if points.len() != obs.len()
+        || points.len() < 2
+        || prior.sigma_rad.is_nan()
+        || prior.sigma_rad <= 0.0
+    {
         return None;
     }
     let problem = Problem {

@@ -293,10 +293,12 @@ impl FrameSource for V4l2Source {
             }),
         }
         .map_err(|e| SourceError::BadFrame(format!("{e:#}")))?;
+        // time_t is 32 bits on 32-bit Raspberry Pi OS, 64 here.
+        #[allow(clippy::useless_conversion)]
         let t = self.exposure_start_us(
             meta.flags,
-            meta.timestamp.sec as i64,
-            meta.timestamp.usec as i64,
+            i64::from(meta.timestamp.sec),
+            i64::from(meta.timestamp.usec),
             dequeued_us,
         );
         let frame = Frame::new(w, h, luma, Stamp::coproc(t), self.seq)
