@@ -11,9 +11,20 @@ pub const TEAM: u16 = 9999;
 
 /// Starts a service instance with a unique name on a free loopback port.
 pub fn start_service(prefix: &str) -> CoprocService {
+    start_service_with(prefix, "")
+}
+
+/// Like [`start_service`] with the deterministic dead-reckoning estimator, for tests that check
+/// the pipeline's plumbing against exact values.
+pub fn start_dead_reckoning_service(prefix: &str) -> CoprocService {
+    start_service_with(prefix, "[fusion]\nestimator = \"dead_reckoning\"\n")
+}
+
+fn start_service_with(prefix: &str, extra_toml: &str) -> CoprocService {
     let binary =
         find_coproc_binary().expect("phil-coproc binary (run `cargo build --release` first)");
-    let options = ServiceOptions::unique(prefix, TEAM).expect("options");
+    let mut options = ServiceOptions::unique(prefix, TEAM).expect("options");
+    options.extra_toml = extra_toml.into();
     CoprocService::start(&binary, options).expect("start phil-coproc")
 }
 

@@ -8,7 +8,7 @@ use phil_wire::Pose2d;
 
 #[test]
 fn samples_flow_through_every_process_and_the_pose_comes_back() {
-    let service = start_service("e2e-flow");
+    let service = start_dead_reckoning_service("e2e-flow");
     let client = start_client(&service);
     assert!(
         wait_for(Duration::from_secs(10), || client.status().clock_synced),
@@ -126,8 +126,8 @@ fn stopping_the_service_leaves_the_client_fast_and_disconnected() {
 
 #[test]
 fn two_instances_on_one_machine_do_not_interfere() {
-    let a = start_service("e2e-a");
-    let b = start_service("e2e-b");
+    let a = start_dead_reckoning_service("e2e-a");
+    let b = start_dead_reckoning_service("e2e-b");
     let ca = start_client(&a);
     let cb = start_client(&b);
     assert!(wait_for(Duration::from_secs(10), || ca

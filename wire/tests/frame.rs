@@ -265,11 +265,10 @@ proptest! {
         if let Some(c) = cut {
             bad.truncate(c % (good.len() + 1));
         }
-        match decode(&bad, TeamFilter::Only(1234)) {
-            // CRC-32 catches every burst of up to 32 bits; multi-byte scattered flips could in
-            // principle collide, so accept only if the bytes are actually unchanged.
-            Ok(_) => prop_assert_eq!(&bad, &good),
-            Err(_) => {}
+        // CRC-32 catches every burst of up to 32 bits; multi-byte scattered flips could in
+        // principle collide, so accept only if the bytes are actually unchanged.
+        if decode(&bad, TeamFilter::Only(1234)).is_ok() {
+            prop_assert_eq!(&bad, &good);
         }
     }
 }

@@ -146,8 +146,17 @@ impl Service {
         ));
         let stderr = std::fs::File::create(&stderr_path).unwrap();
         let addr: SocketAddr = format!("127.0.0.1:{port}").parse().unwrap();
+        // These tests check the service's plumbing against exact values, so they run the
+        // deterministic dead-reckoning estimator (the EKF has tests of its own).
+        let mut config_args: Vec<String> = Vec::new();
+        if !extra_args.contains(&"--config") {
+            let path = stderr_path.with_extension("toml");
+            std::fs::write(&path, "[fusion]\nestimator = \"dead_reckoning\"\n").unwrap();
+            config_args = vec!["--config".into(), path.display().to_string()];
+        }
         let child = Command::new(BIN)
             .arg("run")
+            .args(&config_args)
             .arg("--instance")
             .arg(instance)
             .arg("--bind")
