@@ -592,6 +592,11 @@ impl RxState {
             seq: p.seq,
             flags: p.flags,
             received_robot_us: t4,
+            published_robot_us: self
+                .clock
+                .remote_to_local(p.published_coproc_us)
+                .unwrap_or(t4)
+                .min(t4),
         }));
         shared.io.poses_received.fetch_add(1, Ordering::Relaxed);
         shared.io.last_contact_us.store(t4, Ordering::Release);

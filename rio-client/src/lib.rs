@@ -111,6 +111,9 @@ pub struct FusedPose {
     pub flags: u8,
     /// When the datagram arrived, robot clock.
     pub received_robot_us: u64,
+    /// When the fusion process published the pose, converted to the robot clock: splits the
+    /// end-to-end latency into "to fusion" and "back to the robot".
+    pub published_robot_us: u64,
 }
 
 /// Health and counters. Every count is cumulative since [`Client::start`].

@@ -69,6 +69,8 @@ struct Results {
     poses_received: u64,
     poses_lost: u64,
     e2e_us: Vec<f64>,
+    /// Sensor read → pose published by the fusion process (the rest is the way back).
+    to_fusion_us: Vec<f64>,
     pos_err_m: Vec<f64>,
     yaw_err_rad: Vec<f64>,
     final_error_m: f64,
@@ -155,6 +157,7 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         poses_received: 0,
         poses_lost: 0,
         e2e_us: Vec::with_capacity(ticks as usize),
+        to_fusion_us: Vec::with_capacity(ticks as usize),
         pos_err_m: Vec::with_capacity(ticks as usize),
         yaw_err_rad: Vec::with_capacity(ticks as usize),
         final_error_m: f64::NAN,
@@ -179,6 +182,8 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         last_seq = Some(p.seq);
         r.e2e_us
             .push(p.received_robot_us.saturating_sub(p.t_robot_us) as f64);
+        r.to_fusion_us
+            .push(p.published_robot_us.saturating_sub(p.t_robot_us) as f64);
         if let Some(truth) = truth_at(truth_log, p.t_robot_us) {
             let e = (p.pose.x_m - truth.x_m).hypot(p.pose.y_m - truth.y_m);
             r.pos_err_m.push(e);
@@ -324,6 +329,9 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
     let p50 = percentile(&mut e2e, 50.0).unwrap_or(f64::NAN);
     let p99 = percentile(&mut e2e, 99.0).unwrap_or(f64::NAN);
     let max = percentile(&mut e2e, 100.0).unwrap_or(f64::NAN);
+    let mut to_fusion = r.to_fusion_us.clone();
+    let f50 = percentile(&mut to_fusion, 50.0).unwrap_or(f64::NAN);
+    let f99 = percentile(&mut to_fusion, 99.0).unwrap_or(f64::NAN);
     let pos_rmse = rms(&r.pos_err_m).unwrap_or(f64::NAN);
     let pos_max = r.pos_err_m.iter().copied().fold(0.0, f64::max);
     let yaw_rmse_deg = rms(&r.yaw_err_rad).unwrap_or(f64::NAN).to_degrees();
@@ -341,6 +349,7 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
     eprintln!(
         "  end-to-end        p50 {p50:.0} µs  p99 {p99:.0} µs  max {max:.0} µs (sensor read → fused pose back at the robot)"
     );
+    eprintln!("                    of which read → fused: p50 {f50:.0} µs  p99 {f99:.0} µs");
     eprintln!(
         "  position error    rmse {pos_rmse:.3} m  max {pos_max:.3} m  final {:.3} m",
         r.final_error_m
@@ -377,6 +386,7 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
             "poses_received": r.poses_received,
             "poses_lost": r.poses_lost,
             "e2e_latency_us": { "p50": p50, "p99": p99, "max": max },
+            "to_fusion_latency_us": { "p50": f50, "p99": f99 },
             "position_rmse_m": pos_rmse,
             "position_max_m": pos_max,
             "final_error_m": r.final_error_m,
