@@ -128,3 +128,29 @@ pub fn alive(pid: u32) -> bool {
         })
         .unwrap_or(false)
 }
+
+/// Waits until the whole pipeline serves poses (time sync alone only proves the gateway is up;
+/// fusion and publish may still be starting on a loaded machine), feeding a standing-still robot
+/// at `distance_m`. Panics after 15 s.
+pub fn wait_until_serving(client: &Client, distance_m: f64) {
+    assert!(
+        wait_for(Duration::from_secs(15), || client.status().clock_synced),
+        "client never synced with the gateway"
+    );
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let still = DriveReading::Differential {
+        left_m: distance_m,
+        right_m: distance_m,
+        left_mps: 0.0,
+        right_mps: 0.0,
+    };
+    let imu = ImuReading {
+        yaw_rad: Some(0.0),
+        ..Default::default()
+    };
+    while client.latest_pose().is_none() {
+        assert!(Instant::now() < deadline, "no pose came back within 15 s");
+        client.feed(None, Some(&imu), Some(&still));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}

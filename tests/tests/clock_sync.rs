@@ -241,9 +241,11 @@ fn through_2ms_jitter_and_5pct_loss_both_stay_within_50us() {
             "11",
         ],
     );
-    // The client with its default config, next to the tool, for as long as the tool runs (30 s:
-    // the client's history, two exchanges per 100 ms, spans 25.6 s).
+    // The client with its default config, next to the tool (30 s), then on its own until it has
+    // run 60 s: its history (two exchanges per 100 ms) holds 51 s, and under this jitter the
+    // drift slope, hence the offset, needs most of it.
     let c = client(via);
+    let started = Instant::now();
     let (j, _) = latency(
         via,
         &[
@@ -258,11 +260,21 @@ fn through_2ms_jitter_and_5pct_loss_both_stay_within_50us() {
         ],
     );
     let tool_err = f(&j, "offset_error_us");
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    while started.elapsed() < Duration::from_secs(60) {
+        if started.elapsed() > Duration::from_secs(50)
+            && let Some(e) = client_error(&c, SHIFT_US)
+        {
+            (lo, hi) = (lo.min(e), hi.max(e));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
     let client_err = client_error(&c, SHIFT_US).expect("client synced");
     let s = c.status();
     eprintln!(
         "2 ms ± 1 ms, 5 % loss: phil-latency error {tool_err:+.1} µs (± {:.0}, loss {:.3}, rtt \
-         p50 {:.0} µs); client error {client_err:+.1} µs (± {} µs, {} resets)",
+         p50 {:.0} µs); client error at 60 s {client_err:+.1} µs (over 50-60 s {lo:+.1} to \
+         {hi:+.1}; ± {} µs, {} resets)",
         f(&j, "offset_uncertainty_us"),
         f(&j, "loss_ratio"),
         f(&j["rtt_us"], "p50"),

@@ -10,22 +10,25 @@ use phil_wire::Pose2d;
 fn samples_flow_through_every_process_and_the_pose_comes_back() {
     let service = start_dead_reckoning_service("e2e-flow");
     let client = start_client(&service);
-    assert!(
-        wait_for(Duration::from_secs(10), || client.status().clock_synced),
-        "client never synced with the gateway"
-    );
+    // Standing at wheel distance 0, which the first sample after the reset repeats.
+    wait_until_serving(&client, 0.0);
+    let before = client.status().poses_received;
     client.set_pose(Pose2d::new(1.0, 2.0, 0.0), None);
     // The reset takes effect at the next drive sample (as WPILib's resetPosition takes the
     // wheel positions it applies to): that sample is the zero of the distances below.
     let reached = drive_straight(&client, -0.01, 1.0, 101);
     // Wait for the pose of the last sample (a pose comes back for every drive sample).
     wait_for(Duration::from_secs(2), || {
-        client.status().poses_received >= 101
+        client.status().poses_received >= before + 101
     });
 
     let s = client.status();
     assert!(s.connected);
-    assert_eq!(s.poses_received, 101, "poses back for 101 drive samples");
+    assert_eq!(
+        s.poses_received - before,
+        101,
+        "poses back for 101 drive samples"
+    );
     let p = client.latest_pose().expect("a pose");
     // Straight along +x from (1, 2): dead reckoning must be exact for perfect readings.
     assert!(
@@ -48,9 +51,7 @@ fn samples_flow_through_every_process_and_the_pose_comes_back() {
 fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
     let service = start_service("e2e-kill");
     let client = start_client(&service);
-    assert!(wait_for(Duration::from_secs(10), || client
-        .status()
-        .clock_synced));
+    wait_until_serving(&client, 0.0);
     client.set_pose(Pose2d::new(0.0, 0.0, 0.0), None);
     let d = drive_straight(&client, 0.0, 1.0, 50);
 
@@ -130,10 +131,9 @@ fn two_instances_on_one_machine_do_not_interfere() {
     let b = start_dead_reckoning_service("e2e-b");
     let ca = start_client(&a);
     let cb = start_client(&b);
-    assert!(wait_for(Duration::from_secs(10), || ca
-        .status()
-        .clock_synced
-        && cb.status().clock_synced));
+    wait_until_serving(&ca, 0.0);
+    wait_until_serving(&cb, 0.0);
+    let (before_a, before_b) = (ca.status().poses_received, cb.status().poses_received);
     ca.set_pose(Pose2d::new(1.0, 1.0, 0.0), None);
     cb.set_pose(Pose2d::new(10.0, 5.0, 0.0), None);
     // Interleave: A drives forward, B stands still.
@@ -169,7 +169,7 @@ fn two_instances_on_one_machine_do_not_interfere() {
     wait_for(Duration::from_secs(2), || {
         ca.latest_pose()
             .is_some_and(|p| (p.pose.x_m - 2.0).abs() < 1e-6)
-            && cb.status().poses_received >= 50
+            && cb.status().poses_received >= before_b + 50
     });
     let pa = ca.latest_pose().unwrap().pose;
     let pb = cb.latest_pose().unwrap().pose;
@@ -184,10 +184,10 @@ fn two_instances_on_one_machine_do_not_interfere() {
     // Each service saw only its own client's poses.
     let (sa, sb) = (ca.status(), cb.status());
     assert!(
-        sa.poses_received <= 51 && sb.poses_received <= 51,
+        sa.poses_received - before_a <= 51 && sb.poses_received - before_b <= 51,
         "{} {}",
-        sa.poses_received,
-        sb.poses_received
+        sa.poses_received - before_a,
+        sb.poses_received - before_b
     );
 }
 
