@@ -153,6 +153,9 @@ pub struct Run {
     pub probes: Vec<ProbeRecord>,
     pub sent: u32,
     pub send_errors: u64,
+    /// Times this host stalled past a probe's send time (the schedule then restarts from the
+    /// late probe instead of sending the missed ones in a burst).
+    pub schedule_slips: u64,
     /// ICMP "port unreachable" reports: nothing listens at the target.
     pub refused: u64,
     /// Replies to padding messages (expected: the responder answers each request message).
@@ -190,6 +193,7 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
     let mut rx = Receiver::new(options, started);
     let mut tx = Sender {
         next: 0,
+        slips: 0,
         start_us: started + 1000,
         period_us: 1e6 / options.rate_hz,
         session_id,
@@ -202,6 +206,13 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
         let now = monotonic_us();
         let sending = tx.next < options.count && !stop.load(Ordering::Acquire);
         if sending && now >= tx.due(tx.next) {
+            // Replies that came in meanwhile get their t4 before the send, not after it.
+            drain(&socket, &mut buf, &mut rx);
+            if now > tx.due(tx.next) + (tx.period_us / 2.0) as u64 {
+                // This host stalled (descheduled, suspended VM): keep the spacing from now on
+                // rather than catching up with a burst that would queue behind itself.
+                tx.rebase(monotonic_us());
+            }
             tx.send(options, &socket, &mut rx.probes);
             continue;
         }
@@ -223,24 +234,8 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
         } else {
             tx.last_send_us + options.timeout_us
         };
-        if !wait_readable(&socket, until.saturating_sub(now).min(MAX_WAIT_US)) {
-            continue;
-        }
-        loop {
-            match socket.recv(&mut buf) {
-                Ok(n) => {
-                    let t4 = monotonic_us();
-                    rx.handle(&buf[..n], t4);
-                }
-                Err(e) => {
-                    match e.kind() {
-                        std::io::ErrorKind::ConnectionRefused => rx.refused += 1,
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted => {}
-                        _ => std::thread::sleep(Duration::from_millis(1)),
-                    }
-                    break;
-                }
-            }
+        if wait_readable(&socket, until.saturating_sub(now).min(MAX_WAIT_US)) {
+            drain(&socket, &mut buf, &mut rx);
         }
     }
     if rx.progress_drawn {
@@ -253,6 +248,7 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
         finished_local_us: monotonic_us(),
         sent: tx.next,
         send_errors: tx.send_errors,
+        schedule_slips: tx.slips,
         refused: rx.refused,
         pad_replies: rx.pad_replies,
         foreign_replies: rx.foreign,
@@ -265,6 +261,26 @@ pub fn run(options: &ProbeOptions, stop: &AtomicBool) -> Result<Run> {
         interrupted: stop.load(Ordering::Acquire),
         probes: rx.probes,
     })
+}
+
+/// Handles every datagram already waiting, stamping each one's t4 as it is read.
+fn drain(socket: &UdpSocket, buf: &mut [u8], rx: &mut Receiver<'_>) {
+    loop {
+        match socket.recv(buf) {
+            Ok(n) => {
+                let t4 = monotonic_us();
+                rx.handle(&buf[..n], t4);
+            }
+            Err(e) => {
+                match e.kind() {
+                    std::io::ErrorKind::ConnectionRefused => rx.refused += 1,
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted => {}
+                    _ => std::thread::sleep(Duration::from_millis(1)),
+                }
+                return;
+            }
+        }
+    }
 }
 
 /// Longest single wait, so Ctrl-C and the progress line are never held up long.
@@ -316,6 +332,8 @@ impl Drop for TimerSlack {
 struct Sender {
     /// Probes sent so far (the next one's index).
     next: u32,
+    /// Times the schedule was re-based after this host stalled.
+    slips: u64,
     start_us: u64,
     period_us: f64,
     session_id: u32,
@@ -328,6 +346,13 @@ impl Sender {
     /// When probe `k` is due, local clock.
     fn due(&self, k: u32) -> u64 {
         self.start_us + (f64::from(k) * self.period_us).round() as u64
+    }
+
+    /// Shifts the schedule so the next probe is due at `now_us`.
+    fn rebase(&mut self, now_us: u64) {
+        let elapsed = (f64::from(self.next) * self.period_us).round() as u64;
+        self.start_us = now_us.saturating_sub(elapsed);
+        self.slips += 1;
     }
 
     fn send(&mut self, o: &ProbeOptions, socket: &UdpSocket, probes: &mut [ProbeRecord]) {

@@ -65,6 +65,8 @@ pub struct Summary {
     pub expected_offset_us: Option<f64>,
     pub duration_s: f64,
     pub send_errors: u64,
+    /// Times this host stalled past a send time (busy or descheduled: its own figures suffer).
+    pub schedule_slips: u64,
     pub refused: u64,
     pub pad_replies: u64,
     pub foreign_replies: u64,
@@ -142,6 +144,7 @@ impl Summary {
             expected_offset_us,
             duration_s: run.finished_local_us.saturating_sub(run.started_local_us) as f64 / 1e6,
             send_errors: run.send_errors,
+            schedule_slips: run.schedule_slips,
             refused: run.refused,
             pad_replies: run.pad_replies,
             foreign_replies: run.foreign_replies,
@@ -224,6 +227,7 @@ impl Summary {
             "resets": resets,
             "duration_s": self.duration_s,
             "send_errors": self.send_errors,
+            "schedule_slips": self.schedule_slips,
             "port_unreachable": self.refused,
             "pad_replies": self.pad_replies,
             "foreign_replies": self.foreign_replies,
@@ -356,6 +360,10 @@ impl Summary {
         }
         let extra = [
             (self.send_errors, "send errors"),
+            (
+                self.schedule_slips,
+                "stalls of this host past a send time (its own load shows in the tail)",
+            ),
             (self.refused, "\"port unreachable\" reports"),
             (self.foreign_replies, "replies to probes of another run"),
             (self.rejected, "invalid datagrams"),

@@ -15,6 +15,10 @@ use super::{Fate, Impairment, NetemConfig, SplitMix64};
 
 /// How often blocked threads look at the stop flag.
 const POLL: Duration = Duration::from_millis(50);
+/// The scheduler spins for the last this-many µs before a datagram is due: a sleeping thread
+/// wakes tens of µs late (more in a VM), which would blur the delay floor the clock-sync
+/// estimators rely on. Costs up to this much CPU per datagram.
+const SPIN_US: u64 = 100;
 /// Larger than any UDP payload on an Ethernet path, so nothing is cut.
 const BUF_BYTES: usize = 65_536;
 const UP: usize = 0;
@@ -435,8 +439,22 @@ fn scheduler(shared: &Shared) {
             .into_iter()
             .chain(q.held.iter().flatten().map(|(d, _)| *d))
             .min();
+        if let Some(t) = next
+            && t.saturating_sub(now) <= SPIN_US
+        {
+            // Close to due: spin (unlocked, a few µs at a time) instead of sleeping, so the added
+            // delay is what was asked for and not the timer's wake-up latency on top.
+            drop(q);
+            let until = now_us().saturating_add(2).min(t);
+            while now_us() < until {
+                std::hint::spin_loop();
+            }
+            q = shared.lock_queue();
+            continue;
+        }
+        // Sleep until shortly before the next due time; the spin above does the rest.
         let wait = next.map_or(POLL, |t| {
-            Duration::from_micros(t.saturating_sub(now)).min(POLL)
+            Duration::from_micros(t.saturating_sub(now).saturating_sub(SPIN_US)).min(POLL)
         });
         q = shared
             .wake
