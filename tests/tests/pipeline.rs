@@ -100,7 +100,7 @@ fn stopping_the_service_leaves_the_client_fast_and_disconnected() {
     );
 
     // Once the pose timeout passes the client says so, and feed stays fast throughout.
-    let mut worst = Duration::ZERO;
+    let mut calls: Vec<Duration> = Vec::with_capacity(4096);
     let drive = phil_wire::DriveReading::Differential {
         left_m: 1.0,
         right_m: 1.0,
@@ -111,17 +111,21 @@ fn stopping_the_service_leaves_the_client_fast_and_disconnected() {
     while t0.elapsed() < Duration::from_secs(2) {
         let t = Instant::now();
         client.feed(None, None, Some(&drive));
-        worst = worst.max(t.elapsed());
+        calls.push(t.elapsed());
         std::thread::sleep(Duration::from_millis(1));
     }
     assert!(
         !client.status().connected,
         "client still says connected 2 s after the service stopped"
     );
-    // Generous bound: a blocked send would take milliseconds; this catches that, not µs noise.
+    // A feed that blocked on the dead peer would take milliseconds on most calls; the 99th
+    // percentile catches that without tripping on a lone scheduler stall of this VM.
+    calls.sort();
+    let p99 = calls[calls.len() * 99 / 100];
     assert!(
-        worst < Duration::from_millis(5),
-        "worst feed call {worst:?} with no service"
+        p99 < Duration::from_millis(1),
+        "feed p99 {p99:?} over {} calls with no service",
+        calls.len()
     );
 }
 
