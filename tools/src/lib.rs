@@ -6,5 +6,6 @@ pub mod coproc_process;
 pub mod eval;
 pub mod latency;
 pub mod netem;
+pub mod plot_file;
 pub mod sim;
 pub mod stats;

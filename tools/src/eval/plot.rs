@@ -2,48 +2,26 @@
 //! text uses an embedded DejaVu font, so no system fonts are needed.
 
 use std::path::Path;
-use std::sync::Once;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Result, anyhow};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::Report;
 
-static FONT: Once = Once::new();
-
-fn register_font() {
-    FONT.call_once(|| {
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
+pub fn plot(report: &Report, path: &Path) -> Result<()> {
+    crate::plot_file::write(&TrajectoryFigure(report), path, (1100, 1400))
 }
 
-pub fn plot(report: &Report, path: &Path) -> Result<()> {
-    register_font();
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(|e| e.to_ascii_lowercase())
-        .unwrap_or_default();
-    let size = (1100u32, 1400u32);
-    match ext.as_str() {
-        "png" => {
-            let root = BitMapBackend::new(path, size).into_drawing_area();
-            draw(report, &root)?;
-            root.present().map_err(|e| anyhow!("{e}"))?;
-        }
-        "svg" => {
-            let root = SVGBackend::new(path, size).into_drawing_area();
-            draw(report, &root)?;
-            root.present().map_err(|e| anyhow!("{e}"))?;
-        }
-        _ => bail!("{}: plot file must end in .png or .svg", path.display()),
+struct TrajectoryFigure<'a>(&'a Report);
+
+impl crate::plot_file::Figure for TrajectoryFigure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw(self.0, root)
     }
-    Ok(())
 }
 
 fn draw<DB: DrawingBackend>(report: &Report, root: &DrawingArea<DB, Shift>) -> Result<()>

@@ -2,52 +2,30 @@
 //! the embedded DejaVu font (as `phil-eval`'s plots), so no system fonts are needed.
 
 use std::path::Path;
-use std::sync::Once;
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Result, anyhow};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::prober::Run;
 use super::report::Summary;
 
-static FONT: Once = Once::new();
-
-fn register_font() {
-    FONT.call_once(|| {
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            FontStyle::Normal,
-            dejavu::sans::regular(),
-        );
-    });
-}
-
 /// Most points drawn in the offset panel; longer runs are thinned evenly.
 const MAX_POINTS: usize = 20_000;
 
 pub fn plot(run: &Run, summary: &Summary, path: &Path) -> Result<()> {
-    register_font();
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .map(|e| e.to_ascii_lowercase())
-        .unwrap_or_default();
-    let size = (1100u32, 900u32);
-    match ext.as_str() {
-        "png" => {
-            let root = BitMapBackend::new(path, size).into_drawing_area();
-            draw(run, summary, &root)?;
-            root.present().map_err(|e| anyhow!("{e}"))?;
-        }
-        "svg" => {
-            let root = SVGBackend::new(path, size).into_drawing_area();
-            draw(run, summary, &root)?;
-            root.present().map_err(|e| anyhow!("{e}"))?;
-        }
-        _ => bail!("{}: plot file must end in .png or .svg", path.display()),
+    crate::plot_file::write(&LatencyFigure(run, summary), path, (1100, 900))
+}
+
+struct LatencyFigure<'a>(&'a Run, &'a Summary);
+
+impl crate::plot_file::Figure for LatencyFigure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw(self.0, self.1, root)
     }
-    Ok(())
 }
 
 fn draw<DB: DrawingBackend>(run: &Run, s: &Summary, root: &DrawingArea<DB, Shift>) -> Result<()>
