@@ -1,19 +1,17 @@
-//! Cost of `Client::feed`, and what the wake-up strategy costs and buys.
+//! Cost of `Client::feed`, against the floor of what it does.
 //!
 //! `cargo bench -p phil-rio` runs it. Sections:
-//! 1. primitives: the clock read, and `Thread::unpark` of a parked thread (the syscall that
-//!    `feed` avoids);
+//! 1. primitives: the clock read, and a bare non-blocking `sendto` of a feed-sized datagram to
+//!    loopback (the syscall `feed` makes: its floor);
 //! 2. feed in a tight loop (~200k calls), without and with a co-processor draining the socket;
 //! 3. feed from periodic loops (1 kHz, 250 Hz, 50 Hz) against a co-processor echoing poses:
-//!    feed cost, how often feed had to wake the sender, the sender's CPU use and wake-ups, and
-//!    feed→pose-back latency over loopback.
+//!    feed cost, the sender thread's CPU use and wake-ups, and feed→pose-back latency over
+//!    loopback.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
 
 use std::hint::black_box;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use common::*;
@@ -74,65 +72,32 @@ fn primitives() {
         .collect();
     print("monotonic_us()", "ns", &mut v);
 
-    // unpark of a thread that is really parked: it counts its wake-ups, we wait for each.
-    let wakes = Arc::new(AtomicU64::new(0));
-    let stop = Arc::new(AtomicBool::new(false));
-    let t = {
-        let (wakes, stop) = (wakes.clone(), stop.clone());
+    // The floor of `feed`: one non-blocking sendto of a datagram its size, to a listener.
+    let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let to = rx.local_addr().unwrap();
+    let drain = {
+        let rx = rx.try_clone().unwrap();
+        rx.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
         std::thread::spawn(move || {
-            while !stop.load(Ordering::Acquire) {
-                std::thread::park();
-                wakes.fetch_add(1, Ordering::Release);
-            }
+            let mut buf = [0u8; 2048];
+            while rx.recv_from(&mut buf).is_ok() {}
         })
     };
-    let th = t.thread().clone();
-    let mut v = Vec::with_capacity(2_000);
-    for i in 0..2_000 {
-        std::thread::sleep(Duration::from_micros(200)); // surely inside futex_wait by now
-        v.push(time_ns(|| th.unpark()));
-        while wakes.load(Ordering::Acquire) <= i {
-            std::hint::spin_loop();
-        }
-    }
-    stop.store(true, Ordering::Release);
-    th.unpark();
-    let _ = t.join();
-    print("Thread::unpark of a parked thread", "ns", &mut v);
-}
-
-/// The machine's floor for the polling design: a bare thread polling an atomic every 200 µs
-/// (`park_timeout`), fed from a 250 Hz loop. Pickup delays beyond this are ours.
-fn poller_floor(seconds: f64) {
-    let slot = Arc::new(AtomicU64::new(0));
-    let stop = Arc::new(AtomicBool::new(false));
-    let h = {
-        let (slot, stop) = (slot.clone(), stop.clone());
-        std::thread::spawn(move || {
-            let mut d = Vec::new();
-            while !stop.load(Ordering::Acquire) {
-                let t = slot.swap(0, Ordering::AcqRel);
-                if t != 0 {
-                    d.push(monotonic_us() - t);
-                }
-                std::thread::park_timeout(Duration::from_micros(200));
-            }
-            d
+    let payload = [0x5Au8; 160];
+    let sock = socket2::SockRef::from(&tx);
+    let mut v: Vec<u64> = (0..20_000)
+        .map(|_| {
+            time_ns(|| {
+                let _ =
+                    black_box(sock.send_to_with_flags(&payload, &to.into(), libc::MSG_DONTWAIT));
+            })
         })
-    };
-    let start = Instant::now();
-    let mut next = start;
-    while start.elapsed().as_secs_f64() < seconds {
-        next += Duration::from_millis(4);
-        slot.store(monotonic_us(), Ordering::Release);
-        let now = Instant::now();
-        if next > now {
-            std::thread::sleep(next - now);
-        }
-    }
-    stop.store(true, Ordering::Release);
-    let mut d = h.join().unwrap_or_default();
-    print("bare 200 µs poller pickup @ 250 Hz (floor)", "µs", &mut d);
+        .collect();
+    print("bare sendto(MSG_DONTWAIT), 160 B, loopback", "ns", &mut v);
+    drop(rx);
+    let _ = drain.join();
 }
 
 fn tight(label: &str, client: &Client, n: usize) {
@@ -140,7 +105,6 @@ fn tight(label: &str, client: &Client, n: usize) {
     for i in 0..10_000 {
         client.feed(None, Some(&imu), Some(&drive(i as f64)));
     }
-    let w0 = client.feed_wakeups();
     let mut v = Vec::with_capacity(n);
     for i in 0..n {
         let d = drive(i as f64);
@@ -151,12 +115,8 @@ fn tight(label: &str, client: &Client, n: usize) {
     print(label, "ns", &mut v);
     let st = client.status();
     println!(
-        "{:<44} wakeups={} queued={} dropped={} datagrams={}",
-        "",
-        client.feed_wakeups() - w0,
-        st.samples_queued,
-        st.samples_dropped,
-        st.datagrams_sent
+        "{:<44} queued={} dropped={} datagrams={}",
+        "", st.samples_queued, st.samples_dropped, st.datagrams_sent
     );
 }
 
@@ -189,7 +149,6 @@ fn periodic(client: &Client, hz: u64, seconds: f64) {
     let mut feed_ns = Vec::with_capacity(n);
     let mut latency_us = Vec::with_capacity(n);
     let mut pending: Option<(f64, u64)> = None; // (id, feed time)
-    let w0 = client.feed_wakeups();
     let cpu0 = thread_cpu("phil-rio-send");
     let start = Instant::now();
     let mut next = start;
@@ -224,7 +183,6 @@ fn periodic(client: &Client, hz: u64, seconds: f64) {
         }
     }
     let elapsed = start.elapsed().as_secs_f64();
-    let wakeups = client.feed_wakeups() - w0;
     print(&format!("feed @ {hz} Hz loop"), "ns", &mut feed_ns);
     let got = latency_us.len();
     print(
@@ -234,7 +192,7 @@ fn periodic(client: &Client, hz: u64, seconds: f64) {
     );
     if let (Some((e0, v0)), Some((e1, v1))) = (cpu0, thread_cpu("phil-rio-send")) {
         println!(
-            "  feed woke sender {wakeups}/{n} times; sender CPU {:.2}% of a core, {:.0} wake-ups/s; poses back {got}/{n}",
+            "  sender thread CPU {:.2}% of a core, {:.0} wake-ups/s; poses back {got}/{n}",
             (e1 - e0) as f64 / (elapsed * 1e9) * 100.0,
             (v1 - v0) as f64 / elapsed,
         );
@@ -249,7 +207,6 @@ fn main() {
 
     println!("== primitives");
     primitives();
-    poller_floor(4.0 * scale);
 
     println!("== feed (imu + drive), tight loop");
     {

@@ -1,7 +1,8 @@
 //! The two I/O threads and the state they share with [`crate::Client`].
 //!
-//! - The sender drains the sample queue into batched `Samples` datagrams and sends time-sync
-//!   requests. How it waits is what keeps `feed` free of syscalls; see [`Pacer`].
+//! - Samples leave from `feed` itself: it queues them and, unless another thread is sending at
+//!   that moment, sends the queue as `Samples` datagrams with one non-blocking `sendto`
+//!   ([`flush`]). The sender thread only sends time-sync requests.
 //! - The receiver blocks in `recv_from` (with a short timeout, so shutdown is prompt), stamps t4
 //!   right after it returns, and handles sync replies, poses and health.
 //!
@@ -10,6 +11,7 @@
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering, fence};
+use std::sync::{Mutex, TryLockError};
 use std::time::Duration;
 
 use crossbeam_queue::ArrayQueue;
@@ -20,6 +22,7 @@ use phil_wire::{
     PoseEstimate, PushError, Reject, RejectCounters, ServiceHealth, TeamFilter, TimeSyncReply,
     TimeSyncRequest, decode, encode_one,
 };
+use socket2::SockRef;
 
 use crate::clock_sync::{ClockSync, OffsetEstimate};
 use crate::reading::Sample;
@@ -27,8 +30,6 @@ use crate::{FusedPose, monotonic_us};
 
 /// Receive timeout: bounds how long shutdown waits for the receiver.
 pub(crate) const RECV_TIMEOUT: Duration = Duration::from_millis(20);
-/// Send timeout: a full socket buffer must not stall the sender (UDP rarely blocks at all).
-pub(crate) const SEND_TIMEOUT: Duration = Duration::from_millis(20);
 /// Sync period until synced (or `sync_interval`, if shorter)...
 const FAST_SYNC_US: u64 = 10_000;
 /// ...as long as the co-processor answers: for this long after start, and for this long after
@@ -55,18 +56,6 @@ const MAX_DATAGRAMS_PER_ROUND: usize = 64;
 const RECV_BUF_BYTES: usize = 2048;
 /// A pose seq this far behind the newest is a restarted publisher, not a reordered datagram.
 const POSE_SEQ_REORDER_WINDOW: u32 = 1024;
-
-/// Polling period while samples are expected. Adds at most this (plus timer slack, ~50-100 µs)
-/// to sensor→co-processor latency, and never a syscall to `feed`.
-pub(crate) const POLL_US: u64 = 200;
-/// Samples closer together than this belong to one robot-loop iteration (one burst).
-pub(crate) const BURST_GAP_US: u64 = 500;
-/// With no sample for this long the sender stops polling and sleeps until woken or sync is due.
-pub(crate) const IDLE_AFTER_US: u64 = 200_000;
-/// Polling starts at least this long before the earliest time the next burst is expected.
-pub(crate) const GUARD_MIN_US: u64 = 300;
-const GAP_HISTORY: usize = 16;
-const MIN_GAPS_TO_PREDICT: usize = 3;
 
 /// The clock estimate as the I/O threads publish it.
 #[derive(Clone, Copy, Debug, Default)]
@@ -95,28 +84,22 @@ impl ClockState {
     }
 }
 
-/// What `feed` touches besides the queue, on one cache line of its own: on the common path it
-/// reads `sleeping` and writes nothing here, so a cold `feed` costs one cache miss for this.
+/// What `feed` counts, on a cache line of its own.
 #[derive(Default)]
 pub(crate) struct FeedLine {
-    /// Set by the sender right before a sleep that only `unpark` ends early; `feed` unparks
-    /// only when it is set. While polling it stays false, so `feed` makes no syscall.
-    pub sleeping: AtomicBool,
     /// Samples evicted from the full queue.
     pub dropped: AtomicU64,
     pub rejected: AtomicU64,
-    /// Times `feed` had to wake the sender (a syscall); see [`Pacer`].
-    pub unparks: AtomicU64,
 }
 
 #[derive(Default)]
 pub(crate) struct IoCounters {
-    /// Samples the sender took off the queue. Samples queued = this + evicted + still queued,
-    /// so `feed` need not count them.
+    /// Samples taken off the queue into datagrams. Samples queued = this + evicted + still
+    /// queued, so `feed` need not count them separately.
     pub popped: AtomicU64,
     pub datagrams_sent: AtomicU64,
     pub send_errors: AtomicU64,
-    /// Samples the sender refused (implausible timestamps); added to `samples_rejected`.
+    /// Samples refused at send time (implausible timestamps); added to `samples_rejected`.
     pub samples_rejected: AtomicU64,
     pub poses_received: AtomicU64,
     pub poses_lost: AtomicU64,
@@ -143,6 +126,13 @@ pub(crate) struct Shared {
     pub team: u16,
     pub session_id: u32,
     pub queue: ArrayQueue<Sample>,
+    /// The socket (sends never wait; the receiver has its own handle) and where to.
+    sock: UdpSocket,
+    coproc: SocketAddr,
+    /// Datagram sequence number, shared by sample and sync datagrams.
+    seq: AtomicU32,
+    /// Sample batching state: whoever holds it sends the queue. See [`flush`].
+    tx: Mutex<Tx>,
     pub feed: CachePadded<FeedLine>,
     pub stop: AtomicBool,
     pub io: CachePadded<IoCounters>,
@@ -154,11 +144,24 @@ pub(crate) struct Shared {
 }
 
 impl Shared {
-    pub(crate) fn new(team: u16, session_id: u32, queue_capacity: usize) -> Shared {
+    pub(crate) fn new(
+        team: u16,
+        session_id: u32,
+        queue_capacity: usize,
+        sock: UdpSocket,
+        coproc: SocketAddr,
+    ) -> Shared {
         Shared {
             team,
             session_id,
             queue: ArrayQueue::new(queue_capacity),
+            sock,
+            coproc,
+            seq: AtomicU32::new(0),
+            tx: Mutex::new(Tx {
+                buf: [0; MAX_DATAGRAM_BYTES],
+                carry: None,
+            }),
             feed: CachePadded::new(FeedLine::default()),
             stop: AtomicBool::new(false),
             io: CachePadded::new(IoCounters::default()),
@@ -166,99 +169,6 @@ impl Shared {
             clock: AtomicCell::new(ClockState::default()),
             pose: AtomicCell::new(None),
             health: AtomicCell::new(None),
-        }
-    }
-}
-
-/// What the sender does when the queue is empty.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Plan {
-    /// Samples are expected soon: check again in [`POLL_US`] without asking to be woken.
-    Poll,
-    /// Nothing expected before this robot time (`None`: until woken or sync is due); `feed`
-    /// unparks the sender if a sample comes earlier.
-    Sleep(Option<u64>),
-}
-
-/// Decides between polling and sleeping.
-///
-/// Waking a parked thread is a futex syscall for the waker (several µs here, more on a roboRIO),
-/// which `feed` must not pay. So while samples flow the sender polls the queue with short
-/// `park_timeout`s, and `feed` only pushes. Polling costs a timer wake-up each time, so the
-/// sender learns the robot loop's rhythm and sleeps through most of each period:
-///
-/// - a burst is the samples of one loop iteration (closer than [`BURST_GAP_US`]);
-/// - after a burst it polls a little longer than bursts have lasted (more of the same iteration);
-/// - then it sleeps until the shortest recent gap between bursts, minus a guard that covers
-///   their spread, and polls from there until the next burst.
-///
-/// `feed` pays the wake-up only for the first sample after an idle spell, or when a burst comes
-/// earlier than any recent one (the history then adapts). Irregular feeding degrades to polling.
-#[derive(Clone, Debug, Default)]
-pub(crate) struct Pacer {
-    last_sample_us: Option<u64>,
-    burst_start_us: u64,
-    /// Start of a burst to the start of the next.
-    gaps_us: [u64; GAP_HISTORY],
-    /// Start of a burst to its last sample.
-    lens_us: [u64; GAP_HISTORY],
-    n: usize,
-    next: usize,
-}
-
-impl Pacer {
-    /// The sender found samples at `now_us`.
-    pub(crate) fn on_samples(&mut self, now_us: u64) {
-        match self.last_sample_us {
-            Some(last) if now_us.saturating_sub(last) < BURST_GAP_US => {}
-            Some(last) => {
-                let gap = now_us.saturating_sub(self.burst_start_us);
-                if gap < IDLE_AFTER_US {
-                    self.gaps_us[self.next] = gap;
-                    self.lens_us[self.next] = last.saturating_sub(self.burst_start_us);
-                    self.next = (self.next + 1) % GAP_HISTORY;
-                    self.n = (self.n + 1).min(GAP_HISTORY);
-                } else {
-                    // After an idle spell the old rhythm may not hold.
-                    self.n = 0;
-                }
-                self.burst_start_us = now_us;
-            }
-            None => self.burst_start_us = now_us,
-        }
-        self.last_sample_us = Some(now_us);
-    }
-
-    pub(crate) fn plan(&self, now_us: u64) -> Plan {
-        let Some(last) = self.last_sample_us else {
-            return Plan::Sleep(None);
-        };
-        let since = now_us.saturating_sub(last);
-        if since >= IDLE_AFTER_US {
-            return Plan::Sleep(None);
-        }
-        if self.n < MIN_GAPS_TO_PREDICT {
-            return Plan::Poll;
-        }
-        let gaps = &self.gaps_us[..self.n];
-        let longest_burst = self.lens_us[..self.n]
-            .iter()
-            .copied()
-            .chain([last.saturating_sub(self.burst_start_us)])
-            .max()
-            .unwrap_or(0);
-        let linger = (2 * longest_burst + POLL_US).min(BURST_GAP_US);
-        if since < linger {
-            return Plan::Poll;
-        }
-        let quiet = gaps.iter().copied().min().unwrap_or(0);
-        let spread = gaps.iter().copied().max().unwrap_or(0) - quiet;
-        let guard = (GUARD_MIN_US + spread + quiet / 64).min(quiet);
-        let expected = (self.burst_start_us + quiet).saturating_sub(guard);
-        if expected > now_us + POLL_US {
-            Plan::Sleep(Some(expected))
-        } else {
-            Plan::Poll
         }
     }
 }
@@ -273,133 +183,51 @@ fn header(shared: &Shared, kind: Kind, seq: u32) -> Header {
     }
 }
 
+/// Sends without ever waiting: `feed` calls this on the robot loop's thread.
 fn send(sock: &UdpSocket, to: SocketAddr, bytes: &[u8], io: &IoCounters) {
-    match sock.send_to(bytes, to) {
+    match SockRef::from(sock).send_to_with_flags(bytes, &to.into(), libc::MSG_DONTWAIT) {
         Ok(_) => io.datagrams_sent.fetch_add(1, Ordering::Relaxed),
         // ECONNREFUSED (nobody listening), ENETUNREACH (cable out), EAGAIN: all transient.
         Err(_) => io.send_errors.fetch_add(1, Ordering::Relaxed),
     };
 }
 
-pub(crate) struct Sender {
-    pub shared: Arc<Shared>,
-    pub sock: UdpSocket,
-    pub coproc: SocketAddr,
-    pub sync_interval_us: u64,
+/// What one sending `feed` needs besides the socket, behind [`Shared::tx`].
+pub(crate) struct Tx {
     buf: [u8; MAX_DATAGRAM_BYTES],
-    seq: u32,
-    exchange: u32,
-    next_sync_us: u64,
-    /// Requests sent so far in this round.
-    round_sent: u32,
-    started_us: u64,
     /// A sample that did not fit the last datagram of a round.
     carry: Option<Sample>,
-    pacer: Pacer,
 }
 
-impl Sender {
-    pub(crate) fn new(
-        shared: Arc<Shared>,
-        sock: UdpSocket,
-        coproc: SocketAddr,
-        sync_interval: Duration,
-    ) -> Sender {
-        Sender {
-            shared,
-            sock,
-            coproc,
-            sync_interval_us: u64::try_from(sync_interval.as_micros())
-                .unwrap_or(u64::MAX)
-                .max(1),
-            buf: [0; MAX_DATAGRAM_BYTES],
-            seq: 0,
-            exchange: 0,
-            next_sync_us: 0,
-            round_sent: 0,
-            started_us: monotonic_us(),
-            carry: None,
-            pacer: Pacer::default(),
-        }
-    }
-
-    pub(crate) fn run(mut self) {
-        while !self.shared.stop.load(Ordering::Acquire) {
-            self.drain();
-            let now = monotonic_us();
-            if now >= self.next_sync_us {
-                self.send_sync();
-                self.round_sent += 1;
-                if self.round_sent < SYNC_BURST {
-                    self.next_sync_us = now + SYNC_BURST_SPACING_US;
-                } else {
-                    self.round_sent = 0;
-                    self.next_sync_us = now + self.sync_period_us(now);
-                }
-            }
-            self.wait();
-        }
-    }
-
-    fn sync_period_us(&self, now_us: u64) -> u64 {
-        if self.shared.clock.load().synced {
-            return self.sync_interval_us;
-        }
-        let contact = self.shared.io.last_contact_us.load(Ordering::Acquire);
-        let answering = contact != 0 && now_us.saturating_sub(contact) < FAST_SYNC_AFTER_CONTACT_US;
-        if answering || now_us.saturating_sub(self.started_us) < FAST_SYNC_STARTUP_US {
-            self.sync_interval_us.min(FAST_SYNC_US)
-        } else {
-            self.sync_interval_us
-        }
-    }
-
-    fn wait(&mut self) {
-        if self.carry.is_some() || !self.shared.queue.is_empty() {
+/// Sends what is queued, from the calling thread, if no other thread is sending right now.
+///
+/// `feed` pushes its samples and calls this, so a sample leaves in the same call that brought it:
+/// no thread to wake, no poll period to wait out, one non-blocking `sendto`. If another thread
+/// is sending (a second robot thread feeding at the same moment), this returns at once and that
+/// thread sends our samples: every holder looks at the queue again after letting go, and our
+/// push came before our failed `try_lock`. The sender thread never takes the lock, so a
+/// preempted sync request cannot hold samples back.
+pub(crate) fn flush(shared: &Shared) {
+    loop {
+        let mut tx = match shared.tx.try_lock() {
+            Ok(tx) => tx,
+            Err(TryLockError::WouldBlock) => return,
+            // A panic while sending left nothing half-done that matters: carry on.
+            Err(TryLockError::Poisoned(p)) => p.into_inner(),
+        };
+        tx.drain(shared);
+        drop(tx);
+        // Pairs with the fence in `Client::feed`: we see its sample, or it sees our lock free.
+        fence(Ordering::SeqCst);
+        if shared.queue.is_empty() {
             return;
         }
-        let now = monotonic_us();
-        let until_sync = self.next_sync_us.saturating_sub(now);
-        if until_sync == 0 {
-            return;
-        }
-        match self.pacer.plan(now) {
-            Plan::Poll => std::thread::park_timeout(Duration::from_micros(until_sync.min(POLL_US))),
-            Plan::Sleep(until) => {
-                let until = until.map_or(self.next_sync_us, |t| t.min(self.next_sync_us));
-                self.shared.feed.sleeping.store(true, Ordering::SeqCst);
-                // Pairs with the fence in `Client::wake`: either feed sees `sleeping`, or we see
-                // its sample here.
-                fence(Ordering::SeqCst);
-                if self.shared.queue.is_empty() && !self.shared.stop.load(Ordering::Acquire) {
-                    let now = monotonic_us();
-                    if until > now {
-                        std::thread::park_timeout(Duration::from_micros(until - now));
-                    }
-                }
-                self.shared.feed.sleeping.store(false, Ordering::SeqCst);
-            }
-        }
     }
+}
 
-    fn send_sync(&mut self) {
-        self.exchange = self.exchange.wrapping_add(1);
-        let t1 = monotonic_us();
-        self.shared.sync_t1[self.exchange as usize % SYNC_SLOTS].store(t1, Ordering::Release);
-        let msg = Message::TimeSyncRequest(TimeSyncRequest {
-            exchange: self.exchange,
-            t1_robot_us: t1,
-        });
-        let (team, session) = (self.shared.team, self.shared.session_id);
-        if let Ok(bytes) = encode_one(&mut self.buf, team, session, self.seq, &msg) {
-            send(&self.sock, self.coproc, bytes, &self.shared.io);
-            self.seq = self.seq.wrapping_add(1);
-        }
-    }
-
+impl Tx {
     /// Queue → datagrams, each starting with the current ClockReport.
-    fn drain(&mut self) {
-        let shared = &*self.shared;
+    fn drain(&mut self, shared: &Shared) {
         let popped = std::cell::Cell::new(0u64);
         let pop = || {
             let s = shared.queue.pop();
@@ -411,9 +239,9 @@ impl Sender {
                 break;
             };
             let now = monotonic_us();
-            self.pacer.on_samples(now);
             let report = shared.clock.load().report(now);
-            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, self.seq));
+            let seq = shared.seq.fetch_add(1, Ordering::Relaxed);
+            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, seq));
             // An empty datagram always has room for a ClockReport.
             let _ = w.push(&Message::Clock(report));
             let mut next = Some(first);
@@ -437,12 +265,88 @@ impl Sender {
                 }
             }
             if w.message_count() > 1 {
-                send(&self.sock, self.coproc, w.finish(), &shared.io);
-                self.seq = self.seq.wrapping_add(1);
+                send(&shared.sock, shared.coproc, w.finish(), &shared.io);
             }
         }
         if popped.get() > 0 {
             shared.io.popped.fetch_add(popped.get(), Ordering::Relaxed);
+        }
+    }
+}
+
+/// The sender thread: time-sync requests on their schedule. Samples normally leave from `feed`
+/// itself (see [`flush`]); this thread only sleeps between sync rounds.
+pub(crate) struct Sender {
+    pub shared: Arc<Shared>,
+    pub sync_interval_us: u64,
+    buf: [u8; MAX_DATAGRAM_BYTES],
+    exchange: u32,
+    next_sync_us: u64,
+    /// Requests sent so far in this round.
+    round_sent: u32,
+    started_us: u64,
+}
+
+impl Sender {
+    pub(crate) fn new(shared: Arc<Shared>, sync_interval: Duration) -> Sender {
+        Sender {
+            shared,
+            sync_interval_us: u64::try_from(sync_interval.as_micros())
+                .unwrap_or(u64::MAX)
+                .max(1),
+            buf: [0; MAX_DATAGRAM_BYTES],
+            exchange: 0,
+            next_sync_us: 0,
+            round_sent: 0,
+            started_us: monotonic_us(),
+        }
+    }
+
+    pub(crate) fn run(mut self) {
+        while !self.shared.stop.load(Ordering::Acquire) {
+            let now = monotonic_us();
+            if now >= self.next_sync_us {
+                self.send_sync();
+                self.round_sent += 1;
+                if self.round_sent < SYNC_BURST {
+                    self.next_sync_us = now + SYNC_BURST_SPACING_US;
+                } else {
+                    self.round_sent = 0;
+                    self.next_sync_us = now + self.sync_period_us(now);
+                }
+            }
+            let until = self.next_sync_us.saturating_sub(monotonic_us());
+            if until > 0 {
+                std::thread::park_timeout(Duration::from_micros(until));
+            }
+        }
+    }
+
+    fn send_sync(&mut self) {
+        let shared = &*self.shared;
+        self.exchange = self.exchange.wrapping_add(1);
+        let t1 = monotonic_us();
+        shared.sync_t1[self.exchange as usize % SYNC_SLOTS].store(t1, Ordering::Release);
+        let msg = Message::TimeSyncRequest(TimeSyncRequest {
+            exchange: self.exchange,
+            t1_robot_us: t1,
+        });
+        let seq = shared.seq.fetch_add(1, Ordering::Relaxed);
+        if let Ok(bytes) = encode_one(&mut self.buf, shared.team, shared.session_id, seq, &msg) {
+            send(&shared.sock, shared.coproc, bytes, &shared.io);
+        }
+    }
+
+    fn sync_period_us(&self, now_us: u64) -> u64 {
+        if self.shared.clock.load().synced {
+            return self.sync_interval_us;
+        }
+        let contact = self.shared.io.last_contact_us.load(Ordering::Acquire);
+        let answering = contact != 0 && now_us.saturating_sub(contact) < FAST_SYNC_AFTER_CONTACT_US;
+        if answering || now_us.saturating_sub(self.started_us) < FAST_SYNC_STARTUP_US {
+            self.sync_interval_us.min(FAST_SYNC_US)
+        } else {
+            self.sync_interval_us
         }
     }
 }
@@ -606,56 +510,6 @@ impl RxState {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn pacer_polls_while_busy_and_sleeps_between_loop_iterations() {
-        let mut p = Pacer::default();
-        assert_eq!(p.plan(0), Plan::Sleep(None));
-        // A 50 Hz robot loop whose iterations feed twice, 40 µs apart, with ±100 µs jitter.
-        let period = 20_000;
-        let mut t = 1_000_000;
-        for i in 0..20 {
-            let jitter = if i % 2 == 0 { 100 } else { 0 };
-            p.on_samples(t + jitter);
-            assert_eq!(
-                p.plan(t + jitter + 10),
-                Plan::Poll,
-                "lingers right after a burst"
-            );
-            p.on_samples(t + jitter + 40);
-            t += period;
-        }
-        let burst = t - period; // i = 19: jitter 0
-        let last = burst + 40;
-        // Linger: twice the longest burst plus one poll.
-        assert_eq!(p.plan(last + 100), Plan::Poll);
-        let (quiet, spread) = (period - 100, 200);
-        let expected = burst + quiet - (GUARD_MIN_US + spread + quiet / 64);
-        assert_eq!(p.plan(last + 300), Plan::Sleep(Some(expected)));
-        assert_eq!(p.plan(expected - POLL_US + 1), Plan::Poll);
-        assert_eq!(p.plan(last + IDLE_AFTER_US), Plan::Sleep(None));
-    }
-
-    #[test]
-    fn pacer_polls_for_fast_or_irregular_feeds() {
-        let mut p = Pacer::default();
-        // 1 kHz: a short sleep, then polling from a guard before the next sample.
-        for i in 0..20 {
-            p.on_samples(1_000_000 + i * 1_000);
-        }
-        assert_eq!(p.plan(1_019_100), Plan::Poll);
-        assert_eq!(p.plan(1_019_300), Plan::Sleep(Some(1_019_685)));
-        assert_eq!(p.plan(1_019_500), Plan::Poll);
-        // Bursts at irregular phases (3 ms, then 17 ms): the shortest gap rules, so it polls.
-        let mut p = Pacer::default();
-        let mut t = 1_000_000;
-        for _ in 0..10 {
-            p.on_samples(t);
-            p.on_samples(t + 3_000);
-            t += 20_000;
-        }
-        assert_eq!(p.plan(t - 20_000 + 3_000 + 600), Plan::Poll);
-    }
 
     #[test]
     fn clock_report_without_estimate_is_unsynced() {

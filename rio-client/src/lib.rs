@@ -15,18 +15,20 @@
 //! # Ok::<(), phil_rio::Error>(())
 //! ```
 //!
-//! [`Client::feed`] only converts and enqueues: no lock, no allocation, no syscall, so a missing
-//! or rebooting co-processor can never stall the robot loop. Two threads do the I/O:
+//! [`Client::feed`] converts the reads and sends them at once, in one `Samples` datagram that
+//! starts with the current [`phil_wire::ClockReport`]: no allocation, no lock wait, one
+//! non-blocking `sendto` (`MSG_DONTWAIT`). A missing, rebooting or slow co-processor can never
+//! stall the robot loop: UDP to an absent host returns at once, and a full socket buffer is a
+//! counted send error, not a wait. Sending from the caller's thread costs a few µs but no thread
+//! hand-off, so the sample is on the wire before `feed` returns. Two threads do the rest:
 //!
-//! - the sender drains the queue into batched `Samples` datagrams (each starting with the
-//!   current [`phil_wire::ClockReport`]) and sends time-sync requests (every 10 ms until synced,
-//!   then every [`Config::sync_interval`], two at a time so one finds the co-processor awake);
+//! - the sender sends time-sync requests (every 10 ms until synced, then every
+//!   [`Config::sync_interval`], two at a time so one finds the co-processor awake);
 //! - the receiver stamps each datagram's arrival, feeds sync replies to [`clock_sync::ClockSync`],
 //!   and publishes poses and health for [`Client::latest_pose`] and [`Client::status`].
 //!
-//! Waking a sleeping thread costs its waker a syscall, so `feed` never does that on the common
-//! path: while samples flow the sender polls the queue every 200 µs, and it learns the robot
-//! loop's period so it sleeps through most of each one. See `Pacer` in `src/io.rs`.
+//! If two robot threads feed at the same moment, the second one's samples go out in the first
+//! one's datagram (see `flush` in `src/io.rs`), so neither waits for the other.
 //!
 //! All robot-clock times are [`monotonic_us`].
 
@@ -80,9 +82,10 @@ pub fn monotonic_us() -> u64 {
 /// What became of a [`Client::feed`] or [`Client::set_pose`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FeedOutcome {
+    /// Handed to the network (or to the robot thread sending at that moment).
     Queued,
-    /// Queued, but the queue was full, so the oldest samples were dropped (and counted): the
-    /// sender is not keeping up.
+    /// Queued, but the queue was full, so the oldest samples were dropped (and counted): many
+    /// threads are feeding faster than one can send.
     QueueFullDroppedOldest,
     /// At least one reading was refused (non-finite values, nothing to feed); it is counted in
     /// [`Status::samples_rejected`] and never sent. Valid readings of the same call are still
@@ -166,6 +169,7 @@ const REJECT_EMPTY: &str = "nothing to feed: both imu and drive are None";
 /// Dropping it stops the I/O threads.
 pub struct Client {
     shared: Arc<Shared>,
+    /// The sender thread, to wake at shutdown.
     sender: Thread,
     threads: [Option<JoinHandle<()>>; 2],
     local_addr: SocketAddr,
@@ -187,14 +191,11 @@ impl Client {
             config.team,
             random_session_id(),
             config.queue_capacity,
-        ));
-
-        let sender = Sender::new(
-            Arc::clone(&shared),
             sock,
             config.coproc,
-            config.sync_interval,
-        );
+        ));
+
+        let sender = Sender::new(Arc::clone(&shared), config.sync_interval);
         let send_thread = std::thread::Builder::new()
             .name("phil-rio-send".into())
             .spawn(move || sender.run())?;
@@ -226,9 +227,8 @@ impl Client {
         monotonic_us()
     }
 
-    /// Queue this loop's reads. `t_us`: when they were measured, robot clock (`None`: now).
-    /// Never blocks, allocates or makes a syscall (except reading the clock for `None`, which
-    /// the vDSO serves without one).
+    /// Send this loop's reads. `t_us`: when they were measured, robot clock (`None`: now).
+    /// Never blocks or allocates: one non-blocking `sendto` (see the crate docs).
     pub fn feed(
         &self,
         t_us: Option<u64>,
@@ -274,7 +274,10 @@ impl Client {
     fn finish(&self, tally: Tally) -> FeedOutcome {
         let feed = &self.shared.feed;
         if tally.queued {
-            self.wake();
+            // Pairs with the fence in `flush`: a thread that holds the socket and lets go sees
+            // our samples, or our `try_lock` sees it free.
+            fence(Ordering::SeqCst);
+            io::flush(&self.shared);
         }
         if tally.dropped > 0 {
             feed.dropped.fetch_add(tally.dropped, Ordering::Relaxed);
@@ -286,18 +289,6 @@ impl Client {
             Some(reason) => FeedOutcome::Rejected(reason),
             None if tally.dropped > 0 => FeedOutcome::QueueFullDroppedOldest,
             None => FeedOutcome::Queued,
-        }
-    }
-
-    /// Unparks the sender only if it is in a sleep that nothing else ends soon. While samples
-    /// flow it polls instead, so this is a fence and a load: no syscall.
-    fn wake(&self) {
-        // Pairs with the fence in the sender's sleep: it sees our sample, or we see `sleeping`.
-        fence(Ordering::SeqCst);
-        let sleeping = &self.shared.feed.sleeping;
-        if sleeping.load(Ordering::Relaxed) && sleeping.swap(false, Ordering::AcqRel) {
-            self.sender.unpark();
-            self.shared.feed.unparks.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -364,12 +355,6 @@ impl Client {
     /// This client's random datagram session id.
     pub fn session_id(&self) -> u32 {
         self.shared.session_id
-    }
-
-    /// How often `feed`/`set_pose` had to wake the sender with a syscall (the rare slow path):
-    /// for benchmarks and diagnostics.
-    pub fn feed_wakeups(&self) -> u64 {
-        self.shared.feed.unparks.load(Ordering::Relaxed)
     }
 
     pub fn config(&self) -> &Config {
@@ -449,10 +434,8 @@ fn bind(addr: SocketAddr) -> Result<UdpSocket, Error> {
     let sock = Socket::new(Domain::for_address(addr), Type::DGRAM, Some(Protocol::UDP))
         .map_err(context)?;
     sock.bind(&addr.into()).map_err(context)?;
-    // Blocking with timeouts: the receiver wakes up to check for shutdown, and a full send
-    // buffer cannot hold the sender forever.
+    // The receiver blocks with a timeout, to check for shutdown; sends use MSG_DONTWAIT.
     sock.set_read_timeout(Some(io::RECV_TIMEOUT))?;
-    sock.set_write_timeout(Some(io::SEND_TIMEOUT))?;
     Ok(sock.into())
 }
 

@@ -218,11 +218,10 @@ fn no_coproc_never_blocks_and_is_not_connected() {
     assert_eq!(st.offset_uncertainty_us, u32::MAX);
     assert_eq!(st.poses_received, 0);
     assert!(client.latest_pose().is_none());
-    // Still sending (UDP to a closed port is not an error on an unconnected socket), batched.
-    assert!(
-        st.datagrams_sent > 0 && st.datagrams_sent < 10_000,
-        "{st:?}"
-    );
+    // Still sending (UDP to a closed port is not an error on an unconnected socket): each
+    // feed its own datagram, unless a sync request had the socket at that moment.
+    assert!(st.datagrams_sent >= 9_000, "{st:?}");
+    assert_eq!(st.send_errors, 0, "{st:?}");
     let t = Instant::now();
     drop(client);
     assert!(
@@ -274,23 +273,34 @@ fn coproc_restart_resets_and_resyncs_fast() {
 }
 
 #[test]
-fn queue_overflow_drops_oldest_and_counts() {
+fn concurrent_feeders_lose_nothing_and_count_exactly() {
+    // Four robot threads feeding flat out through a tiny queue: whoever holds the socket sends
+    // the others' samples. Every sample is either sent or counted as dropped, never both, never
+    // neither.
     let mut cfg = config(dead_port());
     cfg.queue_capacity = 4;
-    let client = Client::start(cfg).unwrap();
-    let mut dropped_outcomes = 0;
-    for i in 0..5_000 {
-        match client.feed(None, None, Some(&drive(i as f64))) {
-            FeedOutcome::Queued => {}
-            FeedOutcome::QueueFullDroppedOldest => dropped_outcomes += 1,
-            FeedOutcome::Rejected(r) => panic!("{r}"),
-        }
-    }
-    // Exact once the sender has caught up.
-    assert!(wait_until(Duration::from_secs(2), || {
-        client.status().samples_queued == 5_000
-    }));
-    assert_eq!(client.status().samples_dropped, dropped_outcomes);
+    let client = std::sync::Arc::new(Client::start(cfg).unwrap());
+    let threads: Vec<_> = (0..4)
+        .map(|k| {
+            let client = std::sync::Arc::clone(&client);
+            std::thread::spawn(move || {
+                let mut dropped = 0u64;
+                for i in 0..5_000 {
+                    match client.feed(None, None, Some(&drive((k * 10_000 + i) as f64))) {
+                        FeedOutcome::Queued => {}
+                        FeedOutcome::QueueFullDroppedOldest => dropped += 1,
+                        FeedOutcome::Rejected(r) => panic!("{r}"),
+                    }
+                }
+                dropped
+            })
+        })
+        .collect();
+    let dropped: u64 = threads.into_iter().map(|t| t.join().unwrap()).sum();
+    let st = client.status();
+    assert_eq!(st.samples_queued, 20_000, "{st:?}");
+    assert_eq!(st.samples_dropped, dropped, "{st:?}");
+    assert!(st.datagrams_sent > 0 && st.send_errors == 0, "{st:?}");
 }
 
 #[test]

@@ -18,6 +18,7 @@ const PERIOD: Duration = Duration::from_millis(5);
 fn main() {
     // `cargo bench` passes `--bench`; ignore arguments.
     let bare = bare_udp_echo();
+    let chain = bare_udp_chain();
     let phil = phil_pipeline();
     let row = |name: &str, v: &mut Vec<f64>| {
         let p50 = percentile(v, 50.0).unwrap();
@@ -34,11 +35,17 @@ fn main() {
         1000 / PERIOD.as_millis()
     );
     let (b50, b99) = row("bare UDP echo (reference)", &mut bare.clone());
+    let (c50, c99) = row("bare UDP, phil's 4 hops", &mut chain.clone());
     let (p50, p99) = row("phil feed → pose back", &mut phil.clone());
     println!(
-        "ratio phil / bare:           p50 {:.1}×   p99 {:.1}×",
+        "ratio phil / bare echo:      p50 {:.1}×   p99 {:.1}×",
         p50 / b50,
         p99 / b99
+    );
+    println!(
+        "ratio phil / bare chain:     p50 {:.1}×   p99 {:.1}×",
+        p50 / c50,
+        p99 / c99
     );
 }
 
@@ -70,6 +77,71 @@ fn bare_udp_echo() -> Vec<f64> {
         std::thread::sleep(PERIOD);
     }
     let _ = client.send_to(&[0xFF], addr);
+    out
+}
+
+/// The reference with phil's shape but none of its code: the caller sends a datagram through
+/// three relay threads (standing in for gateway, fusion and publish) to a receiver thread that
+/// the caller watches, as `feed` → pose back does. Four thread wake-ups per trip, like phil's
+/// path; each relay blocks in `recv_from`. On a busy VM each wake-up is a chance of a multi-ms
+/// stall, so this says how much of phil's tail is the machine's.
+fn bare_udp_chain() -> Vec<f64> {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    const HOPS: usize = 3;
+    let sockets: Vec<UdpSocket> = (0..=HOPS + 1)
+        .map(|_| UdpSocket::bind("127.0.0.1:0").unwrap())
+        .collect();
+    let addrs: Vec<_> = sockets.iter().map(|s| s.local_addr().unwrap()).collect();
+    let mut sockets = sockets.into_iter();
+    let out_sock = sockets.next().unwrap();
+    // Relays: socket i forwards to socket i + 1; the last one is the receiver's.
+    for (i, sock) in sockets.by_ref().take(HOPS).enumerate() {
+        let next = addrs[i + 2];
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 1500];
+            while let Ok((n, _)) = sock.recv_from(&mut buf) {
+                let _ = sock.send_to(&buf[..n], next);
+                if n == 1 {
+                    break;
+                }
+            }
+        });
+    }
+    let rx_sock = sockets.next().unwrap();
+    let arrived = Arc::new(AtomicU64::new(0));
+    let rx_arrived = Arc::clone(&arrived);
+    let receiver = std::thread::spawn(move || {
+        let mut buf = [0u8; 1500];
+        while let Ok((n, _)) = rx_sock.recv_from(&mut buf) {
+            if n == 1 {
+                break;
+            }
+            let seq = u64::from_le_bytes(buf[..8].try_into().unwrap());
+            rx_arrived.store(seq, Ordering::Release);
+        }
+    });
+    let first = addrs[1];
+    let mut out = Vec::with_capacity(ROUND_TRIPS);
+    for seq in 1..=ROUND_TRIPS as u64 {
+        let t0 = Instant::now();
+        let mut payload = [0x5Au8; 96];
+        payload[..8].copy_from_slice(&seq.to_le_bytes());
+        let _ = out_sock.send_to(&payload, first);
+        let deadline = t0 + Duration::from_millis(100);
+        while Instant::now() < deadline {
+            if arrived.load(Ordering::Acquire) == seq {
+                out.push(t0.elapsed().as_secs_f64() * 1e6);
+                break;
+            }
+            std::hint::spin_loop();
+        }
+        std::thread::sleep(PERIOD);
+    }
+    // A 1-byte datagram tells each relay, then the receiver, to stop.
+    let _ = out_sock.send_to(&[0xFF], first);
+    let _ = receiver.join();
     out
 }
 

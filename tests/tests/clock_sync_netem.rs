@@ -84,7 +84,8 @@ fn numbered_round_trips(via: SocketAddr, n: u32) -> (BTreeMap<u32, u32>, Vec<u32
         s.send_to(&id.to_le_bytes(), via).unwrap();
         recv_all(Instant::now() + Duration::from_millis(3));
     }
-    recv_all(Instant::now() + Duration::from_millis(300));
+    // Generous: a loaded CI machine can stall the proxy for a while.
+    recv_all(Instant::now() + Duration::from_millis(1000));
     (seen, order)
 }
 
