@@ -104,9 +104,14 @@ impl Ingest {
             self.counters.rejects.record(Reject::UnknownKind);
             return Handled::default();
         }
+        // The robot is whoever sends samples. A sync request alone only names the client while
+        // none is known (so a starting client gets health at once): a `phil-latency` probe of a
+        // live gateway must not divert the robot's poses to itself.
+        let names_client = header.kind == Kind::Samples || self.client.is_none();
         let mut handled = Handled {
             samples: 0,
-            endpoint_changed: self.saw_client(header.team, header.session_id, from, t_recv_us),
+            endpoint_changed: names_client
+                && self.saw_client(header.team, header.session_id, from, t_recv_us),
         };
         for msg in datagram.messages() {
             match msg {
@@ -368,6 +373,37 @@ mod tests {
         let c = ing.client().unwrap();
         assert_eq!(endpoint_addr(&c), FROM.parse::<SocketAddr>().unwrap());
         assert_eq!((c.team, c.last_seen), (1234, Stamp::coproc(555)));
+    }
+
+    #[test]
+    fn a_sync_only_prober_does_not_take_the_robots_poses() {
+        let mut ing = Ingest::new(0);
+        let mut sink = Collect::default();
+        let robot: SocketAddr = FROM.parse().unwrap();
+        let d = datagram(1234, 1, Kind::Samples, &[clock(0, true), drive(10, 0.0)]);
+        assert!(ing.handle(&d, robot, 1, &mut sink).endpoint_changed);
+
+        // A laptop running phil-latency against the live gateway: answered, not the client.
+        let probe: SocketAddr = "10.12.34.5:50000".parse().unwrap();
+        let req = TimeSyncRequest {
+            exchange: 1,
+            t1_robot_us: 5,
+        };
+        let d = datagram(
+            1234,
+            99,
+            Kind::TimeSyncRequest,
+            &[Message::TimeSyncRequest(req)],
+        );
+        assert!(!ing.handle(&d, probe, 2, &mut sink).endpoint_changed);
+        assert_eq!(sink.syncs.len(), 1);
+        assert_eq!(endpoint_addr(&ing.client().unwrap()), robot);
+
+        // The robot's next samples from a new address (a re-plugged cable, DHCP) do move it.
+        let moved: SocketAddr = "10.12.34.2:40001".parse().unwrap();
+        let d = datagram(1234, 1, Kind::Samples, &[clock(0, true), drive(20, 0.0)]);
+        assert!(ing.handle(&d, moved, 3, &mut sink).endpoint_changed);
+        assert_eq!(endpoint_addr(&ing.client().unwrap()), moved);
     }
 
     #[test]
