@@ -68,7 +68,12 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeStart(
         } else {
             Some(env.get_string(&coproc).map_err(jni_err)?.into())
         };
-        let team = u32::try_from(team).unwrap_or(0);
+        let team = u32::try_from(team).map_err(|_| {
+            FfiError::new(
+                PHIL_ERR_BAD_TEAM,
+                format!("phil: team number {team} is not valid: FRC team numbers are 1..=25599"),
+            )
+        })?;
         let config = build_config(team, coproc.as_deref(), None, 0, 0, 0)?;
         h.start(config)
     })

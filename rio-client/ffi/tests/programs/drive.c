@@ -6,7 +6,8 @@
  * tests/tests/bindings.rs): wait for the first pose while standing still, set the pose to
  * (1, 2, 0), then 101 differential samples 10 ms apart at 1 m/s from wheel distance 0 to 1 m,
  * gyro yaw 0, with explicit timestamps; wait for the pose of the last sample and print
- *   POSE x y yaw c0..c8 t_robot_us t_last_us timestamp_fpga_s expected_fpga_s
+ *   POSE x=.. y=.. yaw=.. std_x=.. std_y=.. std_yaw=.. cov0=.. .. cov8=.. t_robot_us=.. t_last_us=..
+ * (and t_fpga=.. expected_t_fpga=.. in fpga mode); every binding's program prints such a line.
  * "fpga" stamps everything on a stand-in FPGA clock 1234.5 s behind the robot clock. */
 #include <math.h>
 #include <stdio.h>
@@ -90,10 +91,12 @@ int main(int argc, char **argv) {
         if (phil_now_us() > deadline) return die("pose of the last sample never came", rc);
         sleep_until_us(phil_now_us() + 2000);
     }
-    printf("POSE %.17g %.17g %.17g", pose.x_m, pose.y_m, pose.yaw_rad);
-    for (int k = 0; k < 9; k++) printf(" %.17g", pose.covariance[k]);
-    printf(" %llu %llu %.17g %.17g\n", (unsigned long long)pose.t_robot_us, (unsigned long long)t_last,
-           pose.timestamp_fpga_s, fpga ? fake_fpga_s(t_last) : NAN);
+    printf("POSE x=%.17g y=%.17g yaw=%.17g std_x=%.17g std_y=%.17g std_yaw=%.17g", pose.x_m, pose.y_m,
+           pose.yaw_rad, pose.std_x_m, pose.std_y_m, pose.std_yaw_rad);
+    for (int k = 0; k < 9; k++) printf(" cov%d=%.17g", k, pose.covariance[k]);
+    printf(" t_robot_us=%llu t_last_us=%llu", (unsigned long long)pose.t_robot_us, (unsigned long long)t_last);
+    if (fpga) printf(" t_fpga=%.17g expected_t_fpga=%.17g", pose.timestamp_fpga_s, fake_fpga_s(t_last));
+    printf("\n");
     rc = phil_close(c);
     if (rc != PHIL_OK) return die("close", rc);
     phil_client_free(c);

@@ -56,9 +56,10 @@ int main(int argc, char **argv) {
         if (phil_now_us() > deadline) return Die("pose of the last sample never came", PHIL_ERR_NO_POSE);
         SleepUntil(phil_now_us() + 2000);
     }
-    std::printf("POSE %.17g %.17g %.17g", pose->x_m, pose->y_m, pose->yaw_rad);
-    for (double c : pose->covariance) std::printf(" %.17g", c);
-    std::printf(" %" PRIu64 " %" PRIu64 " %.17g %.17g\n", pose->t_robot_us, t_last, pose->timestamp_fpga_s,
-                FakeFpga(t_last));
+    std::printf("POSE x=%.17g y=%.17g yaw=%.17g std_x=%.17g std_y=%.17g std_yaw=%.17g", pose->x_m, pose->y_m,
+                pose->yaw_rad, pose->std_x_m, pose->std_y_m, pose->std_yaw_rad);
+    for (int k = 0; k < 9; k++) std::printf(" cov%d=%.17g", k, pose->covariance[k]);
+    std::printf(" t_robot_us=%" PRIu64 " t_last_us=%" PRIu64 " t_fpga=%.17g expected_t_fpga=%.17g\n", pose->t_robot_us,
+                t_last, pose->timestamp_fpga_s, FakeFpga(t_last));
     return phil.Close() == PHIL_OK ? 0 : 1;
 }
