@@ -483,3 +483,129 @@ fn handle_learns_the_fpga_offset_from_feeds() {
     );
     h.close().unwrap();
 }
+
+/// The fields GradleRIO's vendordep loader (NativeUtils `WPIVendorDepsExtension`) reads, and
+/// that they agree with the code they describe.
+#[test]
+fn vendordep_json_has_what_gradlerio_reads() {
+    let root = repo_root();
+    let path = root.join("rio-client/vendordep/phil.json");
+    let text = std::fs::read_to_string(&path).expect("phil.json");
+    let v: serde_json::Value = serde_json::from_str(&text).expect("phil.json is JSON");
+    let s = |obj: &serde_json::Value, k: &str| -> String {
+        obj.get(k)
+            .and_then(|x| x.as_str())
+            .unwrap_or_else(|| panic!("{k} must be a string in {obj}"))
+            .to_string()
+    };
+    let b = |obj: &serde_json::Value, k: &str| -> bool {
+        obj.get(k)
+            .and_then(|x| x.as_bool())
+            .unwrap_or_else(|| panic!("{k} must be a boolean in {obj}"))
+    };
+    let arr = |obj: &serde_json::Value, k: &str| -> Vec<serde_json::Value> {
+        obj.get(k)
+            .and_then(|x| x.as_array())
+            .cloned()
+            .unwrap_or_else(|| panic!("{k} must be an array (the loader refuses a missing one)"))
+    };
+
+    assert_eq!(
+        s(&v, "fileName"),
+        "phil.json",
+        "fileName is the file's own name"
+    );
+    assert_eq!(s(&v, "name"), "phil");
+    let uuid = s(&v, "uuid");
+    let groups: Vec<usize> = uuid.split('-').map(str::len).collect();
+    assert!(
+        groups == [8, 4, 4, 4, 12] && uuid.chars().all(|c| c == '-' || c.is_ascii_hexdigit()),
+        "uuid {uuid} is not a UUID"
+    );
+    let year = s(&v, "frcYear");
+    assert!(
+        year.len() == 4 && year.parse::<u32>().is_ok_and(|y| y >= 2024),
+        "frcYear {year}"
+    );
+    // The version is the crates' (workspace) version.
+    let cargo = std::fs::read_to_string(root.join("Cargo.toml")).unwrap();
+    let ws_version = cargo
+        .lines()
+        .find_map(|l| l.strip_prefix("version = "))
+        .map(|v| v.trim_matches('"').to_string())
+        .expect("workspace version");
+    let version = s(&v, "version");
+    assert_eq!(version, ws_version);
+    let urls = arr(&v, "mavenUrls");
+    assert!(!urls.is_empty());
+    for u in &urls {
+        assert!(u.as_str().is_some_and(|u| u.starts_with("https://")), "{u}");
+    }
+    assert!(s(&v, "jsonUrl").ends_with("/phil.json"));
+
+    let known = [
+        "linuxathena",
+        "linuxarm32",
+        "linuxarm64",
+        "linuxx86-64",
+        "osxuniversal",
+        "windowsx86-64",
+    ];
+    let platforms = |list: Vec<serde_json::Value>| -> Vec<String> {
+        let p: Vec<String> = list
+            .iter()
+            .map(|x| x.as_str().unwrap().to_string())
+            .collect();
+        for x in &p {
+            assert!(known.contains(&x.as_str()), "unknown platform {x}");
+        }
+        assert!(
+            p.iter().any(|x| x == "linuxathena"),
+            "the roboRIO (linuxathena) is missing"
+        );
+        p
+    };
+    let artifact = |a: &serde_json::Value| {
+        assert_eq!(s(a, "groupId"), "org.philfrc");
+        assert!(s(a, "artifactId").starts_with("phil-"));
+        assert_eq!(
+            s(a, "version"),
+            version,
+            "artifact version = vendordep version"
+        );
+    };
+
+    let java = arr(&v, "javaDependencies");
+    assert_eq!(java.len(), 1);
+    artifact(&java[0]);
+    let jni = arr(&v, "jniDependencies");
+    assert_eq!(jni.len(), 1);
+    artifact(&jni[0]);
+    assert!(
+        !b(&jni[0], "isJar"),
+        "the JNI library ships as per-platform zips"
+    );
+    b(&jni[0], "skipInvalidPlatforms");
+    platforms(arr(&jni[0], "validPlatforms"));
+    let cpp = arr(&v, "cppDependencies");
+    assert_eq!(cpp.len(), 1);
+    artifact(&cpp[0]);
+    b(&cpp[0], "sharedLibrary");
+    b(&cpp[0], "skipInvalidPlatforms");
+    assert_eq!(s(&cpp[0], "headerClassifier"), "headers");
+    platforms(arr(&cpp[0], "binaryPlatforms"));
+
+    // libName is the library the crate builds and the Java class loads.
+    let lib_name = s(&cpp[0], "libName");
+    let ffi_toml = std::fs::read_to_string(root.join("rio-client/ffi/Cargo.toml")).unwrap();
+    assert!(
+        ffi_toml.contains(&format!("name = \"{lib_name}\"")),
+        "crate lib name != {lib_name}"
+    );
+    let phil_java = std::fs::read_to_string(
+        root.join("rio-client/java/src/main/java/org/philfrc/phil/Phil.java"),
+    )
+    .unwrap();
+    assert!(phil_java.contains(&format!("System.loadLibrary(\"{lib_name}\")")));
+    assert!(phil_java.starts_with("package org.philfrc.phil;"));
+}
