@@ -130,6 +130,7 @@ run_ssh() {
   cmd="${cmd% }"
   printf '+ ssh %s %s %s\n' "${SSH_OPTS[*]}" "$dest" "$cmd"
   if [ "$DRY_RUN" -eq 0 ]; then
+    # shellcheck disable=SC2029  # expanding here is the point: cmd is already quoted for there
     ssh "${SSH_OPTS[@]}" "$dest" "$cmd"
   fi
 }
