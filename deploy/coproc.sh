@@ -11,7 +11,8 @@
 #
 # Every prerequisite is checked first (Rust target, linker, libclang, ssh, the host answering,
 # sudo and systemd there) and a missing one stops the script saying what to install. --dry-run
-# prints every step and contacts nothing. PHIL_COPROC_LINKER overrides the cross linker.
+# prints every step and contacts nothing. PHIL_COPROC_LINKER overrides the cross linker,
+# PHIL_AARCH64_SYSROOT the aarch64 headers bindgen uses (default /usr/aarch64-linux-gnu).
 set -euo pipefail
 SCRIPT=coproc.sh
 # shellcheck source-path=SCRIPTDIR source=common.sh
@@ -27,7 +28,8 @@ STAGE=/tmp/phil-deploy
 SERVICE=phil-coproc.service
 
 usage() {
-  sed -n '2,18p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'
+  # The comment block at the top of this file.
+  awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"
 }
 
 while [ $# -gt 0 ]; do
@@ -88,7 +90,7 @@ else
     LINKER="${LINKER:-aarch64-linux-gnu-gcc}"
     need "linker $LINKER" "apt-get install gcc-aarch64-linux-gnu (or set PHIL_COPROC_LINKER)"
   fi
-  SYSROOT=/usr/aarch64-linux-gnu
+  SYSROOT="${PHIL_AARCH64_SYSROOT:-/usr/aarch64-linux-gnu}"
   if [ -f "$SYSROOT/include/linux/videodev2.h" ]; then
     have "aarch64 kernel headers"
   else
