@@ -7,11 +7,14 @@ echo "== toolchain components"
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
 echo "== Debian packages the build and tests need"
-# libclang-dev: bindgen for the v4l2 bindings (camera capture).
+# libclang-dev: bindgen for the v4l2 bindings (camera capture). shellcheck: the deploy scripts.
+# g++: the C++ binding test.
 need=()
-for pkg in libclang-dev; do
+for pkg in libclang-dev shellcheck g++; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
+# A JDK (javac 17+) for the Java binding's tests, unless one is on PATH already.
+command -v javac >/dev/null 2>&1 || need+=(openjdk-17-jdk-headless)
 if [ "${#need[@]}" -gt 0 ]; then
   apt-get update -qq
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}"
@@ -33,6 +36,8 @@ cargo clippy --workspace --all-targets --release -- -D warnings
 
 echo "== cargo build --release (binaries the end-to-end tests start)"
 cargo build --workspace --release --bins
+# libphilrio.so / .a, which the bindings tests (C, C++, Java, Python) load and link.
+cargo build --release -p phil-rio-ffi
 
 echo "== cargo test"
 cargo test --workspace --release -- --test-threads=2
