@@ -414,6 +414,7 @@ fn python_binding_matches_the_rust_client_and_survives_misuse() {
     let python = |script: &str, addr: &str| {
         let mut cmd = Command::new("python3");
         cmd.env("PHIL_RIO_LIB", &lib)
+            .env("PYTHONDONTWRITEBYTECODE", "1")
             .env("PYTHONPATH", root.join("rio-client/python"))
             .arg(programs().join("python").join(script))
             .arg(addr);

@@ -146,7 +146,7 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeFeedModules(
             return Err(FfiError::new(PHIL_ERR_NULL, "phil: modules array is null"));
         }
         let len = env.get_array_length(&modules).map_err(jni_err)? as usize;
-        if len == 0 || len % 3 != 0 || len / 3 > MAX_MODULES {
+        if len == 0 || !len.is_multiple_of(3) || len / 3 > MAX_MODULES {
             return Err(FfiError::new(
                 PHIL_ERR_BAD_ARG,
                 "phil: modules must hold 3 numbers (distance m, angle rad, speed m/s) for 1 to 4 \

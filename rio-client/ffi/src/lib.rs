@@ -204,7 +204,7 @@ fn parse_addr(s: &str, default_port: u16, what: &str) -> Result<SocketAddr, FfiE
 
 enum State {
     New,
-    Running(Client),
+    Running(Box<Client>),
     Closed,
 }
 
@@ -242,7 +242,7 @@ impl Handle {
         let mut state = self.state.write().unwrap_or_else(|e| e.into_inner());
         match *state {
             State::New => {
-                *state = State::Running(Client::start(config)?);
+                *state = State::Running(Box::new(Client::start(config)?));
                 Ok(PHIL_OK)
             }
             State::Running(_) => Err(FfiError::new(
@@ -258,9 +258,8 @@ impl Handle {
         let mut state = self.state.write().unwrap_or_else(|e| e.into_inner());
         let old = std::mem::replace(&mut *state, State::Closed);
         drop(state);
-        if let State::Running(client) = old {
-            client.close();
-        }
+        // Dropping the client stops and joins its threads (outside the lock).
+        drop(old);
         Ok(PHIL_OK)
     }
 
