@@ -29,6 +29,8 @@ pub struct Config {
     /// The cameras (`[[camera]]` entries, in camera-ID order); none by default. All run in one
     /// `camera` process, see [`crate::camera::process`].
     pub camera: Vec<crate::camera::config::CameraConfig>,
+    /// NetworkTables 4: the pose and health for robot code and dashboards; see [`crate::nt4`].
+    pub nt: crate::nt4::NtConfig,
 }
 
 impl Default for Config {
@@ -42,6 +44,7 @@ impl Default for Config {
             fusion: FusionConfig::default(),
             ekf: crate::ekf::EkfConfig::default(),
             camera: Vec::new(),
+            nt: crate::nt4::NtConfig::default(),
         }
     }
 }
@@ -266,6 +269,7 @@ impl Config {
         if self.camera.len() > u8::MAX as usize {
             bail!("key `camera`: at most {} cameras", u8::MAX);
         }
+        self.nt.validate()?;
         for (i, c) in self.camera.iter().enumerate() {
             if let Err(e) = c.validate() {
                 bail!("key `camera[{i}]`: {e:#}");

@@ -5,7 +5,7 @@
 //! - [`supervisor`]: starts the others, restarts what dies, stops everything on SIGINT/SIGTERM;
 //! - [`gateway`]: the robot's UDP datagrams in, typed samples out, time-sync replies;
 //! - [`fusion`]: samples in, one pose per drive sample out;
-//! - [`publish`]: poses and health out to the robot.
+//! - [`publish`]: poses and health out to the robot, and onto NetworkTables ([`nt4`]).
 //!
 //! Every timestamp inside the service is on the co-processor clock ([`clock`]).
 
@@ -18,6 +18,7 @@ pub mod fusion;
 pub mod gateway;
 pub mod ipc;
 pub mod logging;
+pub mod nt4;
 pub mod publish;
 pub mod signals;
 pub mod supervisor;

@@ -1,7 +1,9 @@
-//! The publish process: fused poses and service health out to the robot over UDP.
+//! The publish process: fused poses and service health out to the robot over UDP, and onto
+//! NetworkTables ([`crate::nt4`]).
 //!
 //! A process of its own so that sending (and a slow or unreachable robot) can never delay fusion
-//! or the gateway's time-sync replies.
+//! or the gateway's time-sync replies. The NT client is a thread behind a bounded queue: the UDP
+//! send comes first, then one non-blocking hand-off to NT.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
@@ -14,6 +16,7 @@ use crate::config::Config;
 use crate::gateway::ingest::endpoint_addr;
 use crate::ipc::{self, Ipc};
 use crate::logging::Log;
+use crate::nt4::{NtHandle, Update};
 use crate::signals::Signals;
 
 /// Wake at least this often, to pick up inputs published before our listener existed.
@@ -104,6 +107,23 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         errors: 0,
     };
     let mut client: Option<ClientEndpoint> = None;
+    let nt = match config.nt.server_address(config.team) {
+        Some(server) => {
+            log.say(format_args!(
+                "nt: publishing under {} to {server}",
+                config.nt.table
+            ));
+            Some(NtHandle::start(&config.nt, server, log)?)
+        }
+        None => {
+            if config.nt.enabled {
+                log.say(format_args!(
+                    "nt: off (no nt.server and team = 0, so no roboRIO address)"
+                ));
+            }
+            None
+        }
+    };
     log.say(format_args!("ready"));
 
     while !signals.terminate_requested() {
@@ -119,14 +139,29 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         }
         while let Some(h) = health.receive().context("receiving health")? {
             sender.send(client.as_ref(), &Message::Health(*h));
+            if let Some(nt) = &nt {
+                nt.offer(Update::Health(*h));
+            }
         }
         while let Some(p) = poses.receive().context("receiving pose")? {
             sender.send(client.as_ref(), &Message::Pose(*p));
+            if let Some(nt) = &nt {
+                nt.offer(Update::Pose(*p));
+            }
         }
     }
     log.say(format_args!(
         "stopping: {} datagrams sent, {} dropped without a client, {} send errors",
         sender.sent, sender.dropped_no_client, sender.errors
     ));
+    if let Some(nt) = &nt {
+        log.say(format_args!(
+            "nt: {} connections to {}, {} updates dropped, {} bad frames from the server",
+            nt.connects(),
+            nt.server,
+            nt.dropped(),
+            nt.rejected_frames()
+        ));
+    }
     Ok(())
 }
