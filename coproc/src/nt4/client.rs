@@ -30,6 +30,11 @@ pub const PROTOCOL_V40: &str = "networktables.first.wpi.edu";
 
 /// How long the thread waits for an update before looking at the socket again.
 const POLL: Duration = Duration::from_millis(5);
+/// ... and while a time-sync reply is due: its arrival time is the measurement, so it is read
+/// within this of arriving (a reply read 5 ms late would look like a 5 ms round trip).
+const POLL_SYNC: Duration = Duration::from_micros(100);
+/// How long a time-sync reply is waited for that closely.
+const SYNC_REPLY_WAIT: Duration = Duration::from_millis(20);
 /// Time-sync exchanges: a quick burst after connecting, then one a second.
 const SYNC_BURST: u32 = 5;
 const SYNC_BURST_PERIOD: Duration = Duration::from_millis(50);
@@ -169,6 +174,8 @@ struct Conn<'a> {
     sync: TimeSync,
     syncs_sent: u32,
     next_sync: Instant,
+    /// When the last time-sync request went out, while its reply is still awaited.
+    sync_sent_at: Option<Instant>,
     next_ping: Instant,
     last_rx: Instant,
     silence: Duration,
@@ -189,6 +196,7 @@ impl<'a> Conn<'a> {
             sync: TimeSync::new(SYNC_WINDOW),
             syncs_sent: 0,
             next_sync: now,
+            sync_sent_at: None,
             next_ping: now + PING_PERIOD,
             last_rx: now,
             silence: Duration::from_millis(cfg.server_timeout_ms),
@@ -210,7 +218,16 @@ impl<'a> Conn<'a> {
                 }})
             })
             .collect();
-        if let Err(e) = self.send(WsMessage::text(Json::Array(publish).to_string())) {
+        let mut control = publish;
+        // ntcore flushes a client's queued control messages (our announces among them) on the
+        // period of that client's subscriptions: a client without any never hears its announces.
+        // So subscribe, topics only (no values), to our own table.
+        control.push(json!({"method": "subscribe", "params": {
+            "topics": [format!("{}/", self.layout.table)],
+            "subuid": 0,
+            "options": {"topicsonly": true, "prefix": true, "periodic": 0.05}
+        }}));
+        if let Err(e) = self.send(WsMessage::text(Json::Array(control).to_string())) {
             return Exit::Lost(e);
         }
         loop {
@@ -222,6 +239,7 @@ impl<'a> Conn<'a> {
                     return Exit::Lost(e);
                 }
                 self.syncs_sent += 1;
+                self.sync_sent_at = Some(now);
                 self.next_sync = now
                     + if self.syncs_sent < SYNC_BURST {
                         SYNC_BURST_PERIOD
@@ -240,7 +258,11 @@ impl<'a> Conn<'a> {
             }
 
             // Updates from the publish process: wait a little for the first, then take the rest.
-            let first = match rx.recv_timeout(POLL) {
+            let poll = match self.sync_sent_at {
+                Some(t) if now.duration_since(t) < SYNC_REPLY_WAIT => POLL_SYNC,
+                _ => POLL,
+            };
+            let first = match rx.recv_timeout(poll) {
                 Ok(u) => Some(u),
                 Err(RecvTimeoutError::Timeout) => None,
                 Err(RecvTimeoutError::Disconnected) => return Exit::Stop,
@@ -407,6 +429,7 @@ impl<'a> Conn<'a> {
                 && sent >= 0
             {
                 self.sync.on_reply(sent as u64, m.timestamp_us, now);
+                self.sync_sent_at = None;
             }
         }
         true

@@ -45,6 +45,8 @@ pub fn pose2d_struct(x_m: f64, y_m: f64, rotation_rad: f64) -> [u8; 24] {
 /// The topic list for one config, with each topic's publisher id.
 #[derive(Clone, Debug)]
 pub struct Layout {
+    /// The table, without a trailing `/`.
+    pub table: String,
     pub topics: Vec<TopicSpec>,
     pub pose: usize,
     pub stddevs: usize,
@@ -117,6 +119,7 @@ impl Layout {
             nt_rejected_frames: h("nt_rejected_frames", "int"),
         };
         Layout {
+            table: t.to_string(),
             topics,
             pose,
             stddevs,
