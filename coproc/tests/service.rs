@@ -348,6 +348,20 @@ fn team_filter_rejects_other_teams() {
 fn children_do_not_outlive_a_killed_supervisor() {
     let mut svc = Service::start(&unique_instance("orphan"), free_port());
     let kids = svc.wait_children();
+    // Each child says so once it has its signal handling in place; killed before that, it would
+    // die of the parent-death signal without a word, which is not what this test is about.
+    assert!(
+        wait_for(Duration::from_secs(10), || {
+            let log = svc.stderr();
+            ["gateway[", "fusion[", "publish["]
+                .iter()
+                .all(|r| log.contains(r))
+                .then_some(())
+        })
+        .is_some(),
+        "children never logged; stderr:\n{}",
+        svc.stderr()
+    );
     kill(svc.pid, libc::SIGKILL);
     for (pid, role) in &kids {
         assert!(
