@@ -93,21 +93,25 @@ struct Errors {
     median_nees: f64,
 }
 
-fn multi_tag_errors(model: CameraModel, views: usize, seed: u64) -> Errors {
+/// Tag pairs side by side on one face (2026): hubs, outposts, tower walls.
+const PAIRS: [(u16, u16); 6] = [(9, 10), (15, 16), (25, 26), (31, 32), (3, 4), (19, 20)];
+
+fn multi_tag_errors(model: CameraModel, views: usize, seed: u64, cfg: PoseConfig) -> Errors {
+    multi_tag_errors_on(model, &PAIRS, views, seed, cfg)
+}
+
+fn multi_tag_errors_on(
+    model: CameraModel,
+    pairs: &[(u16, u16)],
+    views: usize,
+    seed: u64,
+    cfg: PoseConfig,
+) -> Errors {
     let field = field();
     let renderer = Renderer::new(model, seed);
     let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
-    let mut pipe = pipeline_for(model, PoseConfig::default());
+    let mut pipe = pipeline_for(model, cfg);
     let mut rng = Rng::new(seed);
-    // Tag pairs side by side on one face (2026): hubs, outposts, tower walls.
-    let pairs = [
-        (9u16, 10u16),
-        (15, 16),
-        (25, 26),
-        (31, 32),
-        (3, 4),
-        (19, 20),
-    ];
     let (mut worst_pos, mut worst_rot, mut ss_pos, mut ss_rot) = (0.0f64, 0.0f64, 0.0, 0.0);
     let mut nees = Vec::new();
     for k in 0..views {
@@ -164,13 +168,24 @@ fn describe(name: &str, e: &Errors) {
     );
 }
 
+fn free_6dof() -> PoseConfig {
+    PoseConfig {
+        floor_constraint: false,
+        ..PoseConfig::default()
+    }
+}
+
 #[test]
 fn multi_tag_pose_within_2_cm_and_half_a_degree_at_3_m() {
     // Two tags side by side are the hard multi-tag case (coplanar, ~11 deg across at 3 m): the
     // tilt of their plane trades against position, so single views scatter by what the
-    // covariance predicts. The requirement is held on the RMS over views.
-    let e = multi_tag_errors(lens_hd(), 36, 99);
-    describe("1280x800, two coplanar tags at 3 m, 36 views", &e);
+    // covariance predicts. The requirement is held on the RMS over views. The published fix
+    // (the default config) holds the robot level on the floor through the mount.
+    let e = multi_tag_errors(lens_hd(), 36, 99, PoseConfig::default());
+    describe(
+        "1280x800, two coplanar tags at 3 m, 36 views, floor-constrained",
+        &e,
+    );
     assert!(e.rms_pos_m < 0.02, "position error RMS {} m", e.rms_pos_m);
     assert!(
         e.rms_rot_rad < 0.5f64.to_radians(),
@@ -185,14 +200,149 @@ fn multi_tag_pose_within_2_cm_and_half_a_degree_at_3_m() {
         e.median_nees
     );
 
-    // The same at 640x480: half the focal length, about twice the error, and the covariance says
-    // so. Reported, and its honesty checked.
-    let e = multi_tag_errors(lens(), 36, 7);
-    describe("640x480, two coplanar tags at 3 m, 36 views", &e);
+    // The free 6-DoF solve on the same views, for comparison; its covariance is honest too.
+    let e = multi_tag_errors(lens_hd(), 36, 99, free_6dof());
+    describe(
+        "1280x800, two coplanar tags at 3 m, 36 views, free 6-DoF",
+        &e,
+    );
     assert!(
         (0.5..7.0).contains(&e.median_nees),
         "median NEES {}",
         e.median_nees
+    );
+}
+
+#[test]
+fn multi_tag_pose_at_640x480_within_2_cm_and_half_a_degree_on_the_floor() {
+    // Half the focal length of the 1280x800 camera: the free 6-DoF solve trades the tags' tilt
+    // against position too loosely for 2 cm. But the robot stands on the floor and the mount
+    // gives the camera's height, roll and pitch (default σ 5 mm and 0.1 deg): the solve is
+    // left with x, y and yaw, and the tags' elevation above the camera now measures distance.
+    let free = multi_tag_errors(lens(), 36, 7, free_6dof());
+    describe(
+        "640x480, two coplanar tags at 3 m, 36 views, free 6-DoF",
+        &free,
+    );
+    let all = multi_tag_errors(lens(), 36, 7, PoseConfig::default());
+    describe(
+        "640x480, two coplanar tags at 3 m, 36 views, floor-constrained",
+        &all,
+    );
+    assert!(
+        all.rms_pos_m < 0.7 * free.rms_pos_m && all.rms_rot_rad < 0.7 * free.rms_rot_rad,
+        "the floor constraint did not help"
+    );
+    // The hub tags (1.12 m up, 0.67 m above the camera), over three sets of views.
+    let hubs = [(9u16, 10u16), (25, 26), (3, 4), (19, 20)];
+    for seed in [7u64, 1234, 99] {
+        let e = multi_tag_errors_on(lens(), &hubs, 48, seed, PoseConfig::default());
+        describe(
+            &format!("640x480, hub tag pairs at 3 m, 48 views (seed {seed}), floor-constrained"),
+            &e,
+        );
+        assert!(e.rms_pos_m < 0.02, "position error RMS {} m", e.rms_pos_m);
+        assert!(
+            e.rms_rot_rad < 0.5f64.to_radians(),
+            "rotation error RMS {} deg",
+            e.rms_rot_rad.to_degrees()
+        );
+        assert!(
+            (0.3..7.0).contains(&e.median_nees),
+            "median NEES {}",
+            e.median_nees
+        );
+    }
+    // Tower and outpost tags (0.55 m up) sit at the camera's own height: their elevation says
+    // nothing about distance, the pair's ~8 deg baseline is all there is, and the requirement is
+    // out of reach at 640x480. Reported, and the covariance must say so (honest NEES).
+    let e = multi_tag_errors_on(lens(), &[(15, 16), (31, 32)], 48, 7, PoseConfig::default());
+    describe(
+        "640x480, tag pairs level with the camera at 3 m, 48 views, floor-constrained",
+        &e,
+    );
+    assert!(
+        (0.3..7.0).contains(&e.median_nees),
+        "median NEES {}",
+        e.median_nees
+    );
+}
+
+#[test]
+fn floor_constrained_solve_with_a_wrong_mount_is_rejected_not_trusted() {
+    let field = field();
+    let model = lens();
+    let renderer = Renderer::new(model, 21);
+    let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
+    let mut rng = Rng::new(77);
+    // The camera really sits 8 cm lower and tilts 3 deg further up than the config says.
+    let real = Mount::new([0.25, 0.05, 0.37], [0.0, (-15f64).to_radians(), 0.0]);
+    let mut right = pipeline(PoseConfig::default());
+    let mut wrong = pipeline_for(model, PoseConfig::default());
+    let views = 12;
+    for k in 0..views {
+        let (a, b) = [(9u16, 10u16), (25, 26), (3, 4), (19, 20)][k % 4];
+        let truth = robot_facing(&field, a, b, rng.range(2.9, 3.1), rng.range(-0.3, 0.3));
+        // `wrong` believes `mount()`; the frames come from `real`.
+        let r = renderer.render(
+            &scene,
+            &real.field_from_optical(&isometry_from_pose2d(&truth)),
+            &imaging(&mut rng),
+        );
+        let out = wrong.process(&frame(&r, 1000, k as u64), None).unwrap();
+        assert!(out.accepted.len() >= 2, "view {k}: tags not seen");
+        if let Some(fix) = out.fix {
+            let p = fix.vision.pose;
+            let err = (p.x_m - truth.x_m).hypot(p.y_m - truth.y_m);
+            panic!(
+                "view {k}: a wrong mount gave a fix {err:.3} m off, rms {:.2} px",
+                fix.reprojection_error_px
+            );
+        }
+        // The same scene through the mount it was rendered with is fine.
+        let ok = mount().field_from_optical(&isometry_from_pose2d(&truth));
+        let r = renderer.render(&scene, &ok, &imaging(&mut rng));
+        assert!(
+            right
+                .process(&frame(&r, 1000, k as u64), None)
+                .unwrap()
+                .fix
+                .is_some(),
+            "view {k}: no fix with the right mount ({:?})",
+            right.counters.fixes_rejected
+        );
+    }
+    let c = wrong.counters.fixes_rejected;
+    println!("wrong mount, {views} views: fixes rejected {c:?}");
+    assert_eq!(
+        c.floor + c.reprojection + c.implausible,
+        views as u64,
+        "{c:?}"
+    );
+    assert!(c.floor > 0, "the floor gate never fired: {c:?}");
+    // Without the constraint the same frames give fixes: what the gate protects fusion from.
+    let mut free = pipeline_for(model, free_6dof());
+    let mut rng = Rng::new(77);
+    let mut free_fixes = 0;
+    let mut worst_free_m = 0.0f64;
+    for k in 0..views {
+        let (a, b) = [(9u16, 10u16), (25, 26), (3, 4), (19, 20)][k % 4];
+        let truth = robot_facing(&field, a, b, rng.range(2.9, 3.1), rng.range(-0.3, 0.3));
+        let r = renderer.render(
+            &scene,
+            &real.field_from_optical(&isometry_from_pose2d(&truth)),
+            &imaging(&mut rng),
+        );
+        let _ = imaging(&mut rng);
+        if let Some(f) = free.process(&frame(&r, 1000, k as u64), None).unwrap().fix {
+            free_fixes += 1;
+            worst_free_m = worst_free_m
+                .max((f.vision.pose.x_m - truth.x_m).hypot(f.vision.pose.y_m - truth.y_m));
+        }
+    }
+    println!(
+        "the same frames unconstrained: {free_fixes} fixes, worst robot position error {:.1} cm",
+        worst_free_m * 100.0
     );
 }
 

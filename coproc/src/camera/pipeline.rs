@@ -2,6 +2,9 @@
 //!
 //! Decision rules, in order:
 //! - two or more field tags: multi-tag PnP, unambiguous; its heading also teaches the gyro offset;
+//!   with `floor_constraint` (the default) that solve is refined with the robot held level on the
+//!   floor up to the mount's uncertainty (`floor_height_sigma_m`, `floor_level_sigma_rad`), and
+//!   the fix is dropped when the floor does not fit (`max_floor_chi2`: a wrong mount);
 //! - one tag with a gyro heading available: the gyro-constrained planar solve (robot level on the
 //!   floor, yaw prior), which picks the right one of IPPE's two poses;
 //! - one tag without gyro: the better IPPE pose, dropped when its ambiguity ratio is too high;
@@ -23,6 +26,14 @@ use super::geometry::{Mount, field_from_camera, isometry_from_pose2d, pose2d_fro
 use super::model::CameraModel;
 use super::pose::{self, CameraSolve, TagObservation, planar};
 use super::yaw::GyroHeading;
+
+/// Default σ of the camera height the mount gives, m: a rigid mount, measured.
+pub const FLOOR_HEIGHT_SIGMA_M: f64 = 0.005;
+/// Default σ of the camera roll / pitch the mount gives, rad (0.1°): a rigid mount whose angles
+/// were calibrated (e.g. from a multi-tag view at rest); raise it for a robot that rocks.
+pub const FLOOR_LEVEL_SIGMA_RAD: f64 = 0.0017;
+/// Default floor-consistency gate: χ²(3) at 99.99 % is 21.1; corner noise is not Gaussian.
+pub const MAX_FLOOR_CHI2: f64 = 30.0;
 
 /// Pose-solve settings and sanity limits.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -51,6 +62,17 @@ pub struct PoseConfig {
     pub gyro_offset_window_s: f64,
     /// Multi-tag fixes teach the gyro offset only when their yaw σ is below this, rad.
     pub learn_offset_max_sigma_rad: f64,
+    /// Multi-tag: the published fix comes from the solve with the robot held level on the floor
+    /// (its height, roll and pitch known through the mount, up to the two σ below); off = the
+    /// free 6-DoF solve.
+    pub floor_constraint: bool,
+    /// σ of the camera's height as the mount gives it (mount error, suspension), m.
+    pub floor_height_sigma_m: f64,
+    /// σ of the camera's roll and pitch as the mount gives them (mount error, robot rocking), rad.
+    pub floor_level_sigma_rad: f64,
+    /// Drop a floor-constrained fix when corners + floor fit worse than the free solve by more
+    /// than this (in corner variances; about χ²(3) for a right mount): the mount is wrong.
+    pub max_floor_chi2: f64,
 }
 
 impl Default for PoseConfig {
@@ -66,6 +88,10 @@ impl Default for PoseConfig {
             gyro_sigma_rad: 0.02,
             gyro_offset_window_s: 30.0,
             learn_offset_max_sigma_rad: 0.02,
+            floor_constraint: true,
+            floor_height_sigma_m: FLOOR_HEIGHT_SIGMA_M,
+            floor_level_sigma_rad: FLOOR_LEVEL_SIGMA_RAD,
+            max_floor_chi2: MAX_FLOOR_CHI2,
         }
     }
 }
@@ -85,6 +111,9 @@ impl PoseConfig {
                 "learn_offset_max_sigma_rad",
                 self.learn_offset_max_sigma_rad,
             ),
+            ("floor_height_sigma_m", self.floor_height_sigma_m),
+            ("floor_level_sigma_rad", self.floor_level_sigma_rad),
+            ("max_floor_chi2", self.max_floor_chi2),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 anyhow::bail!("{k} must be a non-negative number");
@@ -92,6 +121,9 @@ impl PoseConfig {
         }
         if self.gyro_sigma_rad <= 0.0 {
             anyhow::bail!("gyro_sigma_rad must be positive");
+        }
+        if self.floor_height_sigma_m <= 0.0 || self.floor_level_sigma_rad <= 0.0 {
+            anyhow::bail!("floor_height_sigma_m and floor_level_sigma_rad must be positive");
         }
         Ok(())
     }
@@ -109,6 +141,8 @@ pub struct FixRejections {
     pub reprojection: u64,
     /// Robot off the floor, tilted, or off the field.
     pub implausible: u64,
+    /// Multi-tag corners do not fit a level robot at the mount's height: the mount is wrong.
+    pub floor: u64,
 }
 
 /// Why one frame with tags gave no fix.
@@ -119,6 +153,7 @@ pub enum Reject {
     Ambiguous,
     Reprojection,
     Implausible,
+    Floor,
 }
 
 impl FixRejections {
@@ -129,11 +164,17 @@ impl FixRejections {
             Reject::Ambiguous => self.ambiguous += 1,
             Reject::Reprojection => self.reprojection += 1,
             Reject::Implausible => self.implausible += 1,
+            Reject::Floor => self.floor += 1,
         }
     }
 
     pub fn total(&self) -> u64 {
-        self.undistort + self.solve + self.ambiguous + self.reprojection + self.implausible
+        self.undistort
+            + self.solve
+            + self.ambiguous
+            + self.reprojection
+            + self.implausible
+            + self.floor
     }
 }
 
@@ -404,9 +445,46 @@ impl Pipeline {
         {
             return (Some(solve), Err(Reject::Implausible));
         }
+        if !(self.cfg.floor_constraint && solve.tags_used >= 2) {
+            return (
+                Some(solve),
+                Ok(make(pose, &cov, field_from_optical, solve.rms_px, false)),
+            );
+        }
+        let sigmas = pose::FloorSigmas {
+            height_m: self.cfg.floor_height_sigma_m,
+            level_rad: self.cfg.floor_level_sigma_rad,
+        };
+        let Some(floor) =
+            pose::solve_on_floor(&obs, self.tag_size_m, focal, &solve, &self.mount, sigmas)
+        else {
+            return (Some(solve), Err(Reject::Solve));
+        };
+        if floor.rms_px > self.cfg.max_reprojection_error_px {
+            return (Some(solve), Err(Reject::Reprojection));
+        }
+        if floor.chi2_increase > self.cfg.max_floor_chi2 {
+            return (Some(solve), Err(Reject::Floor));
+        }
+        let (pose, cov) =
+            pose::robot_pose(&floor.optical_from_field, &floor.covariance, &self.mount);
+        if !self
+            .field
+            .on_field(pose.x_m, pose.y_m, self.cfg.field_margin_m)
+            || !pose.is_finite()
+            || !cov.iter().all(|v| v.is_finite())
+        {
+            return (Some(solve), Err(Reject::Implausible));
+        }
         (
             Some(solve),
-            Ok(make(pose, &cov, field_from_optical, solve.rms_px, false)),
+            Ok(make(
+                pose,
+                &cov,
+                floor.optical_from_field.inverse(),
+                floor.rms_px,
+                false,
+            )),
         )
     }
 

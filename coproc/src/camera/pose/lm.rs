@@ -5,15 +5,69 @@
 //! `T ← (Exp(ω), ρ) ∘ T`, i.e. every camera-frame point moves as `P ← Exp(ω)·P + ρ`, whose
 //! Jacobian is `[−[P]×  I]`. Residuals are in pixels: normalised-coordinate errors times the focal
 //! lengths, so the covariance's scale is the corner noise measured in pixels.
+//!
+//! An optional [`FloorPrior`] adds three soft residuals for a camera on a robot standing on the
+//! floor: the robot origin's height and the two components of its tilt, each zero with the mount's
+//! uncertainty as σ. They are weighed against the corners in pixel units (`σ_px / σ_prior`), so
+//! σ_px²·(JᵀJ)⁻¹ stays the covariance of the whole solve, prior included.
 
 use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+
+/// The robot stands level on the floor, up to the mount's uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FloorPrior {
+    /// The robot frame in optical coordinates: the mount, inverted.
+    pub optical_from_robot: Isometry3<f64>,
+    /// σ of the robot origin's height above the floor (camera height error of the mount), m.
+    pub height_sigma_m: f64,
+    /// σ of each tilt component (mount roll / pitch error, robot rocking), rad.
+    pub level_sigma_rad: f64,
+    /// The corner noise the prior is weighed against, px.
+    pub sigma_px: f64,
+}
+
+impl FloorPrior {
+    /// The three weighted residuals (px units) at `optical_from_field`.
+    pub fn residuals(&self, t: &Isometry3<f64>) -> Vector3<f64> {
+        let field_from_robot = t.inverse() * self.optical_from_robot;
+        let up = field_from_robot.rotation * Vector3::z();
+        Vector3::new(
+            field_from_robot.translation.z / self.height_sigma_m,
+            up.x / self.level_sigma_rad,
+            up.y / self.level_sigma_rad,
+        ) * self.sigma_px
+    }
+
+    /// Residuals and their Jacobian in δ (central differences: three cheap residuals).
+    fn linearize(&self, t: &Isometry3<f64>) -> (Vector3<f64>, nalgebra::Matrix3x6<f64>) {
+        let r = self.residuals(t);
+        let mut j = nalgebra::Matrix3x6::zeros();
+        let h = 1e-7;
+        for k in 0..6 {
+            let mut d = Vector6::zeros();
+            d[k] = h;
+            let a = self.residuals(&apply_step(t, &d));
+            let b = self.residuals(&apply_step(t, &(-d)));
+            j.set_column(k, &((a - b) / (2.0 * h)));
+        }
+        (r, j)
+    }
+
+    pub fn is_valid(&self) -> bool {
+        [self.height_sigma_m, self.level_sigma_rad, self.sigma_px]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
+    }
+}
 
 /// Result of a refinement.
 #[derive(Clone, Copy, Debug)]
 pub struct Refined {
     pub optical_from_field: Isometry3<f64>,
-    /// Sum of squared pixel residuals.
+    /// Sum of squared pixel residuals (the prior's not included).
     pub cost_px2: f64,
+    /// Sum of the prior's squared weighted residuals (px²); 0 without a prior.
+    pub prior_cost_px2: f64,
     /// JᵀJ at the solution (px² per unit δ²): the information matrix up to the noise variance.
     pub jtj: Matrix6<f64>,
     pub points: usize,
@@ -24,15 +78,31 @@ impl Refined {
         (self.cost_px2 / self.points.max(1) as f64).sqrt()
     }
 
+    /// The corner noise estimated from the residual (six parameters fitted), never below
+    /// `min_sigma_px`.
+    pub fn sigma_px(&self, min_sigma_px: f64) -> f64 {
+        let dof = (2 * self.points).saturating_sub(6).max(1) as f64;
+        (self.cost_px2 / dof)
+            .max(min_sigma_px * min_sigma_px)
+            .sqrt()
+    }
+
     /// Covariance of δ: σ²·(JᵀJ)⁻¹, σ² estimated from the residual (sum of squares over the
     /// degrees of freedom left), never below `min_sigma_px`² — with one tag only two degrees of
     /// freedom remain and a lucky near-zero residual would otherwise claim absurd confidence.
     pub fn covariance(&self, min_sigma_px: f64) -> Option<Matrix6<f64>> {
-        let dof = (2 * self.points).saturating_sub(6).max(1) as f64;
-        let sigma2 = (self.cost_px2 / dof).max(min_sigma_px * min_sigma_px);
+        let sigma = self.sigma_px(min_sigma_px);
         let inv = self.jtj.try_inverse()?;
-        let cov = inv * sigma2;
+        let cov = inv * (sigma * sigma);
         // Symmetrise away round-off; a non-positive diagonal means the geometry is degenerate.
+        let cov = 0.5 * (cov + cov.transpose());
+        (cov.diagonal().iter().all(|v| v.is_finite() && *v > 0.0)).then_some(cov)
+    }
+
+    /// Covariance of δ for a known corner noise: σ²·(JᵀJ)⁻¹. With a [`FloorPrior`] weighed
+    /// against the same σ, this is the posterior of corners and prior together.
+    pub fn covariance_for_sigma(&self, sigma_px: f64) -> Option<Matrix6<f64>> {
+        let cov = self.jtj.try_inverse()? * (sigma_px * sigma_px);
         let cov = 0.5 * (cov + cov.transpose());
         (cov.diagonal().iter().all(|v| v.is_finite() && *v > 0.0)).then_some(cov)
     }
@@ -108,11 +178,56 @@ pub fn refine(
     focal_px: [f64; 2],
     max_iterations: usize,
 ) -> Option<Refined> {
-    if points.len() != obs.len() || points.len() < 3 {
+    refine_with_prior(init, points, obs, focal_px, max_iterations, None)
+}
+
+/// Pixel cost plus the prior's.
+fn total_cost(
+    t: &Isometry3<f64>,
+    points: &[Point3<f64>],
+    obs: &[[f64; 2]],
+    focal_px: [f64; 2],
+    prior: Option<&FloorPrior>,
+) -> Option<f64> {
+    let c = cost(t, points, obs, focal_px)?;
+    Some(c + prior.map_or(0.0, |p| p.residuals(t).norm_squared()))
+}
+
+/// Linearisation of corners and prior: (JᵀJ, Jᵀr, pixel cost, prior cost).
+fn linearize_all(
+    t: &Isometry3<f64>,
+    points: &[Point3<f64>],
+    obs: &[[f64; 2]],
+    focal_px: [f64; 2],
+    prior: Option<&FloorPrior>,
+) -> Option<(Matrix6<f64>, Vector6<f64>, f64, f64)> {
+    let (mut jtj, mut jtr, c) = linearize(t, points, obs, focal_px)?;
+    let mut pc = 0.0;
+    if let Some(p) = prior {
+        let (r, j) = p.linearize(t);
+        jtj += j.transpose() * j;
+        jtr += j.transpose() * r;
+        pc = r.norm_squared();
+    }
+    Some((jtj, jtr, c, pc))
+}
+
+/// [`refine`] with an optional floor prior; `None` also for an invalid prior.
+pub fn refine_with_prior(
+    init: &Isometry3<f64>,
+    points: &[Point3<f64>],
+    obs: &[[f64; 2]],
+    focal_px: [f64; 2],
+    max_iterations: usize,
+    prior: Option<&FloorPrior>,
+) -> Option<Refined> {
+    if points.len() != obs.len() || points.len() < 3 || prior.is_some_and(|p| !p.is_valid()) {
         return None;
     }
     let mut t = *init;
-    let (mut jtj, mut jtr, mut c) = linearize(&t, points, obs, focal_px)?;
+    let (mut jtj, mut jtr, mut c_px, mut c_prior) =
+        linearize_all(&t, points, obs, focal_px, prior)?;
+    let mut c = c_px + c_prior;
     let mut lambda = 1e-3;
     for _ in 0..max_iterations {
         let mut a = jtj;
@@ -127,14 +242,15 @@ pub fn refine(
             continue;
         };
         let candidate = apply_step(&t, &step);
-        match cost(&candidate, points, obs, focal_px) {
+        match total_cost(&candidate, points, obs, focal_px, prior) {
             Some(nc) if nc < c => {
                 let improvement = c - nc;
                 t = candidate;
-                let Some(lin) = linearize(&t, points, obs, focal_px) else {
+                let Some(lin) = linearize_all(&t, points, obs, focal_px, prior) else {
                     break;
                 };
-                (jtj, jtr, c) = lin;
+                (jtj, jtr, c_px, c_prior) = lin;
+                c = c_px + c_prior;
                 lambda = (lambda / 3.0).max(1e-12);
                 if improvement <= 1e-12 * (1.0 + c) || step.norm() < 1e-12 {
                     break;
@@ -150,7 +266,8 @@ pub fn refine(
     }
     Some(Refined {
         optical_from_field: t,
-        cost_px2: c,
+        cost_px2: c_px,
+        prior_cost_px2: c_prior,
         jtj,
         points: points.len(),
     })

@@ -32,6 +32,8 @@ pub struct CameraSolve {
     /// Covariance of the left perturbation δ = (ω rad, ρ m) of `optical_from_field`.
     pub covariance: Matrix6<f64>,
     pub rms_px: f64,
+    /// Corner noise behind `covariance` (residual-estimated, floored), px.
+    pub sigma_px: f64,
     pub tags_used: usize,
     /// Single tag: RMS error of the best solution over the other's (0..1, near 1 = ambiguous);
     /// 0 for multi-tag.
@@ -96,6 +98,7 @@ pub fn solve(
             optical_from_field: best.optical_from_field,
             covariance: best.covariance(min_sigma_px)?,
             rms_px: best.rms_px(),
+            sigma_px: best.sigma_px(min_sigma_px),
             tags_used: 1,
             ambiguity,
             alternative: alt.map(|a| a.optical_from_field),
@@ -116,9 +119,71 @@ pub fn solve(
         optical_from_field: best.optical_from_field,
         covariance: best.covariance(min_sigma_px)?,
         rms_px: best.rms_px(),
+        sigma_px: best.sigma_px(min_sigma_px),
         tags_used: obs.len(),
         ambiguity: 0.0,
         alternative: None,
+    })
+}
+
+/// How level the robot is known to stand: the mount's uncertainty as the floor prior's σ.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FloorSigmas {
+    /// Camera height error of the mount (and the robot's own bounce), m.
+    pub height_m: f64,
+    /// Mount roll / pitch error (and the robot rocking on its wheels), rad.
+    pub level_rad: f64,
+}
+
+/// A solve with the robot held (softly) level on the floor.
+#[derive(Clone, Copy, Debug)]
+pub struct FloorSolve {
+    pub optical_from_field: Isometry3<f64>,
+    /// Covariance of δ (corners and floor prior together), as in [`CameraSolve::covariance`].
+    pub covariance: Matrix6<f64>,
+    /// RMS pixel reprojection error of the corners (the prior not included).
+    pub rms_px: f64,
+    /// How much worse corners + prior fit than the free 6-DoF solve, in units of the corner
+    /// variance: about χ²(3) when the mount is right, large when it is not.
+    pub chi2_increase: f64,
+}
+
+/// Refines `free` (the unconstrained multi-tag solve) with the floor prior of `mount`: the
+/// robot's height, roll and pitch are known up to `sigmas`, so the solve trades only x, y and
+/// yaw against the corners. The corner noise is the free solve's (`free.sigma_px`).
+pub fn solve_on_floor(
+    obs: &[TagObservation],
+    tag_size_m: f64,
+    focal_px: [f64; 2],
+    free: &CameraSolve,
+    mount: &Mount,
+    sigmas: FloorSigmas,
+) -> Option<FloorSolve> {
+    let prior = lm::FloorPrior {
+        optical_from_robot: mount.robot_from_optical().inverse(),
+        height_sigma_m: sigmas.height_m,
+        level_sigma_rad: sigmas.level_rad,
+        sigma_px: free.sigma_px,
+    };
+    if !prior.is_valid() {
+        return None;
+    }
+    let (points, norm) = flatten(obs, tag_size_m);
+    let free_cost = lm::cost(&free.optical_from_field, &points, &norm, focal_px)?;
+    let r = lm::refine_with_prior(
+        &free.optical_from_field,
+        &points,
+        &norm,
+        focal_px,
+        MAX_ITERATIONS,
+        Some(&prior),
+    )?;
+    let s2 = free.sigma_px * free.sigma_px;
+    Some(FloorSolve {
+        optical_from_field: r.optical_from_field,
+        covariance: r.covariance_for_sigma(free.sigma_px)?,
+        rms_px: r.rms_px(),
+        chi2_increase: ((r.cost_px2 + r.prior_cost_px2 - free_cost) / s2).max(0.0),
     })
 }
 
