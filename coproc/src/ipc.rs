@@ -56,9 +56,27 @@ pub const TAG_DETECTIONS: Topic<TagDetections> = Topic::new("camera/detections",
 /// Simulator (demo) → synthetic camera: the true robot pose each tick; see
 /// [`crate::camera::sim_truth`].
 pub const SIM_TRUTH: Topic<PoseEstimate> = Topic::new("sim/truth", 64);
+/// What fusion did with its inputs so far, for tools (the demo); see [`FusionCounters`].
+pub const FUSION_COUNTERS: Topic<FusionCounters> = Topic::new("fusion/counters", 4);
 /// Supervisor → gateway: total child restarts. A plain counter until phil-wire has a message
 /// for supervisor status.
 pub const RESTARTS: Topic<u64> = Topic::new("supervisor/restarts", 1);
+
+/// Fusion's running totals since it (re)started, published after every batch with a camera fix
+/// and at least every [`FUSION_COUNTERS_PERIOD_US`] while inputs arrive.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
+pub struct FusionCounters {
+    /// When published, co-processor clock.
+    pub published_coproc_us: u64,
+    pub drive_received: u64,
+    pub vision_received: u64,
+    pub vision_accepted: u64,
+    pub vision_rejected: u64,
+    pub vision_too_old: u64,
+}
+
+pub const FUSION_COUNTERS_PERIOD_US: u64 = 200_000;
 
 /// Wakes the fusion process: new samples are waiting.
 pub const FUSION_WAKE: &str = "fusion/wake";

@@ -229,4 +229,55 @@ fn demo_runs_and_reports_json() {
     );
     assert!(v["e2e_latency_us"]["p50"].as_f64().unwrap() > 0.0);
     assert!(v["position_rmse_m"].as_f64().unwrap() < 0.5);
+    for key in ["baseline", "e2e_latency_us"] {
+        assert!(v.get(key).is_some(), "missing {key} in {last}");
+    }
+    // By default the fixes come from the service's synthetic camera, through the camera process
+    // and iceoryx2, and fusion applies them.
+    assert_eq!(v["vision_source"], "camera", "{last}");
+    let frames = v["camera_frames"].as_f64().unwrap();
+    let published = v["camera_fixes_published"].as_f64().unwrap();
+    let accepted = v["fusion_vision_accepted"].as_f64().unwrap();
+    assert!(
+        v["camera_fps"].as_f64().unwrap() > 10.0,
+        "camera at {} fps",
+        v["camera_fps"]
+    );
+    assert!(
+        published > 0.3 * frames,
+        "{published} fixes from {frames} frames"
+    );
+    assert!(
+        accepted > 0.8 * published && accepted <= published,
+        "fusion accepted {accepted} of {published} camera fixes"
+    );
+    assert_eq!(v["vision_fixes_sent"].as_f64(), Some(0.0));
+    let rmse = v["position_rmse_m"].as_f64().unwrap();
+    let baseline = v["baseline"]["position_rmse_m"].as_f64().unwrap();
+    assert!(
+        rmse < baseline,
+        "camera-fused rmse {rmse} m not below dead reckoning's {baseline} m"
+    );
+}
+
+#[test]
+fn demo_without_vision_uses_no_camera() {
+    let demo = phil_tools::coproc_process::find_coproc_binary()
+        .unwrap()
+        .with_file_name("phil-demo");
+    let out = std::process::Command::new(&demo)
+        .args(["--duration", "3", "--json", "--no-vision"])
+        .output()
+        .expect("run phil-demo");
+    assert!(
+        out.status.success(),
+        "phil-demo failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout.lines().last().expect("json line");
+    let v: serde_json::Value = serde_json::from_str(last).expect("last line is JSON");
+    assert_eq!(v["vision_source"], "off", "{last}");
+    assert_eq!(v["camera_frames"].as_f64(), Some(0.0), "{last}");
+    assert_eq!(v["fusion_vision_accepted"].as_f64(), Some(0.0), "{last}");
 }

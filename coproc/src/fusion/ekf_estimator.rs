@@ -48,6 +48,9 @@ impl Estimator for EkfEstimator {
             drive_rejected: c.rejected.wheels,
             set_pose_accepted: c.set_pose_accepted,
             drive_out_of_order: c.too_old + c.duplicates,
+            vision_accepted: c.vision_accepted,
+            vision_rejected: c.rejected.vision.iter().sum(),
+            vision_too_old: c.too_old_vision,
             ..EstimatorCounters::default()
         }
     }

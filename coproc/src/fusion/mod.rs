@@ -50,4 +50,10 @@ pub struct EstimatorCounters {
     pub drive_reinitialised: u64,
     pub set_pose_accepted: u64,
     pub set_pose_rejected: u64,
+    /// Camera fixes applied to the estimate.
+    pub vision_accepted: u64,
+    /// Camera fixes gated out (chi-square, invalid or inconsistent).
+    pub vision_rejected: u64,
+    /// Camera fixes older than the history: dropped.
+    pub vision_too_old: u64,
 }

@@ -50,6 +50,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let wake = ipc::listener(&node, inst, ipc::FUSION_WAKE)?;
     let poses = ipc::publisher(&node, inst, &ipc::POSE)?;
     let wake_publish = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
+    let counters_out = ipc::publisher(&node, inst, &ipc::FUSION_COUNTERS)?;
+    let mut totals = ipc::FusionCounters::default();
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
@@ -90,14 +92,17 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         }
         while let Some(s) = vision.receive().context("receiving vision")? {
             batch.push(Input::Vision(*s));
+            totals.vision_received += 1;
         }
         while let Some(s) = drive.receive().context("receiving drive")? {
             batch.push(Input::Drive(*s));
+            totals.drive_received += 1;
         }
         if batch.is_empty() {
             continue;
         }
         batch.sort_by_key(Input::order_key);
+        let had_vision = batch.iter().any(|i| matches!(i, Input::Vision(_)));
         let mut published = 0;
         for input in &batch {
             match input {
@@ -120,11 +125,28 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         if published > 0 && wake_publish.notify().is_err() {
             errors += 1;
         }
+        let now = monotonic_us();
+        if had_vision
+            || now.saturating_sub(totals.published_coproc_us) >= ipc::FUSION_COUNTERS_PERIOD_US
+        {
+            let c = estimator.counters();
+            totals.published_coproc_us = now;
+            totals.vision_accepted = c.vision_accepted;
+            totals.vision_rejected = c.vision_rejected;
+            totals.vision_too_old = c.vision_too_old;
+            errors += counters_out.send_copy(totals).is_err() as u64;
+        }
     }
     let c = estimator.counters();
     log.say(format_args!(
-        "stopping: {seq} poses, {} drive samples out of order, {} rejected, {errors} send errors",
-        c.drive_out_of_order, c.drive_rejected
+        "stopping: {seq} poses, {} drive samples out of order, {} rejected; vision fixes {} \
+         received, {} accepted, {} rejected, {} too old; {errors} send errors",
+        c.drive_out_of_order,
+        c.drive_rejected,
+        totals.vision_received,
+        c.vision_accepted,
+        c.vision_rejected,
+        c.vision_too_old
     ));
     Ok(())
 }

@@ -1,6 +1,12 @@
 //! `phil-demo`: the live demo. Starts the real co-processor service on loopback, drives a
 //! simulated robot around the 2026 field, feeds its sensor reads through the real roboRIO client
 //! over UDP, and scores the fused pose that comes back against the simulator's ground truth.
+//!
+//! Camera fixes, by default, come from the service's own camera process: a `synthetic` camera
+//! renders the field's tags from the robot's true pose (which the demo publishes on `sim/truth`
+//! every tick), detects them and solves the pose exactly as it would on a live camera, and
+//! publishes the fixes to fusion over iceoryx2. `--simulated-fixes` instead feeds noisy fixes
+//! made up from the truth through the roboRIO client (the previous demo); `--no-vision` has none.
 
 use std::collections::VecDeque;
 use std::io::Write;
@@ -11,7 +17,9 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::Parser;
 
+use phil_coproc::camera::sim_truth::TruthPublisher;
 use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, Estimator};
+use phil_coproc::ipc;
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
 use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle};
@@ -45,6 +53,13 @@ struct Args {
     /// Drive without camera fixes (wheels and gyro only).
     #[arg(long)]
     no_vision: bool,
+    /// Feed made-up camera fixes (truth plus noise and outliers) through the roboRIO client
+    /// instead of running the synthetic camera in the service.
+    #[arg(long, conflicts_with = "no_vision")]
+    simulated_fixes: bool,
+    /// Frame rate of the service's synthetic camera.
+    #[arg(long, default_value_t = 30.0)]
+    camera_fps: f64,
     /// Path to the phil-coproc binary (default: next to this one).
     #[arg(long)]
     coproc_bin: Option<PathBuf>,
@@ -81,18 +96,109 @@ struct Results {
     vision_outliers_sent: u64,
     offset_us: i64,
     rtt_us: Option<u32>,
+    camera: CameraTotals,
+    /// CPU time (user + system) of this process and of the service (all its processes), s.
+    cpu_demo_s: f64,
+    cpu_service_s: f64,
+}
+
+/// What the camera process and fusion reported over iceoryx2.
+#[derive(Default)]
+struct CameraTotals {
+    /// Frames the camera process processed (one `camera/detections` record each).
+    frames: u64,
+    /// Of those, with a fix published to fusion.
+    fixes_published: u64,
+    multi_tag_fixes: u64,
+    /// Exposure → record published, per frame, µs.
+    latency_us: Vec<f64>,
+    /// Fusion's own totals.
+    fusion: ipc::FusionCounters,
+}
+
+/// Which camera fixes the demo drives with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Vision {
+    /// The service's synthetic camera through the camera process.
+    Camera,
+    /// Made-up fixes fed through the roboRIO client.
+    Simulated,
+    Off,
+}
+
+impl Vision {
+    fn of(args: &Args) -> Self {
+        if args.no_vision {
+            Vision::Off
+        } else if args.simulated_fixes {
+            Vision::Simulated
+        } else {
+            Vision::Camera
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Vision::Camera => "camera",
+            Vision::Simulated => "simulated",
+            Vision::Off => "off",
+        }
+    }
+}
+
+/// The demo robot's camera: a typical 640x480 FRC camera with a 70 deg lens, at the front,
+/// 0.45 m up, tilted up 15 deg, rendering the 2026 field.
+fn camera_toml(fps: f64) -> String {
+    format!(
+        r#"[[camera]]
+name = "front"
+source = "synthetic"
+width_px = 640
+height_px = 480
+fps = {fps}
+field = "2026-welded"
+mount_translation_m = [0.25, 0.0, 0.45]
+mount_rotation_rad = [0.0, -0.2618, 0.0]
+
+[camera.synthetic]
+hfov_deg = 70.0
+blur_sigma_px = 0.5
+read_noise_dn = 2.0
+"#
+    )
+}
+
+/// CPU time of this process, and of the children it waited for (the service tree), s.
+fn cpu_times_s() -> (f64, f64) {
+    let get = |who| {
+        // SAFETY: getrusage writes into the struct we pass.
+        let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(who, &mut u) } != 0 {
+            return f64::NAN;
+        }
+        let t = |v: libc::timeval| v.tv_sec as f64 + v.tv_usec as f64 * 1e-6;
+        t(u.ru_utime) + t(u.ru_stime)
+    };
+    (get(libc::RUSAGE_SELF), get(libc::RUSAGE_CHILDREN))
 }
 
 fn run(args: &Args) -> anyhow::Result<()> {
     if !(args.duration > 0.0 && args.rate_hz > 0.0 && args.rate_hz <= 1000.0) {
         bail!("--duration must be > 0 and --rate-hz in (0, 1000]");
     }
+    if !(args.camera_fps > 0.0 && args.camera_fps <= 240.0) {
+        bail!("--camera-fps must be in (0, 240]");
+    }
+    let vision = Vision::of(args);
     let binary = match &args.coproc_bin {
         Some(p) => p.clone(),
         None => find_coproc_binary()?,
     };
     let mut options = ServiceOptions::unique("demo", args.team)?;
     options.inherit_stderr = args.verbose;
+    if vision == Vision::Camera {
+        options.extra_toml = camera_toml(args.camera_fps);
+    }
     eprintln!(
         "phil-demo: starting the co-processor service ({}, instance {}, udp 127.0.0.1:{})",
         binary.display(),
@@ -123,15 +229,16 @@ fn run(args: &Args) -> anyhow::Result<()> {
         args.rate_hz
     );
 
-    let results = drive(args, &client)?;
+    let mut results = drive(args, vision, &service.options.instance, &client)?;
     let status = client.status();
     client.close();
     service.stop(Duration::from_secs(5));
-    report(args, &results, &status);
+    (results.cpu_demo_s, results.cpu_service_s) = cpu_times_s();
+    report(args, vision, &results, &status);
     Ok(())
 }
 
-fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
+fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::Result<Results> {
     let mut sim = Simulator::new(SimConfig {
         seed: args.seed,
         ..SimConfig::default()
@@ -144,7 +251,29 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         stamp: Stamp::robot(client.now_us()),
         pose: sim.start_pose(),
     });
-    let mut vision = (!args.no_vision).then(|| VisionSim::new(VisionConfig::default()));
+    let mut vision = (mode == Vision::Simulated).then(|| VisionSim::new(VisionConfig::default()));
+    // The synthetic camera's truth, and what the camera process and fusion report.
+    let truth_out = match mode {
+        Vision::Camera => Some(TruthPublisher::new(instance).context("publishing sim/truth")?),
+        _ => None,
+    };
+    let node = ipc::create_node(instance, "demo")?;
+    let records = ipc::subscriber(&node, instance, &ipc::TAG_DETECTIONS)?;
+    let fusion_counters = ipc::subscriber(&node, instance, &ipc::FUSION_COUNTERS)?;
+    let mut camera = CameraTotals::default();
+    let drain = |camera: &mut CameraTotals| {
+        while let Ok(Some(m)) = records.receive() {
+            camera.frames += 1;
+            camera.fixes_published += m.has_fix as u64;
+            camera.multi_tag_fixes += (m.has_fix && m.fix.tags_used >= 2) as u64;
+            camera
+                .latency_us
+                .push(m.published_coproc_us.saturating_sub(m.stamp.t_us) as f64);
+        }
+        while let Ok(Some(c)) = fusion_counters.receive() {
+            camera.fusion = *c;
+        }
+    };
     // Fixes exposed but not yet "processed": (fix, exposure time on the robot clock).
     let mut pending: VecDeque<(SimFix, u64)> = VecDeque::new();
 
@@ -167,6 +296,9 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         vision_outliers_sent: 0,
         offset_us: 0,
         rtt_us: None,
+        camera: CameraTotals::default(),
+        cpu_demo_s: f64::NAN,
+        cpu_service_s: f64::NAN,
     };
     let mut last_seq = None;
     let start = Instant::now();
@@ -218,6 +350,12 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
         client.feed(Some(t_us), Some(&imu), Some(&reads.drive));
         r.samples_sent += 2;
         r.drive_samples_sent += 1;
+        // The synthetic camera renders from where the robot really is at this read (same host:
+        // the robot clock is the co-processor's `CLOCK_MONOTONIC`).
+        if let Some(t) = &truth_out {
+            t.publish(t_us, sim.truth().pose)?;
+        }
+        drain(&mut camera);
 
         // Camera: expose now, deliver when the (simulated) pipeline is done with the frame.
         if let Some(v) = vision.as_mut()
@@ -276,9 +414,11 @@ fn drive(args: &Args, client: &Client) -> anyhow::Result<Results> {
             progress(client, &sim, &r, args.duration);
         }
     }
-    // Let the last poses arrive.
-    std::thread::sleep(Duration::from_millis(100));
+    // Let the last poses (and fusion's counters) arrive.
+    std::thread::sleep(Duration::from_millis(300));
     score(client, &truth_log, &mut r);
+    drain(&mut camera);
+    r.camera = camera;
     eprintln!();
 
     let s = client.status();
@@ -324,7 +464,7 @@ fn progress(client: &Client, sim: &Simulator, r: &Results, duration_s: f64) {
     let _ = std::io::stderr().flush();
 }
 
-fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
+fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
     let mut e2e = r.e2e_us.clone();
     let p50 = percentile(&mut e2e, 50.0).unwrap_or(f64::NAN);
     let p99 = percentile(&mut e2e, 99.0).unwrap_or(f64::NAN);
@@ -364,11 +504,37 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
     eprintln!(
         "  dead reckoning    rmse {b_rmse:.3} m  max {b_max:.3} m  final {b_final:.3} m  heading {b_yaw:.2}° (same readings, no camera)"
     );
+    let c = &r.camera;
+    let camera_fps = c.frames as f64 / r.duration_s.max(1e-3);
+    let mut cam_latency = c.latency_us.clone();
+    let cam_p50 = percentile(&mut cam_latency, 50.0).unwrap_or(f64::NAN);
+    let cam_p99 = percentile(&mut cam_latency, 99.0).unwrap_or(f64::NAN);
+    match vision {
+        Vision::Camera => eprintln!(
+            "  camera            {} frames ({camera_fps:.1} fps), {} fixes published ({} multi-tag), \
+             exposure→fix p50 {:.1} ms p99 {:.1} ms",
+            c.frames,
+            c.fixes_published,
+            c.multi_tag_fixes,
+            cam_p50 / 1e3,
+            cam_p99 / 1e3
+        ),
+        Vision::Simulated => eprintln!(
+            "  camera fixes      {} simulated fixes sent ({} deliberately wrong)",
+            r.vision_fixes_sent, r.vision_outliers_sent
+        ),
+        Vision::Off => eprintln!("  camera fixes      vision off"),
+    }
+    let f = &c.fusion;
     eprintln!(
-        "  camera fixes      {} sent ({} deliberately wrong){}",
-        r.vision_fixes_sent,
-        r.vision_outliers_sent,
-        if args.no_vision { ", vision off" } else { "" }
+        "  fusion            vision fixes {} received, {} accepted, {} rejected, {} too old",
+        f.vision_received, f.vision_accepted, f.vision_rejected, f.vision_too_old
+    );
+    eprintln!(
+        "  cpu               demo {:.1} s, service {:.1} s ({:.0} % of one core over the run)",
+        r.cpu_demo_s,
+        r.cpu_service_s,
+        100.0 * r.cpu_service_s / r.duration_s.max(1e-3)
     );
     eprintln!(
         "  clock             offset {} µs ± {} µs, best rtt {} µs, sends failed {}",
@@ -400,6 +566,16 @@ fn report(args: &Args, r: &Results, status: &phil_rio::Status) {
             },
             "vision_fixes_sent": r.vision_fixes_sent,
             "vision_outliers_sent": r.vision_outliers_sent,
+            "vision_source": vision.name(),
+            "camera_frames": c.frames,
+            "camera_fps": camera_fps,
+            "camera_fixes_published": c.fixes_published,
+            "camera_multi_tag_fixes": c.multi_tag_fixes,
+            "camera_latency_us": { "p50": cam_p50, "p99": cam_p99 },
+            "fusion_vision_received": f.vision_received,
+            "fusion_vision_accepted": f.vision_accepted,
+            "fusion_vision_rejected": f.vision_rejected,
+            "cpu_s": { "demo": r.cpu_demo_s, "service": r.cpu_service_s },
             "clock_offset_us": r.offset_us,
             "rate_hz": args.rate_hz,
             "seed": args.seed,
