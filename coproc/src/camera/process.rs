@@ -34,6 +34,23 @@ use crate::signals::Signals;
 /// How often each camera logs its rates, latency and counters.
 const REPORT_PERIOD: Duration = Duration::from_secs(10);
 
+/// The camera process's nice value. Detection (and the synthetic renderer) is the heaviest work on
+/// the co-processor but not the most urgent: a pose is owed to the robot every loop, a camera fix
+/// may come a frame later. Below the gateway, fusion and publish (nice 0), a busy camera never
+/// delays the pose path; it only gets less of the CPU they leave over.
+pub const CAMERA_NICE: i32 = 10;
+
+/// Lowers the calling thread's priority to [`CAMERA_NICE`] (threads it starts inherit it).
+fn lower_priority() -> std::io::Result<()> {
+    // SAFETY: plain setpriority(2) on the calling thread (Linux: who = 0 is this thread).
+    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, CAMERA_NICE) };
+    if r == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// Runs every configured camera until SIGINT/SIGTERM.
 pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     if config.camera.is_empty() {
@@ -42,6 +59,14 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             signals.wait(Duration::from_secs(1));
         }
         return Ok(());
+    }
+    match lower_priority() {
+        Ok(()) => log.say(format_args!(
+            "running at nice {CAMERA_NICE}, below the pose path"
+        )),
+        Err(e) => log.say(format_args!(
+            "cannot lower priority to nice {CAMERA_NICE}: {e}"
+        )),
     }
     // Files first, for every camera: a bad calibration is one clear error at start.
     let mut setups = Vec::with_capacity(config.camera.len());

@@ -276,4 +276,37 @@ mod tests {
         assert!((1e-4..0.2).contains(&sx), "{sx}");
         assert!(cov.determinant() > 0.0);
     }
+
+    #[test]
+    fn floor_solve_is_exact_for_a_right_mount_and_flags_a_wrong_one() {
+        let field = FieldLayout::preset("2026-welded").unwrap();
+        let mount = Mount::new([0.2, 0.0, 0.5], [0.0, -0.35, 0.0]);
+        let robot = Pose2d::new(15.5, 3.9, std::f64::consts::PI);
+        let cam = mount.field_from_optical(&isometry_from_pose2d(&robot));
+        let obs = observe(&field, &[9, 10], &cam, 0.1651);
+        let f = [600.0, 600.0];
+        let free = solve(&obs, 0.1651, f, 0.2).unwrap();
+        let sigmas = FloorSigmas {
+            height_m: 0.005,
+            level_rad: 0.002,
+        };
+        let fl = solve_on_floor(&obs, 0.1651, f, &free, &mount, sigmas).unwrap();
+        let est = fl.optical_from_field.inverse();
+        assert!((est.translation.vector - cam.translation.vector).norm() < 1e-6);
+        assert!(fl.chi2_increase < 1e-6, "{}", fl.chi2_increase);
+        // The prior tightens the robot's covariance compared with the free solve.
+        let (_, c_free) = robot_pose(&free.optical_from_field, &free.covariance, &mount);
+        let (_, c_floor) = robot_pose(&fl.optical_from_field, &fl.covariance, &mount);
+        assert!(c_floor.trace() < c_free.trace());
+        // The config says 10 cm higher than the camera is: the floor no longer fits.
+        let wrong = Mount::new([0.2, 0.0, 0.6], [0.0, -0.35, 0.0]);
+        let fl = solve_on_floor(&obs, 0.1651, f, &free, &wrong, sigmas).unwrap();
+        assert!(fl.chi2_increase > 100.0, "{}", fl.chi2_increase);
+        // Invalid σ: no solve rather than a division by zero.
+        let bad = FloorSigmas {
+            height_m: 0.0,
+            level_rad: 0.002,
+        };
+        assert!(solve_on_floor(&obs, 0.1651, f, &free, &mount, bad).is_none());
+    }
 }
