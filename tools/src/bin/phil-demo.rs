@@ -105,8 +105,11 @@ struct Results {
 /// What the camera process and fusion reported over iceoryx2.
 #[derive(Default)]
 struct CameraTotals {
-    /// Frames the camera process processed (one `camera/detections` record each).
+    /// Frames the camera process processed (one `camera/detections` record each); these totals,
+    /// like fusion's, include the warm-up before the run.
     frames: u64,
+    /// Of those, before the run started (for the frame rate over the run).
+    frames_before_run: u64,
     /// Of those, with a fix published to fusion.
     fixes_published: u64,
     multi_tag_fixes: u64,
@@ -300,7 +303,32 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
         cpu_demo_s: f64::NAN,
         cpu_service_s: f64::NAN,
     };
-    let mut last_seq = None;
+    // Time sync only proves the gateway is up; on a loaded machine fusion and publish may still
+    // be starting. The robot stands at its start (as it does, disabled, before a match), its
+    // reads fed every 10 ms, until a fused pose comes back; then the run starts.
+    let warm_up = Instant::now();
+    while client.latest_pose().is_none() {
+        if warm_up.elapsed() > Duration::from_secs(15) {
+            bail!("no fused pose came back within 15 s of time sync");
+        }
+        let reads = sim.step(0.0);
+        let t_us = client.now_us();
+        let imu = ImuReading {
+            yaw_rad: Some(reads.yaw_rad),
+            rate_rad_s: Some(reads.rate_rad_s),
+            accel_m_s2: Some(reads.accel_m_s2),
+            temperature_c: None,
+        };
+        client.feed(Some(t_us), Some(&imu), Some(&reads.drive));
+        if let Some(t) = &truth_out {
+            t.publish(t_us, sim.truth().pose)?;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drain(&mut camera);
+    camera.frames_before_run = camera.frames;
+    let mut last_seq = client.latest_pose().map(|p| p.seq);
+    let before = client.status();
     let start = Instant::now();
     let mut next_progress = start;
 
@@ -423,8 +451,8 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
 
     let s = client.status();
     r.duration_s = start.elapsed().as_secs_f64();
-    r.poses_received = s.poses_received;
-    r.poses_lost = s.poses_lost;
+    r.poses_received = s.poses_received - before.poses_received;
+    r.poses_lost = s.poses_lost - before.poses_lost;
     r.offset_us = s.offset_us;
     r.rtt_us = s.rtt_us;
     Ok(r)
@@ -505,7 +533,7 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
         "  dead reckoning    rmse {b_rmse:.3} m  max {b_max:.3} m  final {b_final:.3} m  heading {b_yaw:.2}° (same readings, no camera)"
     );
     let c = &r.camera;
-    let camera_fps = c.frames as f64 / r.duration_s.max(1e-3);
+    let camera_fps = (c.frames - c.frames_before_run) as f64 / r.duration_s.max(1e-3);
     let mut cam_latency = c.latency_us.clone();
     let cam_p50 = percentile(&mut cam_latency, 50.0).unwrap_or(f64::NAN);
     let cam_p99 = percentile(&mut cam_latency, 99.0).unwrap_or(f64::NAN);
