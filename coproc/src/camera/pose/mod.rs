@@ -32,6 +32,8 @@ pub struct CameraSolve {
     /// Covariance of the left perturbation δ = (ω rad, ρ m) of `optical_from_field`.
     pub covariance: Matrix6<f64>,
     pub rms_px: f64,
+    /// Corner noise behind `covariance` (residual-estimated, floored), px.
+    pub sigma_px: f64,
     pub tags_used: usize,
     /// Single tag: RMS error of the best solution over the other's (0..1, near 1 = ambiguous);
     /// 0 for multi-tag.
@@ -96,6 +98,7 @@ pub fn solve(
             optical_from_field: best.optical_from_field,
             covariance: best.covariance(min_sigma_px)?,
             rms_px: best.rms_px(),
+            sigma_px: best.sigma_px(min_sigma_px),
             tags_used: 1,
             ambiguity,
             alternative: alt.map(|a| a.optical_from_field),
@@ -116,9 +119,71 @@ pub fn solve(
         optical_from_field: best.optical_from_field,
         covariance: best.covariance(min_sigma_px)?,
         rms_px: best.rms_px(),
+        sigma_px: best.sigma_px(min_sigma_px),
         tags_used: obs.len(),
         ambiguity: 0.0,
         alternative: None,
+    })
+}
+
+/// How level the robot is known to stand: the mount's uncertainty as the floor prior's σ.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FloorSigmas {
+    /// Camera height error of the mount (and the robot's own bounce), m.
+    pub height_m: f64,
+    /// Mount roll / pitch error (and the robot rocking on its wheels), rad.
+    pub level_rad: f64,
+}
+
+/// A solve with the robot held (softly) level on the floor.
+#[derive(Clone, Copy, Debug)]
+pub struct FloorSolve {
+    pub optical_from_field: Isometry3<f64>,
+    /// Covariance of δ (corners and floor prior together), as in [`CameraSolve::covariance`].
+    pub covariance: Matrix6<f64>,
+    /// RMS pixel reprojection error of the corners (the prior not included).
+    pub rms_px: f64,
+    /// How much worse corners + prior fit than the free 6-DoF solve, in units of the corner
+    /// variance: about χ²(3) when the mount is right, large when it is not.
+    pub chi2_increase: f64,
+}
+
+/// Refines `free` (the unconstrained multi-tag solve) with the floor prior of `mount`: the
+/// robot's height, roll and pitch are known up to `sigmas`, so the solve trades only x, y and
+/// yaw against the corners. The corner noise is the free solve's (`free.sigma_px`).
+pub fn solve_on_floor(
+    obs: &[TagObservation],
+    tag_size_m: f64,
+    focal_px: [f64; 2],
+    free: &CameraSolve,
+    mount: &Mount,
+    sigmas: FloorSigmas,
+) -> Option<FloorSolve> {
+    let prior = lm::FloorPrior {
+        optical_from_robot: mount.robot_from_optical().inverse(),
+        height_sigma_m: sigmas.height_m,
+        level_sigma_rad: sigmas.level_rad,
+        sigma_px: free.sigma_px,
+    };
+    if !prior.is_valid() {
+        return None;
+    }
+    let (points, norm) = flatten(obs, tag_size_m);
+    let free_cost = lm::cost(&free.optical_from_field, &points, &norm, focal_px)?;
+    let r = lm::refine_with_prior(
+        &free.optical_from_field,
+        &points,
+        &norm,
+        focal_px,
+        MAX_ITERATIONS,
+        Some(&prior),
+    )?;
+    let s2 = free.sigma_px * free.sigma_px;
+    Some(FloorSolve {
+        optical_from_field: r.optical_from_field,
+        covariance: r.covariance_for_sigma(free.sigma_px)?,
+        rms_px: r.rms_px(),
+        chi2_increase: ((r.cost_px2 + r.prior_cost_px2 - free_cost) / s2).max(0.0),
     })
 }
 
@@ -210,5 +275,38 @@ mod tests {
         let sx = cov[(0, 0)].sqrt();
         assert!((1e-4..0.2).contains(&sx), "{sx}");
         assert!(cov.determinant() > 0.0);
+    }
+
+    #[test]
+    fn floor_solve_is_exact_for_a_right_mount_and_flags_a_wrong_one() {
+        let field = FieldLayout::preset("2026-welded").unwrap();
+        let mount = Mount::new([0.2, 0.0, 0.5], [0.0, -0.35, 0.0]);
+        let robot = Pose2d::new(15.5, 3.9, std::f64::consts::PI);
+        let cam = mount.field_from_optical(&isometry_from_pose2d(&robot));
+        let obs = observe(&field, &[9, 10], &cam, 0.1651);
+        let f = [600.0, 600.0];
+        let free = solve(&obs, 0.1651, f, 0.2).unwrap();
+        let sigmas = FloorSigmas {
+            height_m: 0.005,
+            level_rad: 0.002,
+        };
+        let fl = solve_on_floor(&obs, 0.1651, f, &free, &mount, sigmas).unwrap();
+        let est = fl.optical_from_field.inverse();
+        assert!((est.translation.vector - cam.translation.vector).norm() < 1e-6);
+        assert!(fl.chi2_increase < 1e-6, "{}", fl.chi2_increase);
+        // The prior tightens the robot's covariance compared with the free solve.
+        let (_, c_free) = robot_pose(&free.optical_from_field, &free.covariance, &mount);
+        let (_, c_floor) = robot_pose(&fl.optical_from_field, &fl.covariance, &mount);
+        assert!(c_floor.trace() < c_free.trace());
+        // The config says 10 cm higher than the camera is: the floor no longer fits.
+        let wrong = Mount::new([0.2, 0.0, 0.6], [0.0, -0.35, 0.0]);
+        let fl = solve_on_floor(&obs, 0.1651, f, &free, &wrong, sigmas).unwrap();
+        assert!(fl.chi2_increase > 100.0, "{}", fl.chi2_increase);
+        // Invalid σ: no solve rather than a division by zero.
+        let bad = FloorSigmas {
+            height_m: 0.0,
+            level_rad: 0.002,
+        };
+        assert!(solve_on_floor(&obs, 0.1651, f, &free, &mount, bad).is_none());
     }
 }
