@@ -14,8 +14,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use phil_wire::{
-    ClientEndpoint, DriveSample, ImuSample, PoseEstimate, ServiceHealth, SetPose, TagDetections,
-    VisionFix,
+    ClientEndpoint, DriveSample, FusionCounters, ImuSample, PoseEstimate, ServiceHealth, SetPose,
+    TagDetections, VisionFix,
 };
 
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
@@ -62,20 +62,8 @@ pub const FUSION_COUNTERS: Topic<FusionCounters> = Topic::new("fusion/counters",
 /// for supervisor status.
 pub const RESTARTS: Topic<u64> = Topic::new("supervisor/restarts", 1);
 
-/// Fusion's running totals since it (re)started, published after every batch with a camera fix
-/// and at least every [`FUSION_COUNTERS_PERIOD_US`] while inputs arrive.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
-pub struct FusionCounters {
-    /// When published, co-processor clock.
-    pub published_coproc_us: u64,
-    pub drive_received: u64,
-    pub vision_received: u64,
-    pub vision_accepted: u64,
-    pub vision_rejected: u64,
-    pub vision_too_old: u64,
-}
-
+/// How often fusion publishes [`FusionCounters`] while inputs arrive (besides after every batch
+/// with a camera fix).
 pub const FUSION_COUNTERS_PERIOD_US: u64 = 200_000;
 
 /// Wakes the fusion process: new samples are waiting.

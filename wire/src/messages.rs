@@ -319,6 +319,22 @@ pub struct ServiceHealth {
     pub flags: u8,
 }
 
+/// Fusion's running totals since it (re)started (co-processor internal, iceoryx2 only), for tools
+/// such as the demo. Published after every batch with a camera fix and periodically while inputs
+/// arrive.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct FusionCounters {
+    /// When published, co-processor clock.
+    pub published_coproc_us: u64,
+    pub drive_received: u64,
+    pub vision_received: u64,
+    pub vision_accepted: u64,
+    pub vision_rejected: u64,
+    pub vision_too_old: u64,
+}
+
 /// Where the robot is, for the publish process (co-processor internal, iceoryx2 only).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -51,7 +51,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let poses = ipc::publisher(&node, inst, &ipc::POSE)?;
     let wake_publish = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
     let counters_out = ipc::publisher(&node, inst, &ipc::FUSION_COUNTERS)?;
-    let mut totals = ipc::FusionCounters::default();
+    let mut totals = phil_wire::FusionCounters::default();
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()

@@ -116,7 +116,7 @@ struct CameraTotals {
     /// Exposure → record published, per frame, µs.
     latency_us: Vec<f64>,
     /// Fusion's own totals.
-    fusion: ipc::FusionCounters,
+    fusion: phil_wire::FusionCounters,
 }
 
 /// Which camera fixes the demo drives with.
