@@ -7,6 +7,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+use crate::affinity::{self, Placement};
 use crate::config::Config;
 use crate::logging::Log;
 use crate::signals::Signals;
@@ -107,6 +108,19 @@ pub fn main() -> ExitCode {
 fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
     crate::ipc::init_logging();
     let signals = Signals::install(role == Role::Run)?;
+    let placement = match role {
+        Role::Gateway | Role::Fusion | Role::Publish => Some(Placement::PosePath),
+        Role::Camera => Some(Placement::Camera),
+        Role::Run => None,
+    };
+    if let Some(what) = placement {
+        // Before any thread starts, so they all inherit it. Not fatal: only slower.
+        match affinity::apply(config.supervisor.pipeline_core, what) {
+            Ok(Some(cores)) => log.say(format_args!("on cores {cores:?}")),
+            Ok(None) => {}
+            Err(e) => log.say(format_args!("{e:#}; running wherever the kernel puts it")),
+        }
+    }
     match role {
         Role::Run => crate::supervisor::run(config, &signals, log),
         Role::Gateway => crate::gateway::run(config, &signals, log),

@@ -83,6 +83,9 @@ pub struct SupervisorConfig {
     pub restart_stable_after_ms: u64,
     /// On shutdown, children still running this long after SIGTERM get SIGKILL.
     pub stop_timeout_ms: u64,
+    /// The core gateway, fusion and publish share; cameras run on the others. See
+    /// [`crate::affinity`].
+    pub pipeline_core: crate::affinity::PipelineCore,
 }
 
 impl Default for SupervisorConfig {
@@ -92,6 +95,7 @@ impl Default for SupervisorConfig {
             restart_backoff_max_ms: 5000,
             restart_stable_after_ms: 10_000,
             stop_timeout_ms: 3000,
+            pipeline_core: crate::affinity::PipelineCore::Auto,
         }
     }
 }
@@ -217,6 +221,7 @@ impl Config {
             );
         }
         let s = &self.supervisor;
+        crate::affinity::validate(s.pipeline_core)?;
         if s.restart_backoff_initial_ms == 0 {
             bail!("key `supervisor.restart_backoff_initial_ms`: must be at least 1");
         }

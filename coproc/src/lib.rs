@@ -9,6 +9,7 @@
 //!
 //! Every timestamp inside the service is on the co-processor clock ([`clock`]).
 
+pub mod affinity;
 pub mod camera;
 pub mod cli;
 pub mod clock;

@@ -14,6 +14,10 @@ use phil_wire::{DriveReading, Pose2d};
 
 const ROUND_TRIPS: usize = 2000;
 const PERIOD: Duration = Duration::from_millis(5);
+/// How often the caller looks for the answer. Latency is taken from the receiving thread's own
+/// arrival stamp, so this only keeps the caller from spinning: a spinning caller would take a
+/// whole CPU from the processes it measures (this machine has two).
+const POLL: Duration = Duration::from_micros(100);
 
 fn main() {
     // `cargo bench` passes `--bench`; ignore arguments.
@@ -86,8 +90,7 @@ fn bare_udp_echo() -> Vec<f64> {
 /// path; each relay blocks in `recv_from`. On a busy VM each wake-up is a chance of a multi-ms
 /// stall, so this says how much of phil's tail is the machine's.
 fn bare_udp_chain() -> Vec<f64> {
-    use std::sync::Arc;
-    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::sync::{Arc, Mutex};
 
     const HOPS: usize = 3;
     let sockets: Vec<UdpSocket> = (0..=HOPS + 1)
@@ -110,32 +113,37 @@ fn bare_udp_chain() -> Vec<f64> {
         });
     }
     let rx_sock = sockets.next().unwrap();
-    let arrived = Arc::new(AtomicU64::new(0));
+    // (seq, arrival in ns since `epoch`), written by the receiver as phil's receiver stamps
+    // `received_robot_us`; the caller polls it with short sleeps, as a robot loop would.
+    let epoch = Instant::now();
+    let arrived = Arc::new(Mutex::new((0u64, 0u64)));
     let rx_arrived = Arc::clone(&arrived);
     let receiver = std::thread::spawn(move || {
         let mut buf = [0u8; 1500];
         while let Ok((n, _)) = rx_sock.recv_from(&mut buf) {
+            let t_ns = epoch.elapsed().as_nanos() as u64;
             if n == 1 {
                 break;
             }
             let seq = u64::from_le_bytes(buf[..8].try_into().unwrap());
-            rx_arrived.store(seq, Ordering::Release);
+            *rx_arrived.lock().unwrap() = (seq, t_ns);
         }
     });
     let first = addrs[1];
     let mut out = Vec::with_capacity(ROUND_TRIPS);
     for seq in 1..=ROUND_TRIPS as u64 {
-        let t0 = Instant::now();
+        let t0_ns = epoch.elapsed().as_nanos() as u64;
         let mut payload = [0x5Au8; 96];
         payload[..8].copy_from_slice(&seq.to_le_bytes());
         let _ = out_sock.send_to(&payload, first);
-        let deadline = t0 + Duration::from_millis(100);
+        let deadline = Instant::now() + Duration::from_millis(100);
         while Instant::now() < deadline {
-            if arrived.load(Ordering::Acquire) == seq {
-                out.push(t0.elapsed().as_secs_f64() * 1e6);
+            let (got, t_ns) = *arrived.lock().unwrap();
+            if got == seq {
+                out.push(t_ns.saturating_sub(t0_ns) as f64 / 1e3);
                 break;
             }
-            std::hint::spin_loop();
+            std::thread::sleep(POLL);
         }
         std::thread::sleep(PERIOD);
     }
@@ -178,7 +186,7 @@ fn phil_pipeline() -> Vec<f64> {
                 out.push(p.received_robot_us.saturating_sub(t_us) as f64);
                 break;
             }
-            std::hint::spin_loop();
+            std::thread::sleep(POLL);
         }
         std::thread::sleep(PERIOD);
     }

@@ -19,7 +19,7 @@ use clap::Parser;
 
 use phil_coproc::camera::sim_truth::TruthPublisher;
 use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, Estimator};
-use phil_coproc::ipc;
+use phil_coproc::{affinity, ipc};
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
 use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle};
@@ -60,6 +60,13 @@ struct Args {
     /// Frame rate of the service's synthetic camera.
     #[arg(long, default_value_t = 30.0)]
     camera_fps: f64,
+    /// Where the simulated robot (this process, and the roboRIO client's threads) runs: "auto"
+    /// puts it on the service's pose-path core (`[supervisor] pipeline_core`), "off" lets the
+    /// kernel choose, or a core number. A real robot is another computer; on one machine, a
+    /// robot on another core makes every datagram a cross-core wake-up, which on a VM can cost
+    /// milliseconds and would be measured as phil's latency.
+    #[arg(long, default_value = "auto")]
+    robot_core: phil_coproc::affinity::PipelineCore,
     /// Path to the phil-coproc binary (default: next to this one).
     #[arg(long)]
     coproc_bin: Option<PathBuf>,
@@ -78,6 +85,8 @@ fn main() -> ExitCode {
 
 /// What the demo measured.
 struct Results {
+    /// Cores the simulated robot ran on (`None`: wherever the kernel put it).
+    robot_cores: Option<Vec<usize>>,
     duration_s: f64,
     samples_sent: u64,
     drive_samples_sent: u64,
@@ -209,6 +218,15 @@ fn run(args: &Args) -> anyhow::Result<()> {
         options.port
     );
     let mut service = CoprocService::start(&binary, options)?;
+    // After the service started (it keeps the full set of cores), before the client's threads
+    // start (they inherit this thread's placement).
+    let robot_cores = match affinity::apply(args.robot_core, affinity::Placement::PosePath) {
+        Ok(cores) => cores,
+        Err(e) => {
+            eprintln!("phil-demo: {e:#}; the robot runs wherever the kernel puts it");
+            None
+        }
+    };
     let client = Client::start(Config::for_team(args.team as u32)?.with_coproc(service.addr))
         .context("starting the roboRIO client")?;
 
@@ -237,6 +255,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     client.close();
     service.stop(Duration::from_secs(5));
     (results.cpu_demo_s, results.cpu_service_s) = cpu_times_s();
+    results.robot_cores = robot_cores;
     report(args, vision, &results, &status);
     Ok(())
 }
@@ -283,6 +302,7 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
     // Truth by feed time (robot clock), to score each pose at the instant it describes.
     let mut truth_log: VecDeque<(u64, Pose2d)> = VecDeque::with_capacity(4096);
     let mut r = Results {
+        robot_cores: None,
         duration_s: 0.0,
         samples_sent: 0,
         drive_samples_sent: 0,
@@ -519,6 +539,13 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
     );
     eprintln!("                    of which read → fused: p50 {f50:.0} µs  p99 {f99:.0} µs");
     eprintln!(
+        "                    robot on {} (--robot-core)",
+        match &r.robot_cores {
+            Some(c) => format!("core {c:?}, with the service's pose path"),
+            None => "any core".to_string(),
+        }
+    );
+    eprintln!(
         "  position error    rmse {pos_rmse:.3} m  max {pos_max:.3} m  final {:.3} m",
         r.final_error_m
     );
@@ -595,6 +622,7 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
             "vision_fixes_sent": r.vision_fixes_sent,
             "vision_outliers_sent": r.vision_outliers_sent,
             "vision_source": vision.name(),
+            "robot_cores": r.robot_cores,
             "camera_frames": c.frames,
             "camera_fps": camera_fps,
             "camera_fixes_published": c.fixes_published,
