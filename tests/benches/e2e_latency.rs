@@ -8,6 +8,7 @@
 use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
+use phil_coproc::affinity::{self, PipelineCore};
 use phil_tests::*;
 use phil_tools::stats::percentile;
 use phil_wire::{DriveReading, Pose2d};
@@ -21,9 +22,25 @@ const POLL: Duration = Duration::from_micros(100);
 
 fn main() {
     // `cargo bench` passes `--bench`; ignore arguments.
+    println!(
+        "end-to-end round trip on loopback, {ROUND_TRIPS} trips at {} Hz",
+        1000 / PERIOD.as_millis()
+    );
+    // First as the kernel places things (the robot's threads on any core), then with this
+    // process (the "robot") on the service's pose-path core, as phil-demo runs by default. A
+    // real robot is another computer; on one machine, a robot on another core turns every
+    // datagram into a cross-core wake-up, which this VM makes expensive. The references get the
+    // same treatment, so the ratios compare like with like.
+    section("robot threads on any core", false);
+    section("robot threads on the pose-path core", true);
+}
+
+fn section(title: &str, pinned: bool) {
+    // phil first: when pinned, it pins this thread after starting its service, and the
+    // references' threads then inherit that placement.
+    let phil = phil_pipeline(pinned);
     let bare = bare_udp_echo();
     let chain = bare_udp_chain();
-    let phil = phil_pipeline();
     let row = |name: &str, v: &mut Vec<f64>| {
         let p50 = percentile(v, 50.0).unwrap();
         let p99 = percentile(v, 99.0).unwrap();
@@ -34,10 +51,7 @@ fn main() {
         );
         (p50, p99)
     };
-    println!(
-        "end-to-end round trip on loopback, {ROUND_TRIPS} trips at {} Hz",
-        1000 / PERIOD.as_millis()
-    );
+    println!("-- {title}");
     let (b50, b99) = row("bare UDP echo (reference)", &mut bare.clone());
     let (c50, c99) = row("bare UDP, phil's 4 hops", &mut chain.clone());
     let (p50, p99) = row("phil feed → pose back", &mut phil.clone());
@@ -153,8 +167,14 @@ fn bare_udp_chain() -> Vec<f64> {
     out
 }
 
-fn phil_pipeline() -> Vec<f64> {
+fn phil_pipeline(pinned: bool) -> Vec<f64> {
     let service = start_service("bench-e2e");
+    if pinned {
+        // After the service started with every core, before the client's threads start.
+        let cores = affinity::apply(PipelineCore::Auto, affinity::Placement::PosePath)
+            .expect("pin to the pose-path core");
+        println!("(robot pinned to core {cores:?})");
+    }
     let client = start_client(&service);
     assert!(
         wait_for(Duration::from_secs(10), || client.status().clock_synced),
