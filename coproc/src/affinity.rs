@@ -5,7 +5,8 @@
 //! cores it is a wake-up of another core, which on VMs and on ARM boards with deep idle states
 //! costs from tens of µs to milliseconds. So by default the pose path shares one core (the last
 //! one this process may use) and cameras get the others, where their detection work cannot
-//! delay it. Measured on the 2-core development VM: see the README ("Latency and CPU cores").
+//! delay it (when at least two cores remain for them). Measured on the 2-core development VM:
+//! see the README ("Latency and CPU cores").
 
 use std::fmt;
 
@@ -15,8 +16,8 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 /// `[supervisor] pipeline_core`: where gateway, fusion and publish run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum PipelineCore {
-    /// The highest-numbered core this process may use; cameras on the rest. Nothing is pinned
-    /// on a single-core machine.
+    /// The highest-numbered core this process may use; cameras on the rest if that leaves them
+    /// two or more. Nothing is pinned on a single-core machine.
     #[default]
     Auto,
     /// Let the kernel place every process.
@@ -111,9 +112,12 @@ pub fn plan(setting: PipelineCore, allowed: &[usize], what: Placement) -> Option
     };
     match what {
         Placement::PosePath => Some(vec![pipeline]),
+        // A camera process pipelines capture/render and detection on two threads: confined to
+        // a single core it loses that, so cameras keep every core unless two or more remain
+        // (they run at a lower priority than the pose path anyway).
         Placement::Camera => {
             let rest: Vec<usize> = allowed.iter().copied().filter(|&c| c != pipeline).collect();
-            (!rest.is_empty()).then_some(rest)
+            (rest.len() >= 2).then_some(rest)
         }
     }
 }
