@@ -182,9 +182,11 @@ mod tests {
             Some(vec![5])
         );
         assert_eq!(
-            plan(PipelineCore::Auto, &[2, 5], Placement::Camera),
-            Some(vec![2])
+            plan(PipelineCore::Auto, &[2, 5, 7], Placement::Camera),
+            Some(vec![2, 5])
         );
+        // Two cores: the pose path gets one, cameras keep both (one core would serialise them).
+        assert_eq!(plan(PipelineCore::Auto, &[2, 5], Placement::Camera), None);
         // One core: nothing to separate.
         assert_eq!(plan(PipelineCore::Auto, &[0], Placement::PosePath), None);
         assert_eq!(plan(PipelineCore::Off, &four, Placement::PosePath), None);

@@ -133,8 +133,26 @@ fn synthetic_camera_publishes_fixes_and_records_on_time() {
         p(0.95),
         p(1.0)
     );
-    // Keeps up with its camera: no more than one frame in ten skipped.
-    assert!(fps > 0.9 * FPS, "{fps} fps of {FPS}");
+    // Keeps up with its camera: the frames come at the camera's rate (the median interval, so
+    // a VM stall of the renderer does not count as the pipeline's) and the pipeline itself
+    // skips at most one frame in ten.
+    let mut gaps_us: Vec<u64> = recs
+        .windows(2)
+        .map(|w| w[1].stamp.t_us - w[0].stamp.t_us)
+        .collect();
+    gaps_us.sort_unstable();
+    let median_fps = 1e6 / gaps_us[gaps_us.len() / 2] as f64;
+    let seq_span = (recs.last().unwrap().frame_seq - recs[0].frame_seq + 1) as usize;
+    println!(
+        "median rate {median_fps:.1} fps; {} of {seq_span} captured frames published",
+        recs.len()
+    );
+    assert!(median_fps > 0.9 * FPS, "median {median_fps} fps of {FPS}");
+    assert!(
+        recs.len() as f64 >= 0.9 * seq_span as f64,
+        "{} of {seq_span} frames published",
+        recs.len()
+    );
     assert!(p(0.95) < 100.0);
     // Every record: tags 25 and 26 seen, a fix, camera 0, exposure on the co-processor clock.
     let with_fix = recs.iter().filter(|r| r.has_fix).count();
