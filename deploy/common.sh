@@ -134,3 +134,8 @@ run_ssh() {
     ssh "${SSH_OPTS[@]}" "$dest" "$cmd"
   fi
 }
+
+# Prints the comment block at the top of the script that sourced this file (its --help).
+usage() {
+  awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[1]}"
+}

@@ -22,11 +22,6 @@ HOST=""
 USER_NAME=lvuser
 DEST=/home/lvuser/phil
 
-usage() {
-  # The comment block at the top of this file.
-  awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"
-}
-
 while [ $# -gt 0 ]; do
   case "$1" in
     --team) TEAM="${2:-}"; shift 2 || die "--team needs a number" ;;

@@ -22,7 +22,9 @@ use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, Estimator};
 use phil_coproc::{affinity, ipc};
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
-use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle};
+use phil_tools::sim::{
+    Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle,
+};
 use phil_tools::stats::{percentile, rms};
 use phil_wire::{DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, imu_valid};
 
@@ -333,12 +335,7 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
         }
         let reads = sim.step(0.0);
         let t_us = client.now_us();
-        let imu = ImuReading {
-            yaw_rad: Some(reads.yaw_rad),
-            rate_rad_s: Some(reads.rate_rad_s),
-            accel_m_s2: Some(reads.accel_m_s2),
-            temperature_c: None,
-        };
+        let imu = imu_reading(&reads);
         client.feed(Some(t_us), Some(&imu), Some(&reads.drive));
         if let Some(t) = &truth_out {
             t.publish(t_us, sim.truth().pose)?;
@@ -389,12 +386,7 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
         let t_us = client.now_us();
         let reads = sim.step(t_us.saturating_sub(sim_t_us) as f64 * 1e-6);
         sim_t_us = t_us;
-        let imu = ImuReading {
-            yaw_rad: Some(reads.yaw_rad),
-            rate_rad_s: Some(reads.rate_rad_s),
-            accel_m_s2: Some(reads.accel_m_s2),
-            temperature_c: None,
-        };
+        let imu = imu_reading(&reads);
         client.feed(Some(t_us), Some(&imu), Some(&reads.drive));
         r.samples_sent += 2;
         r.drive_samples_sent += 1;
@@ -476,6 +468,16 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
     r.offset_us = s.offset_us;
     r.rtt_us = s.rtt_us;
     Ok(r)
+}
+
+/// The simulated IMU's reads as the robot feeds them (no temperature sensor).
+fn imu_reading(reads: &Readings) -> ImuReading {
+    ImuReading {
+        yaw_rad: Some(reads.yaw_rad),
+        rate_rad_s: Some(reads.rate_rad_s),
+        accel_m_s2: Some(reads.accel_m_s2),
+        temperature_c: None,
+    }
 }
 
 /// The logged truth nearest to `t_us` (poses describe the instant of a drive sample we fed).
