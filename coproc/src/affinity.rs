@@ -5,8 +5,7 @@
 //! cores it is a wake-up of another core, which on VMs and on ARM boards with deep idle states
 //! costs from tens of µs to milliseconds. So by default the pose path shares one core (the last
 //! one this process may use) and cameras get the others, where their detection work cannot
-//! delay it (when at least two cores remain for them). Measured on the 2-core development VM:
-//! see the README ("Latency and CPU cores").
+//! delay it. Measured on the 2-core development VM: see the README ("Latency and CPU cores").
 
 use std::fmt;
 
@@ -16,8 +15,8 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 /// `[supervisor] pipeline_core`: where gateway, fusion and publish run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum PipelineCore {
-    /// The highest-numbered core this process may use; cameras on the rest if that leaves them
-    /// two or more. Nothing is pinned on a single-core machine.
+    /// The highest-numbered core this process may use; cameras on the rest. Nothing is pinned
+    /// on a single-core machine.
     #[default]
     Auto,
     /// Let the kernel place every process.
@@ -112,12 +111,11 @@ pub fn plan(setting: PipelineCore, allowed: &[usize], what: Placement) -> Option
     };
     match what {
         Placement::PosePath => Some(vec![pipeline]),
-        // A camera process pipelines capture/render and detection on two threads: confined to
-        // a single core it loses that, so cameras keep every core unless two or more remain
-        // (they run at a lower priority than the pose path anyway).
+        // Even a single remaining core: a real camera's capture costs little next to detection,
+        // and keeping the pose path's core free of it is the point.
         Placement::Camera => {
             let rest: Vec<usize> = allowed.iter().copied().filter(|&c| c != pipeline).collect();
-            (rest.len() >= 2).then_some(rest)
+            (!rest.is_empty()).then_some(rest)
         }
     }
 }
@@ -185,8 +183,10 @@ mod tests {
             plan(PipelineCore::Auto, &[2, 5, 7], Placement::Camera),
             Some(vec![2, 5])
         );
-        // Two cores: the pose path gets one, cameras keep both (one core would serialise them).
-        assert_eq!(plan(PipelineCore::Auto, &[2, 5], Placement::Camera), None);
+        assert_eq!(
+            plan(PipelineCore::Auto, &[2, 5], Placement::Camera),
+            Some(vec![2])
+        );
         // One core: nothing to separate.
         assert_eq!(plan(PipelineCore::Auto, &[0], Placement::PosePath), None);
         assert_eq!(plan(PipelineCore::Off, &four, Placement::PosePath), None);
