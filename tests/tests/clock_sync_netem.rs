@@ -109,7 +109,19 @@ fn counts_of(line: &str, dir: &str) -> BTreeMap<String, u64> {
 #[test]
 fn impairments_are_as_configured_and_the_same_for_the_same_seed() {
     let echo = Echo::start();
-    let imp = ["--loss", "0.1", "--dup", "0.05", "--reorder", "0.05"];
+    // A held-back datagram goes out after the next one, or after the hold time: make that long,
+    // so a stall of this machine (hundreds of ms are seen) cannot release one early and change
+    // the order in which the way back draws its fates.
+    let imp = [
+        "--loss",
+        "0.1",
+        "--dup",
+        "0.05",
+        "--reorder",
+        "0.05",
+        "--reorder-hold-ms",
+        "5000",
+    ];
     let run = |seed: &str| {
         let mut args = imp.to_vec();
         args.extend(["--seed", seed]);
