@@ -68,17 +68,7 @@ fn section(title: &str, pinned: bool) {
 }
 
 fn bare_udp_echo() -> Vec<f64> {
-    let server = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let addr = server.local_addr().unwrap();
-    std::thread::spawn(move || {
-        let mut buf = [0u8; 1500];
-        while let Ok((n, from)) = server.recv_from(&mut buf) {
-            if n == 1 && buf[0] == 0xFF {
-                break;
-            }
-            let _ = server.send_to(&buf[..n], from);
-        }
-    });
+    let addr = spawn_udp_echo();
     let client = UdpSocket::bind("127.0.0.1:0").unwrap();
     client
         .set_read_timeout(Some(Duration::from_secs(1)))

@@ -12,6 +12,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use phil_tests::spawn_udp_echo;
 use phil_tools::latency::process::{ShiftedService, find_binary};
 use phil_tools::latency::{self, ProbeOptions, Responder, SimulatedClock};
 use phil_tools::stats::percentile;
@@ -113,17 +114,7 @@ fn main() {
 /// The reference: std sockets, blocking, send → recv, `Instant` around it; a new echo thread
 /// per block.
 fn bare_ping_pong(n: u32) -> Vec<f64> {
-    let server = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let addr = server.local_addr().unwrap();
-    std::thread::spawn(move || {
-        let mut buf = [0u8; 1500];
-        while let Ok((n, from)) = server.recv_from(&mut buf) {
-            if n == 1 && buf[0] == 0xFF {
-                break;
-            }
-            let _ = server.send_to(&buf[..n], from);
-        }
-    });
+    let addr = spawn_udp_echo();
     let client = UdpSocket::bind("127.0.0.1:0").unwrap();
     client
         .set_read_timeout(Some(Duration::from_secs(1)))

@@ -75,37 +75,32 @@ pub fn drive_straight(client: &Client, start_m: f64, speed_mps: f64, ticks: u32)
 
 /// Direct children of `pid` with their command lines (from /proc).
 pub fn children_of(pid: u32) -> Vec<(u32, String)> {
-    let mut out = Vec::new();
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return out;
-    };
-    for entry in dir.flatten() {
-        let Some(child) = entry
-            .file_name()
-            .to_str()
-            .and_then(|s| s.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
-            continue;
-        };
-        // Fields after the parenthesised command: state ppid ...
-        let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
-            continue;
-        };
-        let ppid = rest
-            .split_whitespace()
-            .nth(1)
-            .and_then(|s| s.parse::<u32>().ok());
-        if ppid == Some(pid) {
+    phil_tools::latency::process::children_of(pid)
+        .into_iter()
+        .map(|child| {
             let cmd = std::fs::read(format!("/proc/{child}/cmdline"))
                 .map(|b| String::from_utf8_lossy(&b).replace('\0', " "))
                 .unwrap_or_default();
-            out.push((child, cmd));
+            (child, cmd)
+        })
+        .collect()
+}
+
+/// A bare UDP echo server on loopback (std sockets, one blocking thread): the reference the
+/// latency benchmarks compare phil with. A 1-byte datagram `0xFF` stops it.
+pub fn spawn_udp_echo() -> std::net::SocketAddr {
+    let server = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let addr = server.local_addr().unwrap();
+    std::thread::spawn(move || {
+        let mut buf = [0u8; 1500];
+        while let Ok((n, from)) = server.recv_from(&mut buf) {
+            if n == 1 && buf[0] == 0xFF {
+                break;
+            }
+            let _ = server.send_to(&buf[..n], from);
         }
-    }
-    out
+    });
+    addr
 }
 
 /// The pid of the service's child process running `role` (gateway, fusion, publish).
