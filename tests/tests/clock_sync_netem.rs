@@ -317,13 +317,14 @@ fn the_whole_pipeline_runs_through_the_relay_poses_included() {
             .with_coproc(via),
     )
     .unwrap();
-    assert!(phil_tests::wait_for(Duration::from_secs(10), || client
-        .status()
-        .clock_synced));
+    // Synced is not enough on a loaded machine: fusion may still be starting.
+    phil_tests::wait_until_serving(&client, 0.0);
+    let before = client.status().poses_received;
     client.set_pose(phil_wire::Pose2d::new(1.0, 2.0, 0.0), None);
     phil_tests::drive_straight(&client, 0.0, 1.0, 50);
     assert!(
         phil_tests::wait_for(Duration::from_secs(3), || client.status().poses_received
+            - before
             >= 40),
         "{:?}",
         client.status()
