@@ -1,6 +1,7 @@
-//! EKF cost: predict + update per IMU sample, per drive sample, and the worst-case rewind and
-//! replay of a camera fix arriving 150 ms late at 200 Hz odometry. Prints figures (µs); asserts
-//! nothing about timing.
+//! EKF cost: predict + update per IMU sample, per drive sample, the same pair after 10 ms idle
+//! (as the fusion process meets them: caches cold), and the worst-case rewind and replay of a
+//! camera fix arriving 150 ms late at 200 Hz odometry. Prints figures (µs); asserts nothing
+//! about timing.
 //!
 //! ```sh
 //! cargo bench -p phil-coproc --bench ekf
@@ -95,7 +96,26 @@ fn main() {
         ekf.on_imu(&i);
     }
 
-    // 1. Per IMU sample and per drive sample, in order (drive and IMU at 200 Hz each, as a
+    // 1. One drive + IMU pair after 10 ms asleep, as in the fusion process at 100 Hz: every
+    //    snapshot it copies is cold. The figure tracks how much memory an input touches.
+    let mut cold_ns: Vec<u64> = (0..300)
+        .map(|_| {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+            let (d, i) = robot.step();
+            let t0 = Instant::now();
+            black_box(ekf.on_drive(&d));
+            ekf.on_imu(&i);
+            t0.elapsed().as_nanos() as u64
+        })
+        .collect();
+    cold_ns.sort_unstable();
+    println!(
+        "ekf: drive + IMU pair after 10 ms idle (cold caches): p50 {:8.2} µs, p90 {:8.2} µs",
+        cold_ns[cold_ns.len() / 2] as f64 / 1e3,
+        cold_ns[cold_ns.len() * 9 / 10] as f64 / 1e3
+    );
+
+    // 2. Per IMU sample and per drive sample, in order (drive and IMU at 200 Hz each, as a
     //    robot loop sends them; each drive sample rewinds to the previous one).
     let n = 20_000;
     let (mut t_imu, mut t_drive) = (0.0f64, 0.0f64);
@@ -118,7 +138,7 @@ fn main() {
         t_drive / n as f64 * 1e6
     );
 
-    // 2. A fix exposed 150 ms ago: rewind 150 ms (30 drive + 30 IMU entries at 200 Hz) and
+    // 3. A fix exposed 150 ms ago: rewind 150 ms (30 drive + 30 IMU entries at 200 Hz) and
     //    replay. One late fix per 10 odometry steps; the worst case is the maximum.
     let mut times = Vec::new();
     for k in 0..5_000 {

@@ -2,7 +2,7 @@
 //!
 //! `cargo bench -p phil-rio` runs it. Sections:
 //! 1. primitives: the clock read, and a bare non-blocking `sendto` of a feed-sized datagram to
-//!    loopback (the syscall `feed` makes: its floor);
+//!    loopback (what the sender thread does per datagram, and what `feed` avoids doing);
 //! 2. feed in a tight loop (~200k calls), without and with a co-processor draining the socket;
 //! 3. feed from periodic loops (1 kHz, 250 Hz, 50 Hz) against a co-processor echoing poses:
 //!    feed cost, the sender thread's CPU use and wake-ups, and feed→pose-back latency over
@@ -72,7 +72,7 @@ fn primitives() {
         .collect();
     print("monotonic_us()", "ns", &mut v);
 
-    // The floor of `feed`: one non-blocking sendto of a datagram its size, to a listener.
+    // What `feed` would cost if it sent itself: one non-blocking sendto of a datagram its size.
     let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let to = rx.local_addr().unwrap();

@@ -1,8 +1,9 @@
 //! The two I/O threads and the state they share with [`crate::Client`].
 //!
-//! - Samples leave from `feed` itself: it queues them and, unless another thread is sending at
-//!   that moment, sends the queue as `Samples` datagrams with one non-blocking `sendto`
-//!   ([`flush`]). The sender thread only sends time-sync requests.
+//! - `feed` pushes its samples on a lock-free queue and unparks the sender thread: an atomic
+//!   swap, plus one futex wake if the sender was asleep. The sender packs the queue into
+//!   `Samples` datagrams, each led by the current clock report, and sends time-sync requests on
+//!   their schedule. It sleeps whenever the queue is empty; there is no poll period.
 //! - The receiver blocks in `recv_from` (with a short timeout, so shutdown is prompt), stamps t4
 //!   right after it returns, and handles sync replies, poses and health.
 //!
@@ -10,8 +11,7 @@
 
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering, fence};
-use std::sync::{Mutex, TryLockError};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use crossbeam_queue::ArrayQueue;
@@ -129,10 +129,6 @@ pub(crate) struct Shared {
     /// The socket (sends never wait; the receiver has its own handle) and where to.
     sock: UdpSocket,
     coproc: SocketAddr,
-    /// Datagram sequence number, shared by sample and sync datagrams.
-    seq: AtomicU32,
-    /// Sample batching state: whoever holds it sends the queue. See [`flush`].
-    tx: Mutex<Tx>,
     pub feed: CachePadded<FeedLine>,
     pub stop: AtomicBool,
     pub io: CachePadded<IoCounters>,
@@ -157,11 +153,6 @@ impl Shared {
             queue: ArrayQueue::new(queue_capacity),
             sock,
             coproc,
-            seq: AtomicU32::new(0),
-            tx: Mutex::new(Tx {
-                buf: [0; MAX_DATAGRAM_BYTES],
-                carry: None,
-            }),
             feed: CachePadded::new(FeedLine::default()),
             stop: AtomicBool::new(false),
             io: CachePadded::new(IoCounters::default()),
@@ -183,7 +174,8 @@ fn header(shared: &Shared, kind: Kind, seq: u32) -> Header {
     }
 }
 
-/// Sends without ever waiting: `feed` calls this on the robot loop's thread.
+/// Sends without ever waiting: a full socket buffer or an absent co-processor is a counted send
+/// error, never a stall.
 fn send(sock: &UdpSocket, to: SocketAddr, bytes: &[u8], io: &IoCounters) {
     match SockRef::from(sock).send_to_with_flags(bytes, &to.into(), libc::MSG_DONTWAIT) {
         Ok(_) => io.datagrams_sent.fetch_add(1, Ordering::Relaxed),
@@ -192,42 +184,10 @@ fn send(sock: &UdpSocket, to: SocketAddr, bytes: &[u8], io: &IoCounters) {
     };
 }
 
-/// What one sending `feed` needs besides the socket, behind [`Shared::tx`].
-pub(crate) struct Tx {
-    buf: [u8; MAX_DATAGRAM_BYTES],
-    /// A sample that did not fit the last datagram of a round.
-    carry: Option<Sample>,
-}
-
-/// Sends what is queued, from the calling thread, if no other thread is sending right now.
-///
-/// `feed` pushes its samples and calls this, so a sample leaves in the same call that brought it:
-/// no thread to wake, no poll period to wait out, one non-blocking `sendto`. If another thread
-/// is sending (a second robot thread feeding at the same moment), this returns at once and that
-/// thread sends our samples: every holder looks at the queue again after letting go, and our
-/// push came before our failed `try_lock`. The sender thread never takes the lock, so a
-/// preempted sync request cannot hold samples back.
-pub(crate) fn flush(shared: &Shared) {
-    loop {
-        let mut tx = match shared.tx.try_lock() {
-            Ok(tx) => tx,
-            Err(TryLockError::WouldBlock) => return,
-            // A panic while sending left nothing half-done that matters: carry on.
-            Err(TryLockError::Poisoned(p)) => p.into_inner(),
-        };
-        tx.drain(shared);
-        drop(tx);
-        // Pairs with the fence in `Client::feed`: we see its sample, or it sees our lock free.
-        fence(Ordering::SeqCst);
-        if shared.queue.is_empty() {
-            return;
-        }
-    }
-}
-
-impl Tx {
+impl Sender {
     /// Queue → datagrams, each starting with the current ClockReport.
-    fn drain(&mut self, shared: &Shared) {
+    fn drain(&mut self) {
+        let shared = &*self.shared;
         let popped = std::cell::Cell::new(0u64);
         let pop = || {
             let s = shared.queue.pop();
@@ -240,8 +200,8 @@ impl Tx {
             };
             let now = monotonic_us();
             let report = shared.clock.load().report(now);
-            let seq = shared.seq.fetch_add(1, Ordering::Relaxed);
-            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, seq));
+            self.seq = self.seq.wrapping_add(1);
+            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, self.seq));
             // An empty datagram always has room for a ClockReport.
             let _ = w.push(&Message::Clock(report));
             let mut next = Some(first);
@@ -274,12 +234,16 @@ impl Tx {
     }
 }
 
-/// The sender thread: time-sync requests on their schedule. Samples normally leave from `feed`
-/// itself (see [`flush`]); this thread only sleeps between sync rounds.
+/// The sender thread: the sample queue as soon as `feed` wakes it, time-sync requests on their
+/// schedule, asleep in between.
 pub(crate) struct Sender {
     pub shared: Arc<Shared>,
     pub sync_interval_us: u64,
     buf: [u8; MAX_DATAGRAM_BYTES],
+    /// A sample that did not fit the last datagram of a round.
+    carry: Option<Sample>,
+    /// Datagram sequence number, shared by sample and sync datagrams.
+    seq: u32,
     exchange: u32,
     next_sync_us: u64,
     /// Requests sent so far in this round.
@@ -295,6 +259,8 @@ impl Sender {
                 .unwrap_or(u64::MAX)
                 .max(1),
             buf: [0; MAX_DATAGRAM_BYTES],
+            carry: None,
+            seq: 0,
             exchange: 0,
             next_sync_us: 0,
             round_sent: 0,
@@ -304,6 +270,10 @@ impl Sender {
 
     pub(crate) fn run(mut self) {
         while !self.shared.stop.load(Ordering::Acquire) {
+            // Samples first: they are what the robot waits on.
+            if self.carry.is_some() || !self.shared.queue.is_empty() {
+                self.drain();
+            }
             let now = monotonic_us();
             if now >= self.next_sync_us {
                 self.send_sync();
@@ -315,6 +285,11 @@ impl Sender {
                     self.next_sync_us = now + self.sync_period_us(now);
                 }
             }
+            if self.carry.is_some() || !self.shared.queue.is_empty() {
+                continue; // more than one round's worth was queued
+            }
+            // `feed` pushes, then unparks: an unpark between our look at the queue and this park
+            // makes the park return at once, so no sample waits for the next sync round.
             let until = self.next_sync_us.saturating_sub(monotonic_us());
             if until > 0 {
                 std::thread::park_timeout(Duration::from_micros(until));
@@ -331,7 +306,8 @@ impl Sender {
             exchange: self.exchange,
             t1_robot_us: t1,
         });
-        let seq = shared.seq.fetch_add(1, Ordering::Relaxed);
+        self.seq = self.seq.wrapping_add(1);
+        let seq = self.seq;
         if let Ok(bytes) = encode_one(&mut self.buf, shared.team, shared.session_id, seq, &msg) {
             send(&shared.sock, shared.coproc, bytes, &shared.io);
         }

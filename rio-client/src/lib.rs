@@ -15,20 +15,23 @@
 //! # Ok::<(), phil_rio::Error>(())
 //! ```
 //!
-//! [`Client::feed`] converts the reads and sends them at once, in one `Samples` datagram that
-//! starts with the current [`phil_wire::ClockReport`]: no allocation, no lock wait, one
-//! non-blocking `sendto` (`MSG_DONTWAIT`). A missing, rebooting or slow co-processor can never
-//! stall the robot loop: UDP to an absent host returns at once, and a full socket buffer is a
-//! counted send error, not a wait. Sending from the caller's thread costs a few µs but no thread
-//! hand-off, so the sample is on the wire before `feed` returns. Two threads do the rest:
+//! [`Client::feed`] converts the reads, pushes them on a bounded lock-free queue and wakes the
+//! sender thread: no allocation, no lock, no socket call. Waking costs an atomic swap, plus one
+//! futex wake when the sender was asleep, which is a few µs, against tens for a `sendto` on the
+//! robot loop's thread. When the queue is full the oldest sample is dropped and counted.
+//! A missing, rebooting or slow co-processor can never stall the robot loop. Two threads do
+//! the rest:
 //!
-//! - the sender sends time-sync requests (every 10 ms until synced, then every
-//!   [`Config::sync_interval`], two at a time so one finds the co-processor awake);
+//! - the sender packs the queue into `Samples` datagrams, each starting with the current
+//!   [`phil_wire::ClockReport`], and sends them with non-blocking `sendto`s (`MSG_DONTWAIT`).
+//!   UDP to an absent host returns at once, and a full socket buffer is a counted send error,
+//!   not a wait. It also sends the time-sync requests (every 10 ms until synced, then every
+//!   [`Config::sync_interval`], two at a time so one finds the co-processor awake). It sleeps
+//!   whenever the queue is empty;
 //! - the receiver stamps each datagram's arrival, feeds sync replies to [`clock_sync::ClockSync`],
 //!   and publishes poses and health for [`Client::latest_pose`] and [`Client::status`].
 //!
-//! If two robot threads feed at the same moment, the second one's samples go out in the first
-//! one's datagram (see `flush` in `src/io.rs`), so neither waits for the other.
+//! Any number of robot threads may feed at once; their samples share datagrams.
 //!
 //! All robot-clock times are [`monotonic_us`].
 
@@ -40,7 +43,7 @@ mod reading;
 use std::io::Read;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::Arc;
-use std::sync::atomic::{Ordering, fence};
+use std::sync::atomic::Ordering;
 use std::thread::{JoinHandle, Thread};
 
 use socket2::{Domain, Protocol, Socket, Type};
@@ -169,7 +172,7 @@ const REJECT_EMPTY: &str = "nothing to feed: both imu and drive are None";
 /// Dropping it stops the I/O threads.
 pub struct Client {
     shared: Arc<Shared>,
-    /// The sender thread, to wake at shutdown.
+    /// The sender thread, to wake when samples are queued and at shutdown.
     sender: Thread,
     threads: [Option<JoinHandle<()>>; 2],
     local_addr: SocketAddr,
@@ -228,7 +231,7 @@ impl Client {
     }
 
     /// Send this loop's reads. `t_us`: when they were measured, robot clock (`None`: now).
-    /// Never blocks or allocates: one non-blocking `sendto` (see the crate docs).
+    /// Never blocks or allocates: the sender thread sends them (see the crate docs).
     pub fn feed(
         &self,
         t_us: Option<u64>,
@@ -274,10 +277,8 @@ impl Client {
     fn finish(&self, tally: Tally) -> FeedOutcome {
         let feed = &self.shared.feed;
         if tally.queued {
-            // Pairs with the fence in `flush`: a thread that holds the socket and lets go sees
-            // our samples, or our `try_lock` sees it free.
-            fence(Ordering::SeqCst);
-            io::flush(&self.shared);
+            // A swap if the sender is awake; a futex wake if it sleeps. Never waits.
+            self.sender.unpark();
         }
         if tally.dropped > 0 {
             feed.dropped.fetch_add(tally.dropped, Ordering::Relaxed);

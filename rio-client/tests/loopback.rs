@@ -218,9 +218,10 @@ fn no_coproc_never_blocks_and_is_not_connected() {
     assert_eq!(st.offset_uncertainty_us, u32::MAX);
     assert_eq!(st.poses_received, 0);
     assert!(client.latest_pose().is_none());
-    // Still sending (UDP to a closed port is not an error on an unconnected socket): each
-    // feed its own datagram, unless a sync request had the socket at that moment.
-    assert!(st.datagrams_sent >= 9_000, "{st:?}");
+    // Still sending (UDP to a closed port is not an error on an unconnected socket): at least
+    // one datagram per burst of 100 feeds, and the sender kept up with a tight loop.
+    assert!(st.datagrams_sent >= 100, "{st:?}");
+    assert!(st.samples_dropped <= 100, "{st:?}");
     assert_eq!(st.send_errors, 0, "{st:?}");
     let t = Instant::now();
     drop(client);

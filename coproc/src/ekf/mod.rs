@@ -77,6 +77,7 @@ pub mod vision;
 mod tests;
 
 use std::collections::VecDeque;
+use std::sync::Arc;
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use phil_wire::{
@@ -180,7 +181,9 @@ struct Core {
     yaw_reject_run: u32,
     is_static: bool,
     cams: [CameraStats; MAX_CAMERAS],
-    reloc: RelocBuffer,
+    /// Shared between history entries until one changes it (rarely: a gated-out fix), so a
+    /// snapshot per input stays small: copying snapshots is most of the filter's memory traffic.
+    reloc: Arc<RelocBuffer>,
     odo_dist_m: f64,
     odo_turn_rad: f64,
     flags: u8,
@@ -221,7 +224,6 @@ impl Input {
 struct Entry {
     t_us: u64,
     rank: u8,
-    seq: u64,
     input: Input,
     after: Core,
 }
@@ -233,7 +235,6 @@ pub struct Ekf {
     /// The state before the oldest entry of `entries`.
     base: Core,
     entries: VecDeque<Entry>,
-    next_seq: u64,
     clock: Option<Clock>,
     newest_us: u64,
     external: EkfCounters,
@@ -250,7 +251,6 @@ impl Ekf {
             cfg,
             base,
             entries: VecDeque::new(),
-            next_seq: 0,
             clock: None,
             newest_us: 0,
             external: EkfCounters::default(),
@@ -281,13 +281,13 @@ impl Ekf {
         if !drive.is_finite() || !drive::reading_ok(&self.cfg, &drive.reading) {
             self.external.invalid += 1;
         } else if self.clock_ok(drive.stamp)
-            && let Some(seq) = self.insert(drive.stamp.t_us, Input::Drive(drive.reading))
+            && let Some(at) = self.insert(drive.stamp.t_us, Input::Drive(drive.reading))
         {
-            out = self
-                .entries
-                .iter()
-                .find(|e| e.seq == seq)
-                .map(|e| e.after.estimate(self.clock.unwrap_or_default()));
+            out = Some(
+                self.entries[at]
+                    .after
+                    .estimate(self.clock.unwrap_or_default()),
+            );
         }
         self.finish();
         out
@@ -376,9 +376,9 @@ impl Ekf {
         matches!(self.base.t_us, Some(b) if t_us < b)
     }
 
-    /// Inserts an input at its stamp and replays everything after it. Returns its sequence
-    /// number, or `None` if it was dropped.
-    fn insert(&mut self, t_us: u64, input: Input) -> Option<u64> {
+    /// Inserts an input at its stamp and replays everything after it. Returns its index in
+    /// `entries` (valid until the next `finish`), or `None` if it was dropped.
+    fn insert(&mut self, t_us: u64, input: Input) -> Option<usize> {
         if self.is_too_old(t_us) {
             self.external.too_old += 1;
             return None;
@@ -408,8 +408,6 @@ impl Ekf {
                 start = prev;
             }
         }
-        let seq = self.next_seq;
-        self.next_seq += 1;
         let placeholder = if pos == 0 {
             self.base.clone()
         } else {
@@ -420,7 +418,6 @@ impl Ekf {
             Entry {
                 t_us,
                 rank,
-                seq,
                 input,
                 after: placeholder,
             },
@@ -431,7 +428,7 @@ impl Ekf {
         }
         self.replay_from(start);
         self.newest_us = self.newest_us.max(t_us);
-        Some(seq)
+        Some(pos)
     }
 
     fn replay_from(&mut self, start: usize) {
@@ -547,7 +544,7 @@ impl Core {
             yaw_reject_run: 0,
             is_static: false,
             cams: [CameraStats::new(cfg); MAX_CAMERAS],
-            reloc: RelocBuffer::default(),
+            reloc: Arc::new(RelocBuffer::default()),
             odo_dist_m: 0.0,
             odo_turn_rad: 0.0,
             flags: 0,
@@ -631,7 +628,7 @@ impl Core {
         // The IMU's zero relative to the field must be re-learned from the next yaw reading.
         self.f.reset_state(PSI, 0.0, cfg.initial_sigma_rad.powi(2));
         self.psi_known = false;
-        self.reloc.clear();
+        self.clear_reloc();
         self.flags = pose_flags::RESET;
         self.counters.set_pose_accepted += 1;
     }
@@ -1008,7 +1005,7 @@ impl Core {
                 }
                 self.counters.vision_accepted += 1;
                 self.flags |= pose_flags::ABSOLUTE;
-                self.reloc.clear();
+                self.clear_reloc();
             }
             Err(UpdateError::Gated(_)) => {
                 self.counters.rejected.vision[cam] += 1;
@@ -1020,7 +1017,7 @@ impl Core {
                 }
                 let mut cov = [0.0; 9];
                 cov.copy_from_slice(r_gate.transpose().as_slice());
-                self.reloc.push(
+                Arc::make_mut(&mut self.reloc).push(
                     vision::RelocSample {
                         t_us,
                         fix: [v.pose.x_m, v.pose.y_m, v.pose.yaw_rad],
@@ -1038,6 +1035,12 @@ impl Core {
                 }
             }
             Err(UpdateError::Singular) => self.counters.invalid += 1,
+        }
+    }
+
+    fn clear_reloc(&mut self) {
+        if !self.reloc.is_empty() {
+            Arc::make_mut(&mut self.reloc).clear();
         }
     }
 
@@ -1074,7 +1077,7 @@ impl Core {
                 // pose, so they stay.
             }
         }
-        self.reloc.clear();
+        self.clear_reloc();
         for c in self.cams.iter_mut() {
             c.discard_rejects();
         }

@@ -196,6 +196,10 @@ impl Default for RelocBuffer {
 }
 
 impl RelocBuffer {
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
     pub fn clear(&mut self) {
         self.len = 0;
         self.head = 0;
