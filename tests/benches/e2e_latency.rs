@@ -31,8 +31,41 @@ fn main() {
     // real robot is another computer; on one machine, a robot on another core turns every
     // datagram into a cross-core wake-up, which this VM makes expensive. The references get the
     // same treatment, so the ratios compare like with like.
+    host_memory_probe();
     section("robot threads on any core", false);
     section("robot threads on the pose-path core", true);
+    host_memory_probe();
+}
+
+/// The host's state during the run, without any phil code or socket: writes one byte per cache
+/// line of 64 KB after each 5 ms asleep, walking a 4 MB buffer (each part revisited every
+/// 320 ms, as a pipeline process revisits its buffers). On quiet hardware every touch takes a few
+/// µs; on a busy VM host some take milliseconds, and so does any hop that touches memory then.
+fn host_memory_probe() {
+    const SIZE: usize = 4 << 20;
+    const TOUCH: usize = 64 << 10;
+    let mut buf = vec![1u8; SIZE];
+    let mut us: Vec<f64> = (0..400)
+        .map(|k| {
+            std::thread::sleep(PERIOD);
+            let off = (k * TOUCH) % SIZE;
+            let t = Instant::now();
+            for i in (off..off + TOUCH).step_by(64) {
+                buf[i] = buf[i].wrapping_add(1);
+            }
+            std::hint::black_box(&buf);
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .collect();
+    let p50 = percentile(&mut us, 50.0).unwrap();
+    let p99 = percentile(&mut us, 99.0).unwrap();
+    let max = percentile(&mut us, 100.0).unwrap();
+    let slow = us.iter().filter(|&&t| t > 200.0).count();
+    println!(
+        "host memory probe (64 KB touched after 5 ms idle): p50 {p50:.1} µs   p99 {p99:.1} µs   \
+         max {max:.1} µs   over 200 µs: {slow} of {}",
+        us.len()
+    );
 }
 
 fn section(title: &str, pinned: bool) {
