@@ -4,6 +4,7 @@
 
 pub mod coproc_process;
 pub mod eval;
+pub mod host_canary;
 pub mod latency;
 pub mod netem;
 pub mod plot_file;

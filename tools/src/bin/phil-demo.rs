@@ -22,6 +22,7 @@ use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, Estimator};
 use phil_coproc::{affinity, ipc};
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
+use phil_tools::host_canary::{HostCanary, WakeupLateness};
 use phil_tools::sim::{
     Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle,
 };
@@ -89,6 +90,8 @@ fn main() -> ExitCode {
 struct Results {
     /// Cores the simulated robot ran on (`None`: wherever the kernel put it).
     robot_cores: Option<Vec<usize>>,
+    /// The machine's own wake-up lateness over the run ([`HostCanary`]).
+    host: Option<WakeupLateness>,
     duration_s: f64,
     samples_sent: u64,
     drive_samples_sent: u64,
@@ -231,6 +234,8 @@ fn run(args: &Args) -> anyhow::Result<()> {
     };
     let client = Client::start(Config::for_team(args.team as u32)?.with_coproc(service.addr))
         .context("starting the roboRIO client")?;
+    // Beside the robot, on its cores: how late this machine wakes a sleeping thread.
+    let canary = HostCanary::start().context("starting the host wake-up canary")?;
 
     // The gateway answers time sync once it is up; until then samples would be dropped.
     let t0 = Instant::now();
@@ -253,6 +258,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     );
 
     let mut results = drive(args, vision, &service.options.instance, &client)?;
+    results.host = canary.finish();
     let status = client.status();
     client.close();
     service.stop(Duration::from_secs(5));
@@ -305,6 +311,7 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
     let mut truth_log: VecDeque<(u64, Pose2d)> = VecDeque::with_capacity(4096);
     let mut r = Results {
         robot_cores: None,
+        host: None,
         duration_s: 0.0,
         samples_sent: 0,
         drive_samples_sent: 0,
@@ -540,6 +547,13 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
         "  end-to-end        p50 {p50:.0} µs  p99 {p99:.0} µs  max {max:.0} µs (sensor read → fused pose back at the robot)"
     );
     eprintln!("                    of which read → fused: p50 {f50:.0} µs  p99 {f99:.0} µs");
+    if let Some(h) = &r.host {
+        eprintln!(
+            "                    this machine: 10 ms sleeps woke p50 {:.0} µs, p99 {:.0} µs late, \
+             {} of {} over 1 ms",
+            h.p50_us, h.p99_us, h.over_1ms, h.wakeups
+        );
+    }
     eprintln!(
         "                    robot on {} (--robot-core)",
         match &r.robot_cores {
@@ -625,6 +639,7 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
             "vision_outliers_sent": r.vision_outliers_sent,
             "vision_source": vision.name(),
             "robot_cores": r.robot_cores,
+            "host_wakeup_late": r.host,
             "camera_frames": c.frames,
             "camera_fps": camera_fps,
             "camera_fixes_published": c.fixes_published,
