@@ -131,6 +131,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let mut ingest = Ingest::new(config.team);
     let period_us = config.gateway.health_period_ms.saturating_mul(1000);
     let mut next_tick_us = monotonic_us();
+    let timeout_step_us = (period_us / 8).max(1000);
+    let mut timeout_set: Option<Duration> = None;
     let mut restarts: u64 = 0;
     let mut reported_errors = 0;
     log.say(format_args!(
@@ -181,10 +183,19 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             // Skip missed ticks instead of bursting after a stall.
             next_tick_us = next_tick_us.saturating_add(period_us).max(now_us);
         }
-        let wait_us = next_tick_us.saturating_sub(monotonic_us()).max(1000);
+        // Block until the next tick at the latest. The wait is rounded down to steps of an
+        // eighth of the period (exact in the last step), so the socket option changes a few
+        // times per period instead of once per datagram (a syscall each). Rounding down only
+        // makes the loop come round early, never a tick late.
+        let left_us = next_tick_us.saturating_sub(monotonic_us());
+        let stepped_us = left_us - left_us % timeout_step_us;
+        let wait_us = if stepped_us > 0 { stepped_us } else { left_us }.max(1000);
         let wait = Duration::from_micros(wait_us).min(MAX_RECV_WAIT);
-        if socket.set_read_timeout(Some(wait)).is_err() {
-            out.errors += 1;
+        if timeout_set != Some(wait) {
+            match socket.set_read_timeout(Some(wait)) {
+                Ok(()) => timeout_set = Some(wait),
+                Err(_) => out.errors += 1,
+            }
         }
         match socket.recv_from(&mut buf) {
             Ok((n, from)) => {

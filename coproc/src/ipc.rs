@@ -6,6 +6,7 @@
 
 use core::fmt::Debug;
 use core::marker::PhantomData;
+use core::time::Duration;
 
 use anyhow::{Context, Result};
 use iceoryx2::port::listener::Listener;
@@ -224,4 +225,38 @@ pub fn remove_dead_nodes() -> Cleanup {
 /// Consumes all pending wake-ups, so the WaitSet does not fire again for them.
 pub fn drain_listener(listener: &Listener<Ipc>) {
     let _ = listener.try_wait(|_| {});
+}
+
+/// What a process waits on between batches: its wake-up listener and the signal pipe, both
+/// attached to one WaitSet.
+pub struct Wakeups<'a, 'w, 'l, 's> {
+    pub waitset: &'a WaitSet<Ipc>,
+    pub wake: &'a Listener<Ipc>,
+    pub wake_guard: &'a WaitSetGuard<'w, 'l, Ipc>,
+    pub signal_guard: &'a WaitSetGuard<'w, 's, Ipc>,
+}
+
+impl Wakeups<'_, '_, '_, '_> {
+    /// Sleeps until a wake-up, a signal or `timeout`, then drains only what fired: every
+    /// syscall counts on the pose path, and an empty pipe costs one like a full one.
+    pub fn wait(&self, signals: &crate::signals::Signals, timeout: Duration) -> Result<()> {
+        let (mut woken, mut signalled) = (false, false);
+        self.waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    woken |= id.has_event_from(self.wake_guard);
+                    signalled |= id.has_event_from(self.signal_guard);
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .context("iceoryx2 WaitSet failed")?;
+        if woken {
+            drain_listener(self.wake);
+        }
+        if signalled {
+            signals.drain();
+        }
+        Ok(())
+    }
 }

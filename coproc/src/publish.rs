@@ -85,12 +85,18 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .context("cannot create iceoryx2 WaitSet")?;
-    let _wake_guard = waitset
+    let wake_guard = waitset
         .attach_notification(&wake)
         .context("cannot attach listener to WaitSet")?;
-    let _signal_guard = waitset
+    let signal_guard = waitset
         .attach_notification(signals.wake_fd())
         .context("cannot attach signal pipe to WaitSet")?;
+    let wakeups = ipc::Wakeups {
+        waitset: &waitset,
+        wake: &wake,
+        wake_guard: &wake_guard,
+        signal_guard: &signal_guard,
+    };
 
     let mut sender = Sender {
         v4: None,
@@ -127,11 +133,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     log.say(format_args!("ready"));
 
     while !signals.terminate_requested() {
-        waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, HOUSEKEEPING)
-            .context("iceoryx2 WaitSet failed")?;
-        ipc::drain_listener(&wake);
-        signals.drain();
+        wakeups.wait(signals, HOUSEKEEPING)?;
 
         // The address first, so poses already go to a robot that just moved.
         while let Some(e) = endpoints.receive().context("receiving client endpoint")? {

@@ -56,12 +56,18 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .context("cannot create iceoryx2 WaitSet")?;
-    let _wake_guard = waitset
+    let wake_guard = waitset
         .attach_notification(&wake)
         .context("cannot attach listener to WaitSet")?;
-    let _signal_guard = waitset
+    let signal_guard = waitset
         .attach_notification(signals.wake_fd())
         .context("cannot attach signal pipe to WaitSet")?;
+    let wakeups = ipc::Wakeups {
+        waitset: &waitset,
+        wake: &wake,
+        wake_guard: &wake_guard,
+        signal_guard: &signal_guard,
+    };
 
     let (mut estimator, name): (Box<dyn Estimator>, &str) = match config.fusion.estimator {
         EstimatorKind::Ekf => (Box::new(EkfEstimator::from_config(config)?), "ekf"),
@@ -77,11 +83,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
 
     while !signals.terminate_requested() {
         // Any attachment firing (or the timeout) means: look at all inputs.
-        waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, HOUSEKEEPING)
-            .context("iceoryx2 WaitSet failed")?;
-        ipc::drain_listener(&wake);
-        signals.drain();
+        wakeups.wait(signals, HOUSEKEEPING)?;
 
         batch.clear();
         while let Some(s) = imu.receive().context("receiving imu")? {

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use crossbeam_channel::{Receiver, RecvTimeoutError};
+use crossbeam_channel::{Receiver, TryRecvError};
 use phil_wire::{PoseEstimate, ServiceHealth};
 use serde_json::{Value as Json, json};
 use tungstenite::client::IntoClientRequest;
@@ -28,7 +28,10 @@ use crate::logging::Log;
 pub const PROTOCOL_V41: &str = "v4.1.networktables.first.wpi.edu";
 pub const PROTOCOL_V40: &str = "networktables.first.wpi.edu";
 
-/// How long the thread waits for an update before looking at the socket again.
+/// How long the thread sleeps between looks at the updates and the socket. It is paced, never
+/// woken per pose: the publish process shares the pose path's core, where a wake-up per pose
+/// would cost it a futex call and this thread a context switch (and crossbeam's spin) each time.
+/// NT subscribers get values every 100 ms by default, so 5 ms more is nothing to them.
 const POLL: Duration = Duration::from_millis(5);
 /// ... and while a time-sync reply is due: its arrival time is the measurement, so it is read
 /// within this of arriving (a reply read 5 ms late would look like a 5 ms round trip).
@@ -98,20 +101,23 @@ pub(super) fn run(
         // Back off, draining the channel so the publish process never sees it full for long.
         let until = Instant::now() + backoff;
         loop {
+            loop {
+                match rx.try_recv() {
+                    Ok(u) => {
+                        if let Update::Pose(_) = u {
+                            rates.on_pose();
+                        }
+                        shared.dropped.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(TryRecvError::Empty) => break,
+                    Err(TryRecvError::Disconnected) => return,
+                }
+            }
             let left = until.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 break;
             }
-            match rx.recv_timeout(left) {
-                Ok(u) => {
-                    if let Update::Pose(_) = u {
-                        rates.on_pose();
-                    }
-                    shared.dropped.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(RecvTimeoutError::Timeout) => break,
-                Err(RecvTimeoutError::Disconnected) => return,
-            }
+            std::thread::sleep(left.min(POLL));
         }
         backoff = (backoff * 2).min(max);
     }
@@ -257,17 +263,18 @@ impl<'a> Conn<'a> {
                 return Exit::Lost(format!("server silent for {:?}", self.silence));
             }
 
-            // Updates from the publish process: wait a little for the first, then take the rest.
+            // Updates from the publish process: sleep a poll period, then take what came.
             let poll = match self.sync_sent_at {
                 Some(t) if now.duration_since(t) < SYNC_REPLY_WAIT => POLL_SYNC,
                 _ => POLL,
             };
-            let first = match rx.recv_timeout(poll) {
-                Ok(u) => Some(u),
-                Err(RecvTimeoutError::Timeout) => None,
-                Err(RecvTimeoutError::Disconnected) => return Exit::Stop,
-            };
-            for u in first.into_iter().chain(rx.try_iter().take(PENDING_MAX)) {
+            std::thread::sleep(poll);
+            for _ in 0..PENDING_MAX {
+                let u = match rx.try_recv() {
+                    Ok(u) => u,
+                    Err(TryRecvError::Empty) => break,
+                    Err(TryRecvError::Disconnected) => return Exit::Stop,
+                };
                 if let Update::Pose(_) = u {
                     rates.on_pose();
                 }
