@@ -184,56 +184,6 @@ fn send(sock: &UdpSocket, to: SocketAddr, bytes: &[u8], io: &IoCounters) {
     };
 }
 
-impl Sender {
-    /// Queue → datagrams, each starting with the current ClockReport.
-    fn drain(&mut self) {
-        let shared = &*self.shared;
-        let popped = std::cell::Cell::new(0u64);
-        let pop = || {
-            let s = shared.queue.pop();
-            popped.set(popped.get() + u64::from(s.is_some()));
-            s
-        };
-        for _ in 0..MAX_DATAGRAMS_PER_ROUND {
-            let Some(first) = self.carry.take().or_else(pop) else {
-                break;
-            };
-            let now = monotonic_us();
-            let report = shared.clock.load().report(now);
-            self.seq = self.seq.wrapping_add(1);
-            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, self.seq));
-            // An empty datagram always has room for a ClockReport.
-            let _ = w.push(&Message::Clock(report));
-            let mut next = Some(first);
-            while let Some(s) = next.take().or_else(pop) {
-                let t = s.t_robot_us();
-                if t > now.saturating_add(MAX_SAMPLE_FUTURE_US)
-                    || t.saturating_add(MAX_SAMPLE_AGE_US) < now
-                {
-                    shared.io.samples_rejected.fetch_add(1, Ordering::Relaxed);
-                    continue;
-                }
-                match w.push(&s.to_message()) {
-                    Ok(()) => {}
-                    Err(PushError::Full) => {
-                        self.carry = Some(s);
-                        break;
-                    }
-                    Err(PushError::WrongKind) => {
-                        shared.io.samples_rejected.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-            }
-            if w.message_count() > 1 {
-                send(&shared.sock, shared.coproc, w.finish(), &shared.io);
-            }
-        }
-        if popped.get() > 0 {
-            shared.io.popped.fetch_add(popped.get(), Ordering::Relaxed);
-        }
-    }
-}
-
 /// The sender thread: the sample queue as soon as `feed` wakes it, time-sync requests on their
 /// schedule, asleep in between.
 pub(crate) struct Sender {
@@ -294,6 +244,54 @@ impl Sender {
             if until > 0 {
                 std::thread::park_timeout(Duration::from_micros(until));
             }
+        }
+    }
+
+    /// Queue → datagrams, each starting with the current ClockReport.
+    fn drain(&mut self) {
+        let shared = &*self.shared;
+        let popped = std::cell::Cell::new(0u64);
+        let pop = || {
+            let s = shared.queue.pop();
+            popped.set(popped.get() + u64::from(s.is_some()));
+            s
+        };
+        for _ in 0..MAX_DATAGRAMS_PER_ROUND {
+            let Some(first) = self.carry.take().or_else(pop) else {
+                break;
+            };
+            let now = monotonic_us();
+            let report = shared.clock.load().report(now);
+            self.seq = self.seq.wrapping_add(1);
+            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, self.seq));
+            // An empty datagram always has room for a ClockReport.
+            let _ = w.push(&Message::Clock(report));
+            let mut next = Some(first);
+            while let Some(s) = next.take().or_else(pop) {
+                let t = s.t_robot_us();
+                if t > now.saturating_add(MAX_SAMPLE_FUTURE_US)
+                    || t.saturating_add(MAX_SAMPLE_AGE_US) < now
+                {
+                    shared.io.samples_rejected.fetch_add(1, Ordering::Relaxed);
+                    continue;
+                }
+                match w.push(&s.to_message()) {
+                    Ok(()) => {}
+                    Err(PushError::Full) => {
+                        self.carry = Some(s);
+                        break;
+                    }
+                    Err(PushError::WrongKind) => {
+                        shared.io.samples_rejected.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+            if w.message_count() > 1 {
+                send(&shared.sock, shared.coproc, w.finish(), &shared.io);
+            }
+        }
+        if popped.get() > 0 {
+            shared.io.popped.fetch_add(popped.get(), Ordering::Relaxed);
         }
     }
 
