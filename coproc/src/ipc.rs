@@ -222,11 +222,6 @@ pub fn remove_dead_nodes() -> Cleanup {
     cleanup
 }
 
-/// Consumes all pending wake-ups, so the WaitSet does not fire again for them.
-pub fn drain_listener(listener: &Listener<Ipc>) {
-    let _ = listener.try_wait(|_| {});
-}
-
 /// What a process waits on between batches: its wake-up listener and the signal pipe, both
 /// attached to one WaitSet.
 pub struct Wakeups<'a, 'w, 'l, 's> {
@@ -252,7 +247,8 @@ impl Wakeups<'_, '_, '_, '_> {
             )
             .context("iceoryx2 WaitSet failed")?;
         if woken {
-            drain_listener(self.wake);
+            // Consume every pending wake-up, so the WaitSet does not fire again for them.
+            let _ = self.wake.try_wait(|_| {});
         }
         if signalled {
             signals.drain();
