@@ -97,7 +97,7 @@ fn main() {
     }
 
     // 1. One drive + IMU pair after 10 ms asleep, as in the fusion process at 100 Hz: every
-    //    snapshot it copies is cold. The figure tracks how much memory an input touches.
+    //    saved state it copies is cold. The figure tracks how much memory an input touches.
     let mut cold_ns: Vec<u64> = (0..300)
         .map(|_| {
             std::thread::sleep(std::time::Duration::from_millis(10));

@@ -66,7 +66,7 @@ pub struct ImuFrame {
     pub static_started: bool,
 }
 
-/// Pre-processor state; `Copy`-sized so that history snapshots stay cheap.
+/// Pre-processor state; `Copy`-sized so that saved history states stay cheap.
 #[derive(Clone, Debug)]
 pub struct ImuPre {
     win: [WinSample; WINDOW_CAP],

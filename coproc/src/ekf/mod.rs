@@ -63,9 +63,10 @@
 //!
 //! # Time
 //! All inputs must carry stamps on one clock (the first input's clock; others are counted and
-//! dropped). Inputs may arrive late and out of order: the filter keeps `history_s` of inputs
-//! with the state after each, inserts a late one at its stamp and replays what came after.
-//! Inputs older than the history are counted (`too_old`) and dropped.
+//! dropped). Inputs may arrive late and out of order: the filter keeps `history_s` of inputs,
+//! with the state saved before every [`CHECKPOINT_EVERY`]th one and before the newest drive
+//! sample, inserts a late one at its stamp and replays from the saved state before it. Inputs
+//! older than the history are counted (`too_old`) and dropped.
 
 pub mod config;
 pub mod drive;
@@ -181,8 +182,8 @@ struct Core {
     yaw_reject_run: u32,
     is_static: bool,
     cams: [CameraStats; MAX_CAMERAS],
-    /// Shared between history entries until one changes it (rarely: a gated-out fix), so a
-    /// snapshot per input stays small: copying snapshots is most of the filter's memory traffic.
+    /// Shared between saved states until one changes it (rarely: a gated-out fix), so a saved
+    /// state stays small: copying states is most of the filter's memory traffic.
     reloc: Arc<RelocBuffer>,
     odo_dist_m: f64,
     odo_turn_rad: f64,
@@ -220,12 +221,23 @@ impl Input {
     }
 }
 
+/// At most this many entries between two saved states of the history: a late input replays at
+/// most this many entries more than it must. Saving a state per entry made every input copy
+/// 4.4 KB twice or more, and the 1.5 s history was 1.5 MB of mostly cold memory per pose.
+const CHECKPOINT_EVERY: usize = 16;
+
+/// One input in the history.
 #[derive(Clone, Debug)]
 struct Entry {
     t_us: u64,
     rank: u8,
     input: Input,
-    after: Core,
+    /// A drive sample with no earlier one within `history_s`: its odometry starts afresh (the
+    /// interval before it is unknown), and the sample before it never gets an interval.
+    starts_chain: bool,
+    /// The state before this entry: kept every [`CHECKPOINT_EVERY`] entries and before the
+    /// newest drive sample (the next one re-runs from there), `None` elsewhere.
+    before: Option<Box<Core>>,
 }
 
 /// The fusion filter. Feed it inputs as they arrive (any order within `history_s`); it returns a
@@ -235,6 +247,12 @@ pub struct Ekf {
     /// The state before the oldest entry of `entries`.
     base: Core,
     entries: VecDeque<Entry>,
+    /// The state after the newest entry (`base` while there is none).
+    head: Core,
+    /// A saved state no longer needed, reused for the next checkpoint.
+    spare: Option<Box<Core>>,
+    /// [`CHECKPOINT_EVERY`]; tests vary it.
+    checkpoint_every: usize,
     clock: Option<Clock>,
     newest_us: u64,
     external: EkfCounters,
@@ -249,8 +267,11 @@ impl Ekf {
         let base = Core::new(&cfg);
         Ok(Self {
             cfg,
+            head: base.clone(),
             base,
             entries: VecDeque::new(),
+            spare: None,
+            checkpoint_every: CHECKPOINT_EVERY,
             clock: None,
             newest_us: 0,
             external: EkfCounters::default(),
@@ -280,14 +301,8 @@ impl Ekf {
         let mut out = None;
         if !drive.is_finite() || !drive::reading_ok(&self.cfg, &drive.reading) {
             self.external.invalid += 1;
-        } else if self.clock_ok(drive.stamp)
-            && let Some(at) = self.insert(drive.stamp.t_us, Input::Drive(drive.reading))
-        {
-            out = Some(
-                self.entries[at]
-                    .after
-                    .estimate(self.clock.unwrap_or_default()),
-            );
+        } else if self.clock_ok(drive.stamp) {
+            out = self.insert(drive.stamp.t_us, Input::Drive(drive.reading));
         }
         self.finish();
         out
@@ -355,7 +370,7 @@ impl Ekf {
     // ------------------------------------------------------------------ history machinery
 
     fn latest(&self) -> &Core {
-        self.entries.back().map(|e| &e.after).unwrap_or(&self.base)
+        &self.head
     }
 
     fn clock_ok(&mut self, stamp: Stamp) -> bool {
@@ -372,13 +387,24 @@ impl Ekf {
         }
     }
 
+    /// Older than the history: it cannot be applied at its stamp.
     fn is_too_old(&self, t_us: u64) -> bool {
-        matches!(self.base.t_us, Some(b) if t_us < b)
+        matches!(self.base.t_us, Some(b) if t_us < b) || self.beyond_horizon(t_us)
     }
 
-    /// Inserts an input at its stamp and replays everything after it. Returns its index in
-    /// `entries` (valid until the next `finish`), or `None` if it was dropped.
-    fn insert(&mut self, t_us: u64, input: Input) -> Option<usize> {
+    /// More than `history_s` before the newest input. Such entries may still be in `entries`
+    /// (they leave in runs up to the next saved state), but nothing new links to them.
+    fn beyond_horizon(&self, t_us: u64) -> bool {
+        t_us.saturating_add(self.horizon_us()) < self.newest_us
+    }
+
+    fn horizon_us(&self) -> u64 {
+        (self.cfg.history_s * 1e6) as u64
+    }
+
+    /// Inserts an input at its stamp and replays everything after it. Returns the estimate
+    /// right after a drive sample (`None` for other inputs, or if it was dropped).
+    fn insert(&mut self, t_us: u64, input: Input) -> Option<PoseEstimate> {
         if self.is_too_old(t_us) {
             self.external.too_old += 1;
             return None;
@@ -398,75 +424,125 @@ impl Ekf {
             self.external.duplicates += 1;
             return None;
         }
+        let is_drive = matches!(input, Input::Drive(_));
         let mut start = pos;
-        if matches!(input, Input::Drive(_)) {
+        let mut starts_chain = false;
+        if is_drive {
             // The previous drive sample's interval now ends here: re-run from it.
-            if let Some(prev) = (0..pos)
+            match (0..pos)
                 .rev()
                 .find(|&i| matches!(self.entries[i].input, Input::Drive(_)))
             {
-                start = prev;
+                Some(prev) if !self.beyond_horizon(self.entries[prev].t_us) => start = prev,
+                _ => starts_chain = true,
             }
         }
-        let placeholder = if pos == 0 {
-            self.base.clone()
-        } else {
-            self.entries[pos - 1].after.clone()
-        };
         self.entries.insert(
             pos,
             Entry {
                 t_us,
                 rank,
                 input,
-                after: placeholder,
+                starts_chain,
+                before: None,
             },
         );
         if start + 1 < self.entries.len() {
             self.external.rewinds += 1;
             self.external.replayed += (self.entries.len() - start - 1) as u64;
         }
-        self.replay_from(start);
+        let estimate = self.replay_from(start, is_drive.then_some(pos));
         self.newest_us = self.newest_us.max(t_us);
-        Some(pos)
+        estimate
     }
 
-    fn replay_from(&mut self, start: usize) {
-        let mut core = if start == 0 {
-            self.base.clone()
+    /// Re-runs the history from entry `start` (whose predecessors are unchanged) to the newest
+    /// entry into `head`, from the nearest saved state at or before `start`. Returns the
+    /// estimate right after entry `mark`.
+    fn replay_from(&mut self, start: usize, mark: Option<usize>) -> Option<PoseEstimate> {
+        let len = self.entries.len();
+        // Where to resume: `head` already is the state before a newly appended last entry.
+        let from = if start + 1 == len {
+            start
         } else {
-            self.entries[start - 1].after.clone()
+            let saved = (0..=start)
+                .rev()
+                .find(|&i| self.entries[i].before.is_some());
+            match saved.and_then(|i| self.entries[i].before.as_deref()) {
+                Some(core) => self.head.clone_from(core),
+                None => self.head.clone_from(&self.base),
+            }
+            saved.unwrap_or(0)
         };
-        for i in start..self.entries.len() {
+        // Entries applied since the last saved state before `from` (`base` counts as one).
+        let mut since = match (0..from).rev().find(|&i| self.entries[i].before.is_some()) {
+            Some(j) => from - j,
+            None => from,
+        };
+        let newest_drive = (0..len)
+            .rev()
+            .find(|&i| matches!(self.entries[i].input, Input::Drive(_)));
+        let clock = self.clock.unwrap_or_default();
+        let mut estimate = None;
+        for i in from..len {
+            let keep = since >= self.checkpoint_every || Some(i) == newest_drive;
+            if keep {
+                since = 0;
+                if !(i == from && self.entries[i].before.is_some()) {
+                    let saved = match self.entries[i].before.take().or_else(|| self.spare.take()) {
+                        Some(mut b) => {
+                            b.as_mut().clone_from(&self.head);
+                            b
+                        }
+                        None => Box::new(self.head.clone()),
+                    };
+                    self.entries[i].before = Some(saved);
+                }
+            } else if let Some(b) = self.entries[i].before.take() {
+                self.spare = Some(b);
+            }
             let next_drive = match self.entries[i].input {
-                Input::Drive(_) => self.entries.range(i + 1..).find_map(|e| match &e.input {
-                    Input::Drive(r) => Some((e.t_us, *r)),
-                    _ => None,
-                }),
+                Input::Drive(_) => self
+                    .entries
+                    .range(i + 1..)
+                    .find_map(|e| match &e.input {
+                        Input::Drive(r) => Some((!e.starts_chain).then_some((e.t_us, *r))),
+                        _ => None,
+                    })
+                    .flatten(),
                 _ => None,
             };
-            let prev_in_history = matches!(self.entries[i].input, Input::Drive(_))
-                && (0..i).any(|k| matches!(self.entries[k].input, Input::Drive(_)));
+            let prev_in_history = !self.entries[i].starts_chain;
             let t = self.entries[i].t_us;
-            core.apply(
+            self.head.apply(
                 &self.cfg,
                 t,
                 &self.entries[i].input,
                 next_drive,
                 prev_in_history,
             );
-            self.entries[i].after = core.clone();
+            since += 1;
+            if mark == Some(i) {
+                estimate = Some(self.head.estimate(clock));
+            }
         }
+        estimate
     }
 
     fn finish(&mut self) {
-        let horizon = (self.cfg.history_s * 1e6) as u64;
-        while let Some(front) = self.entries.front() {
-            if front.t_us.saturating_add(horizon) >= self.newest_us {
+        // Forget whole runs of entries up to the next saved state (the state before the new
+        // oldest entry must be known), once the run's newest entry is past the horizon.
+        while let Some(next) = (1..self.entries.len()).find(|&i| self.entries[i].before.is_some()) {
+            if !self.beyond_horizon(self.entries[next - 1].t_us) {
                 break;
             }
-            if let Some(e) = self.entries.pop_front() {
-                self.base = e.after;
+            if let Some(b) = self.entries[next].before.take() {
+                self.base = *b;
+            }
+            for e in self.entries.drain(..next) {
+                if e.before.is_some() {
+                    self.spare = e.before;
+                }
             }
         }
         let rc = self.latest().counters;

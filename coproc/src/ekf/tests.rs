@@ -652,3 +652,70 @@ fn readings_older_than_their_stamps_do_not_diverge() {
     assert!(pos_err < 2.0, "position error {pos_err} m ({c:?})");
     assert!(yaw_err < 0.05, "heading error {yaw_err} rad");
 }
+
+/// Saved states are only a cache of the history: however far apart they are, the same inputs in
+/// the same (shuffled, late, duplicated, gapped) arrival order give bit-identical poses.
+#[test]
+fn saved_state_spacing_does_not_change_results() {
+    let (start, msgs) = stream(5.0, 17);
+    let mut n = Noise(99);
+    // Arrival order: fixes 0-300 ms late, some IMU samples 20 ms late, some drive samples
+    // swapped with the next one, a few re-sent, and nothing at all for 2 s (a gap longer than
+    // the history).
+    // At equal arrival times the IMU first, as the fusion process orders a batch.
+    let mut arrivals: Vec<(u64, u8, usize)> = Vec::new();
+    for (i, m) in msgs.iter().enumerate() {
+        let t = match m {
+            Msg::Drive(d) => d.stamp.t_us,
+            Msg::Imu(s) => s.stamp.t_us,
+            Msg::Vision(v) => v.stamp.t_us,
+        };
+        if (2_500_000..4_500_000).contains(&t) {
+            continue;
+        }
+        let late = match m {
+            Msg::Vision(_) => (n.uniform() * 300_000.0) as u64,
+            Msg::Imu(_) if i % 50 == 0 => 20_000,
+            Msg::Drive(_) if i % 97 == 0 => 6_000,
+            _ => 0,
+        };
+        let order = matches!(m, Msg::Drive(_)) as u8;
+        arrivals.push((t + late, order, i));
+        if i % 61 == 0 {
+            arrivals.push((t + 1_000, order, i));
+        }
+    }
+    arrivals.sort();
+    let run = |every: usize| {
+        let mut ekf = Ekf::new(cfg()).unwrap();
+        ekf.checkpoint_every = every;
+        ekf.on_set_pose(&start);
+        let mut poses = Vec::new();
+        for &(_, _, i) in &arrivals {
+            match &msgs[i] {
+                Msg::Drive(d) => poses.push(format!("{:?}", ekf.on_drive(d))),
+                m => feed(&mut ekf, m),
+            }
+        }
+        let (x, p) = ekf.state();
+        (poses, x, p, *ekf.counters(), ekf.entries.len())
+    };
+    let (poses1, x1, p1, c1, len1) = run(1);
+    assert!(
+        c1.rewinds > 100 && c1.duplicates > 10 && c1.drive_gaps == 1,
+        "{c1:?}"
+    );
+    for every in [2, 5, CHECKPOINT_EVERY, 1000] {
+        let (poses, x, p, c, len) = run(every);
+        assert_eq!(poses.len(), poses1.len());
+        for (k, (a, b)) in poses1.iter().zip(&poses).enumerate() {
+            assert_eq!(
+                a, b,
+                "pose {k} differs with a saved state every {every} entries"
+            );
+        }
+        assert_eq!((x, p, c), (x1, p1, c1), "every {every}");
+        // The history stays bounded: it leaves in runs up to the next saved state.
+        assert!(len <= len1 + every.min(len1) + 4, "{len} entries vs {len1}");
+    }
+}
