@@ -8,6 +8,7 @@
 //! delay it. Measured on the 2-core development VM: see the README ("Latency and CPU cores").
 
 use std::fmt;
+use std::sync::OnceLock;
 
 use anyhow::{Result, bail};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
@@ -134,16 +135,43 @@ pub fn validate(setting: PipelineCore) -> Result<()> {
     Ok(())
 }
 
+/// Where [`apply`] put a pose-path process: the setting and the cores it was allowed before.
+static POSE_PATH_PINNED: OnceLock<(PipelineCore, Vec<usize>)> = OnceLock::new();
+
 /// Pins the calling process (all threads it starts from now on) as [`plan`] says. Returns the
 /// cores it now runs on, or `None` if it was left alone.
 pub fn apply(setting: PipelineCore, what: Placement) -> Result<Option<Vec<usize>>> {
-    let Some(cores) = plan(setting, &allowed_cores(), what) else {
+    let allowed = allowed_cores();
+    let Some(cores) = plan(setting, &allowed, what) else {
         return Ok(None);
     };
+    pin_calling_thread(&cores)?;
+    if what == Placement::PosePath {
+        let _ = POSE_PATH_PINNED.set((setting, allowed));
+    }
+    Ok(Some(cores))
+}
+
+/// Moves the calling thread of a pinned pose-path process to the cores the cameras get, for
+/// work that must not wake the pose path's core (the NT client polls every few ms). Returns
+/// those cores, or `None` if the process was not pinned or there is no other core.
+pub fn leave_pose_core() -> Result<Option<Vec<usize>>> {
+    let Some((setting, allowed)) = POSE_PATH_PINNED.get() else {
+        return Ok(None);
+    };
+    let Some(cores) = plan(*setting, allowed, Placement::Camera) else {
+        return Ok(None);
+    };
+    pin_calling_thread(&cores)?;
+    Ok(Some(cores))
+}
+
+/// `sched_setaffinity` for the calling thread (and the threads it starts later).
+fn pin_calling_thread(cores: &[usize]) -> Result<()> {
     // SAFETY: as in `allowed_cores`; every index is below CPU_SETSIZE (they came from a set, or
     // were validated against one).
     let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
-    for &c in &cores {
+    for &c in cores {
         if c >= libc::CPU_SETSIZE as usize {
             bail!("core {c} is beyond what this system can address");
         }
@@ -156,7 +184,7 @@ pub fn apply(setting: PipelineCore, what: Placement) -> Result<Option<Vec<usize>
             std::io::Error::last_os_error()
         );
     }
-    Ok(Some(cores))
+    Ok(())
 }
 
 #[cfg(test)]

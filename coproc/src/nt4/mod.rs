@@ -62,7 +62,15 @@ impl NtHandle {
         let (c, s, sh, l) = (cfg.clone(), server.clone(), shared.clone(), log.clone());
         std::thread::Builder::new()
             .name("nt4".into())
-            .spawn(move || client::run(c, s, rx, sh, l))
+            .spawn(move || {
+                // It wakes every few ms whether or not poses come: not on the pose path's core.
+                if let Err(e) = crate::affinity::leave_pose_core() {
+                    l.say(format_args!(
+                        "NT client: {e:#}; it stays on the pose path's core"
+                    ));
+                }
+                client::run(c, s, rx, sh, l)
+            })
             .context("cannot start the NT4 client thread")?;
         Ok(NtHandle { tx, shared, server })
     }

@@ -402,6 +402,14 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
         if let Some(t) = &truth_out {
             t.publish(t_us, sim.truth().pose)?;
         }
+        // The rest of this tick is the demo's own bookkeeping. On a robot, code like it runs on
+        // the roboRIO; here it would share the pose path's core with the samples just fed and
+        // be measured as phil's latency. So it waits for the middle of the period, when the
+        // pose is back (or late anyway).
+        let mid_period = deadline + Duration::from_secs_f64(dt_s / 2.0);
+        if let Some(wait) = mid_period.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
         drain(&mut camera);
 
         // Camera: expose now, deliver when the (simulated) pipeline is done with the frame.
