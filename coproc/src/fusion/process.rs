@@ -27,14 +27,16 @@ enum Input {
 }
 
 impl Input {
-    /// Time first; at equal stamps the gyro is known before a reset, and a reset before the drive
-    /// sample it applies to.
-    fn order_key(&self) -> (u64, u8) {
+    /// Camera fixes last: one is tens of ms old when it arrives and rewinds the filter, so the
+    /// pose for a drive sample in the same batch goes out first (the next pose has the fix; the
+    /// filter's state is the same in any order). Otherwise time first; at equal stamps the gyro
+    /// is known before a reset, and a reset before the drive sample it applies to.
+    fn order_key(&self) -> (bool, u64, u8) {
         match self {
-            Input::Imu(s) => (s.stamp.t_us, 0),
-            Input::SetPose(s) => (s.stamp.t_us, 1),
-            Input::Vision(s) => (s.stamp.t_us, 2),
-            Input::Drive(s) => (s.stamp.t_us, 3),
+            Input::Imu(s) => (false, s.stamp.t_us, 0),
+            Input::SetPose(s) => (false, s.stamp.t_us, 1),
+            Input::Drive(s) => (false, s.stamp.t_us, 3),
+            Input::Vision(s) => (true, s.stamp.t_us, 2),
         }
     }
 }
