@@ -22,7 +22,7 @@ use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, Estimator};
 use phil_coproc::{affinity, ipc};
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
-use phil_tools::host_canary::{HostCanary, WakeupLateness};
+use phil_tools::host_canary::{ComputeStalls, HostCanary, WakeupLateness};
 use phil_tools::sim::{
     Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle,
 };
@@ -91,7 +91,7 @@ struct Results {
     /// Cores the simulated robot ran on (`None`: wherever the kernel put it).
     robot_cores: Option<Vec<usize>>,
     /// The machine's own wake-up lateness over the run ([`HostCanary`]).
-    host: Option<WakeupLateness>,
+    host: Option<(WakeupLateness, ComputeStalls)>,
     duration_s: f64,
     samples_sent: u64,
     drive_samples_sent: u64,
@@ -555,11 +555,16 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
         "  end-to-end        p50 {p50:.0} µs  p99 {p99:.0} µs  max {max:.0} µs (sensor read → fused pose back at the robot)"
     );
     eprintln!("                    of which read → fused: p50 {f50:.0} µs  p99 {f99:.0} µs");
-    if let Some(h) = &r.host {
+    if let Some((h, c)) = &r.host {
         eprintln!(
             "                    this machine: 10 ms sleeps woke p50 {:.0} µs, p99 {:.0} µs late, \
-             {} of {} over 1 ms",
+             {} of {} over 1 ms;",
             h.p50_us, h.p99_us, h.over_1ms, h.wakeups
+        );
+        eprintln!(
+            "                    {:.0} µs of plain computation after each took p50 {:.0} µs, \
+             p99 {:.0} µs, {} of {} over 1 ms",
+            c.work_us, c.p50_us, c.p99_us, c.over_1ms, c.runs
         );
     }
     eprintln!(
@@ -647,7 +652,8 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
             "vision_outliers_sent": r.vision_outliers_sent,
             "vision_source": vision.name(),
             "robot_cores": r.robot_cores,
-            "host_wakeup_late": r.host,
+            "host_wakeup_late": r.host.map(|h| h.0),
+            "host_compute_stalls": r.host.map(|h| h.1),
             "camera_frames": c.frames,
             "camera_fps": camera_fps,
             "camera_fixes_published": c.fixes_published,
