@@ -67,7 +67,8 @@ impl HostCanary {
         let thread = std::thread::Builder::new()
             .name("host-canary".into())
             .spawn(move || {
-                set_sched_idle();
+                // Best effort: unchanged if refused.
+                let _ = crate::priority::set_calling_thread_sched_idle();
                 let iterations = calibrate(WORK);
                 let mut s = Samples {
                     late_us: Vec::with_capacity(64 * 1024),
@@ -121,13 +122,6 @@ impl Drop for HostCanary {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
     }
-}
-
-/// Any runnable thread on these cores goes before this one (best effort: unchanged if refused).
-fn set_sched_idle() {
-    // SAFETY: sched_param is plain data; pid 0 is the calling thread.
-    let param: libc::sched_param = unsafe { std::mem::zeroed() };
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
 }
 
 /// Pure computation: no memory traffic, no system calls.

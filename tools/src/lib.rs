@@ -8,5 +8,6 @@ pub mod host_canary;
 pub mod latency;
 pub mod netem;
 pub mod plot_file;
+pub mod priority;
 pub mod sim;
 pub mod stats;

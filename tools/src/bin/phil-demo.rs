@@ -236,6 +236,17 @@ fn run(args: &Args) -> anyhow::Result<()> {
         .context("starting the roboRIO client")?;
     // Beside the robot, on its cores: how late this machine wakes a sleeping thread.
     let canary = HostCanary::start().context("starting the host wake-up canary")?;
+    // The robot's own work after each feed (the simulator's bookkeeping) runs on a roboRIO on a
+    // real robot; here it would share the pose path's core with the samples just fed and be
+    // measured as phil's latency. So this thread (not the client's, started above) gives way to
+    // every other thread: the pose goes through first. (A second wake-up per tick, to do the
+    // bookkeeping mid-period instead, made the tail worse on the development VM.)
+    if let Err(e) = phil_tools::priority::set_calling_thread_sched_idle() {
+        eprintln!(
+            "phil-demo: cannot lower the robot thread's priority ({e}); its bookkeeping may add \
+             to the latency"
+        );
+    }
 
     // The gateway answers time sync once it is up; until then samples would be dropped.
     let t0 = Instant::now();
@@ -401,14 +412,6 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
         // the robot clock is the co-processor's `CLOCK_MONOTONIC`).
         if let Some(t) = &truth_out {
             t.publish(t_us, sim.truth().pose)?;
-        }
-        // The rest of this tick is the demo's own bookkeeping. On a robot, code like it runs on
-        // the roboRIO; here it would share the pose path's core with the samples just fed and
-        // be measured as phil's latency. So it waits for the middle of the period, when the
-        // pose is back (or late anyway).
-        let mid_period = deadline + Duration::from_secs_f64(dt_s / 2.0);
-        if let Some(wait) = mid_period.checked_duration_since(Instant::now()) {
-            std::thread::sleep(wait);
         }
         drain(&mut camera);
 
