@@ -250,10 +250,13 @@ impl Sender {
     /// Queue → datagrams, each starting with the current ClockReport.
     fn drain(&mut self) {
         let shared = &*self.shared;
-        let popped = std::cell::Cell::new(0u64);
+        // Counted at once, not per round: `status()` adds this to what is still queued, and a
+        // round's worth of samples counted late read as samples missing.
         let pop = || {
             let s = shared.queue.pop();
-            popped.set(popped.get() + u64::from(s.is_some()));
+            if s.is_some() {
+                shared.io.popped.fetch_add(1, Ordering::Relaxed);
+            }
             s
         };
         for _ in 0..MAX_DATAGRAMS_PER_ROUND {
@@ -289,9 +292,6 @@ impl Sender {
             if w.message_count() > 1 {
                 send(&shared.sock, shared.coproc, w.finish(), &shared.io);
             }
-        }
-        if popped.get() > 0 {
-            shared.io.popped.fetch_add(popped.get(), Ordering::Relaxed);
         }
     }
 
