@@ -133,20 +133,24 @@ fn spin(iterations: u64) -> u64 {
     x
 }
 
-/// Iterations of [`spin`] that take `work` on this machine (the fastest of several tries, so
-/// a stall during calibration does not shorten every later run).
+/// Iterations of [`spin`] that take `work` on this machine (from the fastest of several tries,
+/// so a stall during calibration does not shorten every later run).
 fn calibrate(work: Duration) -> u64 {
     const N: u64 = 200_000;
-    let fastest = (0..20)
+    let fastest = fastest_of(20, N).max(Duration::from_nanos(1));
+    (N as f64 * work.as_secs_f64() / fastest.as_secs_f64()) as u64
+}
+
+/// The shortest of `tries` runs of `spin(iterations)`.
+fn fastest_of(tries: usize, iterations: u64) -> Duration {
+    (0..tries)
         .map(|_| {
             let t = Instant::now();
-            spin(N);
+            spin(iterations);
             t.elapsed()
         })
         .min()
-        .unwrap_or(Duration::from_millis(1))
-        .max(Duration::from_nanos(1));
-    (N as f64 * work.as_secs_f64() / fastest.as_secs_f64()) as u64
+        .unwrap_or(Duration::ZERO)
 }
 
 #[cfg(test)]
@@ -169,14 +173,7 @@ mod tests {
     #[test]
     fn calibrated_work_takes_about_as_long_as_asked() {
         let n = calibrate(Duration::from_micros(500));
-        let fastest = (0..20)
-            .map(|_| {
-                let t = Instant::now();
-                spin(n);
-                t.elapsed()
-            })
-            .min()
-            .unwrap();
+        let fastest = fastest_of(20, n);
         // The fastest of 20 runs: within a factor of two of 500 µs even on a busy machine.
         assert!(
             (250..1000).contains(&fastest.as_micros()),
