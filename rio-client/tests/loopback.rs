@@ -219,9 +219,11 @@ fn no_coproc_never_blocks_and_is_not_connected() {
     assert_eq!(st.poses_received, 0);
     assert!(client.latest_pose().is_none());
     // Still sending (UDP to a closed port is not an error on an unconnected socket): at least
-    // one datagram per burst of 100 feeds, and the sender kept up with a tight loop.
+    // one datagram per burst of 100 feeds, and the sender kept up with a tight loop, mostly: a
+    // machine busy with other tests can hold it off for a few bursts (287 of 10 000 dropped once
+    // under ./test.sh; none alone). A sender that stopped would drop nearly all.
     assert!(st.datagrams_sent >= 100, "{st:?}");
-    assert!(st.samples_dropped <= 100, "{st:?}");
+    assert!(st.samples_dropped <= 1_000, "{st:?}");
     assert_eq!(st.send_errors, 0, "{st:?}");
     let t = Instant::now();
     drop(client);
