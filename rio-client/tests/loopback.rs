@@ -302,13 +302,12 @@ fn concurrent_feeders_lose_nothing_and_count_exactly() {
     let dropped: u64 = threads.into_iter().map(|t| t.join().unwrap()).sum();
     // The sender may still be packing the last samples: a status snapshot can miss the one it
     // holds between taking it off the queue and counting it, never more, never an extra.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
-    let mut st = client.status();
-    while st.samples_queued != 20_000 && std::time::Instant::now() < deadline {
+    wait_until(Duration::from_secs(2), || {
+        let st = client.status();
         assert!(st.samples_queued <= 20_000, "{st:?}");
-        std::thread::sleep(std::time::Duration::from_millis(1));
-        st = client.status();
-    }
+        st.samples_queued == 20_000
+    });
+    let st = client.status();
     assert_eq!(st.samples_queued, 20_000, "{st:?}");
     assert_eq!(st.samples_dropped, dropped, "{st:?}");
     assert!(st.datagrams_sent > 0 && st.send_errors == 0, "{st:?}");

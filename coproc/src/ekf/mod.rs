@@ -227,7 +227,7 @@ impl Input {
 const CHECKPOINT_EVERY: usize = 16;
 
 /// One input in the history.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 struct Entry {
     t_us: u64,
     rank: u8,
