@@ -59,6 +59,8 @@ pub struct GatewayConfig {
     pub recv_buffer_bytes: usize,
     /// How often health and the client endpoint are re-published.
     pub health_period_ms: u64,
+    /// While samples arrive, cap every CPU's wake-up latency at 0 µs ([`crate::wake_latency`]).
+    pub keep_cpus_awake: bool,
 }
 
 impl Default for GatewayConfig {
@@ -67,6 +69,7 @@ impl Default for GatewayConfig {
             bind: SocketAddr::from(([0, 0, 0, 0], phil_wire::frc::DEFAULT_PORT)),
             recv_buffer_bytes: 1 << 20,
             health_period_ms: 1000,
+            keep_cpus_awake: true,
         }
     }
 }

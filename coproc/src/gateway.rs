@@ -22,6 +22,7 @@ use crate::config::Config;
 use crate::ipc::{self, Ipc};
 use crate::logging::Log;
 use crate::signals::Signals;
+use crate::wake_latency::{self, WakeLatencyCap};
 use ingest::{Ingest, Sink};
 
 /// Longest the socket wait may block, so a signal that lands between the shutdown check and the
@@ -135,6 +136,10 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let mut timeout_set: Option<Duration> = None;
     let mut restarts: u64 = 0;
     let mut reported_errors = 0;
+    let mut wake_cap = WakeLatencyCap::new();
+    // Whether to try holding it: a failure is logged once and not retried.
+    let mut want_wake_cap = config.gateway.keep_cpus_awake;
+    let mut samples_this_period = false;
     log.say(format_args!(
         "listening on udp {} (team filter {}, server session {server_session:08x})",
         socket.local_addr().unwrap_or(config.gateway.bind),
@@ -152,6 +157,12 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             while let Ok(Some(s)) = restarts_sub.receive() {
                 restarts = *s;
             }
+            // A whole period without samples: the robot stopped, let the CPUs sleep.
+            if !samples_this_period && wake_cap.is_held() {
+                wake_cap.release();
+                log.say(format_args!("robot quiet: CPUs may idle deeply again"));
+            }
+            samples_this_period = false;
             let c = ingest.counters();
             let health = ServiceHealth {
                 stamp: Stamp::coproc(now_us),
@@ -164,6 +175,10 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 process_restarts: restarts.min(u32::MAX as u64) as u32,
                 flags: if ingest.client_synced() {
                     health_flags::CLIENT_CLOCK_SYNCED
+                } else {
+                    0
+                } | if wake_cap.is_held() {
+                    health_flags::CPUS_HELD_AWAKE
                 } else {
                     0
                 },
@@ -203,6 +218,23 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 let handled = ingest.handle(&buf[..n], from, t_recv_us, &mut out);
                 if handled.samples > 0 {
                     out.errors += wake_fusion.notify().is_err() as u64;
+                    samples_this_period = true;
+                    if want_wake_cap && !wake_cap.is_held() {
+                        match wake_cap.hold() {
+                            Ok(()) => log.say(format_args!(
+                                "robot streaming: CPUs held out of deep idle ({})",
+                                wake_latency::DEVICE
+                            )),
+                            Err(e) => {
+                                want_wake_cap = false;
+                                log.say(format_args!(
+                                    "cannot keep CPUs out of deep idle: {}: {e} (needs root; \
+                                     wake-ups may be slower)",
+                                    wake_latency::DEVICE
+                                ));
+                            }
+                        }
+                    }
                 }
                 if handled.endpoint_changed
                     && let Some(e) = ingest.client()

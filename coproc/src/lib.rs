@@ -23,3 +23,4 @@ pub mod nt4;
 pub mod publish;
 pub mod signals;
 pub mod supervisor;
+pub mod wake_latency;

@@ -377,3 +377,63 @@ fn children_do_not_outlive_a_killed_supervisor() {
         );
     }
 }
+
+#[test]
+fn cpus_are_held_awake_only_while_the_robot_streams() {
+    use phil_coproc::wake_latency::{self, WakeLatencyCap};
+    use phil_wire::health_flags::CPUS_HELD_AWAKE;
+    let instance = unique_instance("awake");
+    let config = std::env::temp_dir().join(format!("{instance}.toml"));
+    std::fs::write(
+        &config,
+        "[gateway]\nhealth_period_ms = 200\n[fusion]\nestimator = \"dead_reckoning\"\n",
+    )
+    .unwrap();
+    let mut svc = Service::start_with(
+        &instance,
+        free_port(),
+        &["--config", config.to_str().unwrap()],
+    );
+    svc.wait_children();
+    let mut robot = Robot::new(svc.addr, 254);
+    robot.time_sync(START).expect("time sync");
+    // Whether this test may hold the cap itself (root) tells whether the gateway may.
+    let may_hold = WakeLatencyCap::new().hold().is_ok();
+
+    // Streaming: a sample every 20 ms, and a look at each health report.
+    let t0 = monotonic_us();
+    let mut held = None;
+    for i in 0..100u64 {
+        let t = t0 + i * 20_000;
+        robot.send(Kind::Samples, &[clock_synced(), tank(t, 0.0, 0.0)]);
+        for (_, m) in robot.receive(Duration::from_millis(20)) {
+            if let Message::Health(h) = m
+                && h.samples_in > 0
+            {
+                held = Some(h.flags & CPUS_HELD_AWAKE != 0);
+                if held == Some(true) {
+                    // Ours is 0, so nothing on the machine can make the cap higher.
+                    assert_eq!(wake_latency::current_cap_us().unwrap(), 0);
+                }
+            }
+        }
+        if held.is_some() && i >= 30 {
+            break;
+        }
+    }
+    assert_eq!(held, Some(may_hold), "stderr:\n{}", svc.stderr());
+    if !may_hold {
+        assert!(svc.stderr().contains("cannot keep CPUs out of deep idle"));
+        return;
+    }
+
+    // The robot goes quiet: within a couple of periods the gateway lets go.
+    let quiet = robot.wait_health(Duration::from_secs(3), |h| h.flags & CPUS_HELD_AWAKE == 0);
+    assert!(quiet.is_some(), "stderr:\n{}", svc.stderr());
+    assert!(svc.stderr().contains("robot quiet"), "{}", svc.stderr());
+    // And holds again when it streams again.
+    let t1 = monotonic_us();
+    drive_straight(&mut robot, t1, 0.1, 20, 0.0);
+    let again = robot.wait_health(Duration::from_secs(3), |h| h.flags & CPUS_HELD_AWAKE != 0);
+    assert!(again.is_some(), "stderr:\n{}", svc.stderr());
+}

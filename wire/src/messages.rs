@@ -298,6 +298,8 @@ pub struct PoseEstimate {
 /// Bits of [`ServiceHealth::flags`].
 pub mod health_flags {
     pub const CLIENT_CLOCK_SYNCED: u8 = 1 << 0;
+    /// The gateway holds the co-processor's CPUs out of deep idle while the robot streams.
+    pub const CPUS_HELD_AWAKE: u8 = 1 << 1;
 }
 
 /// Health of the co-processor service as the gateway sees it.

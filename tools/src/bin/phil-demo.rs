@@ -27,7 +27,9 @@ use phil_tools::sim::{
     Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle,
 };
 use phil_tools::stats::{percentile, rms};
-use phil_wire::{DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, imu_valid};
+use phil_wire::{
+    DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, health_flags, imu_valid,
+};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -110,6 +112,8 @@ struct Results {
     vision_outliers_sent: u64,
     offset_us: i64,
     rtt_us: Option<u32>,
+    /// The gateway's last health said it holds the co-processor's CPUs out of deep idle.
+    cpus_held_awake: bool,
     camera: CameraTotals,
     /// CPU time (user + system) of this process and of the service (all its processes), s.
     cpu_demo_s: f64,
@@ -339,6 +343,7 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
         vision_outliers_sent: 0,
         offset_us: 0,
         rtt_us: None,
+        cpus_held_awake: false,
         camera: CameraTotals::default(),
         cpu_demo_s: f64::NAN,
         cpu_service_s: f64::NAN,
@@ -485,6 +490,9 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
     r.poses_lost = s.poses_lost - before.poses_lost;
     r.offset_us = s.offset_us;
     r.rtt_us = s.rtt_us;
+    r.cpus_held_awake = s
+        .health
+        .is_some_and(|h| h.flags & health_flags::CPUS_HELD_AWAKE != 0);
     Ok(r)
 }
 
@@ -578,6 +586,14 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
         }
     );
     eprintln!(
+        "                    co-processor CPUs {} (gateway.keep_cpus_awake)",
+        if r.cpus_held_awake {
+            "held out of deep idle while streaming"
+        } else {
+            "free to idle deeply"
+        }
+    );
+    eprintln!(
         "  position error    rmse {pos_rmse:.3} m  max {pos_max:.3} m  final {:.3} m",
         r.final_error_m
     );
@@ -655,6 +671,7 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
             "vision_outliers_sent": r.vision_outliers_sent,
             "vision_source": vision.name(),
             "robot_cores": r.robot_cores,
+            "coproc_cpus_held_awake": r.cpus_held_awake,
             "host_wakeup_late": r.host.map(|h| h.0),
             "host_compute_stalls": r.host.map(|h| h.1),
             "camera_frames": c.frames,
