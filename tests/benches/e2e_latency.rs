@@ -9,6 +9,7 @@ use std::net::UdpSocket;
 use std::time::{Duration, Instant};
 
 use phil_coproc::affinity::{self, PipelineCore};
+use phil_coproc::wake_latency::{self, WakeLatencyCap};
 use phil_tests::*;
 use phil_tools::stats::percentile;
 use phil_wire::{DriveReading, Pose2d};
@@ -31,6 +32,13 @@ fn main() {
     // real robot is another computer; on one machine, a robot on another core turns every
     // datagram into a cross-core wake-up, which this VM makes expensive. The references get the
     // same treatment, so the ratios compare like with like.
+    // The gateway holds the CPUs out of deep idle while a robot streams; hold it for the whole
+    // run so the references wake as fast as phil's processes do.
+    let mut cap = WakeLatencyCap::new();
+    match cap.hold() {
+        Ok(()) => println!("CPUs held out of deep idle for the whole run (as the gateway does)"),
+        Err(e) => println!("CPUs free to idle deeply ({}: {e})", wake_latency::DEVICE),
+    }
     host_memory_probe();
     section("robot threads on any core", false);
     section("robot threads on the pose-path core", true);
