@@ -163,6 +163,13 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 log.say(format_args!("robot quiet: CPUs may idle deeply again"));
             }
             samples_this_period = false;
+            let mut flags = 0;
+            if ingest.client_synced() {
+                flags |= health_flags::CLIENT_CLOCK_SYNCED;
+            }
+            if wake_cap.is_held() {
+                flags |= health_flags::CPUS_HELD_AWAKE;
+            }
             let c = ingest.counters();
             let health = ServiceHealth {
                 stamp: Stamp::coproc(now_us),
@@ -173,15 +180,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 samples_rejected: c.samples_rejected,
                 samples_unsynced: c.samples_unsynced,
                 process_restarts: restarts.min(u32::MAX as u64) as u32,
-                flags: if ingest.client_synced() {
-                    health_flags::CLIENT_CLOCK_SYNCED
-                } else {
-                    0
-                } | if wake_cap.is_held() {
-                    health_flags::CPUS_HELD_AWAKE
-                } else {
-                    0
-                },
+                flags,
             };
             out.errors += health_pub.send_copy(health).is_err() as u64;
             if let Some(e) = ingest.client() {

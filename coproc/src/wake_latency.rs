@@ -32,7 +32,8 @@ impl WakeLatencyCap {
     }
 
     /// Caps wake-up latency at 0 µs until [`release`](Self::release) or drop. Holding twice is
-    /// a no-op. Fails without write access to [`DEVICE`] (it takes root, or a udev rule).
+    /// a no-op. Fails without write access to [`DEVICE`]: root's, unless
+    /// granted (deploy's systemd unit gives it to the service's group).
     pub fn hold(&mut self) -> io::Result<()> {
         if self.device.is_some() {
             return Ok(());

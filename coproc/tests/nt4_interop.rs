@@ -123,20 +123,10 @@ impl Drop for Peer {
 
 /// The service with the deterministic estimator and `[nt]` as given.
 fn service(tag: &str, nt_toml: &str) -> Service {
-    let instance = unique_instance(tag);
-    let path = std::env::temp_dir().join(format!("{instance}.toml"));
-    std::fs::write(
-        &path,
-        format!("[fusion]\nestimator = \"dead_reckoning\"\n\n[nt]\n{nt_toml}\n"),
+    Service::start_with_config(
+        tag,
+        &format!("[fusion]\nestimator = \"dead_reckoning\"\n\n[nt]\n{nt_toml}\n"),
     )
-    .unwrap();
-    let mut svc = Service::start_with(
-        &instance,
-        free_port(),
-        &["--config", path.to_str().unwrap()],
-    );
-    svc.wait_children();
-    svc
 }
 
 fn robot_for(svc: &Service) -> Robot {

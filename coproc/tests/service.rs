@@ -382,19 +382,10 @@ fn children_do_not_outlive_a_killed_supervisor() {
 fn cpus_are_held_awake_only_while_the_robot_streams() {
     use phil_coproc::wake_latency::{self, WakeLatencyCap};
     use phil_wire::health_flags::CPUS_HELD_AWAKE;
-    let instance = unique_instance("awake");
-    let config = std::env::temp_dir().join(format!("{instance}.toml"));
-    std::fs::write(
-        &config,
+    let svc = Service::start_with_config(
+        "awake",
         "[gateway]\nhealth_period_ms = 200\n[fusion]\nestimator = \"dead_reckoning\"\n",
-    )
-    .unwrap();
-    let mut svc = Service::start_with(
-        &instance,
-        free_port(),
-        &["--config", config.to_str().unwrap()],
     );
-    svc.wait_children();
     let mut robot = Robot::new(svc.addr, 254);
     robot.time_sync(START).expect("time sync");
     // Whether this test may hold the cap itself (root) tells whether the gateway may.

@@ -178,6 +178,20 @@ impl Service {
         }
     }
 
+    /// A new instance (named after `tag`) with this config file, its children running.
+    pub fn start_with_config(tag: &str, toml: &str) -> Service {
+        let instance = unique_instance(tag);
+        let path = std::env::temp_dir().join(format!("{instance}.toml"));
+        std::fs::write(&path, toml).unwrap();
+        let mut svc = Self::start_with(
+            &instance,
+            free_port(),
+            &["--config", path.to_str().unwrap()],
+        );
+        svc.wait_children();
+        svc
+    }
+
     pub fn stderr(&self) -> String {
         std::fs::read_to_string(&self.stderr_path).unwrap_or_default()
     }
