@@ -112,6 +112,7 @@ def run_subscribe(args):
     rtt = inst.getIntegerTopic(table + "/health/nt_rtt_us").subscribe(0, opts)
     field_type = inst.getStringTopic(table + "/Field/.type").subscribe("")
     robot = inst.getDoubleArrayTopic(table + "/Field/Robot").subscribe([])
+    awake = inst.getBooleanTopic(table + "/health/cpus_held_awake").subscribe(False)
     schema_names = ["/.schema/struct:Pose2d", "/.schema/struct:Translation2d", "/.schema/struct:Rotation2d"]
     schemas = [inst.getRawTopic(n).subscribe("structschema", b"") for n in schema_names]
     connected = False
@@ -142,6 +143,7 @@ def run_subscribe(args):
         "schemas": names,
         "field_type": field_type.get(),
         "field_robot": list(robot.get()),
+        "cpus_held_awake_type": awake.getTopic().getTypeString(),
     })
 
 

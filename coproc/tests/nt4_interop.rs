@@ -287,6 +287,7 @@ fn pyntcore_client_receives_every_pose() {
         assert_eq!(schemas[name]["value"], text, "{summary}");
     }
     assert_eq!(summary["field_type"], "Field2d", "{summary}");
+    assert_eq!(summary["cpus_held_awake_type"], "boolean", "{summary}");
     let robot_field: Vec<f64> = summary["field_robot"]
         .as_array()
         .unwrap()

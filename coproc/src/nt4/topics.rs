@@ -8,7 +8,7 @@
 //! | `pose_stddevs` | `double[]` | √diag(covariance): σx_m, σy_m, σyaw_rad (what `addVisionMeasurement` takes) |
 //! | `pose_covariance` | `double[]` | row-major 3×3 covariance of (x_m, y_m, yaw_rad) |
 //! | `Field/.type`, `Field/Robot` | `string`, `double[]` | a Field2d: `"Field2d"`, [x_m, y_m, yaw_deg] |
-//! | `health/…` | numbers, boolean | sample rates, rejected counts, clock sync, restarts, NT client state |
+//! | `health/…` | numbers, boolean | sample rates, rejected counts, clock sync, CPUs held awake, restarts, NT client state |
 //!
 //! plus the struct schemas `/.schema/struct:Pose2d`, `…Translation2d`, `…Rotation2d`, and, when
 //! `nt.limelight_table` is set, `/<limelight_table>/botpose_wpiblue` in Limelight's array layout.
@@ -71,6 +71,7 @@ pub struct HealthIds {
     pub samples_rejected: usize,
     pub samples_unsynced: usize,
     pub robot_clock_synced: usize,
+    pub cpus_held_awake: usize,
     pub process_restarts: usize,
     pub nt_server_offset_us: usize,
     pub nt_rtt_us: usize,
@@ -111,6 +112,7 @@ impl Layout {
             samples_rejected: h("samples_rejected", "int"),
             samples_unsynced: h("samples_unsynced", "int"),
             robot_clock_synced: h("robot_clock_synced", "boolean"),
+            cpus_held_awake: h("cpus_held_awake", "boolean"),
             process_restarts: h("process_restarts", "int"),
             nt_server_offset_us: h("nt_server_offset_us", "int"),
             nt_rtt_us: h("nt_rtt_us", "int"),
@@ -245,6 +247,10 @@ impl Rates {
             (
                 ids.robot_clock_synced,
                 Value::Bool(h.flags & health_flags::CLIENT_CLOCK_SYNCED != 0),
+            ),
+            (
+                ids.cpus_held_awake,
+                Value::Bool(h.flags & health_flags::CPUS_HELD_AWAKE != 0),
             ),
             (ids.process_restarts, int(h.process_restarts as u64)),
             (
