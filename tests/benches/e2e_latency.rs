@@ -27,11 +27,6 @@ fn main() {
         "end-to-end round trip on loopback, {ROUND_TRIPS} trips at {} Hz",
         1000 / PERIOD.as_millis()
     );
-    // First as the kernel places things (the robot's threads on any core), then with this
-    // process (the "robot") on the service's pose-path core, as phil-demo runs by default. A
-    // real robot is another computer; on one machine, a robot on another core turns every
-    // datagram into a cross-core wake-up, which this VM makes expensive. The references get the
-    // same treatment, so the ratios compare like with like.
     // The gateway holds the CPUs out of deep idle while a robot streams; hold it for the whole
     // run so the references wake as fast as phil's processes do.
     let mut cap = WakeLatencyCap::new();
@@ -39,6 +34,11 @@ fn main() {
         Ok(()) => println!("CPUs held out of deep idle for the whole run (as the gateway does)"),
         Err(e) => println!("CPUs free to idle deeply ({}: {e})", wake_latency::DEVICE),
     }
+    // First as the kernel places things (the robot's threads on any core), then with this
+    // process (the "robot") on the service's pose-path core, as phil-demo runs by default. A
+    // real robot is another computer; on one machine, a robot on another core turns every
+    // datagram into a cross-core wake-up, which this VM makes expensive. The references get the
+    // same treatment, so the ratios compare like with like.
     host_memory_probe();
     section("robot threads on any core", false);
     section("robot threads on the pose-path core", true);
