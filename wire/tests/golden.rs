@@ -29,7 +29,10 @@ fn hex(datagram: &[u8]) -> String {
 
 fn unhex(text: &str) -> Vec<u8> {
     let digits: Vec<u8> = text.bytes().filter(u8::is_ascii_hexdigit).collect();
-    assert!(digits.len() % 2 == 0, "odd number of hex digits in {text}");
+    assert!(
+        digits.len().is_multiple_of(2),
+        "odd number of hex digits in {text}"
+    );
     digits
         .chunks(2)
         .map(|p| u8::from_str_radix(core::str::from_utf8(p).unwrap(), 16).unwrap())
