@@ -54,8 +54,7 @@ pub enum SourceEvent {
 }
 
 /// Re-opens its source whenever it fails, with a retry delay that doubles up to `max_retry`.
-/// Panics inside the source (the `v4l` crate panics in some drop paths on I/O errors) are caught
-/// and treated as a lost device.
+/// Panics inside a source are caught and treated as a lost device.
 pub struct Reopening {
     open: Opener,
     source: Option<Box<dyn FrameSource>>,
