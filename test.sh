@@ -7,10 +7,11 @@ echo "== toolchain components"
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 
 echo "== Debian packages the build and tests need"
-# libclang-dev: bindgen for the v4l2 bindings (camera capture). shellcheck: the deploy scripts.
-# g++: the C++ binding test.
+# shellcheck: the deploy scripts. g++: the C++ binding test. strace: the loopback-only test of
+# the demo. iproute2: `ip`, to bring up loopback in the tests' network namespace.
+# (Building phil itself needs nothing beyond Rust and `cc`.)
 need=()
-for pkg in libclang-dev shellcheck g++; do
+for pkg in shellcheck g++ strace iproute2; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 # A JDK (javac 17+) for the Java binding's tests, unless one is on PATH already.
@@ -39,5 +40,22 @@ cargo build --workspace --release --bins
 # libphilrio.so / .a, which the bindings tests (C, C++, Java, Python) load and link.
 cargo build --release -p phil-rio-ffi
 
-echo "== cargo test"
-cargo test --workspace --release -- --test-threads=2
+echo "== cargo test (in a network namespace with loopback only)"
+# Every dependency is fetched and built above; inside, nothing can reach another machine even
+# by mistake (a test that dials 10.TE.AM.x fails fast instead of leaving loopback).
+cargo fetch --quiet
+isolated() {
+  unshare --net -- bash -c 'ip link set lo up && exec "$@"' isolated "$@"
+}
+if ! isolated true; then
+  if [ "${PHIL_ALLOW_NETWORK:-0}" = 1 ]; then
+    echo "!! cannot create a network namespace (unshare --net needs root or user namespaces);"
+    echo "!! PHIL_ALLOW_NETWORK=1: running the tests on this machine's network instead"
+    isolated() { "$@"; }
+  else
+    echo "error: cannot create a network namespace (unshare --net needs root or user namespaces)." >&2
+    echo "       The tests run with loopback only; set PHIL_ALLOW_NETWORK=1 to run them anyway." >&2
+    exit 1
+  fi
+fi
+isolated env CARGO_NET_OFFLINE=true cargo test --workspace --release -- --test-threads=2

@@ -38,7 +38,7 @@ fn write_config(text: &str) -> std::path::PathBuf {
         std::process::id(),
         monotonic_us()
     ));
-    std::fs::write(&path, text).unwrap();
+    std::fs::write(&path, common::loopback_only(text)).unwrap();
     path
 }
 

@@ -39,6 +39,21 @@ pub fn free_udp_port() -> anyhow::Result<u16> {
     Ok(s.local_addr()?.port())
 }
 
+/// The config of a service that talks to nothing but loopback: its gateway on `127.0.0.1:port`,
+/// and NetworkTables off unless `extra_toml` has an `[nt]` section of its own (which must then
+/// name a local server). Without this, a team number makes the NT client dial that team's
+/// roboRIO at `10.TE.AM.2`: the demo and the tests must never reach for another machine.
+pub fn loopback_config(instance: &str, team: u16, port: u16, extra_toml: &str) -> String {
+    let nt = if extra_toml.lines().any(|l| l.trim() == "[nt]") {
+        ""
+    } else {
+        "\n[nt]\nenabled = false\n"
+    };
+    format!(
+        "instance = \"{instance}\"\nteam = {team}\n\n[gateway]\nbind = \"127.0.0.1:{port}\"\n\n{extra_toml}\n{nt}"
+    )
+}
+
 /// Options for one service instance.
 #[derive(Clone, Debug)]
 pub struct ServiceOptions {
@@ -79,9 +94,11 @@ pub struct CoprocService {
 impl CoprocService {
     pub fn start(binary: &Path, options: ServiceOptions) -> anyhow::Result<Self> {
         let config_path = std::env::temp_dir().join(format!("phil-{}.toml", options.instance));
-        let toml = format!(
-            "instance = \"{}\"\nteam = {}\n\n[gateway]\nbind = \"127.0.0.1:{}\"\n\n{}\n",
-            options.instance, options.team, options.port, options.extra_toml
+        let toml = loopback_config(
+            &options.instance,
+            options.team,
+            options.port,
+            &options.extra_toml,
         );
         std::fs::File::create(&config_path)
             .and_then(|mut f| f.write_all(toml.as_bytes()))

@@ -122,6 +122,16 @@ pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Optio
 }
 
 /// A running supervisor. Dropping it kills it and every child it left.
+/// `toml` with NetworkTables off unless it has an `[nt]` section of its own (pointing at a local
+/// server): a test given a team number must not dial that team's roboRIO (`10.TE.AM.2`).
+pub fn loopback_only(toml: &str) -> String {
+    if toml.lines().any(|l| l.trim() == "[nt]") {
+        toml.to_string()
+    } else {
+        format!("{toml}\n[nt]\nenabled = false\n")
+    }
+}
+
 pub struct Service {
     pub child: Option<Child>,
     pub pid: u32,
@@ -151,7 +161,11 @@ impl Service {
         let mut config_args: Vec<String> = Vec::new();
         if !extra_args.contains(&"--config") {
             let path = stderr_path.with_extension("toml");
-            std::fs::write(&path, "[fusion]\nestimator = \"dead_reckoning\"\n").unwrap();
+            std::fs::write(
+                &path,
+                loopback_only("[fusion]\nestimator = \"dead_reckoning\"\n"),
+            )
+            .unwrap();
             config_args = vec!["--config".into(), path.display().to_string()];
         }
         let child = Command::new(BIN)
@@ -182,7 +196,7 @@ impl Service {
     pub fn start_with_config(tag: &str, toml: &str) -> Service {
         let instance = unique_instance(tag);
         let path = std::env::temp_dir().join(format!("{instance}.toml"));
-        std::fs::write(&path, toml).unwrap();
+        std::fs::write(&path, loopback_only(toml)).unwrap();
         let mut svc = Self::start_with(
             &instance,
             free_port(),

@@ -281,7 +281,7 @@ pub fn children_of(pid: u32) -> Vec<u32> {
 }
 
 /// The real co-processor service (`phil-coproc run`) on a loopback port, optionally with its
-/// clock shifted. The config is written like `coproc_process::CoprocService` writes it.
+/// clock shifted. The config is `coproc_process::loopback_config`'s.
 pub struct ShiftedService {
     pub process: ToolProcess,
     pub addr: SocketAddr,
@@ -297,9 +297,7 @@ impl ShiftedService {
         shift_s: Option<i64>,
     ) -> Result<ShiftedService> {
         let config_path = std::env::temp_dir().join(format!("phil-{instance}.toml"));
-        let toml = format!(
-            "instance = \"{instance}\"\nteam = {team}\n\n[gateway]\nbind = \"127.0.0.1:{port}\"\n"
-        );
+        let toml = crate::coproc_process::loopback_config(instance, team, port, "");
         std::fs::File::create(&config_path)
             .and_then(|mut f| f.write_all(toml.as_bytes()))
             .with_context(|| format!("writing {}", config_path.display()))?;
