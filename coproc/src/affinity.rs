@@ -1,4 +1,9 @@
-//! Which CPU cores each process runs on.
+//! Which CPU cores each process runs on, and at what priority.
+//!
+//! The supervisor first confines itself to `[supervisor] cores` at `[supervisor] nice`
+//! ([`confine`]); every process it starts inherits both, so on a controller that also runs the
+//! robot program no part of the service, camera threads included, ever runs on the robot's core.
+//! Within those cores:
 //!
 //! Every pose is two hand-offs inside the co-processor (gateway → fusion → publish) after the
 //! datagram's arrival. On one core a hand-off is a plain context switch with warm caches; across
@@ -119,6 +124,47 @@ pub fn plan(setting: PipelineCore, allowed: &[usize], what: Placement) -> Option
             (!rest.is_empty()).then_some(rest)
         }
     }
+}
+
+/// Refuses a `[supervisor] cores` list naming a core this process may not use.
+pub fn validate_cores(cores: &[usize]) -> Result<()> {
+    let allowed = allowed_cores();
+    if let Some(c) = cores
+        .iter()
+        .find(|c| !allowed.is_empty() && !allowed.contains(c))
+    {
+        bail!("key `supervisor.cores`: core {c} is not one this process may run on ({allowed:?})");
+    }
+    Ok(())
+}
+
+/// Confines the calling process (and every process it starts from now on) to `cores` (empty:
+/// leave the mask) at nice `nice`. Returns what it did, for the log.
+pub fn confine(cores: &[usize], nice: i32) -> Result<String> {
+    let mut did = Vec::new();
+    if !cores.is_empty() {
+        pin_calling_thread(cores)?;
+        did.push(format!("confined to cores {cores:?}"));
+    }
+    if nice != 0 {
+        set_nice(nice)?;
+        did.push(format!("at nice {nice}"));
+    }
+    Ok(did.join(", "))
+}
+
+/// setpriority(2) on the calling thread (on Linux, `who = 0` is this thread; threads and
+/// processes started from it inherit the value).
+pub fn set_nice(nice: i32) -> Result<()> {
+    // SAFETY: plain setpriority(2) on the calling thread.
+    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+    if r != 0 {
+        bail!(
+            "cannot set nice {nice}: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
 }
 
 /// Refuses a core this machine (or this process's mask) does not have.

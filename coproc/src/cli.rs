@@ -113,6 +113,15 @@ fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
         Role::Camera => Some(Placement::Camera),
         Role::Run => None,
     };
+    if role == Role::Run {
+        // Before any child starts, so every process inherits the cores and the priority.
+        let s = &config.supervisor;
+        match affinity::confine(&s.cores, s.nice) {
+            Ok(did) if !did.is_empty() => log.say(format_args!("service {did}")),
+            Ok(_) => {}
+            Err(e) => log.say(format_args!("{e:#}; running unconfined")),
+        }
+    }
     if let Some(what) = placement {
         // Before any thread starts, so they all inherit it. Not fatal: only slower.
         match affinity::apply(config.supervisor.pipeline_core, what) {

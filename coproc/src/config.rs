@@ -89,6 +89,11 @@ pub struct SupervisorConfig {
     /// The core gateway, fusion and publish share; cameras run on the others. See
     /// [`crate::affinity`].
     pub pipeline_core: crate::affinity::PipelineCore,
+    /// The cores the whole service may use (every process inherits it); empty: all this
+    /// process may use. On a controller that also runs robot code, leave the robot's core out.
+    pub cores: Vec<usize>,
+    /// The nice value of every process (-20..=19; cameras run 10 below it, at most 19).
+    pub nice: i32,
 }
 
 impl Default for SupervisorConfig {
@@ -99,6 +104,8 @@ impl Default for SupervisorConfig {
             restart_stable_after_ms: 10_000,
             stop_timeout_ms: 3000,
             pipeline_core: crate::affinity::PipelineCore::Auto,
+            cores: Vec::new(),
+            nice: 0,
         }
     }
 }
@@ -224,7 +231,23 @@ impl Config {
             );
         }
         let s = &self.supervisor;
+        crate::affinity::validate_cores(&s.cores)?;
         crate::affinity::validate(s.pipeline_core)?;
+        if let crate::affinity::PipelineCore::Core(c) = s.pipeline_core
+            && !s.cores.is_empty()
+            && !s.cores.contains(&c)
+        {
+            bail!(
+                "key `supervisor.pipeline_core`: core {c} is not one of `supervisor.cores` {:?}",
+                s.cores
+            );
+        }
+        if !(-20..=19).contains(&s.nice) {
+            bail!(
+                "key `supervisor.nice`: {} is outside -20..=19 (0 is normal, higher yields more)",
+                s.nice
+            );
+        }
         if s.restart_backoff_initial_ms == 0 {
             bail!("key `supervisor.restart_backoff_initial_ms`: must be at least 1");
         }

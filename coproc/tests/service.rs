@@ -428,3 +428,103 @@ fn cpus_are_held_awake_only_while_the_robot_streams() {
     let again = robot.wait_health(Duration::from_secs(3), |h| h.flags & CPUS_HELD_AWAKE != 0);
     assert!(again.is_some(), "stderr:\n{}", svc.stderr());
 }
+
+/// Every thread of a process: (tid, cores it may run on, nice).
+fn threads_of(pid: u32) -> Vec<(u32, String, i32)> {
+    let Ok(rd) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return Vec::new();
+    };
+    rd.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter_map(|tid| {
+            let status = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/status")).ok()?;
+            let cores = status
+                .lines()
+                .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?
+                .trim()
+                .to_string();
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/stat")).ok()?;
+            // Fields after the command's closing parenthesis; nice is the 19th field overall.
+            let after = &stat[stat.rfind(')')? + 2..];
+            let nice = after.split_whitespace().nth(16)?.parse().ok()?;
+            Some((tid, cores, nice))
+        })
+        .collect()
+}
+
+/// On a controller that also runs robot code: `[supervisor] cores` leaves the robot's core to it.
+/// No thread of any process (the camera's detection threads included) may run there, and all run
+/// at the configured nice or below it.
+#[test]
+fn the_service_stays_off_the_robot_core_at_its_nice() {
+    let allowed = phil_coproc::affinity::allowed_cores();
+    if allowed.len() < 2 {
+        println!(
+            "skipped: this machine lets the test use {allowed:?}, one core; nothing to leave free"
+        );
+        return;
+    }
+    let robot_core = allowed[0];
+    let service_cores: Vec<usize> = allowed[1..].to_vec();
+    let toml = format!(
+        "[fusion]\nestimator = \"dead_reckoning\"\n\n[supervisor]\ncores = {service_cores:?}\nnice = 5\n\n\
+         [[camera]]\nsource = \"synthetic\"\nfps = 10.0\n[camera.synthetic]\nfixed_robot_pose = [1.0, 4.2, 0.0]\n"
+    );
+    let instance = unique_instance("cores");
+    let path = std::env::temp_dir().join(format!("{instance}.toml"));
+    std::fs::write(&path, loopback_only(&toml)).unwrap();
+    let mut svc = Service::start_with(
+        &instance,
+        free_port(),
+        &["--config", path.to_str().unwrap()],
+    );
+    let kids = wait_for(Duration::from_secs(10), || {
+        let k = children(svc.pid);
+        (k.len() == 4).then_some(k)
+    })
+    .unwrap_or_else(|| panic!("four children did not start; stderr:\n{}", svc.stderr()));
+    for (p, _) in &kids {
+        svc.track(*p);
+    }
+    // Let the camera start its detection threads.
+    std::thread::sleep(Duration::from_millis(1500));
+    let expected_cores: Vec<String> = service_cores.iter().map(|c| c.to_string()).collect();
+    let mut checked = 0;
+    for (pid, role) in std::iter::once((svc.pid, "supervisor".to_string())).chain(kids) {
+        let threads = threads_of(pid);
+        assert!(!threads.is_empty(), "{role}: no threads found");
+        for (tid, cores, nice) in threads {
+            let list = expand(&cores);
+            assert!(
+                !list.contains(&robot_core),
+                "{role} thread {tid} may run on the robot's core {robot_core} (cores {cores})"
+            );
+            assert!(
+                list.iter().all(|c| expected_cores.contains(&c.to_string())),
+                "{role} thread {tid} on {cores}, outside {service_cores:?}"
+            );
+            let least = if role == "camera" { 15 } else { 5 };
+            assert!(
+                nice >= least,
+                "{role} thread {tid} at nice {nice}, expected ≥ {least}"
+            );
+            checked += 1;
+        }
+    }
+    eprintln!("{checked} threads checked: none on core {robot_core}, all at nice ≥ 5");
+    assert!(
+        svc.stderr().contains("service confined to cores"),
+        "{}",
+        svc.stderr()
+    );
+}
+
+/// "0-2,5" → [0, 1, 2, 5].
+fn expand(list: &str) -> Vec<usize> {
+    list.split(',')
+        .filter(|p| !p.is_empty())
+        .flat_map(|part| match part.split_once('-') {
+            Some((a, b)) => (a.parse().unwrap()..=b.parse().unwrap()).collect::<Vec<usize>>(),
+            None => vec![part.parse().unwrap()],
+        })
+        .collect()
+}

@@ -34,21 +34,15 @@ use crate::signals::Signals;
 /// How often each camera logs its rates, latency and counters.
 const REPORT_PERIOD: Duration = Duration::from_secs(10);
 
-/// The camera process's nice value. Detection (and the synthetic renderer) is the heaviest work on
-/// the co-processor but not the most urgent: a pose is owed to the robot every loop, a camera fix
-/// may come a frame later. Below the gateway, fusion and publish (nice 0), a busy camera never
-/// delays the pose path; it only gets less of the CPU they leave over.
-pub const CAMERA_NICE: i32 = 10;
+/// How far below the pose path the camera process runs. Detection (and the synthetic renderer) is
+/// the heaviest work on the co-processor but not the most urgent: a pose is owed to the robot
+/// every loop, a camera fix may come a frame later. Below the gateway, fusion and publish, a busy
+/// camera never delays the pose path; it only gets less of the CPU they leave over.
+pub const CAMERA_NICE_BELOW_POSE_PATH: i32 = 10;
 
-/// Lowers the calling thread's priority to [`CAMERA_NICE`] (threads it starts inherit it).
-fn lower_priority() -> std::io::Result<()> {
-    // SAFETY: plain setpriority(2) on the calling thread (Linux: who = 0 is this thread).
-    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, CAMERA_NICE) };
-    if r == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
-    }
+/// The camera process's nice value when the service runs at `service_nice`.
+pub fn camera_nice(service_nice: i32) -> i32 {
+    (service_nice + CAMERA_NICE_BELOW_POSE_PATH).min(19)
 }
 
 /// Runs every configured camera until SIGINT/SIGTERM.
@@ -60,13 +54,10 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         }
         return Ok(());
     }
-    match lower_priority() {
-        Ok(()) => log.say(format_args!(
-            "running at nice {CAMERA_NICE}, below the pose path"
-        )),
-        Err(e) => log.say(format_args!(
-            "cannot lower priority to nice {CAMERA_NICE}: {e}"
-        )),
+    let nice = camera_nice(config.supervisor.nice);
+    match crate::affinity::set_nice(nice) {
+        Ok(()) => log.say(format_args!("running at nice {nice}, below the pose path")),
+        Err(e) => log.say(format_args!("{e:#}")),
     }
     // Files first, for every camera: a bad calibration is one clear error at start.
     let mut setups = Vec::with_capacity(config.camera.len());

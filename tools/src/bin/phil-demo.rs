@@ -72,6 +72,14 @@ struct Args {
     /// milliseconds and would be measured as phil's latency.
     #[arg(long, default_value = "auto")]
     robot_core: phil_coproc::affinity::PipelineCore,
+    /// The cores the whole service may use (`[supervisor] cores`), e.g. `1,2,3`: the service on
+    /// the controller itself, with the robot's core left to robot code (pair with
+    /// `--robot-core 0`). Default: every core.
+    #[arg(long, value_delimiter = ',')]
+    service_cores: Vec<usize>,
+    /// The service's nice value (`[supervisor] nice`); 5 on a controller running robot code.
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
+    service_nice: i32,
     /// Path to the phil-coproc binary (default: next to this one).
     #[arg(long)]
     coproc_bin: Option<PathBuf>,
@@ -219,6 +227,12 @@ fn run(args: &Args) -> anyhow::Result<()> {
     options.inherit_stderr = args.verbose;
     if vision == Vision::Camera {
         options.extra_toml = camera_toml(args.camera_fps);
+    }
+    if !args.service_cores.is_empty() || args.service_nice != 0 {
+        options.extra_toml.push_str(&format!(
+            "\n[supervisor]\ncores = {:?}\nnice = {}\n",
+            args.service_cores, args.service_nice
+        ));
     }
     eprintln!(
         "phil-demo: starting the co-processor service ({}, instance {}, udp 127.0.0.1:{})",
