@@ -289,11 +289,38 @@ fn run(args: &Args) -> anyhow::Result<()> {
     let mut results = drive(args, vision, &service.options.instance, &client)?;
     results.host = canary.finish();
     let status = client.status();
+    let service_survived = service.is_running();
     client.close();
     service.stop(Duration::from_secs(5));
     (results.cpu_demo_s, results.cpu_service_s) = cpu_times_s();
     results.robot_cores = robot_cores;
     report(args, vision, &results, &status);
+    verdict(service_survived, &results)
+}
+
+/// The share of drive samples that must come back as poses for a run to count as healthy.
+const MIN_POSE_RATIO: f64 = 0.9;
+
+/// A run whose service died, or whose poses stopped coming, is a failure, whatever its RMSE.
+fn verdict(service_survived: bool, r: &Results) -> anyhow::Result<()> {
+    if !service_survived {
+        bail!(
+            "the co-processor service exited during the run ({} poses for {} drive samples); \
+             run with --verbose to see why",
+            r.poses_received,
+            r.drive_samples_sent
+        );
+    }
+    let ratio = r.poses_received as f64 / r.drive_samples_sent.max(1) as f64;
+    if ratio < MIN_POSE_RATIO {
+        bail!(
+            "poses stopped arriving: {} poses for {} drive samples ({:.0} %, below {:.0} %)",
+            r.poses_received,
+            r.drive_samples_sent,
+            100.0 * ratio,
+            100.0 * MIN_POSE_RATIO
+        );
+    }
     Ok(())
 }
 
