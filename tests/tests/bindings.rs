@@ -259,9 +259,16 @@ fn assert_matches(lang: &str, got: &PoseLine, reference: &PoseLine) {
     }
 }
 
+/// The C compiler (`cc`) or C++ compiler (`c++`) the programs are built with; `PHIL_CC` and
+/// `PHIL_CXX` override them. A cross build sets them to the library's target (`tests/aarch64.sh`:
+/// `aarch64-linux-gnu-gcc` / `-g++`) and the programs then run through binfmt_misc and qemu.
+fn compiler(var: &str, default: &str) -> Command {
+    Command::new(std::env::var_os(var).unwrap_or_else(|| default.into()))
+}
+
 fn cc(out: &Path, src: &Path, link_static: bool) {
     let lib = lib_dir();
-    let mut cmd = Command::new("cc");
+    let mut cmd = compiler("PHIL_CC", "cc");
     cmd.args([
         "-std=c11",
         "-D_POSIX_C_SOURCE=200809L",
@@ -336,7 +343,7 @@ fn cpp_wrapper_matches_the_rust_client() {
     let lib = lib_dir();
     library("libphilrio.so");
     run(
-        Command::new("c++")
+        compiler("PHIL_CXX", "c++")
             .args(["-std=c++17", "-Wall", "-Wextra", "-Werror", "-pedantic"])
             .arg("-I")
             .arg(include_dir())
