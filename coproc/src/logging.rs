@@ -17,8 +17,59 @@ impl Log {
         }
     }
 
-    /// Prints one line to stderr.
+    /// Prints one line to stderr, whole.
     pub fn say(&self, args: Arguments<'_>) {
-        eprintln!("{}: {args}", self.prefix);
+        write_line(&self.line(args));
+    }
+
+    /// The text of one message, with its prefix and newline.
+    fn line(&self, args: Arguments<'_>) -> String {
+        let mut line = format!("{}: {args}", self.prefix);
+        // Longer than PIPE_BUF, a pipe may interleave it with another process's write.
+        if line.len() > MAX_LINE_BYTES - 1 {
+            let mut end = MAX_LINE_BYTES - 4;
+            while !line.is_char_boundary(end) {
+                end -= 1;
+            }
+            line.truncate(end);
+            line.push_str("...");
+        }
+        line.push('\n');
+        line
+    }
+}
+
+/// POSIX guarantees at least 512 bytes for `PIPE_BUF`; Linux has 4096. A write of up to that many
+/// bytes to a pipe lands whole, never interleaved with other writers'.
+const MAX_LINE_BYTES: usize = 4096;
+
+/// One `write` of the whole line. `eprintln!` writes its pieces separately (stderr is
+/// unbuffered), so the processes of one service, sharing a terminal or journal pipe, used to
+/// interleave mid-line.
+fn write_line(line: &str) {
+    use std::io::Write;
+    let _ = std::io::stderr().lock().write_all(line.as_bytes());
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_line_is_prefixed_terminated_and_bounded() {
+        let log = Log {
+            prefix: "phil-coproc[x] gateway[7]".into(),
+        };
+        assert_eq!(
+            log.line(format_args!("started on {}", 3)),
+            "phil-coproc[x] gateway[7]: started on 3\n"
+        );
+        let long = "é".repeat(5000);
+        let l = log.line(format_args!("{long}"));
+        assert!(
+            l.len() <= MAX_LINE_BYTES && l.ends_with("...\n"),
+            "{}",
+            l.len()
+        );
     }
 }

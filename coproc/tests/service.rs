@@ -528,3 +528,24 @@ fn expand(list: &str) -> Vec<usize> {
         })
         .collect()
 }
+
+/// The supervisor and its children share one stderr; each line must come out whole, from one
+/// process (they used to interleave mid-line at every start).
+#[test]
+fn log_lines_from_every_process_come_out_whole() {
+    let mut lines = 0;
+    for round in 0..3 {
+        let mut svc = Service::start(&unique_instance(&format!("log{round}")), free_port());
+        svc.wait_children();
+        svc.terminate(Duration::from_secs(5));
+        for line in svc.stderr().lines() {
+            lines += 1;
+            assert!(
+                line.starts_with("phil-coproc[") && line.matches("phil-coproc[").count() == 1,
+                "mixed or unprefixed line: {line:?}\nwhole log:\n{}",
+                svc.stderr()
+            );
+        }
+    }
+    assert!(lines > 10, "only {lines} log lines");
+}
