@@ -16,12 +16,20 @@ they return the C code (``OK``, ``QUEUE_FULL`` or a negative ``ERR_*``; ``last_e
 why). ``start`` raises ``PhilError`` (bad team, bad address, started twice, closed).
 
 The library is found through ``$PHIL_RIO_LIB``, next to this file, in ``/home/lvuser/phil/lib``
-(where ``deploy/rio.sh`` puts it), or on the loader's path.
+(roboRIO) or ``/home/systemcore/phil/lib`` (SystemCore), where ``deploy/rio.sh`` puts it, or on
+the loader's path.
+
+Without the library (a desktop simulation, a robot it was not deployed to) nothing raises: the
+first ``Phil()`` prints one warning to stderr, ``available()`` is False, ``start`` does nothing,
+the ``feed_*`` calls return ``ERR_NO_LIBRARY``, ``get_pose()`` and ``status()`` return None, and
+the robot program keeps running without phil.
 """
 
 import ctypes
 import math
 import os
+import sys
+import time
 from ctypes import POINTER, byref, c_char_p, c_double, c_int32, c_size_t, c_uint32, c_uint64, c_int64
 from typing import NamedTuple, Optional, Tuple
 
@@ -42,6 +50,26 @@ ERR_NO_POSE = -9
 ERR_BAD_ARG = -10
 ERR_PANIC = -11
 ERR_ABI = -12
+ERR_NO_LIBRARY = -13
+"""Never from the library: it could not be loaded (phil is off, the robot program runs on)."""
+
+_NAMES = {
+    OK: "PHIL_OK",
+    QUEUE_FULL: "PHIL_QUEUE_FULL",
+    ERR_NULL: "PHIL_ERR_NULL",
+    ERR_BAD_TEAM: "PHIL_ERR_BAD_TEAM",
+    ERR_CONFIG: "PHIL_ERR_CONFIG",
+    ERR_IO: "PHIL_ERR_IO",
+    ERR_ALREADY_STARTED: "PHIL_ERR_ALREADY_STARTED",
+    ERR_NOT_STARTED: "PHIL_ERR_NOT_STARTED",
+    ERR_CLOSED: "PHIL_ERR_CLOSED",
+    ERR_REJECTED: "PHIL_ERR_REJECTED",
+    ERR_NO_POSE: "PHIL_ERR_NO_POSE",
+    ERR_BAD_ARG: "PHIL_ERR_BAD_ARG",
+    ERR_PANIC: "PHIL_ERR_PANIC",
+    ERR_ABI: "PHIL_ERR_ABI",
+    ERR_NO_LIBRARY: "PHIL_ERR_NO_LIBRARY",
+}
 
 IMU_YAW, IMU_RATE, IMU_ACCEL, IMU_TEMPERATURE = 1, 2, 4, 8
 DRIVE_DIFFERENTIAL, DRIVE_MODULES, DRIVE_CHASSIS_SPEEDS = 1, 2, 3
@@ -167,16 +195,19 @@ class PhilError(RuntimeError):
         self.code = code
 
 
+_LIB_FILE = {"win32": "philrio.dll", "darwin": "libphilrio.dylib"}.get(sys.platform, "libphilrio.so")
+
+
 def _find_library() -> str:
     env = os.environ.get("PHIL_RIO_LIB")
     if env:
         return env
     here = os.path.dirname(os.path.abspath(__file__))
-    for d in (here, "/home/lvuser/phil/lib"):
-        p = os.path.join(d, "libphilrio.so")
+    for d in (here, "/home/lvuser/phil/lib", "/home/systemcore/phil/lib"):
+        p = os.path.join(d, _LIB_FILE)
         if os.path.exists(p):
             return p
-    return "libphilrio.so"
+    return _LIB_FILE
 
 
 def _load(path: str) -> ctypes.CDLL:
@@ -227,31 +258,64 @@ def _last_error(lib) -> str:
 
 
 _lib = None
+_load_error: Optional[str] = None
 
 
-def lib() -> ctypes.CDLL:
-    """The loaded library (loaded and ABI-checked on first use)."""
-    global _lib
-    if _lib is None:
-        _lib = _load(_find_library())
+def _try_lib() -> Optional[ctypes.CDLL]:
+    """The library, or None if it cannot be loaded (said once on stderr, then remembered)."""
+    global _lib, _load_error
+    if _lib is None and _load_error is None:
+        path = _find_library()
+        try:
+            _lib = _load(path)
+        except (OSError, AttributeError, PhilError) as e:
+            _load_error = (
+                f"phil: native library {path!r} not loaded ({e}); phil is disabled: feeds return "
+                "ERR_NO_LIBRARY and get_pose() returns None. On a robot, deploy it with "
+                "deploy/rio.sh (or set PHIL_RIO_LIB); in simulation, build it for this computer."
+            )
+            print("WARNING: " + _load_error, file=sys.stderr, flush=True)
     return _lib
 
 
+def available() -> bool:
+    """True if the native library is loaded (loading it now if need be)."""
+    return _try_lib() is not None
+
+
+def lib() -> ctypes.CDLL:
+    """The loaded library (loaded and ABI-checked on first use); raises ``PhilError``
+    (``ERR_NO_LIBRARY``) if there is none. The ``Phil`` class never raises for that."""
+    found = _try_lib()
+    if found is None:
+        raise PhilError(ERR_NO_LIBRARY, _load_error or "phil: no library")
+    return found
+
+
 def error_name(code: int) -> str:
-    return lib().phil_error_name(code).decode()
+    found = _try_lib()
+    if found is None:
+        return _NAMES.get(code, "PHIL_ERR_UNKNOWN")
+    return found.phil_error_name(code).decode()
 
 
 def last_error() -> str:
     """Why the last call on this thread failed."""
-    return _last_error(lib())
+    found = _try_lib()
+    if found is None:
+        return _load_error or ""
+    return _last_error(found)
 
 
 def now_us() -> int:
     """The library's robot clock (CLOCK_MONOTONIC, µs)."""
-    return lib().phil_now_us()
+    found = _try_lib()
+    if found is None:
+        return time.monotonic_ns() // 1000  # CLOCK_MONOTONIC on Linux, as the library's
+    return found.phil_now_us()
 
 
-def _gyro(yaw_rad: float, yaw_rate_rad_s: float) -> Optional[_Imu]:
+def _gyro(yaw_rad: float, yaw_rate_rad_s: float, accel=None) -> Optional[_Imu]:
     imu = _Imu()
     if not math.isnan(yaw_rad):
         imu.valid |= IMU_YAW
@@ -259,6 +323,11 @@ def _gyro(yaw_rad: float, yaw_rate_rad_s: float) -> Optional[_Imu]:
     if not math.isnan(yaw_rate_rad_s):
         imu.valid |= IMU_RATE
         imu.rate_rad_s[2] = yaw_rate_rad_s
+    if accel is not None:
+        ax, ay, az = accel
+        if not (math.isnan(ax) or math.isnan(ay) or math.isnan(az)):
+            imu.valid |= IMU_ACCEL
+            imu.accel_m_s2[0], imu.accel_m_s2[1], imu.accel_m_s2[2] = ax, ay, az
     return imu if imu.valid else None
 
 
@@ -266,12 +335,15 @@ class Phil:
     """One phil client: ``start`` in robotInit, ``feed_*`` in robotPeriodic, ``get_pose``."""
 
     def __init__(self):
-        self._lib = lib()
+        self._drive = _Drive()
+        self._pose = _Pose()
+        self._lib = _try_lib()
+        self._c = None
+        if self._lib is None:
+            return  # no library: an inert client (see the module notes)
         self._c = self._lib.phil_client_new()
         if not self._c:
             raise MemoryError("phil: could not allocate the native client")
-        self._drive = _Drive()
-        self._pose = _Pose()
 
     def __del__(self):
         c, self._c = getattr(self, "_c", None), None
@@ -285,7 +357,10 @@ class Phil:
         self.close()
 
     def start(self, team: int, coproc_addr: Optional[str] = None) -> None:
-        """Starts talking to team ``team``'s co-processor (10.TE.AM.11:5808, or "HOST[:PORT]")."""
+        """Starts talking to team ``team``'s co-processor (10.TE.AM.11:5808, or "HOST[:PORT]").
+        Without the library: does nothing."""
+        if self._lib is None:
+            return
         if not 0 <= team <= 0xFFFFFFFF:
             raise PhilError(ERR_BAD_TEAM, f"phil: team number {team} is not valid: FRC team numbers are 1..=25599")
         cfg = _Config()
@@ -298,39 +373,64 @@ class Phil:
 
     def close(self) -> int:
         """Stops the client (idempotent); later calls return ``ERR_CLOSED``."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
         return self._lib.phil_close(self._c)
 
-    def feed_differential(self, fpga_s, yaw_rad, yaw_rate_rad_s, left_m, right_m, left_mps, right_mps) -> int:
-        """One loop's reads, tank drive. NaN yaw or rate: not provided."""
+    def feed_differential(self, fpga_s, yaw_rad, yaw_rate_rad_s, left_m, right_m, left_mps, right_mps,
+                          accel=None) -> int:
+        """One loop's reads, tank drive. NaN yaw or rate: not provided. ``accel``: the IMU's
+        (x, y, z) specific force in the robot frame, m/s², gravity included (at rest z is about
+        +9.81), as SystemCore's ``wpilib.OnboardIMU`` getAccelX/Y/Z give it; None or a NaN axis:
+        no accelerometer reading."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
         d = self._drive
         d.kind = DRIVE_DIFFERENTIAL
         d.left_m, d.right_m, d.left_mps, d.right_mps = left_m, right_m, left_mps, right_mps
-        imu = _gyro(yaw_rad, yaw_rate_rad_s)
+        imu = _gyro(yaw_rad, yaw_rate_rad_s, accel)
         return self._lib.phil_feed_fpga(self._c, fpga_s, byref(imu) if imu else None, byref(d))
 
-    def feed_chassis_speeds(self, fpga_s, yaw_rad, yaw_rate_rad_s, vx_mps, vy_mps, omega_rad_s) -> int:
+    def feed_chassis_speeds(self, fpga_s, yaw_rad, yaw_rate_rad_s, vx_mps, vy_mps, omega_rad_s, accel=None) -> int:
+        """Robot-relative chassis speeds; ``accel`` as in ``feed_differential``."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
         d = self._drive
         d.kind = DRIVE_CHASSIS_SPEEDS
         d.vx_mps, d.vy_mps, d.omega_rad_s = vx_mps, vy_mps, omega_rad_s
-        imu = _gyro(yaw_rad, yaw_rate_rad_s)
+        imu = _gyro(yaw_rad, yaw_rate_rad_s, accel)
         return self._lib.phil_feed_fpga(self._c, fpga_s, byref(imu) if imu else None, byref(d))
 
-    def feed_modules(self, fpga_s, yaw_rad, yaw_rate_rad_s, modules) -> int:
-        """Swerve / mecanum: ``modules`` is a sequence of (distance m, angle rad, speed m/s)."""
+    def feed_modules(self, fpga_s, yaw_rad, yaw_rate_rad_s, modules, accel=None) -> int:
+        """Swerve / mecanum: ``modules`` is a sequence of (distance m, angle rad, speed m/s);
+        ``accel`` as in ``feed_differential``."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
         d = self._drive
         d.kind = DRIVE_MODULES
         d.module_count = len(modules)  # the library refuses 0 or more than MAX_MODULES
         for i, (dist, angle, speed) in enumerate(modules[:MAX_MODULES]):
             d.modules[i] = _Module(dist, angle, speed)
-        imu = _gyro(yaw_rad, yaw_rate_rad_s)
+        imu = _gyro(yaw_rad, yaw_rate_rad_s, accel)
         return self._lib.phil_feed_fpga(self._c, fpga_s, byref(imu) if imu else None, byref(d))
+
+    def feed_imu(self, fpga_s, yaw_rad, yaw_rate_rad_s, accel=None) -> int:
+        """Only the IMU (gyro, and ``accel`` as in ``feed_differential``)."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
+        imu = _gyro(yaw_rad, yaw_rate_rad_s, accel)
+        return self._lib.phil_feed_fpga(self._c, fpga_s, byref(imu) if imu else None, None)
 
     def reset_pose(self, fpga_s, x_m, y_m, yaw_rad) -> int:
         """"The robot is here now" (WPILib resetPosition), at an FPGA time."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
         return self._lib.phil_set_pose_fpga(self._c, fpga_s, x_m, y_m, yaw_rad)
 
     def get_pose(self) -> Optional[Pose]:
         """The newest fused pose, or None (none yet, not started, closed: see ``last_error()``)."""
+        if self._lib is None:
+            return None
         p = self._pose
         if self._lib.phil_latest_pose(self._c, byref(p)) != OK:
             return None
@@ -352,6 +452,8 @@ class Phil:
 
     def status(self) -> Optional[dict]:
         """Connection, clock and counters as a dict, or None if not started or closed."""
+        if self._lib is None:
+            return None
         s = _Status()
         if self._lib.phil_status(self._c, byref(s)) != OK:
             return None

@@ -9,14 +9,17 @@
 //! Needs `cargo build --release -p phil-rio-ffi` (test.sh does it) besides the service binary.
 
 use std::collections::BTreeMap;
+use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
 use phil_rio::ImuReading;
 use phil_tests::*;
 use phil_tools::coproc_process::CoprocService;
-use phil_wire::{DriveReading, Pose2d};
+use phil_wire::{DriveReading, ImuSample, Message, Pose2d, TeamFilter, decode, imu_valid};
 
 type PoseLine = BTreeMap<String, f64>;
 
@@ -445,6 +448,270 @@ fn python_binding_matches_the_rust_client_and_survives_misuse() {
     assert!(!out.contains("FAIL"), "{out}");
 }
 
+/// A stand-in co-processor that only listens: every IMU sample a client sends it.
+struct ImuListener {
+    addr: String,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Vec<ImuSample>>>,
+}
+
+impl ImuListener {
+    fn start() -> ImuListener {
+        let sock = UdpSocket::bind("127.0.0.1:0").expect("bind a loopback port");
+        sock.set_read_timeout(Some(Duration::from_millis(20)))
+            .unwrap();
+        let addr = sock.local_addr().unwrap().to_string();
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut imu = Vec::new();
+            let mut buf = [0u8; 2048];
+            while !flag.load(Ordering::Relaxed) {
+                let Ok(n) = sock.recv(&mut buf) else {
+                    continue;
+                };
+                if let Ok(d) = decode(&buf[..n], TeamFilter::Any) {
+                    for m in d.messages() {
+                        if let Message::Imu(s) = m {
+                            imu.push(s);
+                        }
+                    }
+                }
+            }
+            imu
+        });
+        ImuListener {
+            addr,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Waits for stragglers, then every IMU sample received.
+    fn finish(mut self) -> Vec<ImuSample> {
+        std::thread::sleep(Duration::from_millis(200));
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap()
+    }
+}
+
+const LOOPS: usize = 40;
+
+/// What a `robot_loop` program (Java, Python, C++) printed, checked: every loop ran, nothing
+/// failed, and stderr holds exactly one warning without the library and none with it.
+fn check_robot_loop(lang: &str, out: &Output, with_library: bool) {
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    println!(
+        "{lang}, library {with_library}:\n--- stdout (last line)\n{}\n--- stderr\n{stderr}",
+        stdout.lines().last().unwrap_or("")
+    );
+    assert!(
+        out.status.success(),
+        "{lang}: the robot program died ({}):\n{stdout}\n{stderr}",
+        out.status
+    );
+    let loops_run = stdout.lines().filter(|l| l.starts_with("loop ")).count();
+    assert_eq!(
+        loops_run, LOOPS,
+        "{lang}: only {loops_run} loops ran:\n{stdout}"
+    );
+    let done = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("DONE "))
+        .unwrap_or_else(|| panic!("{lang}: no DONE line:\n{stdout}"));
+    let field = |k: &str| -> String {
+        done.split_whitespace()
+            .find_map(|kv| kv.strip_prefix(&format!("{k}=")))
+            .unwrap_or_else(|| panic!("{lang}: no {k} in {done}"))
+            .to_string()
+    };
+    assert_eq!(field("failed"), "0", "{lang}: {stdout}");
+    assert_eq!(
+        field("available"),
+        with_library.to_string(),
+        "{lang}: {done}"
+    );
+    let (fed, no_library) = if with_library { (LOOPS, 0) } else { (0, LOOPS) };
+    assert_eq!(field("fed"), fed.to_string(), "{lang}: {done}");
+    assert_eq!(
+        field("no_library"),
+        no_library.to_string(),
+        "{lang}: {done}"
+    );
+    assert_eq!(
+        field("poses"),
+        "0",
+        "{lang}: a pose without a co-processor: {done}"
+    );
+    let warnings: Vec<&str> = stderr.lines().filter(|l| l.contains("WARNING")).collect();
+    if with_library {
+        assert!(warnings.is_empty(), "{lang}: {warnings:?}");
+    } else {
+        assert_eq!(warnings.len(), 1, "{lang}: one warning, not {warnings:?}");
+        assert!(
+            warnings[0].contains("phil") && warnings[0].contains("not loaded"),
+            "{lang}: unclear warning {:?}",
+            warnings[0]
+        );
+        let other: Vec<&str> = stderr
+            .lines()
+            .filter(|l| !l.trim().is_empty() && !l.contains("WARNING"))
+            .collect();
+        assert!(other.is_empty(), "{lang}: more on stderr: {other:?}");
+    }
+}
+
+/// The IMU samples of a robot loop with the library: one per loop, gyro and accelerometer as fed.
+fn check_imu_samples(lang: &str, imu: &[ImuSample]) {
+    println!("{lang}: {} IMU samples, first {:?}", imu.len(), imu.first());
+    assert!(
+        imu.len() >= LOOPS * 9 / 10,
+        "{lang}: {} of {LOOPS} IMU samples arrived",
+        imu.len()
+    );
+    for s in imu {
+        assert!(
+            s.has(imu_valid::YAW) && s.has(imu_valid::RATE) && s.has(imu_valid::ACCEL),
+            "{lang}: {s:?}"
+        );
+        assert_eq!(
+            s.accel_m_s2,
+            [0.25, -0.5, 9.75],
+            "{lang}: accelerometer {s:?}"
+        );
+        assert_eq!(s.rate_rad_s[2], 0.05, "{lang}: yaw rate {s:?}");
+    }
+}
+
+/// An empty directory: a library path with no libphilrio in it.
+fn empty_dir(name: &str) -> PathBuf {
+    let d = scratch(name).join("empty");
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn compile_java(name: &str) -> PathBuf {
+    let classes = scratch(name).join("classes");
+    let java_src = repo_root().join("rio-client/java/src/main/java/org/philfrc/phil");
+    let mut javac = Command::new("javac");
+    javac
+        .args(["-Xlint:all", "-Werror", "--release", "17", "-d"])
+        .arg(&classes)
+        .arg(java_src.join("Phil.java"))
+        .arg(java_src.join("PhilException.java"))
+        .arg(programs().join("java/RobotLoop.java"));
+    run(&mut javac, "javac RobotLoop (a JDK 17+)");
+    classes
+}
+
+/// Desktop simulation, or a robot without the library deployed: the Java robot program keeps
+/// running every loop and says once why phil is off. With the library, every loop's feed
+/// carries gyro and accelerometer to the co-processor.
+#[test]
+fn java_robot_loop_runs_without_the_library_and_feeds_the_imu_with_it() {
+    let classes = compile_java("java-loop");
+    let java = |lib_path: &Path, addr: &str| {
+        let mut cmd = Command::new("java");
+        cmd.env_remove("LD_LIBRARY_PATH")
+            .arg(format!("-Djava.library.path={}", lib_path.display()))
+            .arg("-cp")
+            .arg(&classes)
+            .arg("RobotLoop")
+            .arg(addr)
+            .arg(LOOPS.to_string());
+        cmd
+    };
+    let empty = empty_dir("java-loop");
+    let out = java(&empty, "127.0.0.1:9").output().expect("java");
+    check_robot_loop("Java", &out, false);
+
+    library("libphilrio.so");
+    let listener = ImuListener::start();
+    let out = java(&lib_dir(), &listener.addr).output().expect("java");
+    check_robot_loop("Java", &out, true);
+    check_imu_samples("Java", &listener.finish());
+}
+
+#[test]
+fn python_robot_loop_runs_without_the_library_and_feeds_the_imu_with_it() {
+    let root = repo_root();
+    let py_dir = root.join("rio-client/python");
+    assert!(
+        !py_dir.join("libphilrio.so").exists(),
+        "a library next to phil_rio.py would be found"
+    );
+    let python = |lib: Option<&Path>, addr: &str| {
+        let mut cmd = Command::new("python3");
+        cmd.env_remove("PHIL_RIO_LIB")
+            .env_remove("LD_LIBRARY_PATH")
+            .env("PYTHONDONTWRITEBYTECODE", "1")
+            .env("PYTHONPATH", &py_dir)
+            .arg(programs().join("python/robot_loop.py"))
+            .arg(addr)
+            .arg(LOOPS.to_string());
+        if let Some(l) = lib {
+            cmd.env("PHIL_RIO_LIB", l);
+        }
+        cmd
+    };
+    // Nothing anywhere it looks, then PHIL_RIO_LIB naming a file that is not there.
+    let out = python(None, "127.0.0.1:9").output().expect("python3");
+    check_robot_loop("Python", &out, false);
+    let missing = empty_dir("py-loop").join("libphilrio.so");
+    let out = python(Some(&missing), "127.0.0.1:9")
+        .output()
+        .expect("python3");
+    check_robot_loop("Python (PHIL_RIO_LIB)", &out, false);
+
+    let lib = library("libphilrio.so");
+    let listener = ImuListener::start();
+    let out = python(Some(&lib), &listener.addr)
+        .output()
+        .expect("python3");
+    check_robot_loop("Python", &out, true);
+    check_imu_samples("Python", &listener.finish());
+}
+
+/// C++ through `phil_rio.hpp` with `PHIL_RIO_RUNTIME_LOAD` (not linked against libphilrio).
+#[test]
+fn cpp_runtime_loading_runs_without_the_library_and_feeds_the_imu_with_it() {
+    let exe = scratch("cpp-loop").join("robot_loop");
+    run(
+        compiler("PHIL_CXX", "c++")
+            .args(["-std=c++17", "-Wall", "-Wextra", "-Werror", "-pedantic"])
+            .arg("-DPHIL_RIO_RUNTIME_LOAD")
+            .arg("-I")
+            .arg(include_dir())
+            .arg(programs().join("robot_loop.cpp"))
+            .arg("-o")
+            .arg(&exe)
+            .arg("-ldl"),
+        "c++ robot_loop.cpp (runtime loading)",
+    );
+    let prog = |lib: Option<&Path>, addr: &str| {
+        let mut cmd = Command::new(&exe);
+        cmd.env_remove("PHIL_RIO_LIB")
+            .env_remove("LD_LIBRARY_PATH")
+            .arg(addr)
+            .arg(LOOPS.to_string());
+        if let Some(l) = lib {
+            cmd.env("PHIL_RIO_LIB", l);
+        }
+        cmd
+    };
+    let out = prog(None, "127.0.0.1:9").output().expect("robot_loop");
+    check_robot_loop("C++ (runtime loading)", &out, false);
+
+    let lib = library("libphilrio.so");
+    let listener = ImuListener::start();
+    let out = prog(Some(&lib), &listener.addr)
+        .output()
+        .expect("robot_loop");
+    check_robot_loop("C++ (runtime loading)", &out, true);
+    check_imu_samples("C++ (runtime loading)", &listener.finish());
+}
+
 /// The Rust side of the same handle API, with a real service: FPGA timestamps in, FPGA
 /// timestamps out, offset learned by the min filter.
 #[test]
@@ -454,8 +721,9 @@ fn handle_learns_the_fpga_offset_from_feeds() {
     let h = Handle::new();
     let cfg = build_config(TEAM as u32, Some(&service_addr(&service)), None, 0, 0, 0).unwrap();
     assert_eq!(h.start(cfg), Ok(PHIL_OK));
-    // An FPGA clock 5000 s behind; every feed is stamped 0–3 ms late (the read happened earlier).
-    let behind_us = 5_000_000_000u64;
+    // An FPGA clock 5000 s behind (at most half the time since boot: FPGA times are never
+    // negative); every feed is stamped 0–3 ms late (the read happened earlier).
+    let behind_us = 5_000_000_000u64.min(phil_rio::monotonic_us() / 2);
     let deadline = Instant::now() + Duration::from_secs(15);
     let drive = DriveReading::Differential {
         left_m: 0.0,

@@ -55,6 +55,8 @@ extern "C" {
 #define PHIL_ERR_BAD_ARG (-10)      /* unknown drive kind, module count, bad FPGA time, ... */
 #define PHIL_ERR_PANIC (-11)        /* internal error caught at the boundary (please report) */
 #define PHIL_ERR_ABI (-12)          /* header and library disagree (phil_abi_check) */
+#define PHIL_ERR_NO_LIBRARY (-13)   /* never from the library: the wrappers (Java, Python, and
+                                       phil_rio.hpp with PHIL_RIO_RUNTIME_LOAD) when it is absent */
 
 /* phil_imu.valid bits: which readings the IMU provided. */
 #define PHIL_IMU_YAW (1u << 0)

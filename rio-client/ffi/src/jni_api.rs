@@ -89,7 +89,8 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeClose(
 }
 
 /// `kind`: 0 no drive reading, 1 differential (a, b, c, d = left m, right m, left m/s, right
-/// m/s), 3 chassis speeds (a, b, c = vx m/s, vy m/s, ω rad/s). NaN yaw / rate: not provided.
+/// m/s), 3 chassis speeds (a, b, c = vx m/s, vy m/s, ω rad/s). NaN yaw / rate / any
+/// accelerometer axis (robot x, y, z, m/s², gravity included): not provided.
 #[unsafe(no_mangle)]
 #[allow(clippy::too_many_arguments)]
 pub extern "system" fn Java_org_philfrc_phil_Phil_nativeFeed(
@@ -99,6 +100,9 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeFeed(
     fpga_s: jdouble,
     yaw_rad: jdouble,
     yaw_rate_rad_s: jdouble,
+    ax: jdouble,
+    ay: jdouble,
+    az: jdouble,
     kind: jint,
     a: jdouble,
     b: jdouble,
@@ -124,13 +128,14 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeFeed(
                 return Err(FfiError::new(PHIL_ERR_BAD_ARG, "phil: unknown drive kind"));
             }
         };
-        let imu = imu_from_yaw_rate(yaw_rad, yaw_rate_rad_s);
+        let imu = imu_from_parts(yaw_rad, yaw_rate_rad_s, [ax, ay, az]);
         h.feed_fpga(fpga_s, imu.as_ref(), drive.as_ref())
     })
 }
 
 /// Swerve / mecanum: `modules` holds (distance m, angle rad, speed m/s) per module.
 #[unsafe(no_mangle)]
+#[allow(clippy::too_many_arguments)]
 pub extern "system" fn Java_org_philfrc_phil_Phil_nativeFeedModules(
     env: JNIEnv,
     _c: JClass,
@@ -138,6 +143,9 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeFeedModules(
     fpga_s: jdouble,
     yaw_rad: jdouble,
     yaw_rate_rad_s: jdouble,
+    ax: jdouble,
+    ay: jdouble,
+    az: jdouble,
     modules: JDoubleArray,
 ) -> jint {
     guard(|| {
@@ -168,7 +176,7 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeFeedModules(
             count: (len / 3) as u8,
             modules: states,
         };
-        let imu = imu_from_yaw_rate(yaw_rad, yaw_rate_rad_s);
+        let imu = imu_from_parts(yaw_rad, yaw_rate_rad_s, [ax, ay, az]);
         h.feed_fpga(fpga_s, imu.as_ref(), Some(&drive))
     })
 }

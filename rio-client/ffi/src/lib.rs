@@ -53,6 +53,9 @@ pub const PHIL_ERR_NO_POSE: i32 = -9;
 pub const PHIL_ERR_BAD_ARG: i32 = -10;
 pub const PHIL_ERR_PANIC: i32 = -11;
 pub const PHIL_ERR_ABI: i32 = -12;
+/// Never returned by this library: the Java and Python wrappers and `phil_rio.hpp`'s runtime
+/// loading (`PHIL_RIO_RUNTIME_LOAD`) return it when the library itself could not be loaded.
+pub const PHIL_ERR_NO_LIBRARY: i32 = -13;
 
 /// The name of a code, as the header spells it.
 pub fn error_name(code: i32) -> &'static str {
@@ -71,6 +74,7 @@ pub fn error_name(code: i32) -> &'static str {
         PHIL_ERR_BAD_ARG => "PHIL_ERR_BAD_ARG",
         PHIL_ERR_PANIC => "PHIL_ERR_PANIC",
         PHIL_ERR_ABI => "PHIL_ERR_ABI",
+        PHIL_ERR_NO_LIBRARY => "PHIL_ERR_NO_LIBRARY",
         _ => "PHIL_ERR_UNKNOWN",
     }
 }
@@ -363,11 +367,23 @@ fn outcome(o: FeedOutcome) -> Result<i32, FfiError> {
 
 /// An IMU reading from the bindings' flat form: NaN means "not provided".
 pub fn imu_from_yaw_rate(yaw_rad: f64, yaw_rate_rad_s: f64) -> Option<ImuReading> {
+    imu_from_parts(yaw_rad, yaw_rate_rad_s, [f64::NAN; 3])
+}
+
+/// As [`imu_from_yaw_rate`], plus the accelerometer (robot x, y, z, m/s², gravity included);
+/// any NaN axis: no accelerometer reading. `None` if nothing is provided.
+pub fn imu_from_parts(
+    yaw_rad: f64,
+    yaw_rate_rad_s: f64,
+    accel_m_s2: [f64; 3],
+) -> Option<ImuReading> {
     let yaw = (!yaw_rad.is_nan()).then_some(yaw_rad);
     let rate = (!yaw_rate_rad_s.is_nan()).then_some([0.0, 0.0, yaw_rate_rad_s]);
-    (yaw.is_some() || rate.is_some()).then_some(ImuReading {
+    let accel = (!accel_m_s2.iter().any(|a| a.is_nan())).then_some(accel_m_s2);
+    (yaw.is_some() || rate.is_some() || accel.is_some()).then_some(ImuReading {
         yaw_rad: yaw,
         rate_rad_s: rate,
+        accel_m_s2: accel,
         ..ImuReading::default()
     })
 }

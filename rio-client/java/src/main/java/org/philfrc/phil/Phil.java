@@ -31,6 +31,12 @@ import java.lang.ref.Reference;
  * #QUEUE_FULL} or a negative {@code ERR_*}; {@link #lastError()} says why). {@link #start} throws
  * {@link PhilException} for a bad team number or address, or when called twice. After {@link
  * #close()} every call returns {@link #ERR_CLOSED}. Safe to use from several threads.
+ *
+ * <p>Without the native library (a desktop simulation on a platform the vendordep has no build
+ * for, or a broken deploy) the class still loads: it prints one warning to stderr, {@link
+ * #isAvailable()} is false, {@link #start} does nothing, the feed calls return {@link
+ * #ERR_NO_LIBRARY}, {@link #getPose()} and {@link #getStatus()} return null, and the robot
+ * program keeps running without phil.
  */
 public final class Phil implements AutoCloseable {
   public static final int OK = 0;
@@ -46,14 +52,41 @@ public final class Phil implements AutoCloseable {
   public static final int ERR_NO_POSE = -9;
   public static final int ERR_BAD_ARG = -10;
   public static final int ERR_PANIC = -11;
+  /** The native library could not be loaded: phil is off, the robot program runs on. */
+  public static final int ERR_NO_LIBRARY = -13;
 
   private static final String[] NAMES = {
-    "ERR_PANIC", "ERR_BAD_ARG", "ERR_NO_POSE", "ERR_REJECTED", "ERR_CLOSED", "ERR_NOT_STARTED",
-    "ERR_ALREADY_STARTED", "ERR_IO", "ERR_CONFIG", "ERR_BAD_TEAM", "ERR_NULL", "OK", "QUEUE_FULL"
+    "ERR_NO_LIBRARY", "ERR_ABI", "ERR_PANIC", "ERR_BAD_ARG", "ERR_NO_POSE", "ERR_REJECTED",
+    "ERR_CLOSED", "ERR_NOT_STARTED", "ERR_ALREADY_STARTED", "ERR_IO", "ERR_CONFIG", "ERR_BAD_TEAM",
+    "ERR_NULL", "OK", "QUEUE_FULL"
   };
 
-  static {
-    System.loadLibrary("philrio");
+  /** Why the native library is missing, or null when it loaded. */
+  private static final String LOAD_ERROR = loadLibrary();
+
+  /**
+   * Loads libphilrio once (this runs once per class load, so the warning is printed once). A
+   * missing library is not fatal: it must not take the robot program down with it.
+   */
+  private static String loadLibrary() {
+    try {
+      System.loadLibrary("philrio");
+      return null;
+    } catch (UnsatisfiedLinkError | SecurityException e) {
+      String why =
+          "phil: native library 'philrio' not loaded ("
+              + e.getMessage()
+              + "); phil is disabled: feeds return ERR_NO_LIBRARY and getPose() returns null."
+              + " On a robot, deploy it with the vendordep (or deploy/rio.sh); in simulation,"
+              + " this platform has no phil build.";
+      System.err.println("WARNING: " + why);
+      return why;
+    }
+  }
+
+  /** True if the native library loaded; false: every call is a no-op (see the class notes). */
+  public static boolean isAvailable() {
+    return LOAD_ERROR == null;
   }
 
   private static final Cleaner CLEANER = Cleaner.create();
@@ -126,8 +159,16 @@ public final class Phil implements AutoCloseable {
   private final long handle;
   private final Cleaner.Cleanable cleanable;
 
-  /** A client that is not started yet: call {@link #start(int)} in robotInit. */
+  /**
+   * A client that is not started yet: call {@link #start(int)} in robotInit. Without the native
+   * library this is an inert client (see the class notes).
+   */
   public Phil() {
+    if (LOAD_ERROR != null) {
+      handle = 0;
+      cleanable = null;
+      return;
+    }
     long h = nativeNew();
     if (h == 0) {
       throw new OutOfMemoryError("phil: could not allocate the native client");
@@ -143,6 +184,9 @@ public final class Phil implements AutoCloseable {
 
   /** Starts talking to the co-processor at {@code coprocAddress} ("HOST[:PORT]"). */
   public void start(int team, String coprocAddress) {
+    if (LOAD_ERROR != null) {
+      return;
+    }
     int rc;
     try {
       rc = nativeStart(handle, team, coprocAddress);
@@ -153,6 +197,8 @@ public final class Phil implements AutoCloseable {
       throw new PhilException(rc, nativeLastError());
     }
   }
+
+  private static final double NO = Double.NaN;
 
   /**
    * One loop's reads on a differential (tank) drive. NaN gyro yaw or rate: not provided.
@@ -169,24 +215,31 @@ public final class Phil implements AutoCloseable {
       double rightMeters,
       double leftMetersPerSecond,
       double rightMetersPerSecond) {
-    try {
+    return feed(
+        fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, NO, NO, NO, 1, leftMeters,
+        rightMeters, leftMetersPerSecond, rightMetersPerSecond);
+  }
 
-      return nativeFeed(
-        handle,
-        fpgaTimestampSeconds,
-        gyroYawRad,
-        gyroRateRadPerSec,
-        1,
-        leftMeters,
-        rightMeters,
-        leftMetersPerSecond,
-        rightMetersPerSecond);
-
-    } finally {
-
-      Reference.reachabilityFence(this);
-
-    }
+  /**
+   * {@link #feedDifferential(double, double, double, double, double, double, double)} with the
+   * IMU's accelerometer too: specific force along robot x (forward), y (left), z (up) in m/s²,
+   * gravity included (at rest z reads about +9.81), as SystemCore's {@code OnboardIMU}
+   * getAccelX/Y/Z give it. NaN on any axis: no accelerometer reading.
+   */
+  public int feedDifferential(
+      double fpgaTimestampSeconds,
+      double gyroYawRad,
+      double gyroRateRadPerSec,
+      double leftMeters,
+      double rightMeters,
+      double leftMetersPerSecond,
+      double rightMetersPerSecond,
+      double accelX,
+      double accelY,
+      double accelZ) {
+    return feed(
+        fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, accelX, accelY, accelZ, 1,
+        leftMeters, rightMeters, leftMetersPerSecond, rightMetersPerSecond);
   }
 
   /** One loop's reads as robot-relative chassis speeds (WPILib ChassisSpeeds). */
@@ -197,24 +250,25 @@ public final class Phil implements AutoCloseable {
       double vxMetersPerSecond,
       double vyMetersPerSecond,
       double omegaRadPerSecond) {
-    try {
+    return feed(
+        fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, NO, NO, NO, 3, vxMetersPerSecond,
+        vyMetersPerSecond, omegaRadPerSecond, 0.0);
+  }
 
-      return nativeFeed(
-        handle,
-        fpgaTimestampSeconds,
-        gyroYawRad,
-        gyroRateRadPerSec,
-        3,
-        vxMetersPerSecond,
-        vyMetersPerSecond,
-        omegaRadPerSecond,
-        0.0);
-
-    } finally {
-
-      Reference.reachabilityFence(this);
-
-    }
+  /** Chassis speeds with the accelerometer too (as in the accelerometer feedDifferential). */
+  public int feedChassisSpeeds(
+      double fpgaTimestampSeconds,
+      double gyroYawRad,
+      double gyroRateRadPerSec,
+      double vxMetersPerSecond,
+      double vyMetersPerSecond,
+      double omegaRadPerSecond,
+      double accelX,
+      double accelY,
+      double accelZ) {
+    return feed(
+        fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, accelX, accelY, accelZ, 3,
+        vxMetersPerSecond, vyMetersPerSecond, omegaRadPerSecond, 0.0);
   }
 
   /**
@@ -223,33 +277,76 @@ public final class Phil implements AutoCloseable {
    */
   public int feedModules(
       double fpgaTimestampSeconds, double gyroYawRad, double gyroRateRadPerSec, double[] modules) {
+    return feedModules(fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, modules, NO, NO, NO);
+  }
+
+  /** Swerve / mecanum with the accelerometer too (as in the accelerometer feedDifferential). */
+  public int feedModules(
+      double fpgaTimestampSeconds,
+      double gyroYawRad,
+      double gyroRateRadPerSec,
+      double[] modules,
+      double accelX,
+      double accelY,
+      double accelZ) {
+    if (LOAD_ERROR != null) {
+      return ERR_NO_LIBRARY;
+    }
     try {
-
-      return nativeFeedModules(handle, fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, modules);
-
+      return nativeFeedModules(
+          handle, fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, accelX, accelY, accelZ,
+          modules);
     } finally {
-
       Reference.reachabilityFence(this);
-
     }
   }
 
   /** Only the gyro, e.g. while the drive motors are idle. */
   public int feedGyro(double fpgaTimestampSeconds, double gyroYawRad, double gyroRateRadPerSec) {
+    return feed(
+        fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, NO, NO, NO, 0, 0.0, 0.0, 0.0, 0.0);
+  }
+
+  /** Only the IMU: gyro and accelerometer (as in the accelerometer feedDifferential). */
+  public int feedImu(
+      double fpgaTimestampSeconds,
+      double gyroYawRad,
+      double gyroRateRadPerSec,
+      double accelX,
+      double accelY,
+      double accelZ) {
+    return feed(
+        fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, accelX, accelY, accelZ, 0, 0.0, 0.0,
+        0.0, 0.0);
+  }
+
+  private int feed(
+      double fpgaS,
+      double yawRad,
+      double rateRadS,
+      double ax,
+      double ay,
+      double az,
+      int kind,
+      double a,
+      double b,
+      double c,
+      double d) {
+    if (LOAD_ERROR != null) {
+      return ERR_NO_LIBRARY;
+    }
     try {
-
-      return nativeFeed(
-        handle, fpgaTimestampSeconds, gyroYawRad, gyroRateRadPerSec, 0, 0.0, 0.0, 0.0, 0.0);
-
+      return nativeFeed(handle, fpgaS, yawRad, rateRadS, ax, ay, az, kind, a, b, c, d);
     } finally {
-
       Reference.reachabilityFence(this);
-
     }
   }
 
   /** "The robot is here now" (WPILib resetPosition), at an FPGA time. */
   public int resetPose(double fpgaTimestampSeconds, double x, double y, double yaw) {
+    if (LOAD_ERROR != null) {
+      return ERR_NO_LIBRARY;
+    }
     try {
 
       return nativeSetPose(handle, fpgaTimestampSeconds, x, y, yaw);
@@ -263,6 +360,9 @@ public final class Phil implements AutoCloseable {
 
   /** The newest fused pose, or null (none yet, not started, closed: see {@link #lastError()}). */
   public Pose getPose() {
+    if (LOAD_ERROR != null) {
+      return null;
+    }
     double[] v = new double[13];
     try {
       return nativeLatestPose(handle, v) == OK ? new Pose(v) : null;
@@ -273,6 +373,9 @@ public final class Phil implements AutoCloseable {
 
   /** Connection and clock health, or null if not started or closed. */
   public Status getStatus() {
+    if (LOAD_ERROR != null) {
+      return null;
+    }
     long[] v = new long[10];
     try {
       return nativeStatus(handle, v) == OK ? new Status(v) : null;
@@ -284,6 +387,9 @@ public final class Phil implements AutoCloseable {
   /** Stops the client (idempotent). The native memory is freed once this object is collected. */
   @Override
   public void close() {
+    if (LOAD_ERROR != null) {
+      return;
+    }
     try {
       nativeClose(handle);
     } finally {
@@ -293,18 +399,24 @@ public final class Phil implements AutoCloseable {
 
   /** Why the last call on this thread failed. */
   public static String lastError() {
+    if (LOAD_ERROR != null) {
+      return LOAD_ERROR;
+    }
     String s = nativeLastError();
     return s == null ? "" : s;
   }
 
   /** The name of a result code, e.g. "ERR_CLOSED". */
   public static String errorName(int code) {
-    int i = code + 11;
+    int i = code + 13;
     return i >= 0 && i < NAMES.length ? NAMES[i] : "ERR_UNKNOWN(" + code + ")";
   }
 
   /** The library's robot clock, CLOCK_MONOTONIC in µs (for tests and diagnostics). */
   public static long nowMicros() {
+    if (LOAD_ERROR != null) {
+      return System.nanoTime() / 1000; // CLOCK_MONOTONIC on Linux, as the library's
+    }
     return nativeNowUs();
   }
 
@@ -323,6 +435,9 @@ public final class Phil implements AutoCloseable {
       double fpgaS,
       double yawRad,
       double yawRateRadS,
+      double ax,
+      double ay,
+      double az,
       int kind,
       double a,
       double b,
@@ -330,7 +445,14 @@ public final class Phil implements AutoCloseable {
       double d);
 
   private static native int nativeFeedModules(
-      long handle, double fpgaS, double yawRad, double yawRateRadS, double[] modules);
+      long handle,
+      double fpgaS,
+      double yawRad,
+      double yawRateRadS,
+      double ax,
+      double ay,
+      double az,
+      double[] modules);
 
   private static native int nativeSetPose(long handle, double fpgaS, double x, double y, double yaw);
 
