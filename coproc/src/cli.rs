@@ -4,7 +4,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use crate::affinity::{self, Placement};
@@ -80,6 +80,11 @@ impl Cli {
             config.team = t;
         }
         config.validate()?;
+        // The camera files too (calibration, field layout), so a missing or broken one is one
+        // clear error at start, not a camera process crash-looping with backoff.
+        for (i, camera) in config.camera.iter().enumerate() {
+            camera.load(i).with_context(|| format!("camera[{i}]"))?;
+        }
         Ok(config)
     }
 }

@@ -50,3 +50,50 @@ fn shipped_example_config_is_accepted() {
     let c = phil_coproc::config::Config::from_file(path).unwrap();
     assert_eq!(c, phil_coproc::config::Config::default());
 }
+
+/// Camera files are checked with the rest of the config: a missing calibration or field layout
+/// stops the service at start with exit 2 and names the camera and the file, instead of a camera
+/// process that crash-loops with backoff.
+#[test]
+fn missing_camera_files_are_exit_2_at_start() {
+    for (key, value, named) in [
+        (
+            "calibration",
+            "/nonexistent/cal.yaml",
+            "/nonexistent/cal.yaml",
+        ),
+        (
+            "field",
+            "/nonexistent/field.json",
+            "/nonexistent/field.json",
+        ),
+    ] {
+        let path = std::env::temp_dir().join(format!("phil-cam-{key}-{}.toml", std::process::id()));
+        std::fs::write(
+            &path,
+            format!(
+                "[nt]\nenabled = false\n\n[[camera]]\nsource = \"synthetic\"\n{key} = \"{value}\"\n"
+            ),
+        )
+        .unwrap();
+        let t0 = std::time::Instant::now();
+        let out = Command::new(BIN)
+            .args([
+                "run",
+                "--instance",
+                &common::unique_instance("camfiles"),
+                "--config",
+            ])
+            .arg(&path)
+            .output()
+            .unwrap();
+        let _ = std::fs::remove_file(&path);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{key}: {err}");
+        assert!(
+            err.contains("camera[0]") && err.contains(named),
+            "{key}: {err}"
+        );
+        assert!(t0.elapsed().as_secs() < 5, "{key}: took {:?}", t0.elapsed());
+    }
+}
