@@ -121,7 +121,8 @@ fi
 phase "cross build (release, $TARGET, into $CARGO_TARGET_DIR)"
 cargo build --release --target "$TARGET" --workspace --bins
 cargo build --release --target "$TARGET" -p phil-rio-ffi
-cargo test --release --target "$TARGET" -p phil-wire -p phil-rio --no-run
+cargo test --release --target "$TARGET" -p phil-wire --no-run
+cargo test --release --target "$TARGET" -p phil-rio --no-run
 if [ "$HAVE_BINFMT" -eq 1 ]; then
   cargo test --release --target "$TARGET" -p phil-tests --test bindings --test pipeline --no-run
 fi

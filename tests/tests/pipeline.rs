@@ -129,6 +129,22 @@ fn stopping_the_service_leaves_the_client_fast_and_disconnected() {
     );
 }
 
+/// The client's pose count once no more poses arrive (up to 2 s): the poses of the samples fed
+/// while waiting for the service may still be on their way, the more so on a slow or emulated
+/// machine (`tests/aarch64.sh`).
+fn settled_poses(client: &phil_rio::Client) -> u64 {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let mut last = client.status().poses_received;
+    loop {
+        std::thread::sleep(Duration::from_millis(100));
+        let now = client.status().poses_received;
+        if now == last || Instant::now() > deadline {
+            return now;
+        }
+        last = now;
+    }
+}
+
 #[test]
 fn two_instances_on_one_machine_do_not_interfere() {
     let a = start_dead_reckoning_service("e2e-a");
@@ -137,7 +153,7 @@ fn two_instances_on_one_machine_do_not_interfere() {
     let cb = start_client(&b);
     wait_until_serving(&ca, 0.0);
     wait_until_serving(&cb, 0.0);
-    let (before_a, before_b) = (ca.status().poses_received, cb.status().poses_received);
+    let (before_a, before_b) = (settled_poses(&ca), settled_poses(&cb));
     ca.set_pose(Pose2d::new(1.0, 1.0, 0.0), None);
     cb.set_pose(Pose2d::new(10.0, 5.0, 0.0), None);
     // Interleave: A drives forward, B stands still.
