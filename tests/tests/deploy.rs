@@ -170,7 +170,12 @@ fn shellcheck_passes() {
     let root = repo_root();
     let out = Command::new("shellcheck")
         .arg("-x")
-        .args(["deploy/rio.sh", "deploy/coproc.sh", "deploy/common.sh"])
+        .args([
+            "deploy/rio.sh",
+            "deploy/coproc.sh",
+            "deploy/common.sh",
+            "deploy/vendordep.sh",
+        ])
         .current_dir(&root)
         .output()
         .unwrap_or_else(|e| {
