@@ -336,8 +336,8 @@ pub(crate) struct Receiver {
 struct RxState {
     shared: Arc<Shared>,
     clock: ClockSync,
-    /// (publisher session, seq) of the newest pose.
-    last_pose: Option<(u32, u32)>,
+    /// (publisher session, fusion epoch, seq) of the newest pose.
+    last_pose: Option<(u32, u32, u32)>,
 }
 
 impl Receiver {
@@ -434,8 +434,10 @@ impl RxState {
 
     fn on_pose(&mut self, session: u32, p: &PoseEstimate, t4: u64) {
         let shared = &*self.shared;
-        if let Some((last_session, last_seq)) = self.last_pose
+        // A new publish session or a new fusion epoch (a restarted process) starts afresh.
+        if let Some((last_session, last_epoch, last_seq)) = self.last_pose
             && last_session == session
+            && last_epoch == p.fusion_epoch
         {
             let ahead = p.seq.wrapping_sub(last_seq);
             if ahead == 0 {
@@ -451,7 +453,7 @@ impl RxState {
             }
             // else: far behind, the fusion process restarted; start counting afresh.
         }
-        self.last_pose = Some((session, p.seq));
+        self.last_pose = Some((session, p.fusion_epoch, p.seq));
         let t_robot_us = match p.stamp.clock {
             phil_wire::Clock::Robot => p.stamp.t_us,
             // Without any estimate the arrival time is the best (if late) bound there is.

@@ -30,7 +30,7 @@ fn the_demo_fails_when_its_service_is_killed() {
     let demo = phil_tools::coproc_process::find_coproc_binary()
         .expect("phil-coproc (cargo build --release --bins)")
         .with_file_name("phil-demo");
-    let mut child = Command::new(&demo)
+    let child = Command::new(&demo)
         .args(["--duration", "6", "--json", "--no-vision"])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

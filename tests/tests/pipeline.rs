@@ -53,7 +53,9 @@ fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
     let client = start_client(&service);
     wait_until_serving(&client, 0.0);
     client.set_pose(Pose2d::new(0.0, 0.0, 0.0), None);
-    let d = drive_straight(&client, 0.0, 1.0, 50);
+    // Long enough that the old fusion's pose count is far ahead of the new one's: the client
+    // must take the restarted fusion's poses by its new epoch, not once its count catches up.
+    let d = drive_straight(&client, 0.0, 1.0, 300);
 
     let fusion = role_pid(&service, "fusion").expect("fusion process");
     // SAFETY: SIGKILL to a process we started.
@@ -75,11 +77,14 @@ fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
         resumed,
         "poses did not resume after the fusion process was killed"
     );
+    let resumed_s = t0.elapsed().as_secs_f64();
     let new_fusion = role_pid(&service, "fusion").expect("restarted fusion process");
     assert_ne!(new_fusion, fusion);
-    eprintln!(
-        "poses resumed {:.2} s after SIGKILL",
-        t0.elapsed().as_secs_f64()
+    eprintln!("poses resumed {resumed_s:.2} s after SIGKILL");
+    // The restart itself takes ~0.1–0.2 s; 300 poses to catch up would take 3 s.
+    assert!(
+        resumed_s < 1.5,
+        "poses resumed only {resumed_s:.2} s after SIGKILL"
     );
 }
 

@@ -292,6 +292,10 @@ pub struct PoseEstimate {
     pub published_coproc_us: u64,
     /// Counts poses since the fusion process started (gaps show drops).
     pub seq: u32,
+    /// Which run of the fusion process made it: drawn at random (never 0) each time fusion
+    /// starts. A restarted fusion counts `seq` from 0 again; a new epoch tells the client to
+    /// take its poses at once rather than as stale reordered ones.
+    pub fusion_epoch: u32,
     pub flags: u8,
 }
 

@@ -650,6 +650,7 @@ impl Core {
             omega_rad_s: x[W],
             published_coproc_us: 0,
             seq: 0,
+            fusion_epoch: 0,
             flags: self.flags,
         }
     }

@@ -223,6 +223,7 @@ impl DeadReckoning {
             omega_rad_s: self.vel[2],
             published_coproc_us: 0,
             seq: 0,
+            fusion_epoch: 0,
             flags: self.flags,
         }
     }

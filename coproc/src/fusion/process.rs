@@ -80,6 +80,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     };
     let mut batch: Vec<Input> = Vec::with_capacity(1024);
     let mut seq: u32 = 0;
+    // A restarted fusion is a new epoch: the client takes its poses at once (seq starts over).
+    let fusion_epoch = rand::random::<u32>().max(1);
     let mut errors: u64 = 0;
     log.say(format_args!("ready ({name})"));
 
@@ -116,6 +118,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 Input::Drive(s) => {
                     if let Some(mut pose) = estimator.on_drive(s) {
                         pose.seq = seq;
+                        pose.fusion_epoch = fusion_epoch;
                         seq = seq.wrapping_add(1);
                         pose.published_coproc_us = monotonic_us();
                         match poses.send_copy(pose) {

@@ -220,6 +220,7 @@ fn serve(
                                     omega_rad_s: 0.0,
                                     published_coproc_us: coproc_now(offset.load(Ordering::Relaxed)),
                                     seq: pose_seq,
+                                    fusion_epoch: 1,
                                     flags: 0,
                                 });
                                 tx_seq += 1;
