@@ -300,7 +300,16 @@ impl Handle {
                 "phil: FPGA timestamp must be finite seconds ≥ 0 (Timer.getFPGATimestamp())",
             ));
         };
-        let d = self.fpga.observe(fpga_us, phil_rio::monotonic_us());
+        let d = self.fpga.observe(fpga_us, phil_rio::monotonic_us()).map_err(|w| {
+            FfiError::new(
+                PHIL_ERR_REJECTED,
+                format!(
+                    "phil: FPGA timestamp {fpga_s:.6} s is {:.3} s {} what the FPGA clock reads                      now; not fed (counted; pass Timer.getFPGATimestamp() read just before the call)",
+                    (w.ahead_us.abs() as f64) / 1e6,
+                    if w.ahead_us > 0 { "ahead of" } else { "behind" }
+                ),
+            )
+        })?;
         Ok(u64::try_from(fpga_us + d).unwrap_or(0))
     }
 
