@@ -1,6 +1,6 @@
 # Shared by deploy/rio.sh and deploy/coproc.sh (sourced, not run).
 # shellcheck shell=bash
-# shellcheck disable=SC2034  # REPO_ROOT, HOST, SCRIPT: globals shared with the sourcing script
+# shellcheck disable=SC2034  # REPO_ROOT, HOST, HOSTS, SCRIPT: globals shared with the sourcing script
 
 REPO_ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 DRY_RUN=0
@@ -61,6 +61,19 @@ valid_team() {
 # team_ip TEAM HOST_OCTET -> 10.TE.AM.HOST
 team_ip() {
   printf '10.%d.%d.%d' $(($1 / 100)) $(($1 % 100)) "$2"
+}
+
+# systemcore_hosts [TEAM]: sets HOSTS to where a SystemCore answers, in the order to try them:
+# its mDNS name robot.local, the robot network's 10.TE.AM.2 (with a team), USB (172.29.0.1 from
+# Linux and macOS, 172.28.0.1 from Windows) and its own Wi-Fi access point 172.30.0.1
+# (wpilibsuite/SystemCoreTesting README, "Systemcore Quick Start"; GradleRIO's SystemCore target
+# tries robot.local and 10.TE.AM.2 too).
+systemcore_hosts() {
+  HOSTS=(robot.local)
+  if [ -n "${1:-}" ]; then
+    HOSTS+=("$(team_ip "$1" 2)")
+  fi
+  HOSTS+=(172.29.0.1 172.28.0.1 172.30.0.1)
 }
 
 # check_target TRIPLE: the Rust standard library for TRIPLE is installed.
