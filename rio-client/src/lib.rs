@@ -34,6 +34,9 @@
 //! Any number of robot threads may feed at once; their samples share datagrams.
 //!
 //! All robot-clock times are [`monotonic_us`].
+//!
+//! Portability (the roboRIO's 32-bit ARM, aarch64 co-processors and the SystemCore): what was
+//! checked on each target, and how to repeat it, is in `rio-client/PORTABILITY.md`.
 
 pub mod clock_sync;
 mod config;
