@@ -56,10 +56,13 @@ pub enum Reject {
     UnknownKind = 6,
     /// The body is not a sequence of valid messages, is empty, or holds a message of another kind.
     Malformed = 7,
+    /// Samples from a client session that is not the robot's (another program on the network
+    /// with the same team number, or a new robot program before it has taken over): dropped.
+    NotTheRobot = 8,
 }
 
 impl Reject {
-    pub const COUNT: usize = 8;
+    pub const COUNT: usize = 9;
     pub const ALL: [Reject; Reject::COUNT] = [
         Reject::Truncated,
         Reject::Oversized,
@@ -69,6 +72,7 @@ impl Reject {
         Reject::BadCrc,
         Reject::UnknownKind,
         Reject::Malformed,
+        Reject::NotTheRobot,
     ];
 
     pub fn name(self) -> &'static str {
@@ -81,6 +85,7 @@ impl Reject {
             Reject::BadCrc => "bad_crc",
             Reject::UnknownKind => "unknown_kind",
             Reject::Malformed => "malformed",
+            Reject::NotTheRobot => "not_the_robot",
         }
     }
 }

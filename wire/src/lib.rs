@@ -18,7 +18,7 @@ pub mod frc;
 pub mod messages;
 
 pub use frame::{
-    DatagramWriter, Header, MAX_DATAGRAM_BYTES, PROTOCOL_VERSION, PushError, Reject,
+    Datagram, DatagramWriter, Header, MAX_DATAGRAM_BYTES, PROTOCOL_VERSION, PushError, Reject,
     RejectCounters, TeamFilter, decode, encode_one,
 };
 pub use messages::*;

@@ -249,7 +249,7 @@ fn golden() -> Vec<(&'static str, Message, &'static str)> {
             health(),
             "50480205d2040df0ad8b2c010000 | \
             0880ceca8dd1ee020180b8992980d0acf30e81f085da2c64c901ae029303f803 \
-            dd04c205a70603000103 | 68ec1745",
+            dd04c205a7068c0703000103 | 2074da30",
         ),
     ]
 }

@@ -6,7 +6,7 @@
 use std::net::{IpAddr, SocketAddr};
 
 use phil_wire::{
-    ClientEndpoint, Clock, ClockReport, DriveSample, ImuSample, Kind, Message, Reject,
+    ClientEndpoint, Clock, ClockReport, Datagram, DriveSample, ImuSample, Kind, Message, Reject,
     RejectCounters, SetPose, Stamp, TeamFilter, TimeSyncRequest, VisionFix, decode,
 };
 
@@ -44,13 +44,45 @@ pub struct Handled {
     pub endpoint_changed: bool,
 }
 
+/// How long the robot's session must have sent no samples before another session may take over.
+pub const TAKEOVER_SILENCE_US: u64 = 500_000;
+/// Samples datagrams a new session must send, over at least [`TAKEOVER_BURST_US`], to take over.
+pub const TAKEOVER_DATAGRAMS: u32 = 10;
+pub const TAKEOVER_BURST_US: u64 = 100_000;
+
+/// A session that is sending samples but is not (yet) the robot.
+#[derive(Clone, Copy, Debug)]
+struct Contender {
+    session_id: u32,
+    datagrams: u32,
+    first_us: u64,
+    /// Its newest clock report, so it is synced the moment it takes over.
+    clock: Option<ClockReport>,
+}
+
 /// The gateway's receive-side state.
+///
+/// **Who is the robot.** The robot is one client session (its random session id) at one address.
+/// - The first session to send samples becomes the robot (a session known only from time sync,
+///   such as `phil-latency` probing a gateway nobody streams to, gives way to it at once).
+/// - Samples datagrams of the robot's session move its address (a new port after a network
+///   change); time-sync requests never move it, from anyone.
+/// - Another session's samples are dropped and counted ([`Reject::NotTheRobot`]), its clock
+///   reports ignored, its time-sync requests answered. It takes over only once the robot's
+///   session has sent no samples for [`TAKEOVER_SILENCE_US`] and it has sent
+///   [`TAKEOVER_DATAGRAMS`] samples datagrams over at least [`TAKEOVER_BURST_US`]: a restarted
+///   robot program (the old session went quiet) is the robot again within ~0.1 s of streaming;
+///   a same-team program on the network can neither steal the endpoint nor get its samples fused
+///   while the robot streams.
 #[derive(Clone, Debug)]
 pub struct Ingest {
     filter: TeamFilter,
     counters: Counters,
     client: Option<ClientEndpoint>,
-    /// The newest clock report and the client session it came from.
+    /// When the robot's session last sent samples (`None`: never; known from time sync only).
+    robot_samples_us: Option<u64>,
+    contender: Option<Contender>,
+    /// The newest clock report of the robot's session.
     clock: Option<(u32, ClockReport)>,
 }
 
@@ -65,6 +97,8 @@ impl Ingest {
             },
             counters: Counters::default(),
             client: None,
+            robot_samples_us: None,
+            contender: None,
             clock: None,
         }
     }
@@ -104,10 +138,32 @@ impl Ingest {
             self.counters.rejects.record(Reject::UnknownKind);
             return Handled::default();
         }
-        // The robot is whoever sends samples. A sync request alone only names the client while
-        // none is known (so a starting client gets health at once): a `phil-latency` probe of a
-        // live gateway must not divert the robot's poses to itself.
-        let names_client = header.kind == Kind::Samples || self.client.is_none();
+        let is_robot = self
+            .client
+            .is_some_and(|c| c.session_id == header.session_id);
+        let names_client = match header.kind {
+            // A sync request alone names the client only while none is known (so a starting
+            // client gets health at once): a `phil-latency` probe must not divert the poses.
+            Kind::TimeSyncRequest => self.client.is_none(),
+            _ if is_robot => true,
+            _ => self.takes_over(header.session_id, &datagram, t_recv_us),
+        };
+        if header.kind == Kind::Samples && !names_client {
+            // Not the robot: answer its time sync (a starting robot program needs it to take
+            // over), drop everything else.
+            self.counters.rejects.record(Reject::NotTheRobot);
+            for msg in datagram.messages() {
+                if let Message::TimeSyncRequest(req) = msg {
+                    sink.time_sync(from, header.team, req, t_recv_us);
+                }
+            }
+            return Handled::default();
+        }
+        if header.kind == Kind::Samples {
+            self.robot_samples_us = Some(t_recv_us);
+            // A contender's burst counts only once the robot has gone quiet.
+            self.contender = None;
+        }
         let mut handled = Handled {
             samples: 0,
             endpoint_changed: names_client
@@ -146,6 +202,45 @@ impl Ingest {
             }
         }
         handled
+    }
+
+    /// Whether a Samples datagram of a session other than the robot's makes it the robot (see
+    /// [`Ingest`]); keeps count of the contender otherwise.
+    fn takes_over(&mut self, session_id: u32, datagram: &Datagram<'_>, t_us: u64) -> bool {
+        let Some(robot_us) = self.robot_samples_us else {
+            // No robot yet, or only a time-sync prober: the first streaming session is it.
+            self.contender = None;
+            self.clock = None;
+            return true;
+        };
+        let clock = datagram.messages().find_map(|m| match m {
+            Message::Clock(c) => Some(c),
+            _ => None,
+        });
+        let c = match &mut self.contender {
+            Some(c) if c.session_id == session_id => {
+                c.datagrams += 1;
+                c.clock = clock.or(c.clock);
+                *c
+            }
+            other => {
+                *other = Some(Contender {
+                    session_id,
+                    datagrams: 1,
+                    first_us: t_us,
+                    clock,
+                });
+                other.unwrap()
+            }
+        };
+        let takes = t_us.saturating_sub(robot_us) >= TAKEOVER_SILENCE_US
+            && c.datagrams >= TAKEOVER_DATAGRAMS
+            && t_us.saturating_sub(c.first_us) >= TAKEOVER_BURST_US;
+        if takes {
+            self.contender = None;
+            self.clock = c.clock.map(|report| (session_id, report));
+        }
+        takes
     }
 
     /// Counts a sample and decides whether it goes on, moving its stamp to the co-processor clock.
@@ -346,12 +441,73 @@ mod tests {
         ing.handle(&d, from, 3, &mut sink);
         assert_eq!(ing.counters().samples_rejected, 2);
 
-        // A new client session must send its own clock report first.
+        // A new client session (the robot program restarted: session 7 went quiet) takes over
+        // once it has streamed for a while, and must send its own clock report first.
+        let t0 = 3 + TAKEOVER_SILENCE_US;
         let d = datagram(254, 8, Kind::Samples, &[drive(2_000, 0.0)]);
-        let h = ing.handle(&d, from, 4, &mut sink);
+        let step = TAKEOVER_BURST_US.div_ceil(u64::from(TAKEOVER_DATAGRAMS - 1));
+        for i in 0..u64::from(TAKEOVER_DATAGRAMS - 1) {
+            let h = ing.handle(&d, from, t0 + i * step, &mut sink);
+            assert!(!h.endpoint_changed, "took over after {} datagrams", i + 1);
+        }
+        let last = t0 + u64::from(TAKEOVER_DATAGRAMS - 1) * step;
+        let h = ing.handle(&d, from, last, &mut sink);
         assert!(h.endpoint_changed);
-        assert_eq!(ing.counters().samples_unsynced, 2);
         assert_eq!(ing.client().unwrap().session_id, 8);
+        assert_eq!(ing.counters().samples_unsynced, 2);
+        assert_eq!(
+            ing.counters().rejects.get(Reject::NotTheRobot),
+            TAKEOVER_DATAGRAMS - 1
+        );
+    }
+
+    /// A robot streaming at 100 Hz and a same-team program on the network streaming its own
+    /// samples (and clock reports) at 50 Hz from another socket.
+    #[test]
+    fn a_same_team_spoofer_neither_steals_the_endpoint_nor_gets_fused() {
+        let mut ing = Ingest::new(254);
+        let mut sink = Collect::default();
+        let robot: SocketAddr = "10.2.54.2:40000".parse().unwrap();
+        let spoofer: SocketAddr = "10.2.54.99:40001".parse().unwrap();
+        let (mut robot_fed, mut spoofed) = (0, 0);
+        for tick in 0..1_000u64 {
+            let t = 1_000_000 + tick * 10_000;
+            let d = datagram(254, 7, Kind::Samples, &[clock(100, true), drive(t, 1.0)]);
+            ing.handle(&d, robot, t, &mut sink);
+            robot_fed += 1;
+            if tick % 2 == 0 {
+                let d = datagram(254, 66, Kind::Samples, &[clock(-999, true), drive(t, 25.0)]);
+                assert!(!ing.handle(&d, spoofer, t + 1, &mut sink).endpoint_changed);
+                spoofed += 1;
+            }
+            assert_eq!(endpoint_addr(&ing.client().unwrap()), robot);
+        }
+        assert_eq!(sink.drive.len(), robot_fed, "every robot sample fused");
+        assert!(sink.drive.iter().all(|s| s.reading == drive_reading(1.0)));
+        assert!(ing.client_synced());
+        assert_eq!(ing.counters().rejects.get(Reject::NotTheRobot), spoofed);
+        // The robot stops (unplugged, crashed): only now, and only after a burst, may another
+        // session take over.
+        let t = 1_000_000 + 1_000 * 10_000 + TAKEOVER_SILENCE_US;
+        let mut took = None;
+        for i in 0..20u64 {
+            let d = datagram(254, 66, Kind::Samples, &[clock(0, true), drive(t, 25.0)]);
+            if ing
+                .handle(&d, spoofer, t + i * 20_000, &mut sink)
+                .endpoint_changed
+            {
+                took = Some(i);
+                break;
+            }
+        }
+        assert_eq!(took, Some(TAKEOVER_DATAGRAMS as u64 - 1));
+    }
+
+    fn drive_reading(left_m: f64) -> phil_wire::DriveReading {
+        match drive(0, left_m) {
+            Message::Drive(d) => d.reading,
+            _ => unreachable!(),
+        }
     }
 
     #[test]
