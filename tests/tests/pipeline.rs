@@ -88,6 +88,44 @@ fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
     );
 }
 
+/// Kills `role` mid-drive and returns the longest time the client went without a new pose.
+fn longest_pose_gap_when_killed(role: &str) -> Duration {
+    let service = start_service(&format!("e2e-kill-{role}"));
+    let client = start_client(&service);
+    wait_until_serving(&client, 0.0);
+    client.set_pose(Pose2d::new(0.0, 0.0, 0.0), None);
+    let mut d = drive_straight(&client, 0.0, 1.0, 100);
+    let victim = role_pid(&service, role).unwrap_or_else(|| panic!("{role} process"));
+    let mut last_count = client.status().poses_received;
+    let mut last_change = Instant::now();
+    let mut longest = Duration::ZERO;
+    // SAFETY: SIGKILL to a process we started.
+    unsafe { libc::kill(victim as i32, libc::SIGKILL) };
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(3) {
+        d = drive_straight(&client, d, 1.0, 1);
+        let n = client.status().poses_received;
+        if n != last_count {
+            longest = longest.max(last_change.elapsed());
+            last_count = n;
+            last_change = Instant::now();
+        }
+    }
+    longest = longest.max(last_change.elapsed());
+    let restarted = role_pid(&service, role).expect("restarted");
+    assert_ne!(restarted, victim, "{role} was not restarted");
+    longest
+}
+
+/// A restarted publish process learns the robot's address at once (the gateway's endpoint topic
+/// keeps its last value for late subscribers) instead of at the next 1 s broadcast.
+#[test]
+fn killed_publish_costs_the_robot_a_restart_not_a_second() {
+    let gap = longest_pose_gap_when_killed("publish");
+    eprintln!("publish SIGKILLed: longest gap between poses at the robot {gap:?}");
+    assert!(gap < Duration::from_millis(600), "poses stopped for {gap:?}");
+}
+
 #[test]
 fn stopping_the_service_leaves_the_client_fast_and_disconnected() {
     let mut service = start_service("e2e-stop");
