@@ -12,7 +12,7 @@ fn samples_flow_through_every_process_and_the_pose_comes_back() {
     let client = start_client(&service);
     // Standing at wheel distance 0, which the first sample after the reset repeats.
     wait_until_serving(&client, 0.0);
-    let before = client.status().poses_received;
+    let before = settled_poses(&client);
     client.set_pose(Pose2d::new(1.0, 2.0, 0.0), None);
     // The reset takes effect at the next drive sample (as WPILib's resetPosition takes the
     // wheel positions it applies to): that sample is the zero of the distances below.
