@@ -172,11 +172,15 @@ if [ "$HAVE_BINFMT" -eq 1 ]; then
   PHIL_CC=aarch64-linux-gnu-gcc PHIL_CXX=aarch64-linux-gnu-g++ \
     run_tests "bindings (C, C++)" -p phil-tests --test bindings -- --test-threads=1 --skip java --skip python
   summary+=("$(printf '%-22s %s' "" "NOT RUN (no aarch64 JVM / CPython here): ${not_run:-none}")")
-  # demo_runs_and_reports_json asserts the synthetic camera's native frame rate (> 10 fps);
-  # emulated, rendering and AprilTag detection run at about 1 fps. The camera demo below runs
-  # the same chain (on the aarch64 build of the AprilTag C library) with checks that hold here.
-  run_tests pipeline -p phil-tests --test pipeline -- --test-threads=1 --skip demo_runs_and_reports_json
-  summary+=("$(printf '%-22s %s' "" "NOT RUN: demo_runs_and_reports_json (needs > 10 camera fps; see the camera demo)")")
+  # Two pipeline tests assert native speed, which emulation does not have:
+  # demo_runs_and_reports_json wants the synthetic camera at > 10 fps (emulated, rendering and
+  # AprilTag detection run at about 1 fps: the camera demo below runs the same chain, on the
+  # aarch64 build of the AprilTag C library, with checks that hold here), and
+  # killed_publish_costs_the_robot_a_restart_not_a_second a restart within 600 ms (emulated,
+  # starting a process takes most of a second).
+  run_tests pipeline -p phil-tests --test pipeline -- --test-threads=1 \
+    --skip demo_runs_and_reports_json --skip killed_publish_costs_the_robot_a_restart_not_a_second
+  summary+=("$(printf '%-22s %s' "" "NOT RUN (assert native speed): demo_runs_and_reports_json (camera > 10 fps; see the camera demo), killed_publish_costs_the_robot_a_restart_not_a_second (restart < 600 ms)")")
 
   # demo NAME CHECK ARGS...: runs phil-demo under qemu, prints its report and last JSON line,
   # and checks that line with the Python expression CHECK (over `d`, the parsed JSON).
