@@ -11,6 +11,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::update_connections::UpdateConnections;
 use phil_wire::{
     DriveSample, ImuSample, MAX_DATAGRAM_BYTES, Message, ServiceHealth, SetPose, Stamp,
     TimeSyncReply, TimeSyncRequest, VisionFix, encode_one, health_flags,
@@ -211,6 +212,9 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 Err(_) => out.errors += 1,
             }
         }
+        // Hands the last endpoint to a publish process that (re)started since the last round:
+        // a cheap check of a change counter unless a subscriber came or went.
+        out.errors += endpoint_pub.update_connections().is_err() as u64;
         match socket.recv_from(&mut buf) {
             Ok((n, from)) => {
                 let t_recv_us = monotonic_us();

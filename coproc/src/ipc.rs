@@ -28,14 +28,22 @@ pub struct Topic<T> {
     /// Samples a subscriber can queue before the oldest is overwritten: sized for a burst of
     /// ~0.5 s at the rates the robot sends, so a briefly busy subscriber loses nothing.
     pub buffer: usize,
+    /// Samples a subscriber that connects late receives at once (iceoryx2's history): the last
+    /// value of a state, so a restarted process knows it without waiting for the next update.
+    pub history: usize,
     _payload: PhantomData<fn() -> T>,
 }
 
 impl<T> Topic<T> {
     const fn new(suffix: &'static str, buffer: usize) -> Self {
+        Self::with_history(suffix, buffer, 0)
+    }
+
+    const fn with_history(suffix: &'static str, buffer: usize, history: usize) -> Self {
         Self {
             suffix,
             buffer,
+            history,
             _payload: PhantomData,
         }
     }
@@ -48,8 +56,10 @@ pub const SET_POSE: Topic<SetPose> = Topic::new("set_pose", 16);
 pub const VISION: Topic<VisionFix> = Topic::new("vision", 64);
 /// Fusion → publish.
 pub const POSE: Topic<PoseEstimate> = Topic::new("pose", 256);
-/// Gateway → publish.
-pub const CLIENT_ENDPOINT: Topic<ClientEndpoint> = Topic::new("client_endpoint", 4);
+/// Gateway → publish. With a history of one, a restarted publish process gets the robot's
+/// address as soon as the gateway next updates its connections (every datagram), not at the
+/// next once-a-second broadcast.
+pub const CLIENT_ENDPOINT: Topic<ClientEndpoint> = Topic::with_history("client_endpoint", 4, 1);
 pub const HEALTH: Topic<ServiceHealth> = Topic::new("health", 8);
 /// Camera → tools: each frame's accepted tag detections and fix (the fix itself goes to fusion
 /// on [`VISION`], which the camera process publishes too).
@@ -128,7 +138,7 @@ fn open_topic<T: Debug + ZeroCopySend + 'static>(
         // A slow or dead subscriber must never block the publisher: overwrite its oldest sample.
         .enable_safe_overflow(true)
         .subscriber_max_buffer_size(topic.buffer)
-        .history_size(0)
+        .history_size(topic.history)
         // Room for a restarted process whose dead predecessor is not yet cleaned up, and tools;
         // `vision` has the gateway and one publisher per camera, `imu` and `pose` a subscriber
         // per camera.

@@ -123,7 +123,10 @@ fn longest_pose_gap_when_killed(role: &str) -> Duration {
 fn killed_publish_costs_the_robot_a_restart_not_a_second() {
     let gap = longest_pose_gap_when_killed("publish");
     eprintln!("publish SIGKILLed: longest gap between poses at the robot {gap:?}");
-    assert!(gap < Duration::from_millis(600), "poses stopped for {gap:?}");
+    assert!(
+        gap < Duration::from_millis(600),
+        "poses stopped for {gap:?}"
+    );
 }
 
 #[test]
