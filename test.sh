@@ -59,3 +59,7 @@ if ! isolated true; then
   fi
 fi
 isolated env CARGO_NET_OFFLINE=true cargo test --workspace --release -- --test-threads=2
+
+echo "== aarch64 (SystemCore, co-processor boards): cross-build, then the wire, rio-client, bindings and pipeline tests and the demo under qemu"
+# Installs the cross toolchain and qemu itself; its tests run in a loopback-only namespace too.
+tests/aarch64.sh
