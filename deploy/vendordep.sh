@@ -85,6 +85,8 @@ for s in "${SKIPPED[@]}"; do
 done
 
 note "== build libphilrio"
+# A fresh stage: nothing left from an earlier run may end up in a zip.
+run rm -rf "$STAGE"
 PLATFORMS=()
 for b in "${BUILDS[@]}"; do
   IFS='|' read -r triple linker_env linker dirs <<<"$b"
@@ -107,7 +109,6 @@ done
 
 note "== Java classes"
 JAVA_SRC="$REPO_ROOT/rio-client/java/src/main/java"
-run rm -rf "$STAGE/classes" "$STAGE/headers"
 run mkdir -p "$STAGE/classes" "$STAGE/headers"
 run javac --release 17 -Xlint:all -Werror -d "$STAGE/classes" \
   "$JAVA_SRC/org/philfrc/phil/Phil.java" "$JAVA_SRC/org/philfrc/phil/PhilException.java"

@@ -345,8 +345,14 @@ if [ "$1 $2 $3" = "target list --installed" ]; then printf '%s\n' $FAKE_TARGETS;
         assert!(!dir.join("target").exists());
         stdout
     };
-    // Nothing cross installed: the host's natives only, and what to install for the rest.
+    // Nothing cross installed: the host's natives only (on an x86-64 Linux host), and what to
+    // install for the rest.
     let s = run("x86_64-unknown-linux-gnu");
+    if !host_is_x86_64_linux() {
+        assert!(s.contains("skip    linuxx86-64"), "{s}");
+        let _ = std::fs::remove_dir_all(&dir);
+        return;
+    }
     assert!(s.contains("+ cargo build --manifest-path") && s.contains("--release -p phil-rio-ffi"));
     assert!(!s.contains("--target aarch64"));
     assert!(s.contains(
@@ -372,6 +378,14 @@ if [ "$1 $2 $3" = "target list --installed" ]; then printf '%s\n' $FAKE_TARGETS;
         "{s}"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What vendordep.sh asks (`uname`): the host build is linuxx86-64 only there.
+fn host_is_x86_64_linux() -> bool {
+    Command::new("uname")
+        .args(["-s", "-m"])
+        .output()
+        .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).trim() == "Linux x86_64")
 }
 
 /// The names in a zip or jar (`jar --list`, from the JDK the script needs anyway).
@@ -434,6 +448,13 @@ fn aarch64_ready() -> bool {
 fn vendordep_script_builds_the_maven_repository_with_this_machines_natives() {
     let dir = scratch("real");
     let maven = dir.join("maven");
+    // Something an earlier run left in the stage must not end up in a zip.
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo_root().join("target"));
+    let stale = target.join("vendordep/stage/linuxx86-64/linux/x86-64/shared/stale.so");
+    std::fs::create_dir_all(stale.parent().unwrap()).unwrap();
+    std::fs::write(&stale, "old").unwrap();
     let out = Command::new("bash")
         .arg(script())
         .arg("--out")
@@ -465,7 +486,10 @@ fn vendordep_script_builds_the_maven_repository_with_this_machines_natives() {
     }
 
     // Which platforms this machine builds, and where each one's library lives in its zip.
-    let mut expect = vec![("linuxx86-64", "linux/x86-64", 62u16)];
+    let mut expect = Vec::new();
+    if host_is_x86_64_linux() {
+        expect.push(("linuxx86-64", "linux/x86-64", 62u16));
+    }
     let aarch64 = aarch64_ready();
     if aarch64 {
         expect.push(("linuxarm64", "linux/arm64", 183));
