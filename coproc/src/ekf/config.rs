@@ -176,6 +176,27 @@ pub struct EkfConfig {
     pub reloc_min_turn_rad: f64,
     /// A relocalisation that also changes the heading needs the fixes to span this long.
     pub reloc_heading_min_span_s: f64,
+
+    // ---------------------------------------------------------------- physical limits
+    // Readings beyond these are rejected and counted, or start a new baseline (see
+    // [`super::limits`]). FRC-class robots: top speed ~5–6 m/s, 720°/s spins, 12 m/s²
+    // manoeuvres; the limits leave room for wheels spinning free, collisions and the sensors'
+    // full ranges.
+    /// Fastest wheel (module, chassis) speed a reading may report, and the most a wheel may
+    /// travel per second between two readings: top speed ~6 m/s plus the margin of a free
+    /// spinning wheel.
+    pub max_wheel_speed_mps: f64,
+    /// Distance a wheel may move between two readings beyond `max_wheel_speed_mps · dt` (stamp
+    /// error, backlash): a larger jump is a glitch or an encoder reset, never motion.
+    pub wheel_jump_margin_m: f64,
+    /// Largest gyro rate (norm of the three axes): FRC gyros saturate at 2000°/s = 35 rad/s.
+    pub max_yaw_rate_rad_s: f64,
+    /// Largest accelerometer reading (norm, gravity included): a 16 g sensor's range.
+    pub max_accel_m_s2: f64,
+    /// A gyro yaw step between consecutive readings beyond what the gyro's rate explains by
+    /// this much is a re-zero (navX `zeroYaw`, Pigeon `setYaw`): the IMU's zero is learned
+    /// again.
+    pub gyro_jump_rad: f64,
 }
 
 impl Default for EkfConfig {
@@ -241,11 +262,27 @@ impl Default for EkfConfig {
             reloc_heading_min_span_s: 1.0,
             reloc_min_motion_m: 0.3,
             reloc_min_turn_rad: 0.35,
+            max_wheel_speed_mps: 10.0,
+            wheel_jump_margin_m: 0.05,
+            max_yaw_rate_rad_s: 35.0,
+            max_accel_m_s2: 160.0,
+            gyro_jump_rad: 0.1,
         }
     }
 }
 
 impl EkfConfig {
+    /// The physical limits of the readings ([`super::limits`]).
+    pub fn limits(&self) -> super::limits::Limits {
+        super::limits::Limits {
+            max_wheel_speed_mps: self.max_wheel_speed_mps,
+            wheel_jump_margin_m: self.wheel_jump_margin_m,
+            max_yaw_rate_rad_s: self.max_yaw_rate_rad_s,
+            max_accel_m_s2: self.max_accel_m_s2,
+            gyro_jump_rad: self.gyro_jump_rad,
+        }
+    }
+
     /// Checks what serde cannot; the error names the key.
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
@@ -281,6 +318,11 @@ impl EkfConfig {
             ("vision_max_scale", self.vision_max_scale),
             ("vision_systematic_s", self.vision_systematic_s),
             ("vision_initial_scale", self.vision_initial_scale),
+            ("max_wheel_speed_mps", self.max_wheel_speed_mps),
+            ("wheel_jump_margin_m", self.wheel_jump_margin_m),
+            ("max_yaw_rate_rad_s", self.max_yaw_rate_rad_s),
+            ("max_accel_m_s2", self.max_accel_m_s2),
+            ("gyro_jump_rad", self.gyro_jump_rad),
         ];
         for (key, v) in positive {
             if !(v.is_finite() && v > 0.0) {

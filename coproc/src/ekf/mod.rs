@@ -71,6 +71,7 @@
 pub mod config;
 pub mod drive;
 pub mod imu;
+pub mod limits;
 pub mod state;
 pub mod vision;
 
@@ -90,6 +91,7 @@ use serde::Serialize;
 pub use config::EkfConfig;
 use drive::{DriveKind, Twist};
 use imu::ImuPre;
+use limits::{Limits, WheelBaseline};
 use state::{BG, Filter, KS, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y, wrap};
 use vision::{CHI2_1DOF_999, CHI2_3DOF_999, CameraStats, MAX_CAMERAS, Reloc, RelocBuffer};
 
@@ -136,6 +138,19 @@ pub struct EkfCounters {
     /// Late inputs that made the filter rewind, and entries re-run for them.
     pub rewinds: u64,
     pub replayed: u64,
+    /// Drive samples beyond the physical limits (speed, distance): dropped ([`limits`]).
+    pub implausible_drive: u64,
+    /// IMU samples beyond the physical limits (rate, acceleration, yaw): dropped.
+    pub implausible_imu: u64,
+    /// Wheel readings that jumped and came back (a glitch): dropped.
+    pub wheel_glitches: u64,
+    /// New wheel baselines: an encoder reset or wrap, a new client session. Not motion.
+    pub wheel_rebaselines: u64,
+    /// Gyro re-zeros seen (a yaw step the rate does not explain): the IMU's zero re-learned.
+    pub gyro_rezeros: u64,
+    /// Times the state became non-finite or its covariance non-positive-definite: the last
+    /// good state was restored with an inflated covariance.
+    pub recoveries: u64,
 }
 
 /// Counters that depend on the order of processing live in the replayed state.
@@ -153,6 +168,8 @@ struct ReplayCounters {
     static_intervals: u64,
     yaw_reinits: u64,
     drive_gaps: u64,
+    gyro_rezeros: u64,
+    recoveries: u64,
 }
 
 /// Everything that evolves with the inputs; one copy is kept after each input in the history.
@@ -175,10 +192,17 @@ struct Core {
     last_drive: Option<(u64, DriveReading)>,
     last_gyro_us: Option<u64>,
     last_accel_us: Option<u64>,
+    /// The last gyro yaw reading `(t_us, yaw, rate)`, to see a re-zero.
+    last_yaw: Option<(u64, f64, Option<f64>)>,
+    /// The last state that was finite with a positive-definite covariance.
+    last_good: Filter,
     /// Accelerometer-propagated body velocity pulled toward the wheels (slip detector).
     v_cf: [f64; 2],
     slip_until_us: u64,
     slipping: bool,
+    /// Consecutive IMU samples whose yaw rate / acceleration disagreed with the wheels.
+    yaw_mismatch_run: u8,
+    accel_mismatch_run: u8,
     yaw_reject_run: u32,
     is_static: bool,
     cams: [CameraStats; MAX_CAMERAS],
@@ -257,6 +281,8 @@ pub struct Ekf {
     newest_us: u64,
     external: EkfCounters,
     counters: EkfCounters,
+    limits: Limits,
+    baseline: WheelBaseline,
 }
 
 impl Ekf {
@@ -266,6 +292,8 @@ impl Ekf {
         cfg.validate()?;
         let base = Core::new(&cfg);
         Ok(Self {
+            limits: cfg.limits(),
+            baseline: WheelBaseline::default(),
             cfg,
             head: base.clone(),
             base,
@@ -289,10 +317,19 @@ impl Ekf {
             || imu.valid & (imu_valid::YAW | imu_valid::RATE | imu_valid::ACCEL) == 0
         {
             self.external.invalid += 1;
+        } else if !self.limits.imu_ok(imu) {
+            self.external.implausible_imu += 1;
         } else if self.clock_ok(imu.stamp) {
-            self.insert(imu.stamp.t_us, Input::Imu(*imu));
+            self.insert(imu.stamp.t_us, Input::Imu(*imu), false);
         }
         self.finish();
+    }
+
+    /// A new client session starts (the robot program restarted): its first drive sample
+    /// starts a new wheel baseline. The pose carries on. (A gyro re-zeroed by the new program
+    /// is seen in its yaw readings.)
+    pub fn on_new_session(&mut self) {
+        self.baseline.start_new();
     }
 
     /// A drivetrain reading; returns the fused pose at its stamp (`None` if it was unusable).
@@ -301,11 +338,32 @@ impl Ekf {
         let mut out = None;
         if !drive.is_finite() || !drive::reading_ok(&self.cfg, &drive.reading) {
             self.external.invalid += 1;
+        } else if !self.limits.drive_ok(&drive.reading) {
+            self.external.implausible_drive += 1;
         } else if self.clock_ok(drive.stamp) {
-            out = self.insert(drive.stamp.t_us, Input::Drive(drive.reading));
+            let prev = self.drive_before(drive.stamp.t_us);
+            let admitted = self.baseline.push(&self.limits, prev, *drive);
+            self.external.wheel_glitches += admitted.glitch as u64;
+            self.external.wheel_rebaselines += admitted.new_baseline as u64;
+            for (s, new_baseline) in admitted.feed.into_iter().flatten() {
+                out = self.insert(s.stamp.t_us, Input::Drive(s.reading), new_baseline);
+            }
         }
         self.finish();
         out
+    }
+
+    /// The newest drive reading stamped before `t_us` that the filter has.
+    fn drive_before(&self, t_us: u64) -> Option<(u64, DriveReading)> {
+        self.entries
+            .iter()
+            .rev()
+            .filter(|e| e.t_us < t_us)
+            .find_map(|e| match e.input {
+                Input::Drive(r) => Some((e.t_us, r)),
+                _ => None,
+            })
+            .or(self.base.last_drive)
     }
 
     /// An absolute pose fix (camera). Applied at its exposure stamp, however late it arrives
@@ -318,7 +376,7 @@ impl Ekf {
             if self.is_too_old(t) {
                 self.external.too_old_vision += 1;
             }
-            self.insert(t, Input::Vision(*fix));
+            self.insert(t, Input::Vision(*fix), false);
         }
         self.finish();
     }
@@ -328,7 +386,7 @@ impl Ekf {
         if !set_pose.pose.is_finite() {
             self.external.invalid += 1;
         } else if self.clock_ok(set_pose.stamp) {
-            self.insert(set_pose.stamp.t_us, Input::SetPose(set_pose.pose));
+            self.insert(set_pose.stamp.t_us, Input::SetPose(set_pose.pose), false);
         }
         self.finish();
     }
@@ -404,7 +462,8 @@ impl Ekf {
 
     /// Inserts an input at its stamp and replays everything after it. Returns the estimate
     /// right after a drive sample (`None` for other inputs, or if it was dropped).
-    fn insert(&mut self, t_us: u64, input: Input) -> Option<PoseEstimate> {
+    /// `new_baseline`: a drive sample not to be differenced against the one before it.
+    fn insert(&mut self, t_us: u64, input: Input, new_baseline: bool) -> Option<PoseEstimate> {
         if self.is_too_old(t_us) {
             self.external.too_old += 1;
             return None;
@@ -426,8 +485,8 @@ impl Ekf {
         }
         let is_drive = matches!(input, Input::Drive(_));
         let mut start = pos;
-        let mut starts_chain = false;
-        if is_drive {
+        let mut starts_chain = new_baseline;
+        if is_drive && !new_baseline {
             // The previous drive sample's interval now ends here: re-run from it.
             match (0..pos)
                 .rev()
@@ -566,6 +625,12 @@ impl Ekf {
             drive_gaps: rc.drive_gaps,
             rewinds: ex.rewinds,
             replayed: ex.replayed,
+            implausible_drive: ex.implausible_drive,
+            implausible_imu: ex.implausible_imu,
+            wheel_glitches: ex.wheel_glitches,
+            wheel_rebaselines: ex.wheel_rebaselines,
+            gyro_rezeros: rc.gyro_rezeros,
+            recoveries: rc.recoveries,
         };
     }
 }
@@ -614,9 +679,13 @@ impl Core {
             last_drive: None,
             last_gyro_us: None,
             last_accel_us: None,
+            last_yaw: None,
+            last_good: Filter::new(cfg),
             v_cf: [0.0; 2],
             slip_until_us: 0,
             slipping: false,
+            yaw_mismatch_run: 0,
+            accel_mismatch_run: 0,
             yaw_reject_run: 0,
             is_static: false,
             cams: [CameraStats::new(cfg); MAX_CAMERAS],
@@ -694,6 +763,30 @@ impl Core {
             Input::Vision(v) => self.apply_vision(cfg, t_us, v),
         }
         self.slipping = t_us < self.slip_until_us;
+        self.keep_good();
+    }
+
+    /// Should the state ever become non-finite or its covariance non-positive-definite, the
+    /// last good state comes back with an inflated covariance (and the event is counted).
+    fn keep_good(&mut self) {
+        let ok = self.f.x.iter().all(|v| v.is_finite()) && self.f.covariance_ok();
+        if ok {
+            self.last_good.clone_from(&self.f);
+            return;
+        }
+        self.counters.recoveries += 1;
+        self.f.clone_from(&self.last_good);
+        self.f.p *= 10.0;
+        for (i, floor) in [
+            (X, 0.1f64),
+            (Y, 0.1),
+            (TH, 0.05),
+            (VX, 0.5),
+            (VY, 0.5),
+            (W, 0.5),
+        ] {
+            self.f.p[(i, i)] += floor * floor;
+        }
     }
 
     fn apply_set_pose(&mut self, cfg: &EkfConfig, p: &Pose2d) {
@@ -783,28 +876,17 @@ impl Core {
         };
         h.set_row(2, &hw.row(0));
         let nu = Vector3::new(tw.vx_mps - x[VX], tw.vy_mps - x[VY], tw.w_rad_s - pred_w);
-        let r = Matrix3::from_diagonal(&Vector3::new(sv * sv, sl * sl, sw * sw));
-        // Plausibility: the new interval's mean may differ from the last by what the robot can
-        // accelerate in between.
         // The readings' own noise beyond what the floors cover (short intervals, see
         // `reading_excess_var`) is left out of the velocity input, whose position it does not
         // move (consecutive intervals share a reading: their errors cancel), but not out of the
-        // comparisons, where the previous interval's speed (the prediction) carries it too.
+        // slip comparisons, where the previous interval's speed carries it too.
+        //
+        // A twist far from the last one (a hard stop, a collision) is what the wheels measured:
+        // they are the authority on translation. Only the IMU (the slip tests) or a camera may
+        // contradict them, never their own signal: a step in the wheel speed is not slip.
         let read = Vector3::from(reading_excess_var(cfg, tw));
         let read_prev = Vector3::from(self.reading_excess);
-        let dt_change = tw.dt_s.max(cfg.max_step_s);
-        let r_gate = r + Matrix3::from_diagonal(&Vector3::new(
-            cfg.accel_psd_m2_s3 * dt_change + read[0] + read_prev[0],
-            cfg.accel_psd_m2_s3 * dt_change + read[1] + read_prev[1],
-            read[2],
-        ));
         self.reading_excess = read.into();
-        if let Ok(d2) = self.f.mahalanobis(&h, &nu, &r_gate)
-            && d2 > CHI2_3DOF_999
-        {
-            self.counters.rejected.wheels += 1;
-            self.flag_slip(cfg, t_us);
-        }
         if self.slipping {
             // A slipping wheel's error persists for the slip (a spinning wheel, a shove the
             // wheels never feel), so the intervals within one `slip_hold_s` share one reading's
@@ -901,6 +983,17 @@ impl Core {
 
         // Gyro yaw.
         if s.has(imu_valid::YAW) {
+            let reading = (t_us, s.yaw_rad, rate.map(|r| r[2]));
+            if self
+                .last_yaw
+                .replace(reading)
+                .is_some_and(|last| cfg.limits().gyro_jumped(last, reading))
+                && self.psi_known
+            {
+                // Re-zeroed: the yaw offset is learned again from this reading.
+                self.psi_known = false;
+                self.counters.gyro_rezeros += 1;
+            }
             self.last_gyro_us = Some(t_us);
             let w = self.f.x[W];
             let r_yaw = cfg.gyro_yaw_sigma_rad.powi(2) + (cfg.imu_time_sigma_s * w).powi(2);
@@ -990,9 +1083,16 @@ impl Core {
         };
         // Beyond three σ of the wheel readings' own noise.
         let reading = 3.0 * reading_excess_var(cfg, &tw)[2].sqrt();
-        if (tw.w_rad_s - pred).abs()
-            > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs() + reading
-        {
+        let mismatch = (tw.w_rad_s - pred).abs()
+            > cfg.slip_yaw_rate_abs_rad_s + cfg.slip_yaw_rate_frac * gyro_w.abs() + reading;
+        // One sample's mismatch is what a step in the rate looks like (the gyro reads the rate
+        // at an instant, the wheels the interval's mean); slip persists.
+        self.yaw_mismatch_run = if mismatch {
+            self.yaw_mismatch_run.saturating_add(1)
+        } else {
+            0
+        };
+        if self.yaw_mismatch_run >= 2 {
             self.flag_slip(cfg, t_us);
         }
     }
@@ -1024,7 +1124,13 @@ impl Core {
         let mismatch = ex.hypot(ey) * (1.0 - k);
         let [vx_read, vy_read, _] = reading_excess_var(cfg, &tw);
         let reading = 3.0 * (vx_read + vy_read).sqrt();
-        if self.imu.learned && mismatch > cfg.slip_speed_mismatch_mps + reading {
+        let mismatch = self.imu.learned && mismatch > cfg.slip_speed_mismatch_mps + reading;
+        self.accel_mismatch_run = if mismatch {
+            self.accel_mismatch_run.saturating_add(1)
+        } else {
+            0
+        };
+        if self.accel_mismatch_run >= 2 {
             self.flag_slip(cfg, t_us);
         }
     }

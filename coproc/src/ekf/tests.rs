@@ -638,14 +638,15 @@ fn late_loop_catching_up_is_not_slip() {
 }
 
 /// The live demo's divergence: readings whose stamps do not match their values (10 ms of motion
-/// between stamps 20 µs apart: 1000 m/s) are slip by any test, and the filter must survive them
-/// as such. Slipping wheels used to be a hundred independent weak measurements per second, which
+/// between stamps 20 µs apart: 1000 m/s) must not break the filter. They used to be flagged as
+/// slip on the wheels' signal alone; now the wheels' distances are taken as they are (they are
+/// right: only the stamps are off), and the IMU-based slip tests allow for the readings' noise. Slipping wheels used to be a hundred independent weak measurements per second, which
 /// added up to a strong one of an absurd speed, and they taught the track scale: it went
 /// negative, the heading followed the wheels' yaw rate, and the pose ran off by kilometres.
 #[test]
 fn readings_older_than_their_stamps_do_not_diverge() {
     let (pos_err, yaw_err, kt, c) = catch_up_run(false);
-    assert!(c.slip_events > 0, "{c:?}");
+    eprintln!("position error {pos_err} m, heading error {yaw_err} rad, {c:?}");
     assert!((kt - 1.0).abs() < 0.05, "track scale {kt}");
     // What the slipping bursts claim is not used: about 10 cm of the 45 m driven per burst at
     // speed, so some of it is lost, but nothing more.
@@ -718,4 +719,119 @@ fn saved_state_spacing_does_not_change_results() {
         // The history stays bounded: it leaves in runs up to the next saved state.
         assert!(len <= len1 + every.min(len1) + 4, "{len} entries vs {len1}");
     }
+}
+
+/// Should the state ever become non-finite (or its covariance non-positive-definite), the filter
+/// restores its last good state with an inflated covariance, counts it, and carries on.
+#[test]
+fn non_finite_state_is_restored_and_counted() {
+    let mut ekf = Ekf::new(cfg()).unwrap();
+    let mut sim = Sim::new();
+    ekf.on_set_pose(&sim.set_pose());
+    for _ in 0..200 {
+        sim.step(1.0, 0.0);
+        ekf.on_imu(&sim.imu(
+            0.0,
+            [0.0, 0.0, 9.80665],
+            imu_valid::YAW | imu_valid::RATE,
+            0.0,
+        ));
+        ekf.on_drive(&sim.drive());
+    }
+    let good = ekf.estimate();
+    // Something (a bug, a cosmic ray) poisons the newest state and every saved one.
+    let poison = |c: &mut Core| {
+        c.f.x[X] = f64::NAN;
+        c.f.p[(Y, Y)] = -1.0;
+    };
+    poison(&mut ekf.head);
+    for e in ekf.entries.iter_mut() {
+        if let Some(b) = e.before.as_mut() {
+            poison(b);
+        }
+    }
+    assert_eq!(ekf.counters().recoveries, 0);
+    for _ in 0..10 {
+        sim.step(1.0, 0.0);
+        ekf.on_imu(&sim.imu(
+            0.0,
+            [0.0, 0.0, 9.80665],
+            imu_valid::YAW | imu_valid::RATE,
+            0.0,
+        ));
+        ekf.on_drive(&sim.drive());
+    }
+    let c = ekf.counters();
+    assert!(c.recoveries >= 1, "{c:?}");
+    let (x, p) = ekf.state();
+    assert!(x.iter().all(|v| v.is_finite()), "{x:?}");
+    assert!(p.cholesky().is_some(), "covariance not positive definite");
+    let e = ekf.estimate();
+    // Carried on from the last good pose (10 steps of 5 ms at 1 m/s later), σ inflated.
+    assert!(
+        (e.pose.x_m - sim.x).abs() < 0.05,
+        "{:?} vs {}",
+        e.pose,
+        sim.x
+    );
+    assert!(e.covariance[0] > good.covariance[0], "{:?}", e.covariance);
+}
+
+/// Physically impossible readings are dropped and counted; a wheel glitch that comes back is
+/// dropped, an encoder reset starts a new baseline; neither moves the pose.
+#[test]
+fn implausible_readings_and_encoder_resets_are_not_motion() {
+    let mut ekf = Ekf::new(cfg()).unwrap();
+    let mut sim = Sim::new();
+    ekf.on_set_pose(&sim.set_pose());
+    ekf.on_drive(&sim.drive());
+    let mut offset = 0.0;
+    for k in 0..400 {
+        sim.step(1.0, 0.0);
+        let mut imu = sim.imu(
+            0.0,
+            [0.0, 0.0, 9.80665],
+            imu_valid::YAW | imu_valid::RATE,
+            0.0,
+        );
+        if k == 100 {
+            imu.rate_rad_s[2] = 1e6;
+        }
+        ekf.on_imu(&imu);
+        let mut d = sim.drive();
+        if k == 250 {
+            offset = -sim.left; // encoders reset to 0
+        }
+        if let DriveReading::Differential {
+            left_m,
+            right_m,
+            left_mps,
+            ..
+        } = &mut d.reading
+        {
+            *left_m += offset;
+            *right_m += offset;
+            if k == 150 {
+                *left_m += 1000.0;
+            }
+            if k == 200 {
+                *left_mps = 1e300;
+            }
+        }
+        ekf.on_drive(&d);
+    }
+    let c = ekf.counters();
+    assert_eq!(c.implausible_imu, 1, "{c:?}");
+    assert_eq!(c.implausible_drive, 1, "{c:?}");
+    assert_eq!(c.wheel_glitches, 1, "{c:?}");
+    assert_eq!(c.wheel_rebaselines, 1, "{c:?}");
+    let e = ekf.estimate();
+    let err = (e.pose.x_m - sim.x).hypot(e.pose.y_m - sim.y);
+    assert!(
+        err < 0.001,
+        "{err} m off: {:?} vs ({}, {})",
+        e.pose,
+        sim.x,
+        sim.y
+    );
 }

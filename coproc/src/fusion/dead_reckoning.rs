@@ -11,6 +11,7 @@ use super::gyro::{GyroHistory, PushRejected};
 use super::kinematics::{self, Twist};
 use super::{Estimator, EstimatorCounters};
 use crate::config::Config;
+use crate::ekf::limits::{Limits, WheelBaseline};
 
 /// Everything [`DeadReckoning`] needs from the config, in its own units.
 #[derive(Clone, Debug, PartialEq)]
@@ -26,6 +27,8 @@ pub struct DeadReckoningParams {
     pub wheel_yaw_noise_per_rad: f64,
     pub set_pose_sigma_m: f64,
     pub set_pose_sigma_rad: f64,
+    /// What readings may physically be (the `[ekf]` section's limits, shared with the EKF).
+    pub limits: Limits,
 }
 
 impl From<&Config> for DeadReckoningParams {
@@ -42,6 +45,7 @@ impl From<&Config> for DeadReckoningParams {
             wheel_yaw_noise_per_rad: c.fusion.wheel_yaw_noise_per_rad,
             set_pose_sigma_m: c.fusion.set_pose_sigma_m,
             set_pose_sigma_rad: c.fusion.set_pose_sigma_rad,
+            limits: c.effective_ekf().limits(),
         }
     }
 }
@@ -75,6 +79,10 @@ pub struct DeadReckoning {
     yaw_offset_rad: Option<f64>,
     /// Stamp of a SetPose not yet passed by a drive sample: motion before it is discarded.
     reset_at_us: Option<u64>,
+    /// Tells wheel glitches from encoder resets ([`crate::ekf::limits`]).
+    baseline: WheelBaseline,
+    /// The last gyro reading `(t_us, yaw, rate)`, to see a re-zero.
+    last_yaw: Option<(u64, f64, Option<f64>)>,
     flags: u8,
     counters: EstimatorCounters,
 }
@@ -95,6 +103,8 @@ impl DeadReckoning {
             last: None,
             yaw_offset_rad: None,
             reset_at_us: None,
+            baseline: WheelBaseline::default(),
+            last_yaw: None,
             flags: 0,
             counters: EstimatorCounters::default(),
         }
@@ -227,35 +237,22 @@ impl DeadReckoning {
             flags: self.flags,
         }
     }
-}
 
-impl Estimator for DeadReckoning {
-    fn on_imu(&mut self, imu: &ImuSample) {
-        match self.gyro.push(imu) {
-            Ok(()) => self.counters.imu_accepted += 1,
-            Err(PushRejected::OutOfOrder) => self.counters.imu_out_of_order += 1,
-            Err(PushRejected::NoYaw) => self.counters.imu_without_yaw += 1,
-        }
-    }
-
-    fn on_drive(&mut self, d: &DriveSample) -> Option<PoseEstimate> {
-        if !self.usable(d) {
-            self.counters.drive_rejected += 1;
-            return None;
-        }
+    /// Integrates one admitted drive sample; `new_baseline`: its distances are not differenced
+    /// against the last sample's (an encoder reset, a new session): the last velocity carries
+    /// the pose over that one interval instead.
+    fn integrate(&mut self, d: &DriveSample, new_baseline: bool) -> PoseEstimate {
         let t_us = d.stamp.t_us;
-        if self.last.is_some_and(|l| t_us <= l.t_us) {
-            self.counters.drive_out_of_order += 1;
-            return None;
-        }
         self.counters.drive_accepted += 1;
-
         let gyro_now = self.gyro.yaw_at(t_us);
         let gyro_yaw = self.yaw_offset_rad.zip(gyro_now).map(|(o, g)| g + o);
-        let motion = self
-            .last
-            .as_ref()
-            .and_then(|l| self.motion(l, d).map(|m| (l.t_us, m)));
+        let motion = self.last.as_ref().and_then(|l| {
+            if new_baseline {
+                self.extrapolated(l, t_us).map(|m| (l.t_us, m))
+            } else {
+                self.motion(l, d).map(|m| (l.t_us, m))
+            }
+        });
 
         match motion {
             None => {
@@ -317,7 +314,82 @@ impl Estimator for DeadReckoning {
             t_us,
             reading: d.reading,
         });
-        Some(self.estimate(d))
+        self.estimate(d)
+    }
+
+    /// Robot-frame motion from `last` to `t_us` at the last measured velocity (none over a gap
+    /// longer than `chassis_max_dt_us`: the robot was not driving).
+    fn extrapolated(&self, last: &LastDrive, t_us: u64) -> Option<Twist> {
+        let dt_us = t_us.saturating_sub(last.t_us);
+        if dt_us > self.p.chassis_max_dt_us {
+            return None;
+        }
+        let dt_s = dt_us as f64 * 1e-6;
+        let (s, c) = self.pose.yaw_rad.sin_cos();
+        let [vx, vy, w] = self.vel;
+        Some(Twist {
+            dx_m: (c * vx + s * vy) * dt_s,
+            dy_m: (-s * vx + c * vy) * dt_s,
+            dtheta_rad: w * dt_s,
+        })
+    }
+}
+
+impl Estimator for DeadReckoning {
+    fn on_imu(&mut self, imu: &ImuSample) {
+        if !imu.is_finite() || !self.p.limits.imu_ok(imu) {
+            self.counters.imu_rejected += 1;
+            return;
+        }
+        if imu.has(phil_wire::imu_valid::YAW) {
+            let rate = imu
+                .has(phil_wire::imu_valid::RATE)
+                .then_some(imu.rate_rad_s[2]);
+            let reading = (imu.stamp.t_us, imu.yaw_rad, rate);
+            if let Some(last) = self.last_yaw
+                && reading.0 > last.0
+            {
+                if self.p.limits.gyro_jumped(last, reading) {
+                    // Re-zeroed: tie the gyro's new zero to the heading at the next drive sample.
+                    self.gyro.clear();
+                    self.yaw_offset_rad = None;
+                    self.counters.gyro_rezeroed += 1;
+                }
+                self.last_yaw = Some(reading);
+            } else if self.last_yaw.is_none() {
+                self.last_yaw = Some(reading);
+            }
+        }
+        match self.gyro.push(imu) {
+            Ok(()) => self.counters.imu_accepted += 1,
+            Err(PushRejected::OutOfOrder) => self.counters.imu_out_of_order += 1,
+            Err(PushRejected::NoYaw) => self.counters.imu_without_yaw += 1,
+        }
+    }
+
+    fn on_new_session(&mut self) {
+        self.baseline.start_new();
+    }
+
+    fn on_drive(&mut self, d: &DriveSample) -> Option<PoseEstimate> {
+        if !self.usable(d) || !self.p.limits.drive_ok(&d.reading) {
+            self.counters.drive_rejected += 1;
+            return None;
+        }
+        let t_us = d.stamp.t_us;
+        if self.last.is_some_and(|l| t_us <= l.t_us) {
+            self.counters.drive_out_of_order += 1;
+            return None;
+        }
+        let prev = self.last.map(|l| (l.t_us, l.reading));
+        let admitted = self.baseline.push(&self.p.limits, prev, *d);
+        self.counters.drive_rejected += admitted.glitch as u64;
+        self.counters.drive_rebaselined += admitted.new_baseline as u64;
+        let mut out = None;
+        for (s, new_baseline) in admitted.feed.into_iter().flatten() {
+            out = Some(self.integrate(&s, new_baseline));
+        }
+        out
     }
 
     fn on_set_pose(&mut self, sp: &SetPose) {
@@ -354,6 +426,14 @@ mod tests {
     use phil_wire::{ModuleState, Stamp, imu_valid};
 
     const STEP_US: u64 = 20_000;
+
+    /// Default parameters with the speed limit out of the way: these tests move metres per
+    /// step to make the geometry exact and obvious.
+    fn loose() -> DeadReckoningParams {
+        let mut p = DeadReckoningParams::default();
+        p.limits.max_wheel_speed_mps = 1e4;
+        p
+    }
 
     fn diff(t_us: u64, left_m: f64, right_m: f64) -> DriveSample {
         DriveSample {
@@ -421,7 +501,7 @@ mod tests {
 
     #[test]
     fn first_sample_only_initialises() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         let p = dr.on_drive(&diff(1_000, 5.0, 7.0)).unwrap();
         assert_pose(&p, 0.0, 0.0, 0.0, 0.0);
         assert_eq!(p.stamp, Stamp::coproc(1_000));
@@ -430,7 +510,7 @@ mod tests {
 
     #[test]
     fn straight_line() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         let mut last = None;
         for i in 0..=100u64 {
             let d = i as f64 * 0.01;
@@ -445,7 +525,7 @@ mod tests {
 
     #[test]
     fn turn_in_place_with_gyro() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         // The gyro reads 0.3 at rest (its own zero), then turns a quarter turn CCW. The wheels
         // claim a clockwise spin: the gyro must win on heading.
         let n = 50u64;
@@ -463,7 +543,7 @@ mod tests {
 
     #[test]
     fn turn_in_place_from_wheels() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         // Track 0.6 m: each wheel travels θ·0.3 m.
         let mut last = None;
         for i in 0..=100u64 {
@@ -478,7 +558,7 @@ mod tests {
         // Radius 1 m, counter-clockwise, quarter circle: ends at (R, R) facing +y.
         let (r, tw) = (1.0, 0.6);
         for use_gyro in [false, true] {
-            let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+            let mut dr = DeadReckoning::new(loose());
             let n = 200u64;
             let mut last = None;
             for i in 0..=n {
@@ -496,7 +576,7 @@ mod tests {
 
     #[test]
     fn set_pose_resets_pose_and_gyro_reference() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         dr.on_imu(&gyro(0, 0.7));
         dr.on_drive(&diff(0, 0.0, 0.0));
         dr.on_imu(&gyro(STEP_US, 0.7));
@@ -527,7 +607,7 @@ mod tests {
 
     #[test]
     fn set_pose_between_drive_samples_keeps_later_motion() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         dr.on_drive(&diff(0, 0.0, 0.0));
         // Reset at 3/4 of the next interval: only the last quarter of its 0.4 m counts.
         dr.on_set_pose(&SetPose {
@@ -540,14 +620,14 @@ mod tests {
 
     #[test]
     fn swerve_kinematics() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         // All modules pointed 90° (robot-left), 1 m each: pure strafe.
         dr.on_drive(&swerve(0, [(0.0, PI / 2.0); 4]));
         let p = dr.on_drive(&swerve(STEP_US, [(1.0, PI / 2.0); 4])).unwrap();
         assert_pose(&p, 0.0, 1.0, 0.0, 1e-12);
 
         // Spin in place by 0.1 rad: each module tangent to its circle, travel r·Δθ.
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         let positions = DeadReckoningParams::default().module_positions_m;
         let r = 0.3f64.hypot(0.3);
         let tangent = |p: &[f64; 2]| p[1].atan2(p[0]) + PI / 2.0;
@@ -574,7 +654,7 @@ mod tests {
 
     #[test]
     fn swerve_heading_from_gyro() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         // Modules drive "forward" 1 m in the robot frame while the gyro says the robot faces +y.
         dr.on_imu(&gyro(0, 0.0));
         dr.on_drive(&swerve(0, [(0.0, 0.0); 4]));
@@ -589,7 +669,7 @@ mod tests {
 
     #[test]
     fn chassis_speeds() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         // 1 m/s forward and 0.5 m/s left for 1 s, no rotation.
         let mut last = None;
         for i in 0..=50u64 {
@@ -600,7 +680,7 @@ mod tests {
         assert!(close(p.vx_mps, 1.0, 1e-12) && close(p.vy_mps, 0.5, 1e-12));
 
         // Facing +y (gyro), forward speed moves along +y in the field; the gyro overrides omega.
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         dr.on_imu(&gyro(0, 2.0));
         dr.on_set_pose(&SetPose {
             stamp: Stamp::coproc(0),
@@ -624,7 +704,7 @@ mod tests {
 
     #[test]
     fn out_of_order_and_duplicates_are_ignored() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         dr.on_drive(&diff(100_000, 0.0, 0.0)).unwrap();
         dr.on_drive(&diff(200_000, 1.0, 1.0)).unwrap();
         assert!(dr.on_drive(&diff(150_000, 0.5, 0.5)).is_none());
@@ -641,7 +721,7 @@ mod tests {
 
     #[test]
     fn non_finite_inputs_are_rejected() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         dr.on_drive(&diff(0, 0.0, 0.0));
         assert!(dr.on_drive(&diff(STEP_US, f64::NAN, 0.0)).is_none());
         dr.on_set_pose(&SetPose {
@@ -660,7 +740,7 @@ mod tests {
 
     #[test]
     fn differential_velocity_in_field_frame() {
-        let mut dr = DeadReckoning::new(DeadReckoningParams::default());
+        let mut dr = DeadReckoning::new(loose());
         dr.on_set_pose(&SetPose {
             stamp: Stamp::coproc(0),
             pose: Pose2d::new(0.0, 0.0, PI / 2.0),

@@ -36,6 +36,10 @@ impl Estimator for EkfEstimator {
         self.ekf.on_set_pose(set_pose);
     }
 
+    fn on_new_session(&mut self) {
+        self.ekf.on_new_session();
+    }
+
     fn on_vision(&mut self, fix: &VisionFix) {
         self.ekf.on_vision(fix);
     }
@@ -45,7 +49,11 @@ impl Estimator for EkfEstimator {
         EstimatorCounters {
             imu_accepted: c.imu_accepted,
             drive_accepted: c.drive_accepted,
-            drive_rejected: c.rejected.wheels,
+            drive_rejected: c.rejected.wheels + c.implausible_drive + c.wheel_glitches,
+            imu_rejected: c.implausible_imu,
+            drive_rebaselined: c.wheel_rebaselines,
+            gyro_rezeroed: c.gyro_rezeros,
+            recoveries: c.recoveries,
             set_pose_accepted: c.set_pose_accepted,
             drive_out_of_order: c.too_old + c.duplicates,
             vision_accepted: c.vision_accepted,

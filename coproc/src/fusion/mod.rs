@@ -25,6 +25,9 @@ pub trait Estimator {
     /// `seq` and `published_coproc_us` are left for the publisher to fill in.
     fn on_drive(&mut self, drive: &DriveSample) -> Option<PoseEstimate>;
     fn on_set_pose(&mut self, set_pose: &SetPose);
+    /// A new client session (the robot program restarted): the next drive sample starts a new
+    /// wheel baseline; the pose carries on.
+    fn on_new_session(&mut self) {}
     /// An absolute fix (camera). Dead reckoning has no use for it; the EKF will.
     fn on_vision(&mut self, _fix: &VisionFix) {}
     /// What was ignored and why, for health reporting.
@@ -39,15 +42,24 @@ pub struct EstimatorCounters {
     pub imu_out_of_order: u64,
     /// IMU samples without a yaw reading: they cannot steer the heading.
     pub imu_without_yaw: u64,
+    /// IMU samples with physically implausible readings (beyond the configured limits).
+    pub imu_rejected: u64,
     pub drive_accepted: u64,
     /// Drive samples not newer than the newest one integrated (late or duplicate).
     pub drive_out_of_order: u64,
-    /// Drive samples that could not be used: non-finite, or a module count the config does not
-    /// describe.
+    /// Drive samples that could not be used: non-finite, beyond the physical limits (speed,
+    /// distance, a jump that came back), or a module count the config does not describe.
     pub drive_rejected: u64,
     /// Times integration restarted from a drive sample instead of continuing (first sample,
     /// drive kind changed, or a too-long chassis-speeds gap).
     pub drive_reinitialised: u64,
+    /// New wheel baselines (encoder reset or wrap, new client session): not motion.
+    pub drive_rebaselined: u64,
+    /// Gyro re-zeros seen: the gyro's zero was tied to the heading again.
+    pub gyro_rezeroed: u64,
+    /// Times the estimate became unusable (non-finite, covariance not positive definite) and
+    /// the last good one was restored.
+    pub recoveries: u64,
     pub set_pose_accepted: u64,
     pub set_pose_rejected: u64,
     /// Camera fixes applied to the estimate.
