@@ -15,6 +15,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use phil_coproc::config::Config;
+use phil_coproc::fusion::feed::{Feeder, Input};
 use phil_coproc::fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters};
 use phil_wire::{DriveReading, DriveSample, ImuSample, Pose2d, SetPose, Stamp, imu_valid};
 
@@ -293,11 +294,14 @@ fn run(name: &str, traj: &Traj, events: &[Ev]) -> Score {
     });
     let (mut sq, mut n, mut max, mut max_yaw) = (0.0, 0usize, 0.0f64, 0.0f64);
     let mut last = None;
+    // Each read (IMU, then drive) is one batch, through the live process's feeder.
+    let mut feeder = Feeder::new();
     for ev in events {
         match ev {
-            Ev::Imu(s) => est.on_imu(s),
+            Ev::Imu(s) => feeder.push(Input::Imu(*s)),
             Ev::Drive(d, tr) => {
-                if let Some(p) = est.on_drive(d) {
+                feeder.push(Input::Drive(*d));
+                feeder.feed(est.as_mut(), |_, p| {
                     let e = (p.pose.x_m - tr.x).hypot(p.pose.y_m - tr.y);
                     let ey = wrap(p.pose.yaw_rad - tr.yaw).abs().to_degrees();
                     assert!(e.is_finite(), "{name}: non-finite pose {p:?}");
@@ -306,7 +310,7 @@ fn run(name: &str, traj: &Traj, events: &[Ev]) -> Score {
                     max = max.max(e);
                     max_yaw = max_yaw.max(ey);
                     last = Some((p.pose, e, ey));
-                }
+                });
             }
         }
     }

@@ -10,6 +10,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use phil_coproc::config::Config;
+use phil_coproc::fusion::feed::{Feeder, Input};
 use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, EkfEstimator, Estimator};
 use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle};
 use phil_tools::stats::rms;
@@ -111,27 +112,6 @@ fn filter_holds_5_cm_and_1_degree_through_the_impaired_match() {
     );
 }
 
-/// One input as the fusion process receives it.
-#[derive(Clone, Copy)]
-enum Input {
-    Imu(ImuSample),
-    SetPose(SetPose),
-    Vision(VisionFix),
-    Drive(DriveSample),
-}
-
-impl Input {
-    /// The order `phil_coproc::fusion::process` sorts a batch in.
-    fn order_key(&self) -> (u64, u8) {
-        match self {
-            Input::Imu(s) => (s.stamp.t_us, 0),
-            Input::SetPose(s) => (s.stamp.t_us, 1),
-            Input::Vision(s) => (s.stamp.t_us, 2),
-            Input::Drive(s) => (s.stamp.t_us, 3),
-        }
-    }
-}
-
 /// The same match with the live path's timing, deterministically: stamps on the co-processor
 /// clock (an hour of uptime in µs); a 100 Hz robot loop whose reads come 0.05–3 ms late and now
 /// and then 20–80 ms late, after which the missed ticks run back to back, microseconds apart
@@ -139,7 +119,7 @@ impl Input {
 /// (as it does: the loop reads the sensors when it runs); the IMU and drive samples of one read
 /// sharing a stamp; the clock-offset estimate moving stamps by a few µs between datagrams;
 /// SetPose first; camera fixes 30–120 ms late; and the fusion process handling what arrived in
-/// batches of one to four reads, sorted by (stamp, kind).
+/// batches of one to four reads, through the process's own [`Feeder`].
 fn live_feed(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Run {
     const BASE_US: u64 = 3_600_000_000;
     let mut rng = StdRng::seed_from_u64(99);
@@ -147,10 +127,11 @@ fn live_feed(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Ru
     let mut cams = vision.then(|| VisionSim::new(VisionConfig::default()));
     let mut offset_us: i64 = 0;
     let to_coproc = |t_robot: u64, offset: i64| (t_robot as i64 + offset) as u64;
-    let mut batch = vec![Input::SetPose(SetPose {
+    let mut batch = Feeder::new();
+    batch.push(Input::SetPose(SetPose {
         stamp: Stamp::coproc(BASE_US),
         pose: sim.start_pose(),
-    })];
+    }));
     let mut pending: VecDeque<(SimFix, u64)> = VecDeque::new();
     let mut truth: VecDeque<(u64, Pose2d)> = VecDeque::new();
     let (mut pos, mut yaw) = (Vec::new(), Vec::new());
@@ -212,22 +193,12 @@ fn live_feed(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Ru
         if rng.random::<f64>() < 0.6 {
             continue; // the fusion process has not woken up for these yet
         }
-        batch.sort_by_key(Input::order_key);
-        for input in batch.drain(..) {
-            match input {
-                Input::Imu(s) => estimator.on_imu(&s),
-                Input::SetPose(s) => estimator.on_set_pose(&s),
-                Input::Vision(s) => estimator.on_vision(&s),
-                Input::Drive(s) => {
-                    if let Some(p) = estimator.on_drive(&s)
-                        && let Some((_, tp)) = truth.iter().find(|(ts, _)| *ts == s.stamp.t_us)
-                    {
-                        pos.push((p.pose.x_m - tp.x_m).hypot(p.pose.y_m - tp.y_m));
-                        yaw.push(wrap_angle(p.pose.yaw_rad - tp.yaw_rad));
-                    }
-                }
+        batch.feed(estimator, |s, p| {
+            if let Some((_, tp)) = truth.iter().find(|(ts, _)| *ts == s.stamp.t_us) {
+                pos.push((p.pose.x_m - tp.x_m).hypot(p.pose.y_m - tp.y_m));
+                yaw.push(wrap_angle(p.pose.yaw_rad - tp.yaw_rad));
             }
-        }
+        });
         while truth.len() > 64 {
             truth.pop_front();
         }

@@ -53,12 +53,27 @@
 //!   cameras that agree with each other under one correction, over robot motion, move the
 //!   filter to them (a robot picked up and put down elsewhere); a heading change also needs
 //!   multi-tag fixes or two cameras, because a single tag's flipped pose stays self-consistent.
-//! * Slip/collision: wheel yaw rate vs gyro, wheel velocity vs an accelerometer-propagated
-//!   velocity, swerve modules disagreeing with one rigid motion, or a physically implausible
-//!   jump of the wheel speed; while flagged (plus a hold time) the wheels become a weak
-//!   measurement (σ of the order of the speed, one reading's worth of information per hold
-//!   time, and not of the track scale) instead of the input. The IMU-based tests compare an IMU
-//!   sample with the wheels of the interval that ends at it.
+//! * The wheels are the authority on translation unless another sensor contradicts them: a
+//!   step in the wheel speed (a hard stop, a collision the wheels feel) is motion, not slip, and
+//!   with no IMU acceleration no motion is invented. Slip/collision is flagged only on
+//!   evidence: wheel yaw rate vs gyro, wheel velocity vs an accelerometer-propagated velocity
+//!   (each on two consecutive IMU samples: one is what a step in the rate looks like, an
+//!   instant's rate against an interval's mean), or swerve modules disagreeing with one rigid
+//!   motion; while flagged (plus a hold time) the wheels become a weak measurement (σ of the
+//!   order of the speed, one reading's worth of information per hold time, and not of the
+//!   track scale) instead of the input. The IMU-based tests compare an IMU sample with the
+//!   wheels of the interval that ends at it.
+//! * Physically implausible readings (wheel speeds, distances, gyro rates, accelerations beyond
+//!   the configured limits) are dropped and counted; a wheel reading that jumps and comes back
+//!   is a glitch (dropped, counted); one that jumps and stays, or distances back to exactly 0,
+//!   is an encoder reset or a new robot program ([`limits`]): a new wheel baseline, counted,
+//!   across which the velocity is extrapolated for that one interval — the pose carries on
+//!   where the robot is. The fusion process does not see the client's session in the samples;
+//!   [`Ekf::on_new_session`] forces a new baseline for callers that do.
+//! * A gyro yaw step its rate does not explain is a re-zero (navX `zeroYaw`, Pigeon `setYaw`):
+//!   the IMU's yaw offset is learned again at once from the current heading.
+//! * Should the state become non-finite or its covariance non-positive-definite, the last good
+//!   state is restored with an inflated covariance, and `recoveries` counts it.
 //! * IMU yaw rejected many times in a row (re-zeroed gyro) re-learns the yaw offset.
 //!
 //! # Time

@@ -18,6 +18,17 @@ impl EkfEstimator {
         Ok(Self { ekf })
     }
 
+    /// Builds the filter from its own config.
+    pub fn new(cfg: crate::ekf::EkfConfig) -> anyhow::Result<Self> {
+        let ekf = Ekf::new(cfg).map_err(|e| anyhow::anyhow!("[ekf]: {e}"))?;
+        Ok(Self { ekf })
+    }
+
+    /// The filter itself (diagnostics: counters, camera scales).
+    pub fn ekf(&self) -> &Ekf {
+        &self.ekf
+    }
+
     pub fn ekf_counters(&self) -> &EkfCounters {
         self.ekf.counters()
     }

@@ -6,6 +6,7 @@
 
 mod dead_reckoning;
 mod ekf_estimator;
+pub mod feed;
 pub mod gyro;
 pub mod kinematics;
 pub mod process;

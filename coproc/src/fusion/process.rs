@@ -4,8 +4,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
-use phil_wire::{DriveSample, ImuSample, SetPose, VisionFix};
 
+use super::feed::{Feeder, Input};
 use super::{DeadReckoning, EkfEstimator, Estimator};
 use crate::clock::monotonic_us;
 use crate::config::{Config, EstimatorKind};
@@ -16,30 +16,6 @@ use crate::signals::Signals;
 /// Even without a wake-up, look at the inputs this often: samples published while this process
 /// was (re)starting arrive before its listener existed.
 const HOUSEKEEPING: Duration = Duration::from_secs(1);
-
-/// One input, for ordering a batch by measurement time.
-#[derive(Clone, Copy, Debug)]
-enum Input {
-    Imu(ImuSample),
-    SetPose(SetPose),
-    Vision(VisionFix),
-    Drive(DriveSample),
-}
-
-impl Input {
-    /// Camera fixes last: one is tens of ms old when it arrives and rewinds the filter, so the
-    /// pose for a drive sample in the same batch goes out first (the next pose has the fix; the
-    /// filter's state is the same in any order). Otherwise time first; at equal stamps the gyro
-    /// is known before a reset, and a reset before the drive sample it applies to.
-    fn order_key(&self) -> (bool, u64, u8) {
-        match self {
-            Input::Imu(s) => (false, s.stamp.t_us, 0),
-            Input::SetPose(s) => (false, s.stamp.t_us, 1),
-            Input::Drive(s) => (false, s.stamp.t_us, 3),
-            Input::Vision(s) => (true, s.stamp.t_us, 2),
-        }
-    }
-}
 
 /// Runs the fusion process until SIGINT/SIGTERM.
 pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
@@ -78,7 +54,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             "dead reckoning",
         ),
     };
-    let mut batch: Vec<Input> = Vec::with_capacity(1024);
+    let mut batch = Feeder::new();
     let mut seq: u32 = 0;
     // A restarted fusion is a new epoch: the client takes its poses at once (seq starts over).
     let fusion_epoch = rand::random::<u32>().max(1);
@@ -89,7 +65,6 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         // Any attachment firing (or the timeout) means: look at all inputs.
         wakeups.wait(signals, HOUSEKEEPING)?;
 
-        batch.clear();
         while let Some(s) = imu.receive().context("receiving imu")? {
             batch.push(Input::Imu(*s));
         }
@@ -107,28 +82,18 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         if batch.is_empty() {
             continue;
         }
-        batch.sort_by_key(Input::order_key);
-        let had_vision = batch.iter().any(|i| matches!(i, Input::Vision(_)));
+        let had_vision = batch.has_vision();
         let mut published = 0;
-        for input in &batch {
-            match input {
-                Input::Imu(s) => estimator.on_imu(s),
-                Input::SetPose(s) => estimator.on_set_pose(s),
-                Input::Vision(s) => estimator.on_vision(s),
-                Input::Drive(s) => {
-                    if let Some(mut pose) = estimator.on_drive(s) {
-                        pose.seq = seq;
-                        pose.fusion_epoch = fusion_epoch;
-                        seq = seq.wrapping_add(1);
-                        pose.published_coproc_us = monotonic_us();
-                        match poses.send_copy(pose) {
-                            Ok(_) => published += 1,
-                            Err(_) => errors += 1,
-                        }
-                    }
-                }
+        batch.feed(estimator.as_mut(), |_, mut pose| {
+            pose.seq = seq;
+            pose.fusion_epoch = fusion_epoch;
+            seq = seq.wrapping_add(1);
+            pose.published_coproc_us = monotonic_us();
+            match poses.send_copy(pose) {
+                Ok(_) => published += 1,
+                Err(_) => errors += 1,
             }
-        }
+        });
         if published > 0 && wake_publish.notify().is_err() {
             errors += 1;
         }

@@ -22,7 +22,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use phil_coproc::ekf::{Ekf, EkfConfig, EkfCounters};
+use phil_coproc::ekf::{EkfConfig, EkfCounters};
+use phil_coproc::fusion::EkfEstimator;
+use phil_coproc::fusion::feed::{Feeder, Input};
 use serde_json::{Value, json};
 
 use convert::{Inputs, truth_at, unwrap};
@@ -104,34 +106,20 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
 
     let mut cfg = opts.ekf.clone();
     cfg.track_width_m = trial.meta.track_width_m;
-    let mut ekf = Ekf::new(cfg).map_err(|e| anyhow::anyhow!("filter config: {e}"))?;
+    let mut ekf = EkfEstimator::new(cfg).map_err(|e| anyhow::anyhow!("filter config: {e}"))?;
 
-    // Arrival order: (arrival µs, rank, index). Rank puts the SetPose before the drive sample
-    // of the same instant.
-    #[derive(Clone, Copy)]
-    enum Ev {
-        SetPose,
-        Drive(usize),
-        Imu(usize),
-        Vision(usize),
-    }
+    // Arrival order: (arrival µs, input). What arrives at the same instant is one batch, which
+    // the live process's feeder orders ([`Feeder`]).
     let latency_us = (opts.vision_latency_ms.max(0.0) * 1e3).round() as u64;
-    let mut events: Vec<(u64, u8, Ev)> = Vec::new();
-    events.push((inputs.set_pose.stamp.t_us, 0, Ev::SetPose));
+    let mut events: Vec<(u64, Input)> = Vec::new();
+    events.push((inputs.set_pose.stamp.t_us, Input::SetPose(inputs.set_pose)));
     events.extend(
         inputs
             .drive
             .iter()
-            .enumerate()
-            .map(|(i, d)| (d.stamp.t_us, 1, Ev::Drive(i))),
+            .map(|d| (d.stamp.t_us, Input::Drive(*d))),
     );
-    events.extend(
-        inputs
-            .imu
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (s.stamp.t_us, 2, Ev::Imu(i))),
-    );
+    events.extend(inputs.imu.iter().map(|s| (s.stamp.t_us, Input::Imu(*s))));
     if !opts.no_vision {
         events.extend(
             inputs
@@ -143,31 +131,37 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
                         .as_ref()
                         .is_none_or(|c| c.contains(&v.camera_meta_id))
                 })
-                .map(|(i, v)| (v.fix.stamp.t_us + latency_us, 3, Ev::Vision(i))),
+                .map(|(_, v)| (v.fix.stamp.t_us + latency_us, Input::Vision(v.fix))),
         );
     }
-    events.sort_by_key(|e| (e.0, e.1));
+    events.sort_by_key(|e| e.0);
+    let row_of: std::collections::HashMap<u64, usize> = inputs
+        .drive
+        .iter()
+        .enumerate()
+        .rev()
+        .map(|(i, d)| (d.stamp.t_us, i))
+        .collect();
 
     let yaw_u = unwrap(trial.truth.iter().map(|r| r.yaw_rad));
     let mut estimate = Vec::new();
     let total = events.len();
     let mut last_pct = usize::MAX;
-    for (k, (_, _, ev)) in events.iter().enumerate() {
-        match *ev {
-            Ev::SetPose => ekf.on_set_pose(&inputs.set_pose),
-            Ev::Imu(i) => ekf.on_imu(&inputs.imu[i]),
-            Ev::Vision(i) => ekf.on_vision(&inputs.vision[i].fix),
-            Ev::Drive(i) => {
-                let out = ekf.on_drive(&inputs.drive[i]);
-                let t = trial.wheels[i].t_s;
-                if i >= inputs.start_row
-                    && truth_at(&trial.truth, &yaw_u, t).is_some()
-                    && let Some(p) = out
-                {
-                    estimate.push((t, [p.pose.x_m, p.pose.y_m, p.pose.yaw_rad]));
-                }
-            }
+    let mut feeder = Feeder::new();
+    for (k, (arrival, input)) in events.iter().enumerate() {
+        feeder.push(*input);
+        if events.get(k + 1).is_some_and(|next| next.0 == *arrival) {
+            continue;
         }
+        feeder.feed(&mut ekf, |d, p| {
+            let Some(&i) = row_of.get(&d.stamp.t_us) else {
+                return;
+            };
+            let t = trial.wheels[i].t_s;
+            if i >= inputs.start_row && truth_at(&trial.truth, &yaw_u, t).is_some() {
+                estimate.push((t, [p.pose.x_m, p.pose.y_m, p.pose.yaw_rad]));
+            }
+        });
         if opts.progress {
             let pct = (k + 1) * 100 / total.max(1);
             if pct / 10 != last_pct / 10 || k + 1 == total {
@@ -206,8 +200,8 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
     }
     let baseline = metrics::errors(&b_est, &b_truth);
     Ok(Report {
-        counters: *ekf.counters(),
-        camera_scales: ekf.camera_scales()[..inputs.cameras.len()].to_vec(),
+        counters: *ekf.ekf_counters(),
+        camera_scales: ekf.ekf().camera_scales()[..inputs.cameras.len()].to_vec(),
         trial,
         inputs,
         filter,

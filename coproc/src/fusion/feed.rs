@@ -1,0 +1,85 @@
+//! The one place that decides in which order inputs reach an estimator.
+//!
+//! The live fusion process, `phil-eval` and the simulator tests all feed through [`Feeder`], so a
+//! replay is the live filter. Inputs that arrived together (one batch) are ordered by
+//! [`Input::order_key`]; the EKF itself then puts every input at its stamp in its history (its
+//! own rank at equal stamps, [`crate::ekf`]), so for it this order only decides which pose a
+//! drive sample gets out first, while dead reckoning, which has no history, depends on it.
+
+use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
+
+use super::Estimator;
+
+/// One input as the fusion process receives it.
+#[derive(Clone, Copy, Debug)]
+pub enum Input {
+    Imu(ImuSample),
+    SetPose(SetPose),
+    Vision(VisionFix),
+    Drive(DriveSample),
+}
+
+impl Input {
+    /// Camera fixes last: one is tens of ms old when it arrives and rewinds the filter, so the
+    /// pose for a drive sample in the same batch goes out first (the next pose has the fix; the
+    /// filter's state is the same in any order). Otherwise time first; at equal stamps the gyro
+    /// is known before a reset, and a reset before the drive sample it applies to (dead
+    /// reckoning reads the gyro at the drive sample's stamp).
+    pub fn order_key(&self) -> (bool, u64, u8) {
+        match self {
+            Input::Imu(s) => (false, s.stamp.t_us, 0),
+            Input::SetPose(s) => (false, s.stamp.t_us, 1),
+            Input::Drive(s) => (false, s.stamp.t_us, 3),
+            Input::Vision(s) => (true, s.stamp.t_us, 2),
+        }
+    }
+}
+
+/// Orders a batch of inputs and hands them to an estimator.
+#[derive(Debug, Default)]
+pub struct Feeder {
+    batch: Vec<Input>,
+}
+
+impl Feeder {
+    pub fn new() -> Self {
+        Self {
+            batch: Vec::with_capacity(1024),
+        }
+    }
+
+    /// Adds an input to the current batch.
+    pub fn push(&mut self, input: Input) {
+        self.batch.push(input);
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.batch.is_empty()
+    }
+
+    /// Whether the current batch holds a camera fix.
+    pub fn has_vision(&self) -> bool {
+        self.batch.iter().any(|i| matches!(i, Input::Vision(_)))
+    }
+
+    /// Feeds the batch in order and empties it; `on_pose` gets each drive sample's pose.
+    pub fn feed(
+        &mut self,
+        estimator: &mut dyn Estimator,
+        mut on_pose: impl FnMut(&DriveSample, PoseEstimate),
+    ) {
+        self.batch.sort_by_key(Input::order_key);
+        for input in self.batch.drain(..) {
+            match input {
+                Input::Imu(s) => estimator.on_imu(&s),
+                Input::SetPose(s) => estimator.on_set_pose(&s),
+                Input::Vision(s) => estimator.on_vision(&s),
+                Input::Drive(s) => {
+                    if let Some(pose) = estimator.on_drive(&s) {
+                        on_pose(&s, pose);
+                    }
+                }
+            }
+        }
+    }
+}
