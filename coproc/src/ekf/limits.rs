@@ -14,7 +14,8 @@
 //!   what it was: back where the wheels were → a glitch, dropped and counted; continuing from
 //!   the jump → an encoder reset or wrap (a new baseline). Distances that return to exactly 0
 //!   on every wheel are an encoder reset at once (a restarted robot program: its encoders start
-//!   from 0, and the service cannot see the robot's session in the samples it gets). Across a
+//!   from 0, whether or not the fusion process has heard of the new session from the gateway
+//!   yet: [`WheelBaseline::start_new`]). Across a
 //!   new baseline the estimators carry on with the motion they had (the EKF extrapolates its
 //!   velocity over that one interval, dead reckoning its last velocity): the pose continues
 //!   where the robot is.

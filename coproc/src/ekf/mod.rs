@@ -68,8 +68,9 @@
 //!   is a glitch (dropped, counted); one that jumps and stays, or distances back to exactly 0,
 //!   is an encoder reset or a new robot program ([`limits`]): a new wheel baseline, counted,
 //!   across which the velocity is extrapolated for that one interval — the pose carries on
-//!   where the robot is. The fusion process does not see the client's session in the samples;
-//!   [`Ekf::on_new_session`] forces a new baseline for callers that do.
+//!   where the robot is. The samples do not carry the client's session; the fusion process
+//!   learns it from the gateway's client-endpoint topic and calls [`Ekf::on_new_session`] when
+//!   it changes, which makes the next drive sample a new baseline.
 //! * A gyro yaw step its rate does not explain is a re-zero (navX `zeroYaw`, Pigeon `setYaw`):
 //!   the IMU's yaw offset is learned again at once from the current heading.
 //! * Should the state become non-finite or its covariance non-positive-definite, the last good

@@ -25,6 +25,11 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let drive = ipc::subscriber(&node, inst, &ipc::DRIVE)?;
     let set_pose = ipc::subscriber(&node, inst, &ipc::SET_POSE)?;
     let vision = ipc::subscriber(&node, inst, &ipc::VISION)?;
+    // The gateway names the robot's client session here (the samples do not carry it): a new
+    // session is a restarted robot program, whose wheels start a new baseline.
+    let endpoints = ipc::subscriber(&node, inst, &ipc::CLIENT_ENDPOINT)?;
+    let mut session: Option<u32> = None;
+    let mut new_sessions: u64 = 0;
     let wake = ipc::listener(&node, inst, ipc::FUSION_WAKE)?;
     let poses = ipc::publisher(&node, inst, &ipc::POSE)?;
     let wake_publish = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
@@ -65,6 +70,15 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         // Any attachment firing (or the timeout) means: look at all inputs.
         wakeups.wait(signals, HOUSEKEEPING)?;
 
+        while let Some(e) = endpoints.receive().context("receiving client endpoint")? {
+            let id = e.session_id;
+            if session.is_some_and(|s| s != id) {
+                // Applies to the next drive sample fed: this batch's, or a later one's.
+                estimator.on_new_session();
+                new_sessions += 1;
+            }
+            session = Some(id);
+        }
         while let Some(s) = imu.receive().context("receiving imu")? {
             batch.push(Input::Imu(*s));
         }
@@ -112,7 +126,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let c = estimator.counters();
     log.say(format_args!(
         "stopping: {seq} poses, {} drive samples out of order, {} rejected; vision fixes {} \
-         received, {} accepted, {} rejected, {} too old; {errors} send errors",
+         received, {} accepted, {} rejected, {} too old; {new_sessions} new client sessions; \
+         {errors} send errors",
         c.drive_out_of_order,
         c.drive_rejected,
         totals.vision_received,
