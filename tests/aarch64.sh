@@ -12,9 +12,10 @@
 #   4. runs under qemu the tests of phil-wire (including the golden wire bytes), phil-rio, the
 #      bindings test's C and C++ programs (cross-compiled, `PHIL_CC`/`PHIL_CXX`) and the pipeline
 #      test (the real multi-process service over iceoryx2, the aarch64 binaries), then
-#      `phil-demo --no-vision --duration 10 --json`, and prints how many tests passed per crate.
-#      The Java and Python binding tests need an aarch64 JVM / CPython, which this machine does
-#      not have: they are listed as NOT RUN, by name.
+#      `phil-demo --no-vision --duration 10 --json` and the camera demo, and prints how many
+#      tests passed per crate and the demos' figures. Not run, and listed by name as NOT RUN:
+#      the Java and Python binding tests (they need an aarch64 JVM / CPython, which this
+#      machine does not have) and two pipeline tests that assert native speed.
 #
 # Usage: tests/aarch64.sh (test.sh calls it). The cross build goes to its own target dir,
 # $PHIL_AARCH64_TARGET_DIR (default target/aarch64), so it never waits on the main one's lock.
