@@ -44,11 +44,11 @@ echo "== cargo test (in a network namespace with loopback only)"
 # Every dependency is fetched and built above; inside, nothing can reach another machine even
 # by mistake (a test that dials 10.TE.AM.x fails fast instead of leaving loopback).
 cargo fetch --quiet
-# Loopback also gets a TEST-NET-1 address (192.0.2.1/32, RFC 5737; on `lo`, no route to
+# Loopback also gets a TEST-NET-2 address (198.51.100.1/32, RFC 5737; on `lo`, no route to
 # anywhere): resolvers asked with AI_ADDRCONFIG (libuv, so ntcore's NT4 client) find no IPv4 at
 # all on a machine whose only address is 127.0.0.1, and would not even dial loopback.
 isolated() {
-  unshare --net -- bash -c 'ip link set lo up && ip addr add 192.0.2.1/32 dev lo && exec "$@"' isolated "$@"
+  unshare --net -- bash -c 'ip link set lo up && ip addr add 198.51.100.1/32 dev lo && exec "$@"' isolated "$@"
 }
 if ! isolated true; then
   if [ "${PHIL_ALLOW_NETWORK:-0}" = 1 ]; then

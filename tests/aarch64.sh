@@ -136,7 +136,7 @@ fi
 
 # The tests get loopback only, as in test.sh.
 isolated() {
-  unshare --net -- bash -c 'ip link set lo up && ip addr add 192.0.2.1/32 dev lo && exec "$@"' isolated "$@"
+  unshare --net -- bash -c 'ip link set lo up && ip addr add 198.51.100.1/32 dev lo && exec "$@"' isolated "$@"
 }
 if ! isolated true 2>/dev/null; then
   if [ "${PHIL_ALLOW_NETWORK:-0}" = 1 ]; then
