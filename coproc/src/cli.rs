@@ -80,20 +80,30 @@ impl Cli {
             config.team = t;
         }
         config.validate()?;
-        // The camera files too (calibration, field layout), so a missing or broken one is one
-        // clear error at start, not a camera process crash-looping with backoff.
-        for (i, camera) in config.camera.iter().enumerate() {
-            camera.load(i).with_context(|| format!("camera[{i}]"))?;
-        }
         Ok(config)
     }
+}
+
+/// The camera files (calibration, field layout), checked once by the supervisor before it starts
+/// anything: a missing or broken one is one clear error at start, not a camera process
+/// crash-looping with backoff. (The camera process loads them itself; the others never read them.)
+fn check_camera_files(config: &Config) -> Result<()> {
+    for (i, camera) in config.camera.iter().enumerate() {
+        camera.load(i).with_context(|| format!("camera[{i}]"))?;
+    }
+    Ok(())
 }
 
 /// Parses the command line and runs the chosen role.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let role = cli.command.unwrap_or(Role::Run);
-    let config = match cli.effective_config() {
+    let config = match cli.effective_config().and_then(|c| {
+        if role == Role::Run {
+            check_camera_files(&c)?;
+        }
+        Ok(c)
+    }) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("phil-coproc: error: {e:#}");
