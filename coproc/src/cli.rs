@@ -148,7 +148,7 @@ fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
     match role {
         Role::Run => crate::supervisor::run(config, &signals, log),
         Role::Gateway => crate::gateway::run(config, &signals, log),
-        Role::Fusion => crate::fusion::process::run(config, &signals, log),
+        Role::Fusion => crate::fusion::run(config, &signals, log),
         Role::Publish => crate::publish::run(config, &signals, log),
         Role::Camera => crate::camera::process::run(config, &signals, log),
     }

@@ -8,6 +8,8 @@ use std::net::SocketAddr;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
+use phil_fusion::DeadReckoningParams;
+use phil_fusion::ekf::EkfConfig;
 use serde::{Deserialize, Serialize};
 
 /// The whole service config. Every process of one service instance reads the same file.
@@ -25,7 +27,7 @@ pub struct Config {
     pub fusion: FusionConfig,
     /// The EKF's noise model (used when `fusion.estimator = "ekf"`). Its `track_width_m` and
     /// `module_positions_m` are taken from `[drive]`, whatever this section says.
-    pub ekf: crate::ekf::EkfConfig,
+    pub ekf: EkfConfig,
     /// The cameras (`[[camera]]` entries, in camera-ID order); none by default. All run in one
     /// `camera` process, see [`crate::camera::process`].
     pub camera: Vec<crate::camera::config::CameraConfig>,
@@ -42,7 +44,7 @@ impl Default for Config {
             supervisor: SupervisorConfig::default(),
             drive: DriveConfig::default(),
             fusion: FusionConfig::default(),
-            ekf: crate::ekf::EkfConfig::default(),
+            ekf: EkfConfig::default(),
             camera: Vec::new(),
             nt: crate::nt4::NtConfig::default(),
         }
@@ -122,9 +124,11 @@ pub struct DriveConfig {
 
 impl Default for DriveConfig {
     fn default() -> Self {
+        // The fusion crate's default geometry (a 0.6 m square robot).
+        let ekf = EkfConfig::default();
         Self {
-            track_width_m: 0.6,
-            module_positions_m: vec![[0.3, 0.3], [0.3, -0.3], [-0.3, 0.3], [-0.3, -0.3]],
+            track_width_m: ekf.track_width_m,
+            module_positions_m: ekf.module_positions_m,
         }
     }
 }
@@ -168,18 +172,20 @@ pub enum EstimatorKind {
 }
 
 impl Default for FusionConfig {
+    /// The dead-reckoning defaults are the fusion crate's, in the config's units.
     fn default() -> Self {
+        let d = DeadReckoningParams::default();
         Self {
             estimator: EstimatorKind::Ekf,
-            gyro_extrapolate_max_ms: 50,
-            gyro_timeout_ms: 500,
-            imu_history_len: 64,
-            chassis_max_dt_ms: 250,
-            pos_noise_per_m: 0.05,
-            yaw_noise_rad_per_s: 0.01,
-            wheel_yaw_noise_per_rad: 0.1,
-            set_pose_sigma_m: 0.01,
-            set_pose_sigma_rad: 0.01,
+            gyro_extrapolate_max_ms: d.gyro_extrapolate_max_us / 1000,
+            gyro_timeout_ms: d.gyro_timeout_us / 1000,
+            imu_history_len: d.imu_history_len,
+            chassis_max_dt_ms: d.chassis_max_dt_us / 1000,
+            pos_noise_per_m: d.pos_noise_per_m,
+            yaw_noise_rad_per_s: d.yaw_noise_rad_per_s,
+            wheel_yaw_noise_per_rad: d.wheel_yaw_noise_per_rad,
+            set_pose_sigma_m: d.set_pose_sigma_m,
+            set_pose_sigma_rad: d.set_pose_sigma_rad,
         }
     }
 }
@@ -310,11 +316,31 @@ impl Config {
     }
 
     /// The EKF settings with the drivetrain geometry taken from `[drive]` (one source of truth).
-    pub fn effective_ekf(&self) -> crate::ekf::EkfConfig {
-        crate::ekf::EkfConfig {
+    pub fn effective_ekf(&self) -> EkfConfig {
+        EkfConfig {
             track_width_m: self.drive.track_width_m,
             module_positions_m: self.drive.module_positions_m.clone(),
             ..self.ekf.clone()
+        }
+    }
+
+    /// The dead-reckoning estimator's parameters: geometry from `[drive]`, gyro handling and
+    /// noise from `[fusion]`, reading limits from `[ekf]`.
+    pub fn dead_reckoning_params(&self) -> DeadReckoningParams {
+        let f = &self.fusion;
+        DeadReckoningParams {
+            track_width_m: self.drive.track_width_m,
+            module_positions_m: self.drive.module_positions_m.clone(),
+            imu_history_len: f.imu_history_len,
+            gyro_extrapolate_max_us: f.gyro_extrapolate_max_ms.saturating_mul(1000),
+            gyro_timeout_us: f.gyro_timeout_ms.saturating_mul(1000),
+            chassis_max_dt_us: f.chassis_max_dt_ms.saturating_mul(1000),
+            pos_noise_per_m: f.pos_noise_per_m,
+            yaw_noise_rad_per_s: f.yaw_noise_rad_per_s,
+            wheel_yaw_noise_per_rad: f.wheel_yaw_noise_per_rad,
+            set_pose_sigma_m: f.set_pose_sigma_m,
+            set_pose_sigma_rad: f.set_pose_sigma_rad,
+            limits: self.effective_ekf().limits(),
         }
     }
 }

@@ -4,7 +4,8 @@
 //!
 //! - [`supervisor`]: starts the others, restarts what dies, stops everything on SIGINT/SIGTERM;
 //! - [`gateway`]: the robot's UDP datagrams in, typed samples out, time-sync replies;
-//! - [`fusion`]: samples in, one pose per drive sample out;
+//! - [`fusion`]: samples in, one pose per drive sample out, from the estimators of the
+//!   `phil-fusion` crate (pure code, shared with `phil-eval` and the tests);
 //! - [`publish`]: poses and health out to the robot, and onto NetworkTables ([`nt4`]).
 //!
 //! Every timestamp inside the service is on the co-processor clock ([`clock`]).
@@ -14,7 +15,6 @@ pub mod camera;
 pub mod cli;
 pub mod clock;
 pub mod config;
-pub mod ekf;
 pub mod fusion;
 pub mod gateway;
 pub mod ipc;

@@ -8,13 +8,14 @@ use camera_common::*;
 use nalgebra::{Isometry3, Vector3};
 use phil_coproc::camera::detect::DetectorConfig;
 use phil_coproc::camera::frame::Frame;
-use phil_coproc::camera::geometry::{Mount, isometry_from_pose2d, wrap_angle};
+use phil_coproc::camera::geometry::{Mount, isometry_from_pose2d};
 use phil_coproc::camera::model::CameraModel;
 use phil_coproc::camera::pipeline::{Pipeline, PoseConfig};
 use phil_coproc::camera::render::rng::Rng;
 use phil_coproc::camera::render::scenario::look_rotation;
 use phil_coproc::camera::render::{Imaging, Renderer, Scene};
 use phil_coproc::camera::yaw::{GyroHeading, ImuYawHistory};
+use phil_fusion::angle::wrap as wrap_angle;
 use phil_wire::{ImuSample, Pose2d, Stamp, imu_valid};
 
 /// Forward-facing camera 0.25 m ahead of the robot centre, 0.45 m up, tilted up 12°.

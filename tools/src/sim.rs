@@ -9,6 +9,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
+use phil_fusion::angle;
 use phil_wire::{DriveReading, Pose2d};
 
 /// The 2026 field (REBUILT), metres.
@@ -217,7 +218,7 @@ impl Simulator {
             self.target = (self.target + 1) % self.route.len();
             return (0.0, 0.0);
         }
-        let err = wrap_angle(dy.atan2(dx) - p.yaw_rad);
+        let err = angle::wrap(dy.atan2(dx) - p.yaw_rad);
         let omega = (3.0 * err).clamp(-self.cfg.max_turn_rate_rad_s, self.cfg.max_turn_rate_rad_s);
         // Slow down for sharp heading errors and near stops that dwell.
         let stop_ahead = wp.dwell_s > 0.0;
@@ -440,17 +441,6 @@ impl VisionSim {
     }
 }
 
-/// Wraps an angle to (−π, π].
-pub fn wrap_angle(a: f64) -> f64 {
-    let mut a = a % core::f64::consts::TAU;
-    if a > core::f64::consts::PI {
-        a -= core::f64::consts::TAU;
-    } else if a <= -core::f64::consts::PI {
-        a += core::f64::consts::TAU;
-    }
-    a
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -500,7 +490,7 @@ mod tests {
             ratio > 1.0 && ratio < 1.05,
             "encoder/true distance ratio {ratio}"
         );
-        let yaw_err = wrap_angle(r.yaw_rad - sim.truth().pose.yaw_rad);
+        let yaw_err = angle::wrap(r.yaw_rad - sim.truth().pose.yaw_rad);
         assert!(yaw_err.abs() < 0.2, "gyro drifted {yaw_err} rad in 20 s");
     }
 
@@ -582,18 +572,6 @@ mod tests {
         for _ in 0..500 {
             let (ra, rb) = (a.step(0.01), b.step(0.01));
             assert_eq!(ra.yaw_rad, rb.yaw_rad);
-        }
-    }
-
-    #[test]
-    fn wrap_angle_range() {
-        for a in [-10.0, -3.2, 0.0, 3.2, 7.0, core::f64::consts::PI] {
-            let w = wrap_angle(a);
-            assert!(w > -core::f64::consts::PI - 1e-12 && w <= core::f64::consts::PI + 1e-12);
-            assert!(
-                ((a - w) / core::f64::consts::TAU).fract().abs() < 1e-9
-                    || ((a - w) / core::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
-            );
         }
     }
 }

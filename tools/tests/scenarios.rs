@@ -15,8 +15,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use phil_coproc::config::Config;
-use phil_coproc::fusion::feed::{Feeder, Input};
-use phil_coproc::fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters};
+use phil_fusion::angle::wrap;
+use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters, Feeder, Input};
 use phil_wire::{DriveReading, DriveSample, ImuSample, Pose2d, SetPose, Stamp, imu_valid};
 
 const TRACK_M: f64 = 0.6;
@@ -277,8 +277,8 @@ struct Score {
 fn estimator(name: &str) -> Box<dyn Estimator> {
     let config = Config::default();
     match name {
-        "ekf" => Box::new(EkfEstimator::from_config(&config).unwrap()),
-        "dead_reckoning" => Box::new(DeadReckoning::from_config(&config)),
+        "ekf" => Box::new(EkfEstimator::new(config.effective_ekf()).unwrap()),
+        "dead_reckoning" => Box::new(DeadReckoning::new(config.dead_reckoning_params())),
         _ => unreachable!(),
     }
 }
@@ -333,10 +333,6 @@ fn metres(v: f64) -> String {
     } else {
         format!("{v:.2e}")
     }
-}
-
-fn wrap(a: f64) -> f64 {
-    (a + PI).rem_euclid(2.0 * PI) - PI
 }
 
 // ---------------------------------------------------------------------------- scenarios

@@ -10,9 +10,10 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use phil_coproc::config::Config;
-use phil_coproc::fusion::feed::{Feeder, Input};
-use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, EkfEstimator, Estimator};
-use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle};
+use phil_fusion::angle::wrap as wrap_angle;
+use phil_fusion::{DeadReckoning, DeadReckoningParams, EkfEstimator, Estimator};
+use phil_fusion::{Feeder, Input};
+use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
 use phil_tools::stats::rms;
 use phil_wire::{DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, imu_valid};
 
@@ -88,7 +89,7 @@ fn run(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Run {
 #[test]
 fn filter_holds_5_cm_and_1_degree_through_the_impaired_match() {
     let config = Config::default();
-    let mut ekf = EkfEstimator::from_config(&config).unwrap();
+    let mut ekf = EkfEstimator::new(config.effective_ekf()).unwrap();
     let fused = run(&mut ekf, true, 150.0);
     let mut dr = DeadReckoning::new(DeadReckoningParams::default());
     let baseline = run(&mut dr, false, 150.0);
@@ -219,9 +220,9 @@ fn live_feed(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Ru
 #[test]
 fn filter_holds_with_the_live_paths_timing() {
     let config = Config::default();
-    let mut ekf = EkfEstimator::from_config(&config).unwrap();
+    let mut ekf = EkfEstimator::new(config.effective_ekf()).unwrap();
     let fused = live_feed(&mut ekf, true, 150.0);
-    let mut ekf_blind = EkfEstimator::from_config(&config).unwrap();
+    let mut ekf_blind = EkfEstimator::new(config.effective_ekf()).unwrap();
     let blind = live_feed(&mut ekf_blind, false, 150.0);
     let mut dr = DeadReckoning::new(DeadReckoningParams::default());
     let baseline = live_feed(&mut dr, false, 150.0);

@@ -74,16 +74,6 @@ pub fn isometry_from_pose2d(p: &Pose2d) -> Isometry3<f64> {
     )
 }
 
-/// Angle into (−π, π].
-pub fn wrap_angle(a: f64) -> f64 {
-    let w = a.sin().atan2(a.cos());
-    if w <= -std::f64::consts::PI {
-        w + 2.0 * std::f64::consts::PI
-    } else {
-        w
-    }
-}
-
 /// Rotation angle between two orientations, radians.
 pub fn angle_between(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
     a.angle_to(b)
@@ -171,13 +161,5 @@ mod tests {
         let back = pose2d_from_isometry(&m.field_from_robot(&cam));
         assert!((back.x_m - 3.0).abs() < 1e-12 && (back.y_m - 2.0).abs() < 1e-12);
         assert!((back.yaw_rad - 1.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn wrap_is_half_open() {
-        use std::f64::consts::PI;
-        assert!((wrap_angle(3.0 * PI) - PI).abs() < 1e-12);
-        assert!((wrap_angle(-PI) - PI).abs() < 1e-12);
-        assert!((wrap_angle(0.5) - 0.5).abs() < 1e-12);
     }
 }

@@ -9,7 +9,7 @@ use std::collections::VecDeque;
 
 use phil_wire::{Clock, ImuSample, PoseEstimate, imu_valid, pose_flags};
 
-use super::geometry::wrap_angle;
+use phil_fusion::angle;
 
 /// Recent gyro yaw readings, to interpolate the yaw at any recent instant.
 #[derive(Clone, Debug)]
@@ -94,7 +94,7 @@ impl YawOffset {
             self.samples.pop_front();
         }
         self.samples
-            .push_back((t_us, wrap_angle(offset_rad), 1.0 / (sigma_rad * sigma_rad)));
+            .push_back((t_us, angle::wrap(offset_rad), 1.0 / (sigma_rad * sigma_rad)));
     }
 
     /// Weighted circular mean over the window ending at `now_us`, and its standard error.
@@ -161,7 +161,7 @@ impl GyroHeading {
         let g = self.imu.yaw_at(t_us)?;
         let (o, se) = self.offset.estimate(t_us)?;
         Some((
-            wrap_angle(g + o),
+            angle::wrap(g + o),
             (se * se + self.extra_sigma_rad * self.extra_sigma_rad).sqrt(),
         ))
     }

@@ -18,14 +18,12 @@ use anyhow::{Context, bail};
 use clap::Parser;
 
 use phil_coproc::camera::sim_truth::TruthPublisher;
-use phil_coproc::fusion::{DeadReckoning, DeadReckoningParams, Estimator};
 use phil_coproc::{affinity, ipc};
+use phil_fusion::{DeadReckoning, DeadReckoningParams, Estimator, angle};
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
 use phil_tools::host_canary::{ComputeStalls, HostCanary, WakeupLateness};
-use phil_tools::sim::{
-    Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim, wrap_angle,
-};
+use phil_tools::sim::{Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
 use phil_tools::stats::{percentile, rms};
 use phil_wire::{
     DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, health_flags, imu_valid,
@@ -429,7 +427,7 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
             let e = (p.pose.x_m - truth.x_m).hypot(p.pose.y_m - truth.y_m);
             r.pos_err_m.push(e);
             r.yaw_err_rad
-                .push(wrap_angle(p.pose.yaw_rad - truth.yaw_rad));
+                .push(angle::wrap(p.pose.yaw_rad - truth.yaw_rad));
             r.final_error_m = e;
         }
     };
@@ -506,7 +504,7 @@ fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::
             r.baseline_pos_err_m
                 .push((b.pose.x_m - truth.x_m).hypot(b.pose.y_m - truth.y_m));
             r.baseline_yaw_err_rad
-                .push(wrap_angle(b.pose.yaw_rad - truth.yaw_rad));
+                .push(angle::wrap(b.pose.yaw_rad - truth.yaw_rad));
         }
         if truth_log.len() == truth_log.capacity() {
             truth_log.pop_front();

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use phil_coproc::ekf::EkfConfig;
+use phil_fusion::ekf::EkfConfig;
 use phil_tools::eval::{self, EvalOptions};
 
 #[derive(Parser, Debug)]

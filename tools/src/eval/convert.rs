@@ -80,7 +80,7 @@ pub fn unwrap(angles: impl Iterator<Item = f64>) -> Vec<f64> {
     for a in angles {
         match out.last() {
             None => out.push(a),
-            Some(&prev) => out.push(prev + phil_coproc::ekf::state::wrap(a - prev)),
+            Some(&prev) => out.push(prev + phil_fusion::angle::wrap(a - prev)),
         }
     }
     out
@@ -114,7 +114,7 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
         if let Some(y) = row.yaw_rad {
             let cont = match yaw_prev {
                 None => y,
-                Some((raw, c)) => c + phil_coproc::ekf::state::wrap(y - raw),
+                Some((raw, c)) => c + phil_fusion::angle::wrap(y - raw),
             };
             yaw_prev = Some((y, cont));
             s.yaw_rad = cont;
@@ -183,7 +183,7 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
             t_us: to_us(t0_s),
             clock,
         },
-        pose: Pose2d::new(p0[0], p0[1], phil_coproc::ekf::state::wrap(p0[2])),
+        pose: Pose2d::new(p0[0], p0[1], phil_fusion::angle::wrap(p0[2])),
     };
 
     // Camera fixes.
@@ -204,11 +204,11 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
             tags_unmapped += 1;
             continue;
         };
-        if cam_idx >= phil_coproc::ekf::vision::MAX_CAMERAS {
+        if cam_idx >= phil_fusion::ekf::vision::MAX_CAMERAS {
             anyhow::bail!(
                 "{}: more than {} cameras are not supported",
                 trial.dir.join("meta.json").display(),
-                phil_coproc::ekf::vision::MAX_CAMERAS
+                phil_fusion::ekf::vision::MAX_CAMERAS
             );
         }
         let cam = &trial.meta.cameras[cam_idx];

@@ -141,7 +141,7 @@ pub fn detection_fix(
         let j = Vector3::new(
             (p2[0] - pose[0]) / h,
             (p2[1] - pose[1]) / h,
-            phil_coproc::ekf::state::wrap(p2[2] - pose[2]) / h,
+            phil_fusion::angle::wrap(p2[2] - pose[2]) / h,
         );
         cov += j * j.transpose() * (s * s);
     }

@@ -22,7 +22,7 @@ pub fn errors(est: &[[f64; 3]], truth: &[[f64; 3]]) -> Errors {
     let (mut se, mut sh, mut mx, mut last) = (0.0, 0.0, 0.0f64, 0.0);
     for (e, t) in est.iter().zip(truth.iter()).take(n) {
         let d = (e[0] - t[0]).hypot(e[1] - t[1]);
-        let h = phil_coproc::ekf::state::wrap(e[2] - t[2]).to_degrees();
+        let h = phil_fusion::angle::wrap(e[2] - t[2]).to_degrees();
         se += d * d;
         sh += h * h;
         mx = mx.max(d);

@@ -22,9 +22,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use phil_coproc::ekf::{EkfConfig, EkfCounters};
-use phil_coproc::fusion::EkfEstimator;
-use phil_coproc::fusion::feed::{Feeder, Input};
+use phil_fusion::EkfEstimator;
+use phil_fusion::ekf::{EkfConfig, EkfCounters};
+use phil_fusion::{Feeder, Input};
 use serde_json::{Value, json};
 
 use convert::{Inputs, truth_at, unwrap};

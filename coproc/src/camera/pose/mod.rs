@@ -9,9 +9,7 @@ pub mod planar;
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point3, SMatrix, Translation3, Vector6};
 use phil_wire::Pose2d;
 
-use super::geometry::{
-    Mount, plane_corners, pose2d_from_isometry, tag_corners, tag_from_plane, wrap_angle,
-};
+use super::geometry::{Mount, plane_corners, pose2d_from_isometry, tag_corners, tag_from_plane};
 
 /// Iterations LM may take; it converges in a handful from an IPPE start.
 const MAX_ITERATIONS: usize = 30;
@@ -222,7 +220,7 @@ pub fn robot_pose(
         let b = pose_of(&(-d));
         g[(0, k)] = (a.x_m - b.x_m) / (2.0 * h);
         g[(1, k)] = (a.y_m - b.y_m) / (2.0 * h);
-        g[(2, k)] = wrap_angle(a.yaw_rad - b.yaw_rad) / (2.0 * h);
+        g[(2, k)] = phil_fusion::angle::wrap(a.yaw_rad - b.yaw_rad) / (2.0 * h);
     }
     let cov = g * covariance * g.transpose();
     (center, 0.5 * (cov + cov.transpose()))

@@ -9,7 +9,8 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use phil_wire::Pose2d;
 
-use crate::camera::geometry::{Mount, isometry_from_pose2d, wrap_angle};
+use crate::camera::geometry::{Mount, isometry_from_pose2d};
+use phil_fusion::angle;
 
 /// A planar solution.
 #[derive(Clone, Copy, Debug)]
@@ -54,7 +55,7 @@ impl Problem<'_> {
             out.push(self.focal_px[0] * (p.x / p.z - o[0]));
             out.push(self.focal_px[1] * (p.y / p.z - o[1]));
         }
-        out.push(wrap_angle(x[2] - self.prior.yaw_rad) * self.sigma_px / self.prior.sigma_rad);
+        out.push(angle::wrap(x[2] - self.prior.yaw_rad) * self.sigma_px / self.prior.sigma_rad);
         Some(())
     }
 }
@@ -169,7 +170,7 @@ fn refine(p: &Problem, start: Vector3<f64>) -> Option<PlanarSolution> {
         return None;
     }
     Some(PlanarSolution {
-        pose: Pose2d::new(x[0], x[1], wrap_angle(x[2])),
+        pose: Pose2d::new(x[0], x[1], angle::wrap(x[2])),
         covariance: cov,
         rms_px: (px_cost / p.points.len() as f64).sqrt(),
         cost: c,

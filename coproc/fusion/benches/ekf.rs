@@ -4,13 +4,13 @@
 //! about timing.
 //!
 //! ```sh
-//! cargo bench -p phil-coproc --bench ekf
+//! cargo bench -p phil-fusion --bench ekf
 //! ```
 
 use std::hint::black_box;
 use std::time::Instant;
 
-use phil_coproc::ekf::{Ekf, EkfConfig};
+use phil_fusion::ekf::{Ekf, EkfConfig};
 use phil_wire::{
     DriveReading, DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, imu_valid,
 };

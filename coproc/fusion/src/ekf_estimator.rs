@@ -2,9 +2,8 @@
 
 use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
 
-use super::{Estimator, EstimatorCounters};
-use crate::config::Config;
-use crate::ekf::{Ekf, EkfCounters};
+use crate::ekf::{Ekf, EkfConfig, EkfCounters};
+use crate::{Estimator, EstimatorCounters};
 
 /// [`Ekf`] as an [`Estimator`].
 pub struct EkfEstimator {
@@ -12,15 +11,9 @@ pub struct EkfEstimator {
 }
 
 impl EkfEstimator {
-    /// Builds the filter from the service config (geometry from `[drive]`, noise from `[ekf]`).
-    pub fn from_config(config: &Config) -> anyhow::Result<Self> {
-        let ekf = Ekf::new(config.effective_ekf()).map_err(|e| anyhow::anyhow!("[ekf]: {e}"))?;
-        Ok(Self { ekf })
-    }
-
-    /// Builds the filter from its own config.
-    pub fn new(cfg: crate::ekf::EkfConfig) -> anyhow::Result<Self> {
-        let ekf = Ekf::new(cfg).map_err(|e| anyhow::anyhow!("[ekf]: {e}"))?;
+    /// Builds the filter; an invalid config is an error naming the `[ekf]` key.
+    pub fn new(cfg: EkfConfig) -> Result<Self, String> {
+        let ekf = Ekf::new(cfg).map_err(|e| format!("[ekf]: {e}"))?;
         Ok(Self { ekf })
     }
 

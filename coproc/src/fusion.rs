@@ -5,13 +5,12 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 
-use super::feed::{Feeder, Input};
-use super::{DeadReckoning, EkfEstimator, Estimator};
 use crate::clock::monotonic_us;
 use crate::config::{Config, EstimatorKind};
 use crate::ipc::{self, Ipc};
 use crate::logging::Log;
 use crate::signals::Signals;
+use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, Feeder, Input};
 
 /// Even without a wake-up, look at the inputs this often: samples published while this process
 /// was (re)starting arrive before its listener existed.
@@ -53,9 +52,12 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     };
 
     let (mut estimator, name): (Box<dyn Estimator>, &str) = match config.fusion.estimator {
-        EstimatorKind::Ekf => (Box::new(EkfEstimator::from_config(config)?), "ekf"),
+        EstimatorKind::Ekf => (
+            Box::new(EkfEstimator::new(config.effective_ekf()).map_err(anyhow::Error::msg)?),
+            "ekf",
+        ),
         EstimatorKind::DeadReckoning => (
-            Box::new(DeadReckoning::from_config(config)),
+            Box::new(DeadReckoning::new(config.dead_reckoning_params())),
             "dead reckoning",
         ),
     };

@@ -53,7 +53,7 @@ impl Sim {
         let ym = self.yaw + 0.5 * w * dt;
         self.x += v * dt * ym.cos();
         self.y += v * dt * ym.sin();
-        self.yaw = state::wrap(self.yaw + w * dt);
+        self.yaw = crate::angle::wrap(self.yaw + w * dt);
         self.left += (v - 0.5 * w * self.track) * dt;
         self.right += (v + 0.5 * w * self.track) * dt;
         self.t_us += dt_us;
@@ -614,7 +614,7 @@ fn catch_up_run(consistent: bool) -> (f64, f64, f64, EkfCounters) {
     assert!(e.pose.is_finite() && ekf.latest().f.covariance_ok());
     (
         (e.pose.x_m - sim.x).hypot(e.pose.y_m - sim.y),
-        state::wrap(e.pose.yaw_rad - sim.yaw).abs(),
+        crate::angle::wrap(e.pose.yaw_rad - sim.yaw).abs(),
         ekf.state().0[KT],
         *ekf.counters(),
     )

@@ -1,7 +1,8 @@
 //! Drivetrain readings → the robot's mean body twist over one odometry interval.
 
-use nalgebra::{Matrix3, Vector3};
-use phil_wire::DriveReading;
+use phil_wire::{DriveReading, ModuleState};
+
+use crate::kinematics;
 
 use super::config::EkfConfig;
 
@@ -13,9 +14,10 @@ pub enum DriveKind {
     ChassisSpeeds,
 }
 
-/// Mean body-frame velocity over an interval (or, for chassis speeds, at an instant).
+/// What the wheels say of the robot's motion: its mean body-frame velocity over an interval (or,
+/// for chassis speeds, at an instant), with how far to trust it.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Twist {
+pub struct WheelVelocity {
     pub vx_mps: f64,
     pub vy_mps: f64,
     /// Yaw rate as the wheels see it (differential: with the nominal track width).
@@ -56,7 +58,7 @@ pub enum TwistError {
     NoTime,
 }
 
-/// Twist over `(t_a, t_b]` from two integrated readings. Distances are used, not the speed
+/// WheelVelocity over `(t_a, t_b]` from two integrated readings. Distances are used, not the speed
 /// fields: the integrated distance is exact however the stamps jitter; speeds are a fallback for
 /// robots that send zero distances.
 pub fn interval_twist(
@@ -64,7 +66,7 @@ pub fn interval_twist(
     a: &DriveReading,
     b: &DriveReading,
     dt_s: f64,
-) -> Result<Twist, TwistError> {
+) -> Result<WheelVelocity, TwistError> {
     if dt_s <= 0.0 {
         return Err(TwistError::NoTime);
     }
@@ -94,7 +96,7 @@ pub fn interval_twist(
                 reading_speed_var(cfg, vl, dt_s),
                 reading_speed_var(cfg, vr, dt_s),
             );
-            Ok(Twist {
+            Ok(WheelVelocity {
                 vx_mps: 0.5 * (vl + vr),
                 vy_mps: 0.0,
                 w_rad_s: (vr - vl) / cfg.track_width_m,
@@ -126,67 +128,45 @@ pub fn interval_twist(
             if n < 2 || n != cfg.module_positions_m.len() || n > ma.len() {
                 return Err(TwistError::ModuleCount);
             }
-            // Least squares rigid motion: module i moves by d_i (dx + dy·ẑ×r_i + dθ ẑ×r_i).
-            let mut ata = Matrix3::<f64>::zeros();
-            let mut atb = Vector3::<f64>::zeros();
             let mut disp = [[0.0f64; 2]; phil_wire::MAX_MODULES];
             let mut moving = false;
             for i in 0..n {
-                let [px, py] = cfg.module_positions_m[i];
-                let d = mb[i].distance_m - ma[i].distance_m;
-                let (sa, ca_) = ma[i].angle_rad.sin_cos();
-                let (sb, cb_) = mb[i].angle_rad.sin_cos();
-                // Mean steering direction over the interval.
-                let (mut dc, mut ds) = (ca_ + cb_, sa + sb);
-                let norm = (dc * dc + ds * ds).sqrt();
-                if norm > 1e-9 {
-                    dc /= norm;
-                    ds /= norm;
-                } else {
-                    dc = cb_;
-                    ds = sb;
+                disp[i] = kinematics::module_displacement(&ma[i], &mb[i]);
+                // Robots that send zero distances: the mean reported speed along the same
+                // direction.
+                if ma[i].distance_m == 0.0 && mb[i].distance_m == 0.0 {
+                    let dir = kinematics::module_displacement(
+                        &ModuleState {
+                            distance_m: 0.0,
+                            ..ma[i]
+                        },
+                        &ModuleState {
+                            distance_m: 1.0,
+                            ..mb[i]
+                        },
+                    );
+                    let dist = 0.5 * (ma[i].speed_mps + mb[i].speed_mps) * dt_s;
+                    disp[i] = [dir[0] * dist, dir[1] * dist];
                 }
-                let mut dist = d;
-                if d == 0.0 && ma[i].distance_m == 0.0 && mb[i].distance_m == 0.0 {
-                    dist = 0.5 * (ma[i].speed_mps + mb[i].speed_mps) * dt_s;
-                }
-                disp[i] = [dist * dc, dist * ds];
-                moving |= dist.abs() / dt_s > still;
-                let rows = [([1.0, 0.0, -py], disp[i][0]), ([0.0, 1.0, px], disp[i][1])];
-                for (row, rhs) in rows {
-                    let r = Vector3::from(row);
-                    ata += r * r.transpose();
-                    atb += r * rhs;
-                }
+                moving |= disp[i][0].hypot(disp[i][1]) / dt_s > still;
             }
-            let sol = ata
-                .try_inverse()
-                .map(|inv| inv * atb)
+            let fit = kinematics::fit_modules(&cfg.module_positions_m[..n], &disp[..n])
                 .ok_or(TwistError::ModuleCount)?;
             // Reading noise: every displacement component carries its module's speed variance
             // (× dt², in distance units); least squares propagates it as var · (AᵀA)⁻¹.
-            let mean_var = (0..n)
-                .map(|i| {
-                    let speed = disp[i][0].hypot(disp[i][1]) / dt_s;
-                    reading_speed_var(cfg, speed, dt_s)
-                })
+            let mean_var = disp[..n]
+                .iter()
+                .map(|d| reading_speed_var(cfg, d[0].hypot(d[1]) / dt_s, dt_s))
                 .sum::<f64>()
                 / n as f64;
-            let cov = ata.try_inverse().unwrap_or_else(Matrix3::identity) * mean_var;
-            let mut sq = 0.0;
-            for (i, d) in disp.iter().enumerate().take(n) {
-                let [px, py] = cfg.module_positions_m[i];
-                let ex = sol[0] - sol[2] * py - d[0];
-                let ey = sol[1] + sol[2] * px - d[1];
-                sq += ex * ex + ey * ey;
-            }
-            Ok(Twist {
-                vx_mps: sol[0] / dt_s,
-                vy_mps: sol[1] / dt_s,
-                w_rad_s: sol[2] / dt_s,
+            let cov = fit.normal_inverse * mean_var;
+            Ok(WheelVelocity {
+                vx_mps: fit.twist.dx_m / dt_s,
+                vy_mps: fit.twist.dy_m / dt_s,
+                w_rad_s: fit.twist.dtheta_rad / dt_s,
                 kind: DriveKind::Modules,
                 moving,
-                module_residual_mps: (sq / n as f64).sqrt() / dt_s,
+                module_residual_mps: fit.residual_rms_m / dt_s,
                 dt_s,
                 reading_var: [cov[(0, 0)], cov[(1, 1)], cov[(2, 2)]],
             })
@@ -199,13 +179,13 @@ pub fn interval_twist(
 }
 
 /// Chassis speeds are instantaneous: they measure the velocity at their own stamp.
-pub fn chassis_twist(cfg: &EkfConfig, r: &DriveReading) -> Twist {
+pub fn chassis_twist(cfg: &EkfConfig, r: &DriveReading) -> WheelVelocity {
     match *r {
         DriveReading::ChassisSpeeds {
             vx_mps,
             vy_mps,
             omega_rad_s,
-        } => Twist {
+        } => WheelVelocity {
             vx_mps,
             vy_mps,
             w_rad_s: omega_rad_s,
@@ -216,7 +196,7 @@ pub fn chassis_twist(cfg: &EkfConfig, r: &DriveReading) -> Twist {
             dt_s: 0.0,
             reading_var: [0.0; 3],
         },
-        _ => Twist {
+        _ => WheelVelocity {
             vx_mps: 0.0,
             vy_mps: 0.0,
             w_rad_s: 0.0,

@@ -3,7 +3,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::config::EkfConfig;
-use super::state::wrap;
+use crate::angle::wrap;
 
 /// Cameras tracked separately (by `VisionFix::camera_id`); fixes from higher ids are invalid.
 pub const MAX_CAMERAS: usize = 8;

@@ -8,7 +8,7 @@
 
 use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
 
-use super::Estimator;
+use crate::Estimator;
 
 /// One input as the fusion process receives it.
 #[derive(Clone, Copy, Debug)]

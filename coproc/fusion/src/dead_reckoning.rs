@@ -3,15 +3,14 @@
 //! This is the baseline the EKF must beat, and the fallback that needs no cameras: it is exact
 //! for exact inputs, so its tests pin down frames, signs and timing once and for all.
 
-use std::f64::consts::{PI, TAU};
-
 use phil_wire::{DriveReading, DriveSample, ImuSample, Pose2d, PoseEstimate, SetPose, pose_flags};
 
-use super::gyro::{GyroHistory, PushRejected};
-use super::kinematics::{self, Twist};
-use super::{Estimator, EstimatorCounters};
-use crate::config::Config;
+use crate::angle::wrap;
+use crate::ekf::EkfConfig;
 use crate::ekf::limits::{Limits, WheelBaseline};
+use crate::gyro::{GyroHistory, PushRejected};
+use crate::kinematics::{self, Twist};
+use crate::{Estimator, EstimatorCounters};
 
 /// Everything [`DeadReckoning`] needs from the config, in its own units.
 #[derive(Clone, Debug, PartialEq)]
@@ -31,28 +30,24 @@ pub struct DeadReckoningParams {
     pub limits: Limits,
 }
 
-impl From<&Config> for DeadReckoningParams {
-    fn from(c: &Config) -> Self {
-        Self {
-            track_width_m: c.drive.track_width_m,
-            module_positions_m: c.drive.module_positions_m.clone(),
-            imu_history_len: c.fusion.imu_history_len,
-            gyro_extrapolate_max_us: c.fusion.gyro_extrapolate_max_ms.saturating_mul(1000),
-            gyro_timeout_us: c.fusion.gyro_timeout_ms.saturating_mul(1000),
-            chassis_max_dt_us: c.fusion.chassis_max_dt_ms.saturating_mul(1000),
-            pos_noise_per_m: c.fusion.pos_noise_per_m,
-            yaw_noise_rad_per_s: c.fusion.yaw_noise_rad_per_s,
-            wheel_yaw_noise_per_rad: c.fusion.wheel_yaw_noise_per_rad,
-            set_pose_sigma_m: c.fusion.set_pose_sigma_m,
-            set_pose_sigma_rad: c.fusion.set_pose_sigma_rad,
-            limits: c.effective_ekf().limits(),
-        }
-    }
-}
-
+/// The service's defaults (`[fusion]` and `[ekf]` of an empty config are built from these).
 impl Default for DeadReckoningParams {
     fn default() -> Self {
-        Self::from(&Config::default())
+        let ekf = EkfConfig::default();
+        Self {
+            track_width_m: ekf.track_width_m,
+            module_positions_m: ekf.module_positions_m.clone(),
+            imu_history_len: 64,
+            gyro_extrapolate_max_us: 50_000,
+            gyro_timeout_us: 500_000,
+            chassis_max_dt_us: 250_000,
+            pos_noise_per_m: 0.05,
+            yaw_noise_rad_per_s: 0.01,
+            wheel_yaw_noise_per_rad: 0.1,
+            set_pose_sigma_m: 0.01,
+            set_pose_sigma_rad: 0.01,
+            limits: ekf.limits(),
+        }
     }
 }
 
@@ -110,10 +105,6 @@ impl DeadReckoning {
         }
     }
 
-    pub fn from_config(c: &Config) -> Self {
-        Self::new(DeadReckoningParams::from(c))
-    }
-
     /// Robot-frame motion from `last` to `now`, or `None` when the two cannot be differenced
     /// (different drive kinds or module counts, a too-long chassis-speeds gap, degenerate modules).
     fn motion(&self, last: &LastDrive, now: &DriveSample) -> Option<Twist> {
@@ -148,9 +139,7 @@ impl DeadReckoning {
                 let n = c1 as usize;
                 let mut disp = [[0.0; 2]; phil_wire::MAX_MODULES];
                 for i in 0..n {
-                    let ds = m1[i].distance_m - m0[i].distance_m;
-                    let (s, c) = m1[i].angle_rad.sin_cos();
-                    disp[i] = [ds * c, ds * s];
+                    disp[i] = kinematics::module_displacement(&m0[i], &m1[i]);
                 }
                 kinematics::modules(&self.p.module_positions_m[..n], &disp[..n])
             }
@@ -226,7 +215,7 @@ impl DeadReckoning {
         covariance[8] = self.var[2];
         PoseEstimate {
             stamp: d.stamp,
-            pose: Pose2d::new(self.pose.x_m, self.pose.y_m, wrap_angle(self.pose.yaw_rad)),
+            pose: Pose2d::new(self.pose.x_m, self.pose.y_m, wrap(self.pose.yaw_rad)),
             covariance,
             vx_mps: self.vel[0],
             vy_mps: self.vel[1],
@@ -415,15 +404,11 @@ impl Estimator for DeadReckoning {
     }
 }
 
-/// Wraps an angle into [-π, π).
-pub fn wrap_angle(a: f64) -> f64 {
-    (a + PI).rem_euclid(TAU) - PI
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use phil_wire::{ModuleState, Stamp, imu_valid};
+    use std::f64::consts::PI;
 
     const STEP_US: u64 = 20_000;
 
@@ -493,7 +478,7 @@ mod tests {
         assert!(
             close(p.pose.x_m, x, tol)
                 && close(p.pose.y_m, y, tol)
-                && close(wrap_angle(p.pose.yaw_rad - yaw), 0.0, tol),
+                && close(wrap(p.pose.yaw_rad - yaw), 0.0, tol),
             "pose {:?} != ({x}, {y}, {yaw})",
             p.pose
         );

@@ -104,11 +104,12 @@ use phil_wire::{
 };
 use serde::Serialize;
 
+use crate::angle::wrap;
 pub use config::EkfConfig;
-use drive::{DriveKind, Twist};
+use drive::{DriveKind, WheelVelocity};
 use imu::ImuPre;
 use limits::{Limits, WheelBaseline};
-use state::{BG, Filter, KS, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y, wrap};
+use state::{BG, Filter, KS, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y};
 use vision::{CHI2_1DOF_999, CHI2_3DOF_999, CameraStats, MAX_CAMERAS, Reloc, RelocBuffer};
 
 /// Measurements rejected by the χ² gate (or unusable), per source.
@@ -195,10 +196,10 @@ struct Core {
     f: Filter,
     psi_known: bool,
     imu: ImuPre,
-    /// Twist of the current odometry interval (known when the next drive sample is in).
-    twist: Option<Twist>,
+    /// WheelVelocity of the current odometry interval (known when the next drive sample is in).
+    twist: Option<WheelVelocity>,
     /// The twist before `twist`, and where `twist`'s interval starts.
-    prev_twist: Option<Twist>,
+    prev_twist: Option<WheelVelocity>,
     twist_from_us: u64,
     /// Reading-noise variances beyond the floors of the twist last applied
     /// ([`reading_excess_var`]).
@@ -661,7 +662,7 @@ fn cov_ok(c: &[f64; 9]) -> bool {
 
 /// Variances of one odometry interval's `vx`, `vy`, `w` at the configured noise floors (wheel
 /// speed, lateral, yaw rate; they cover the readings' quantisation at a normal loop period).
-fn wheel_floor_var(cfg: &EkfConfig, tw: &Twist) -> [f64; 3] {
+fn wheel_floor_var(cfg: &EkfConfig, tw: &WheelVelocity) -> [f64; 3] {
     let sv2 = |v: f64| cfg.wheel_speed_sigma_mps.powi(2) + (cfg.wheel_speed_sigma_frac * v).powi(2);
     let sl2 = match tw.kind {
         DriveKind::Differential => cfg.wheel_lateral_sigma_mps.powi(2),
@@ -672,10 +673,10 @@ fn wheel_floor_var(cfg: &EkfConfig, tw: &Twist) -> [f64; 3] {
     [sv2(tw.vx_mps), sl2, sw2]
 }
 
-/// The part of an interval's reading noise ([`Twist::reading_var`], ∝ 1/dt²) that the floors
+/// The part of an interval's reading noise ([`WheelVelocity::reading_var`], ∝ 1/dt²) that the floors
 /// do not already cover: zero at a normal loop period, dominant for samples microseconds apart
 /// (a late robot loop catching up), where one encoder count is metres per second.
-fn reading_excess_var(cfg: &EkfConfig, tw: &Twist) -> [f64; 3] {
+fn reading_excess_var(cfg: &EkfConfig, tw: &WheelVelocity) -> [f64; 3] {
     let floor = wheel_floor_var(cfg, tw);
     std::array::from_fn(|i| (tw.reading_var[i] - floor[i]).max(0.0))
 }
@@ -874,7 +875,7 @@ impl Core {
     /// *measurement* of a random-walk state would. A twist that fails the χ² gate against the
     /// prediction is physically implausible (slip, collision): it flags slip, and while slipping
     /// the wheels become an ordinary, heavily inflated measurement of a persistent velocity.
-    fn wheel_update(&mut self, cfg: &EkfConfig, t_us: u64, tw: &Twist) {
+    fn wheel_update(&mut self, cfg: &EkfConfig, t_us: u64, tw: &WheelVelocity) {
         let [sv2, sl2, sw2] = wheel_floor_var(cfg, tw);
         let (sv, sl, sw) = (sv2.sqrt(), sl2.sqrt(), sw2.sqrt());
         let x = self.f.x;
@@ -1079,7 +1080,7 @@ impl Core {
     /// The wheels' twist over the time just before `t_us`, which an IMU sample at `t_us`
     /// describes: at a drive sample's own stamp that is the interval that ends there, not the one
     /// that starts (after a 100 ms stall they differ by the whole stall's acceleration).
-    fn twist_before(&self, t_us: u64) -> Option<Twist> {
+    fn twist_before(&self, t_us: u64) -> Option<WheelVelocity> {
         if t_us <= self.twist_from_us {
             self.prev_twist.or(self.twist)
         } else {

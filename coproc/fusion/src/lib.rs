@@ -1,18 +1,27 @@
-//! Sensor fusion: IMU, drive and SetPose samples (all on the co-processor clock) in, poses out.
+//! # phil-fusion
 //!
-//! The estimator is pure library code behind [`Estimator`], so it is unit tested without any
-//! IPC, and the EKF can replace [`DeadReckoning`] without touching the process around it
-//! ([`process`]).
+//! phil's pose estimators as pure code: samples in (every stamp on the co-processor clock),
+//! poses out, with no I/O and no clock of its own. The live fusion process (`phil-coproc`),
+//! `phil-eval`'s replays and every test use this crate unchanged.
+//!
+//! - [`Estimator`]: what the fusion process drives; [`EkfEstimator`] (the filter, [`ekf`]) and
+//!   [`DeadReckoning`] (wheels + gyro, the baseline) implement it.
+//! - [`Feeder`]: the one order in which inputs reach an estimator.
+//! - [`kinematics`]: wheel and module motion to robot motion; [`angle`]: the one angle wrap.
+//!
+//! Frames are WPILib's: field x along the long side, y left, yaw counter-clockwise from +x.
 
+pub mod angle;
 mod dead_reckoning;
+pub mod ekf;
 mod ekf_estimator;
-pub mod feed;
+mod feed;
 pub mod gyro;
 pub mod kinematics;
-pub mod process;
 
 pub use dead_reckoning::{DeadReckoning, DeadReckoningParams};
 pub use ekf_estimator::EkfEstimator;
+pub use feed::{Feeder, Input};
 
 use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
 
@@ -29,7 +38,7 @@ pub trait Estimator {
     /// A new client session (the robot program restarted): the next drive sample starts a new
     /// wheel baseline; the pose carries on.
     fn on_new_session(&mut self) {}
-    /// An absolute fix (camera). Dead reckoning has no use for it; the EKF will.
+    /// An absolute fix (camera). Dead reckoning ignores it; the EKF fuses it at its stamp.
     fn on_vision(&mut self, _fix: &VisionFix) {}
     /// What was ignored and why, for health reporting.
     fn counters(&self) -> EstimatorCounters;

@@ -3,6 +3,7 @@
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use super::config::EkfConfig;
+use crate::angle::wrap;
 
 /// Number of states.
 pub const N: usize = 10;
@@ -32,17 +33,6 @@ pub const KS: usize = 9;
 
 pub type Vec9 = SVector<f64, N>;
 pub type Mat9 = SMatrix<f64, N, N>;
-
-/// Wraps an angle to (−π, π].
-pub fn wrap(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    if a.is_finite() && (a <= -PI || a > PI) {
-        let r = (a + PI).rem_euclid(TAU) - PI;
-        if r <= -PI { r + TAU } else { r }
-    } else {
-        a
-    }
-}
 
 /// Why an update was not applied.
 #[derive(Clone, Copy, Debug, PartialEq)]
