@@ -2,13 +2,24 @@
 //!
 //! The live fusion process, `phil-eval` and the simulator tests all feed through [`Feeder`], so a
 //! replay is the live filter. Inputs that arrived together (one batch) are ordered by
-//! [`Input::order_key`]; the EKF itself then puts every input at its stamp in its history (its
-//! own rank at equal stamps, [`crate::ekf`]), so for it this order only decides which pose a
-//! drive sample gets out first, while dead reckoning, which has no history, depends on it.
+//! [`Input::order_key`]; the EKF itself then puts every input at its stamp in its history, in
+//! [`Kind`] order at equal stamps, so for it this order only decides which pose a drive sample
+//! gets out first, while dead reckoning, which has no history, depends on it.
 
 use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
 
 use crate::Estimator;
+
+/// The kinds of input, in the order they take at equal stamps: the gyro is known before a reset,
+/// and a reset before the drive sample it applies to (dead reckoning reads the gyro at the drive
+/// sample's stamp; the EKF's history uses the same order), camera fixes last.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Kind {
+    Imu,
+    SetPose,
+    Drive,
+    Vision,
+}
 
 /// One input as the fusion process receives it.
 #[derive(Clone, Copy, Debug)]
@@ -20,18 +31,30 @@ pub enum Input {
 }
 
 impl Input {
+    pub fn kind(&self) -> Kind {
+        match self {
+            Input::Imu(_) => Kind::Imu,
+            Input::SetPose(_) => Kind::SetPose,
+            Input::Drive(_) => Kind::Drive,
+            Input::Vision(_) => Kind::Vision,
+        }
+    }
+
+    /// The input's stamp (co-processor clock).
+    pub fn t_us(&self) -> u64 {
+        match self {
+            Input::Imu(s) => s.stamp.t_us,
+            Input::SetPose(s) => s.stamp.t_us,
+            Input::Drive(s) => s.stamp.t_us,
+            Input::Vision(s) => s.stamp.t_us,
+        }
+    }
+
     /// Camera fixes last: one is tens of ms old when it arrives and rewinds the filter, so the
     /// pose for a drive sample in the same batch goes out first (the next pose has the fix; the
-    /// filter's state is the same in any order). Otherwise time first; at equal stamps the gyro
-    /// is known before a reset, and a reset before the drive sample it applies to (dead
-    /// reckoning reads the gyro at the drive sample's stamp).
-    pub fn order_key(&self) -> (bool, u64, u8) {
-        match self {
-            Input::Imu(s) => (false, s.stamp.t_us, 0),
-            Input::SetPose(s) => (false, s.stamp.t_us, 1),
-            Input::Drive(s) => (false, s.stamp.t_us, 3),
-            Input::Vision(s) => (true, s.stamp.t_us, 2),
-        }
+    /// filter's state is the same in any order). Otherwise time first, then [`Kind`].
+    pub fn order_key(&self) -> (bool, u64, Kind) {
+        (self.kind() == Kind::Vision, self.t_us(), self.kind())
     }
 }
 

@@ -105,6 +105,7 @@ use phil_wire::{
 use serde::Serialize;
 
 use crate::angle::wrap;
+use crate::feed::Kind;
 pub use config::EkfConfig;
 use drive::{DriveKind, WheelVelocity};
 use imu::ImuPre;
@@ -241,14 +242,13 @@ enum Input {
 }
 
 impl Input {
-    /// Order of inputs with equal stamps: a reset first, then the wheels (they define the motion
-    /// up to that instant), then the IMU, then fixes.
-    fn rank(&self) -> u8 {
+    /// Order of inputs with equal stamps: the one the feeder uses ([`Kind`]).
+    fn rank(&self) -> Kind {
         match self {
-            Input::SetPose(_) => 0,
-            Input::Drive(_) => 1,
-            Input::Imu(_) => 2,
-            Input::Vision(_) => 3,
+            Input::SetPose(_) => Kind::SetPose,
+            Input::Drive(_) => Kind::Drive,
+            Input::Imu(_) => Kind::Imu,
+            Input::Vision(_) => Kind::Vision,
         }
     }
     fn same(&self, other: &Input) -> bool {
@@ -271,7 +271,7 @@ const CHECKPOINT_EVERY: usize = 16;
 #[derive(Debug)]
 struct Entry {
     t_us: u64,
-    rank: u8,
+    rank: Kind,
     input: Input,
     /// A drive sample with no earlier one within `history_s`: its odometry starts afresh (the
     /// interval before it is unknown), and the sample before it never gets an interval.
