@@ -11,6 +11,7 @@ use crate::ipc::{self, Ipc};
 use crate::logging::Log;
 use crate::signals::Signals;
 use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, Feeder, Input};
+use phil_wire::PoseEstimate;
 
 /// Even without a wake-up, look at the inputs this often: samples published while this process
 /// was (re)starting arrive before its listener existed.
@@ -33,6 +34,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let poses = ipc::publisher(&node, inst, &ipc::POSE)?;
     let wake_publish = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
     let counters_out = ipc::publisher(&node, inst, &ipc::FUSION_COUNTERS)?;
+    let last_pose = ipc::subscriber(&node, inst, &ipc::LAST_POSE)?;
     let mut totals = phil_wire::FusionCounters::default();
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -61,6 +63,28 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             "dead reckoning",
         ),
     };
+    // A restarted fusion carries on from the last pose the previous run published; inputs
+    // stamped before it (the topics' history hands them over again) were that run's.
+    let mut resume_from_us = 0;
+    if crate::launch::is_restart() {
+        match wait_for_last_pose(&last_pose, signals)? {
+            Some(p) => {
+                estimator.on_resume(&p);
+                resume_from_us = p.stamp.t_us;
+                log.say(format_args!(
+                    "restarted: resuming from the last published pose ({:.3}, {:.3}, {:.1}°)",
+                    p.pose.x_m,
+                    p.pose.y_m,
+                    p.pose.yaw_rad.to_degrees()
+                ));
+            }
+            None => log.say(format_args!(
+                "restarted, but no last pose was published: starting from the origin"
+            )),
+        }
+    }
+    drop(last_pose);
+    let mut previous_run_inputs: u64 = 0;
     let mut batch = Feeder::new();
     let mut seq: u32 = 0;
     // A restarted fusion is a new epoch: the client takes its poses at once (seq starts over).
@@ -81,18 +105,25 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             }
             session = Some(id);
         }
+        let mut take = |input: Input| {
+            if input.t_us() < resume_from_us {
+                previous_run_inputs += 1;
+            } else {
+                batch.push(input);
+            }
+        };
         while let Some(s) = imu.receive().context("receiving imu")? {
-            batch.push(Input::Imu(*s));
+            take(Input::Imu(*s));
         }
         while let Some(s) = set_pose.receive().context("receiving set_pose")? {
-            batch.push(Input::SetPose(*s));
+            take(Input::SetPose(*s));
         }
         while let Some(s) = vision.receive().context("receiving vision")? {
-            batch.push(Input::Vision(*s));
+            take(Input::Vision(*s));
             totals.vision_received += 1;
         }
         while let Some(s) = drive.receive().context("receiving drive")? {
-            batch.push(Input::Drive(*s));
+            take(Input::Drive(*s));
             totals.drive_received += 1;
         }
         if batch.is_empty() {
@@ -129,7 +160,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     log.say(format_args!(
         "stopping: {seq} poses, {} drive samples out of order, {} rejected; vision fixes {} \
          received, {} accepted, {} rejected, {} too old; {new_sessions} new client sessions; \
-         {errors} send errors",
+         {errors} send errors; {previous_run_inputs} inputs of the previous run skipped",
         c.drive_out_of_order,
         c.drive_rejected,
         totals.vision_received,
@@ -138,4 +169,23 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         c.vision_too_old
     ));
     Ok(())
+}
+
+/// How long a restarted fusion waits for publish to hand over the last pose (publish does so
+/// within its 50 ms housekeeping period; the robot's samples queue meanwhile).
+const LAST_POSE_WAIT: Duration = Duration::from_millis(300);
+
+/// The last pose publish kept, if it has one, within [`LAST_POSE_WAIT`].
+fn wait_for_last_pose(
+    last_pose: &iceoryx2::port::subscriber::Subscriber<Ipc, PoseEstimate, ()>,
+    signals: &Signals,
+) -> Result<Option<PoseEstimate>> {
+    let until = std::time::Instant::now() + LAST_POSE_WAIT;
+    while std::time::Instant::now() < until && !signals.terminate_requested() {
+        if let Some(p) = last_pose.receive().context("receiving last pose")? {
+            return Ok(Some(*p));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(None)
 }

@@ -30,10 +30,6 @@ use ingest::{Ingest, Sink};
 /// `recv` still stops the process promptly. (A signal during `recv` interrupts it at once.)
 const MAX_RECV_WAIT: Duration = Duration::from_millis(250);
 
-/// Environment variable through which the supervisor tells children when the service started
-/// (co-processor clock, µs), so health reports service uptime across child restarts.
-pub const STARTED_ENV: &str = "PHIL_COPROC_STARTED_US";
-
 /// Binds the robot-facing socket with a big receive buffer, so bursts queue instead of dropping.
 ///
 /// Deliberately without SO_REUSEADDR: UDP has no TIME_WAIT, so a restarted gateway rebinds at once
@@ -102,10 +98,7 @@ impl Sink for Outputs<'_> {
 
 /// Runs the gateway until SIGINT/SIGTERM.
 pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
-    let started_us = std::env::var(STARTED_ENV)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(monotonic_us);
+    let started_us = crate::launch::service_started_us();
     let socket = bind_socket(config.gateway.bind, config.gateway.recv_buffer_bytes)?;
     let inst = config.instance.as_str();
     let node = ipc::create_node(inst, "gateway")?;

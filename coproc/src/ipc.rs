@@ -49,13 +49,18 @@ impl<T> Topic<T> {
     }
 }
 
-/// Gateway → fusion.
-pub const IMU: Topic<ImuSample> = Topic::new("imu", 512);
-pub const DRIVE: Topic<DriveSample> = Topic::new("drive", 256);
-pub const SET_POSE: Topic<SetPose> = Topic::new("set_pose", 16);
-pub const VISION: Topic<VisionFix> = Topic::new("vision", 64);
+/// Gateway → fusion. The histories cover the ~0.5 s a restarted fusion process needs to come
+/// back: it gets what was sent meanwhile, and carries on from [`LAST_POSE`] with the wheel
+/// distances the robot sent after it, so a restart loses no motion.
+pub const IMU: Topic<ImuSample> = Topic::with_history("imu", 512, 128);
+pub const DRIVE: Topic<DriveSample> = Topic::with_history("drive", 256, 128);
+pub const SET_POSE: Topic<SetPose> = Topic::with_history("set_pose", 16, 4);
+pub const VISION: Topic<VisionFix> = Topic::with_history("vision", 64, 16);
 /// Fusion → publish.
 pub const POSE: Topic<PoseEstimate> = Topic::new("pose", 256);
+/// Publish → fusion: the last pose publish received, kept (history 1) by the process that
+/// outlives a fusion restart, so the new fusion resumes from it instead of the field origin.
+pub const LAST_POSE: Topic<PoseEstimate> = Topic::with_history("pose/last", 1, 1);
 /// Gateway → publish. With a history of one, a restarted publish process gets the robot's
 /// address as soon as the gateway next updates its connections (every datagram), not at the
 /// next once-a-second broadcast.

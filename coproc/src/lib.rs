@@ -18,6 +18,7 @@ pub mod config;
 pub mod fusion;
 pub mod gateway;
 pub mod ipc;
+pub mod launch;
 pub mod logging;
 pub mod nt4;
 pub mod publish;

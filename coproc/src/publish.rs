@@ -9,6 +9,7 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use phil_wire::{ClientEndpoint, MAX_DATAGRAM_BYTES, Message, encode_one};
 
@@ -19,8 +20,9 @@ use crate::logging::Log;
 use crate::nt4::{NtHandle, Update};
 use crate::signals::Signals;
 
-/// Wake at least this often, to pick up inputs published before our listener existed.
-const HOUSEKEEPING: Duration = Duration::from_secs(1);
+/// Wake at least this often, to pick up inputs published before our listener existed, and to
+/// hand the last pose to a restarted fusion process soon (fusion wakes us while it runs).
+const HOUSEKEEPING: Duration = Duration::from_millis(50);
 
 /// Sends datagrams to the robot with this process's own session and sequence.
 struct Sender {
@@ -78,6 +80,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let inst = config.instance.as_str();
     let node = ipc::create_node(inst, "publish")?;
     let poses = ipc::subscriber(&node, inst, &ipc::POSE)?;
+    let last_pose = ipc::publisher(&node, inst, &ipc::LAST_POSE)?;
+    let mut last_pose_errors: u64 = 0;
     let endpoints = ipc::subscriber(&node, inst, &ipc::CLIENT_ENDPOINT)?;
     let health = ipc::subscriber(&node, inst, &ipc::HEALTH)?;
     let wake = ipc::listener(&node, inst, ipc::PUBLISH_WAKE)?;
@@ -145,16 +149,24 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 nt.offer(Update::Health(*h));
             }
         }
+        let mut newest = None;
         while let Some(p) = poses.receive().context("receiving pose")? {
             sender.send(client.as_ref(), &Message::Pose(*p));
             if let Some(nt) = &nt {
                 nt.offer(Update::Pose(*p));
             }
+            newest = Some(*p);
         }
+        if let Some(p) = newest {
+            last_pose_errors += last_pose.send_copy(p).is_err() as u64;
+        }
+        // Hands the last pose to a fusion process that restarted since the last round.
+        last_pose_errors += last_pose.update_connections().is_err() as u64;
     }
     log.say(format_args!(
-        "stopping: {} datagrams sent, {} dropped without a client, {} send errors",
-        sender.sent, sender.dropped_no_client, sender.errors
+        "stopping: {} datagrams sent, {} dropped without a client, {} send errors, {} last-pose \
+         errors",
+        sender.sent, sender.dropped_no_client, sender.errors, last_pose_errors
     ));
     if let Some(nt) = &nt {
         log.say(format_args!(

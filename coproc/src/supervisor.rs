@@ -16,8 +16,8 @@ use iceoryx2::port::publisher::Publisher;
 
 use crate::clock::monotonic_us;
 use crate::config::Config;
-use crate::gateway::STARTED_ENV;
 use crate::ipc::{self, Ipc};
+use crate::launch::{PREVIOUS_STARTS_ENV, STARTED_ENV};
 use crate::logging::Log;
 use crate::signals::Signals;
 
@@ -48,6 +48,8 @@ struct Supervised {
     /// Delay before the next restart.
     backoff: Duration,
     restart_at: Option<Instant>,
+    /// Successful starts so far.
+    starts: u64,
 }
 
 /// The effective config, written for the children; removed when the supervisor ends.
@@ -106,13 +108,14 @@ struct Supervisor<'a> {
 }
 
 impl Supervisor<'_> {
-    fn spawn(&self, role: &str) -> std::io::Result<Child> {
+    fn spawn(&self, role: &str, previous_starts: u64) -> std::io::Result<Child> {
         let parent = std::process::id() as libc::pid_t;
         let mut cmd = Command::new(&self.exe);
         cmd.arg(role)
             .arg("--config")
             .arg(self.config_path)
             .env(STARTED_ENV, self.started_us.to_string())
+            .env(PREVIOUS_STARTS_ENV, previous_starts.to_string())
             .stdin(Stdio::null());
         // SAFETY: prctl, getppid and _exit are async-signal-safe, as required after fork.
         unsafe {
@@ -131,12 +134,13 @@ impl Supervisor<'_> {
     fn start(&mut self, i: usize) {
         let role = self.children[i].role;
         let now = Instant::now();
-        match self.spawn(role) {
+        match self.spawn(role, self.children[i].starts) {
             Ok(child) => {
                 self.log
                     .say(format_args!("started {role} (pid {})", child.id()));
                 let c = &mut self.children[i];
                 c.process = Some(child);
+                c.starts += 1;
                 c.started = now;
                 c.restart_at = None;
             }
@@ -322,6 +326,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 started: now,
                 backoff: initial,
                 restart_at: None,
+                starts: 0,
             })
             .collect(),
     };

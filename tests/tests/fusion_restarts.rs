@@ -1,5 +1,6 @@
 //! Issue 15 end to end: a robot-code restart (a new client session whose encoders start from 0)
-//! is an event, not motion, through the real client, UDP, gateway, fusion and publish.
+//! is an event, not motion, and a fusion process the supervisor restarts carries on from the
+//! last published pose, through the real client, UDP, gateway, fusion and publish.
 
 use std::time::Duration;
 
@@ -40,4 +41,45 @@ fn robot_code_restart_keeps_the_ekf_pose() {
 #[test]
 fn robot_code_restart_keeps_the_dead_reckoning_pose() {
     restart_keeps_the_pose(start_dead_reckoning_service("e2e-restart-dr"));
+}
+
+/// SIGKILL fusion mid-drive: the supervisor restarts it, it resumes from the last pose publish
+/// kept, and the samples sent while it was down (the topics' history) carry the wheels on, so the
+/// robot ends where its encoders say.
+fn fusion_kill_keeps_the_pose(service: CoprocService) {
+    let client = start_client(&service);
+    wait_until_serving(&client, 0.0);
+    client.set_pose(Pose2d::new(0.0, 0.0, 0.0), None);
+    let d = drive_straight(&client, -0.01, 1.0, 151);
+    let fusion = role_pid(&service, "fusion").expect("fusion process");
+    // SAFETY: SIGKILL to a process this test started (the service's child).
+    unsafe { libc::kill(fusion as i32, libc::SIGKILL) };
+    let d = drive_straight(&client, d, 1.0, 100);
+    let d = drive_straight(&client, d, 0.0, 50);
+    let restarted = role_pid(&service, "fusion").expect("restarted fusion process");
+    assert_ne!(restarted, fusion, "fusion was not restarted");
+    // Poses for the standing robot keep coming; give the new fusion time to catch up.
+    wait_for(Duration::from_secs(3), || {
+        drive_straight(&client, d, 0.0, 1);
+        client
+            .latest_pose()
+            .is_some_and(|p| (p.pose.x_m - d).abs() < 0.01)
+    });
+    let p = client.latest_pose().expect("a pose");
+    eprintln!("after the fusion restart: {:?} (drove {d:.3} m)", p.pose);
+    assert!(
+        (p.pose.x_m - d).abs() < 0.01 && p.pose.y_m.abs() < 0.01,
+        "the fusion restart moved the pose to {:?}; the robot is at x = {d:.3}",
+        p.pose
+    );
+}
+
+#[test]
+fn fusion_kill_mid_drive_keeps_the_ekf_pose() {
+    fusion_kill_keeps_the_pose(start_service("e2e-fkill-ekf"));
+}
+
+#[test]
+fn fusion_kill_mid_drive_keeps_the_dead_reckoning_pose() {
+    fusion_kill_keeps_the_pose(start_dead_reckoning_service("e2e-fkill-dr"));
 }

@@ -105,6 +105,16 @@ impl DeadReckoning {
         }
     }
 
+    /// "The robot is here" at `t_us`, with variances `var` of x, y and yaw: motion before it is
+    /// discarded, and the gyro's zero is tied to the new heading.
+    fn reset_to(&mut self, t_us: u64, pose: Pose2d, var: [f64; 3]) {
+        self.pose = pose;
+        self.var = var;
+        self.yaw_offset_rad = self.gyro.yaw_at(t_us).map(|g| pose.yaw_rad - g);
+        self.reset_at_us = Some(t_us);
+        self.flags |= pose_flags::RESET;
+    }
+
     /// Robot-frame motion from `last` to `now`, or `None` when the two cannot be differenced
     /// (different drive kinds or module counts, a too-long chassis-speeds gap, degenerate modules).
     fn motion(&self, last: &LastDrive, now: &DriveSample) -> Option<Twist> {
@@ -382,21 +392,29 @@ impl Estimator for DeadReckoning {
     }
 
     fn on_set_pose(&mut self, sp: &SetPose) {
-        if !sp.pose.is_finite() {
+        if !crate::ekf::limits::pose_ok(&sp.pose) {
             self.counters.set_pose_rejected += 1;
             return;
         }
         self.counters.set_pose_accepted += 1;
-        let t_us = sp.stamp.t_us;
-        self.pose = sp.pose;
-        self.var = [
-            self.p.set_pose_sigma_m.powi(2),
-            self.p.set_pose_sigma_m.powi(2),
-            self.p.set_pose_sigma_rad.powi(2),
-        ];
-        self.yaw_offset_rad = self.gyro.yaw_at(t_us).map(|g| sp.pose.yaw_rad - g);
-        self.reset_at_us = Some(t_us);
-        self.flags |= pose_flags::RESET;
+        let sm = self.p.set_pose_sigma_m.powi(2);
+        self.reset_to(
+            sp.stamp.t_us,
+            sp.pose,
+            [sm, sm, self.p.set_pose_sigma_rad.powi(2)],
+        );
+    }
+
+    fn on_resume(&mut self, last: &PoseEstimate) {
+        let c = &last.covariance;
+        let k = crate::ekf::RESUME_VARIANCE_FACTOR;
+        let var = [c[0] * k, c[4] * k, c[8] * k];
+        if !crate::ekf::limits::pose_ok(&last.pose) || !var.iter().all(|v| v.is_finite()) {
+            self.counters.set_pose_rejected += 1;
+            return;
+        }
+        self.counters.resumes += 1;
+        self.reset_to(last.stamp.t_us, last.pose, var);
     }
 
     fn counters(&self) -> EstimatorCounters {

@@ -40,6 +40,10 @@ impl Estimator for EkfEstimator {
         self.ekf.on_set_pose(set_pose);
     }
 
+    fn on_resume(&mut self, last: &PoseEstimate) {
+        self.ekf.on_resume(last);
+    }
+
     fn on_new_session(&mut self) {
         self.ekf.on_new_session();
     }
@@ -59,6 +63,9 @@ impl Estimator for EkfEstimator {
             gyro_rezeroed: c.gyro_rezeros,
             recoveries: c.recoveries,
             set_pose_accepted: c.set_pose_accepted,
+            set_pose_rejected: c.set_pose_rejected,
+            resumes: c.resumes,
+            vision_invalid: c.vision_invalid,
             drive_out_of_order: c.too_old + c.duplicates,
             vision_accepted: c.vision_accepted,
             vision_rejected: c.rejected.vision.iter().sum(),

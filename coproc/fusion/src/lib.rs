@@ -35,6 +35,10 @@ pub trait Estimator {
     /// `seq` and `published_coproc_us` are left for the publisher to fill in.
     fn on_drive(&mut self, drive: &DriveSample) -> Option<PoseEstimate>;
     fn on_set_pose(&mut self, set_pose: &SetPose);
+    /// Carry on from the last pose a previous run published (the fusion process was restarted):
+    /// like a SetPose, with that pose's covariance, inflated. The caller drops inputs stamped
+    /// before it (the previous run had them).
+    fn on_resume(&mut self, last: &PoseEstimate);
     /// A new client session (the robot program restarted): the next drive sample starts a new
     /// wheel baseline; the pose carries on.
     fn on_new_session(&mut self) {}
@@ -71,11 +75,17 @@ pub struct EstimatorCounters {
     /// the last good one was restored.
     pub recoveries: u64,
     pub set_pose_accepted: u64,
+    /// SetPoses (or resumes) with a pose that is not finite or on no field: ignored.
     pub set_pose_rejected: u64,
+    /// Times the estimator carried on from a previous run's last pose.
+    pub resumes: u64,
     /// Camera fixes applied to the estimate.
     pub vision_accepted: u64,
-    /// Camera fixes gated out (chi-square, invalid or inconsistent).
+    /// Camera fixes gated out (chi-square, inconsistent with the others).
     pub vision_rejected: u64,
+    /// Camera fixes that cannot be used at all: non-finite, unknown camera, a covariance that is
+    /// not positive definite, a pose on no field.
+    pub vision_invalid: u64,
     /// Camera fixes older than the history: dropped.
     pub vision_too_old: u64,
 }

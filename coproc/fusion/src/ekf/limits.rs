@@ -24,12 +24,23 @@
 //!   [`Limits::gyro_jump_rad`] (without a rate: beyond `max_yaw_rate_rad_s · dt` plus that) starts
 //!   a new gyro baseline: the IMU's zero is learned again from the current heading.
 
-use phil_wire::{DriveReading, DriveSample, ImuSample, imu_valid};
+use phil_wire::{DriveReading, DriveSample, ImuSample, Pose2d, imu_valid};
 
 /// A wheel distance beyond this (1000 km) is not an encoder reading.
 pub const MAX_ABS_DISTANCE_M: f64 = 1e6;
 /// A continuous gyro yaw beyond this (160 000 turns) is not a reading.
 pub const MAX_ABS_YAW_RAD: f64 = 1e6;
+
+/// A pose farther than this from the field origin (1 km) is on no FRC field or practice space.
+pub const MAX_ABS_POSITION_M: f64 = 1000.0;
+
+/// Whether a pose (SetPose, camera fix, resume) can be one of a robot on a field.
+pub fn pose_ok(p: &Pose2d) -> bool {
+    p.is_finite()
+        && p.x_m.abs() <= MAX_ABS_POSITION_M
+        && p.y_m.abs() <= MAX_ABS_POSITION_M
+        && p.yaw_rad.abs() <= MAX_ABS_YAW_RAD
+}
 
 /// Physical limits of the readings (see [`super::EkfConfig`] for the defaults' reasons).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -131,6 +131,13 @@ pub struct EkfCounters {
     pub drive_accepted: u64,
     pub vision_accepted: u64,
     pub set_pose_accepted: u64,
+    /// SetPoses with a pose that is not finite or off any field ([`limits`]): ignored.
+    pub set_pose_rejected: u64,
+    /// Times the filter carried on from a previous run's last pose ([`Ekf::on_resume`]).
+    pub resumes: u64,
+    /// Camera fixes that cannot be used at all: non-finite, an unknown camera, a covariance
+    /// that is not positive definite, a pose off any field.
+    pub vision_invalid: u64,
     pub rejected: RejectedCounts,
     /// Inputs older than the history (cannot be applied at their stamp): dropped.
     pub too_old: u64,
@@ -171,6 +178,10 @@ pub struct EkfCounters {
     pub recoveries: u64,
 }
 
+/// A resumed pose's variances are the last published ones times this (σ doubled): the previous
+/// run's last moments are not in the new one's history.
+pub const RESUME_VARIANCE_FACTOR: f64 = 4.0;
+
 /// Counters that depend on the order of processing live in the replayed state.
 #[derive(Clone, Copy, Debug, Default)]
 struct ReplayCounters {
@@ -178,6 +189,7 @@ struct ReplayCounters {
     drive_accepted: u64,
     vision_accepted: u64,
     set_pose_accepted: u64,
+    resumes: u64,
     rejected: RejectedCounts,
     invalid: u64,
     relocalizations: u64,
@@ -236,6 +248,8 @@ struct Core {
 #[derive(Clone, Debug)]
 enum Input {
     SetPose(Pose2d),
+    /// Carry on from a pose with these variances of x, y, yaw (a restarted fusion process).
+    Resume(Pose2d, [f64; 3]),
     Drive(DriveReading),
     Imu(ImuSample),
     Vision(VisionFix),
@@ -245,7 +259,7 @@ impl Input {
     /// Order of inputs with equal stamps: the one the feeder uses ([`Kind`]).
     fn rank(&self) -> Kind {
         match self {
-            Input::SetPose(_) => Kind::SetPose,
+            Input::SetPose(_) | Input::Resume(..) => Kind::SetPose,
             Input::Drive(_) => Kind::Drive,
             Input::Imu(_) => Kind::Imu,
             Input::Vision(_) => Kind::Vision,
@@ -254,6 +268,7 @@ impl Input {
     fn same(&self, other: &Input) -> bool {
         match (self, other) {
             (Input::SetPose(a), Input::SetPose(b)) => a == b,
+            (Input::Resume(a, va), Input::Resume(b, vb)) => a == b && va == vb,
             (Input::Drive(a), Input::Drive(b)) => a == b,
             (Input::Imu(a), Input::Imu(b)) => a == b,
             (Input::Vision(a), Input::Vision(b)) => a == b,
@@ -386,8 +401,13 @@ impl Ekf {
     /// An absolute pose fix (camera). Applied at its exposure stamp, however late it arrives
     /// within the history.
     pub fn on_vision(&mut self, fix: &VisionFix) {
-        if !fix.is_finite() || fix.camera_id as usize >= MAX_CAMERAS || !cov_ok(&fix.covariance) {
+        if !fix.is_finite()
+            || fix.camera_id as usize >= MAX_CAMERAS
+            || !cov_ok(&fix.covariance)
+            || !limits::pose_ok(&fix.pose)
+        {
             self.external.invalid += 1;
+            self.external.vision_invalid += 1;
         } else if self.clock_ok(fix.stamp) {
             let t = fix.stamp.t_us;
             if self.is_too_old(t) {
@@ -400,10 +420,33 @@ impl Ekf {
 
     /// "The robot is here" at the stamp: replaces the pose (and forgets its correlations).
     pub fn on_set_pose(&mut self, set_pose: &SetPose) {
-        if !set_pose.pose.is_finite() {
+        if !limits::pose_ok(&set_pose.pose) {
             self.external.invalid += 1;
+            self.external.set_pose_rejected += 1;
         } else if self.clock_ok(set_pose.stamp) {
             self.insert(set_pose.stamp.t_us, Input::SetPose(set_pose.pose), false);
+        }
+        self.finish();
+    }
+
+    /// Carries on from `last`, the last pose a previous run of the filter published (a fusion
+    /// process restarted by the supervisor): its pose, with the covariance's diagonal inflated by
+    /// [`RESUME_VARIANCE_FACTOR`] and never below the SetPose σ. Like a SetPose, it starts a new
+    /// wheel baseline and re-ties the gyro, so the robot carries on from where it was. Inputs
+    /// stamped before `last` are the previous run's: the caller drops them.
+    pub fn on_resume(&mut self, last: &PoseEstimate) {
+        let c = &last.covariance;
+        let sm = self.cfg.set_pose_sigma_m.powi(2);
+        let sr = self.cfg.set_pose_sigma_rad.powi(2);
+        let var = [
+            (c[0] * RESUME_VARIANCE_FACTOR).max(sm),
+            (c[4] * RESUME_VARIANCE_FACTOR).max(sm),
+            (c[8] * RESUME_VARIANCE_FACTOR).max(sr),
+        ];
+        if !limits::pose_ok(&last.pose) || !var.iter().all(|v| v.is_finite()) {
+            self.external.invalid += 1;
+        } else if self.clock_ok(last.stamp) {
+            self.insert(last.stamp.t_us, Input::Resume(last.pose, var), false);
         }
         self.finish();
     }
@@ -628,6 +671,9 @@ impl Ekf {
             drive_accepted: rc.drive_accepted,
             vision_accepted: rc.vision_accepted,
             set_pose_accepted: rc.set_pose_accepted,
+            set_pose_rejected: ex.set_pose_rejected,
+            resumes: rc.resumes,
+            vision_invalid: ex.vision_invalid,
             rejected: rc.rejected,
             too_old: ex.too_old,
             too_old_vision: ex.too_old_vision,
@@ -774,7 +820,15 @@ impl Core {
     ) {
         self.predict_to(cfg, t_us);
         match input {
-            Input::SetPose(p) => self.apply_set_pose(cfg, p),
+            Input::SetPose(p) => {
+                let sm = cfg.set_pose_sigma_m.powi(2);
+                self.apply_set_pose(cfg, p, [sm, sm, cfg.set_pose_sigma_rad.powi(2)]);
+                self.counters.set_pose_accepted += 1;
+            }
+            Input::Resume(p, var) => {
+                self.apply_set_pose(cfg, p, *var);
+                self.counters.resumes += 1;
+            }
             Input::Drive(r) => self.apply_drive(cfg, t_us, r, next_drive, prev_in_history),
             Input::Imu(s) => self.apply_imu(cfg, t_us, s),
             Input::Vision(v) => self.apply_vision(cfg, t_us, v),
@@ -806,18 +860,16 @@ impl Core {
         }
     }
 
-    fn apply_set_pose(&mut self, cfg: &EkfConfig, p: &Pose2d) {
-        let sm = cfg.set_pose_sigma_m.powi(2);
-        self.f.reset_state(X, p.x_m, sm);
-        self.f.reset_state(Y, p.y_m, sm);
-        self.f
-            .reset_state(TH, wrap(p.yaw_rad), cfg.set_pose_sigma_rad.powi(2));
+    /// Replaces the pose with `p`, with variances `var` of x, y and yaw.
+    fn apply_set_pose(&mut self, cfg: &EkfConfig, p: &Pose2d, var: [f64; 3]) {
+        self.f.reset_state(X, p.x_m, var[0]);
+        self.f.reset_state(Y, p.y_m, var[1]);
+        self.f.reset_state(TH, wrap(p.yaw_rad), var[2]);
         // The IMU's zero relative to the field must be re-learned from the next yaw reading.
         self.f.reset_state(PSI, 0.0, cfg.initial_sigma_rad.powi(2));
         self.psi_known = false;
         self.clear_reloc();
         self.flags = pose_flags::RESET;
-        self.counters.set_pose_accepted += 1;
     }
 
     fn apply_drive(

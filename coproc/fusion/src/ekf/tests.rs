@@ -835,3 +835,69 @@ fn implausible_readings_and_encoder_resets_are_not_motion() {
         sim.y
     );
 }
+
+/// A restarted filter resumed from the last pose the old one published, fed the samples from
+/// that stamp on (the wheels' distances carry on), ends where the robot is.
+#[test]
+fn resume_carries_on_from_the_last_published_pose() {
+    let valid = phil_wire::imu_valid::YAW | phil_wire::imu_valid::RATE;
+    let mut sim = Sim::new();
+    let mut old = Ekf::new(cfg()).unwrap();
+    old.on_set_pose(&sim.set_pose());
+    let mut last = None;
+    for i in 0..400 {
+        let w = if i < 200 { 0.0 } else { 0.8 };
+        sim.step(1.5, w);
+        old.on_imu(&sim.imu(w, [0.0, 0.0, G], valid, 0.7));
+        last = old.on_drive(&sim.drive());
+    }
+    let last = last.unwrap();
+    // The old run dies; 15 samples (75 ms) pass while the new one starts, and reach it (the
+    // topics' history), together with the last one the old run used.
+    let mut missed = vec![(sim.imu(0.8, [0.0, 0.0, G], valid, 0.7), sim.drive())];
+    for _ in 0..15 {
+        sim.step(1.5, 0.8);
+        missed.push((sim.imu(0.8, [0.0, 0.0, G], valid, 0.7), sim.drive()));
+    }
+    let mut new = Ekf::new(cfg()).unwrap();
+    new.on_resume(&last);
+    assert_eq!(new.counters().resumes, 1);
+    let p = new.estimate();
+    assert!((p.pose.x_m - last.pose.x_m).abs() < 1e-9 && (p.pose.y_m - last.pose.y_m).abs() < 1e-9);
+    assert!(p.covariance[0] >= 4.0 * last.covariance[0] * 0.999);
+    let mut out = None;
+    for (imu, drive) in missed {
+        new.on_imu(&imu);
+        out = new.on_drive(&drive);
+    }
+    for _ in 0..100 {
+        sim.step(1.5, 0.0);
+        new.on_imu(&sim.imu(0.0, [0.0, 0.0, G], valid, 0.7));
+        out = new.on_drive(&sim.drive());
+    }
+    let out = out.unwrap();
+    let err = (out.pose.x_m - sim.x).hypot(out.pose.y_m - sim.y);
+    assert!(err < 0.01, "resumed pose {err} m off");
+    assert!(crate::angle::wrap(out.pose.yaw_rad - sim.yaw).abs() < 0.01);
+}
+
+/// A SetPose or a camera fix kilometres off the field is counted and ignored.
+#[test]
+fn poses_off_any_field_are_counted_not_taken() {
+    let sim = Sim::new();
+    let mut ekf = Ekf::new(cfg()).unwrap();
+    ekf.on_set_pose(&sim.set_pose());
+    let before = ekf.estimate().pose;
+    let mut sp = sim.set_pose();
+    sp.pose.x_m = 1e300;
+    ekf.on_set_pose(&sp);
+    assert_eq!(ekf.counters().set_pose_rejected, 1);
+    let mut fix = sim.fix(0.0, 0.0, 0.05);
+    fix.pose.x_m = 1e300;
+    ekf.on_vision(&fix);
+    let mut fix = sim.fix(0.0, 0.0, 0.05);
+    fix.covariance[0] = -1.0;
+    ekf.on_vision(&fix);
+    assert_eq!(ekf.counters().vision_invalid, 2);
+    assert_eq!(ekf.estimate().pose, before);
+}
