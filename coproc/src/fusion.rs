@@ -10,8 +10,8 @@ use crate::config::{Config, EstimatorKind};
 use crate::ipc::{self, Ipc};
 use crate::logging::Log;
 use crate::signals::Signals;
-use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, Feeder, Input};
-use phil_wire::PoseEstimate;
+use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters, Feeder, Input};
+use phil_wire::{FusionCounters, PoseEstimate};
 
 /// Even without a wake-up, look at the inputs this often: samples published while this process
 /// was (re)starting arrive before its listener existed.
@@ -35,7 +35,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let wake_publish = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
     let counters_out = ipc::publisher(&node, inst, &ipc::FUSION_COUNTERS)?;
     let last_pose = ipc::subscriber(&node, inst, &ipc::LAST_POSE)?;
-    let mut totals = phil_wire::FusionCounters::default();
+    let mut totals = FusionCounters::default();
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
@@ -148,11 +148,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         if had_vision
             || now.saturating_sub(totals.published_coproc_us) >= ipc::FUSION_COUNTERS_PERIOD_US
         {
-            let c = estimator.counters();
             totals.published_coproc_us = now;
-            totals.vision_accepted = c.vision_accepted;
-            totals.vision_rejected = c.vision_rejected;
-            totals.vision_too_old = c.vision_too_old;
+            fill_counters(&mut totals, &estimator.counters());
             errors += counters_out.send_copy(totals).is_err() as u64;
         }
     }
@@ -169,6 +166,22 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         c.vision_too_old
     ));
     Ok(())
+}
+
+/// The estimator's counters, in the form the robot sees them.
+fn fill_counters(out: &mut FusionCounters, c: &EstimatorCounters) {
+    out.vision_accepted = c.vision_accepted;
+    out.vision_rejected = c.vision_rejected;
+    out.vision_too_old = c.vision_too_old;
+    out.vision_invalid = c.vision_invalid;
+    out.drive_rejected = c.drive_rejected;
+    out.imu_rejected = c.imu_rejected;
+    out.set_pose_rejected = c.set_pose_rejected;
+    out.inputs_late = c.inputs_late;
+    out.inputs_dropped_late = c.drive_out_of_order + c.imu_out_of_order;
+    out.rebaselines = c.drive_rebaselined + c.gyro_rezeroed;
+    out.recoveries = c.recoveries;
+    out.resumed = c.resumes;
 }
 
 /// How long a restarted fusion waits for publish to hand over the last pose (publish does so

@@ -175,6 +175,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 samples_unsynced: c.samples_unsynced,
                 process_restarts: restarts.min(u32::MAX as u64) as u32,
                 flags,
+                // Fusion's counters: publish fills them in.
+                fusion: Default::default(),
             };
             out.errors += health_pub.send_copy(health).is_err() as u64;
             if let Some(e) = ingest.client() {

@@ -11,7 +11,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use phil_wire::{ClientEndpoint, MAX_DATAGRAM_BYTES, Message, encode_one};
+use phil_wire::{ClientEndpoint, MAX_DATAGRAM_BYTES, Message, ServiceHealth, encode_one};
 
 use crate::config::Config;
 use crate::gateway::ingest::endpoint_addr;
@@ -84,6 +84,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let mut last_pose_errors: u64 = 0;
     let endpoints = ipc::subscriber(&node, inst, &ipc::CLIENT_ENDPOINT)?;
     let health = ipc::subscriber(&node, inst, &ipc::HEALTH)?;
+    let fusion_counters = ipc::subscriber(&node, inst, &ipc::FUSION_COUNTERS)?;
+    let mut fusion_latest = phil_wire::FusionCounters::default();
     let wake = ipc::listener(&node, inst, ipc::PUBLISH_WAKE)?;
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -143,10 +145,21 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         while let Some(e) = endpoints.receive().context("receiving client endpoint")? {
             client = Some(*e);
         }
+        while let Some(c) = fusion_counters
+            .receive()
+            .context("receiving fusion counters")?
+        {
+            fusion_latest = *c;
+        }
         while let Some(h) = health.receive().context("receiving health")? {
-            sender.send(client.as_ref(), &Message::Health(*h));
+            // The gateway's view, with fusion's newest totals: one health report for the robot.
+            let h = ServiceHealth {
+                fusion: fusion_latest,
+                ..*h
+            };
+            sender.send(client.as_ref(), &Message::Health(h));
             if let Some(nt) = &nt {
-                nt.offer(Update::Health(*h));
+                nt.offer(Update::Health(h));
             }
         }
         let mut newest = None;

@@ -33,7 +33,7 @@ import time
 from ctypes import POINTER, byref, c_char_p, c_double, c_int32, c_size_t, c_uint32, c_uint64, c_int64
 from typing import NamedTuple, Optional, Tuple
 
-ABI_VERSION = 1
+ABI_VERSION = 2
 MAX_MODULES = 4
 
 OK = 0
@@ -154,6 +154,15 @@ class _Status(ctypes.Structure):
         ("poses_lost", c_uint64),
         ("clock_resets", c_uint32),
         ("datagrams_rejected", c_uint32),
+        ("fpga_stamps_rejected", c_uint64),
+        ("fusion_inputs_rejected", c_uint64),
+        ("fusion_inputs_late", c_uint64),
+        ("fusion_vision_accepted", c_uint64),
+        ("fusion_vision_rejected", c_uint64),
+        ("fusion_rebaselines", c_uint64),
+        ("fusion_recoveries", c_uint64),
+        ("fusion_resumed", c_uint32),
+        ("_reserved", c_uint32),
     ]
 
 
@@ -457,4 +466,4 @@ class Phil:
         s = _Status()
         if self._lib.phil_status(self._c, byref(s)) != OK:
             return None
-        return {name: getattr(s, name) for name, _ in _Status._fields_}
+        return {name: getattr(s, name) for name, _ in _Status._fields_ if not name.startswith("_")}

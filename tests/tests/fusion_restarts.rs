@@ -72,6 +72,17 @@ fn fusion_kill_keeps_the_pose(service: CoprocService) {
         "the fusion restart moved the pose to {:?}; the robot is at x = {d:.3}",
         p.pose
     );
+    // And robot code can see that it happened (health, once a second).
+    assert!(
+        wait_for(Duration::from_secs(3), || {
+            drive_straight(&client, d, 0.0, 5);
+            client
+                .status()
+                .health
+                .is_some_and(|h| h.fusion.resumed == 1)
+        }),
+        "the client status never said fusion resumed"
+    );
 }
 
 #[test]

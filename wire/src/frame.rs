@@ -18,7 +18,7 @@
 use crate::messages::{Kind, Message};
 
 pub const MAGIC: [u8; 2] = *b"PH";
-pub const PROTOCOL_VERSION: u8 = 2;
+pub const PROTOCOL_VERSION: u8 = 3;
 /// Datagrams stay under a typical path MTU, fragment-free on the robot network.
 pub const MAX_DATAGRAM_BYTES: usize = 1200;
 pub const HEADER_BYTES: usize = 14;

@@ -323,11 +323,14 @@ pub struct ServiceHealth {
     pub samples_unsynced: u32,
     pub process_restarts: u32,
     pub flags: u8,
+    /// Fusion's newest totals (all zero until fusion has published them).
+    pub fusion: FusionCounters,
 }
 
-/// Fusion's running totals since it (re)started (co-processor internal, iceoryx2 only), for tools
-/// such as the demo. Published after every batch with a camera fix and periodically while inputs
-/// arrive.
+/// Fusion's running totals since it (re)started: what it did with every input, so nothing the
+/// robot sends is dropped without a count. Fusion publishes them (iceoryx2) after every batch
+/// with a camera fix and periodically while inputs arrive; publish puts the newest into every
+/// [`ServiceHealth`], so robot code sees them in its client status.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
@@ -337,8 +340,45 @@ pub struct FusionCounters {
     pub drive_received: u64,
     pub vision_received: u64,
     pub vision_accepted: u64,
+    /// Camera fixes gated out (inconsistent with the estimate or the other cameras).
     pub vision_rejected: u64,
+    /// Camera fixes older than the filter's history.
     pub vision_too_old: u64,
+    /// Camera fixes that cannot be used at all: non-finite, unknown camera, a covariance that is
+    /// not positive definite, a pose on no field.
+    pub vision_invalid: u64,
+    /// Drive samples beyond the physical limits (speed, distance, a jump that came back).
+    pub drive_rejected: u64,
+    /// IMU samples beyond the physical limits (rate, acceleration, yaw).
+    pub imu_rejected: u64,
+    /// SetPoses with a pose that is not finite or on no field.
+    pub set_pose_rejected: u64,
+    /// Inputs stamped before ones already fused (late, reordered, duplicated, or on a clock
+    /// that went backwards): fused at their stamp when within the history, else dropped.
+    pub inputs_late: u64,
+    /// Of those, dropped: older than the history, or exact duplicates.
+    pub inputs_dropped_late: u64,
+    /// New wheel baselines (new client session, encoder reset or wrap) and gyro re-zeros:
+    /// events, not motion.
+    pub rebaselines: u64,
+    /// Times the estimate became unusable and the last good one was restored, inflated.
+    pub recoveries: u64,
+    /// 1 when this fusion run resumed from the previous run's last pose (a supervisor restart).
+    pub resumed: u64,
+}
+
+impl FusionCounters {
+    /// Inputs refused as impossible: implausible drive, IMU and SetPose readings, unusable
+    /// camera fixes.
+    pub fn inputs_rejected(&self) -> u64 {
+        self.drive_rejected + self.imu_rejected + self.set_pose_rejected + self.vision_invalid
+    }
+
+    /// Camera fixes not applied: gated out or too old (unusable ones are in
+    /// [`Self::inputs_rejected`]).
+    pub fn vision_not_applied(&self) -> u64 {
+        self.vision_rejected + self.vision_too_old
+    }
 }
 
 /// Where the robot is, for the publish process (co-processor internal, iceoryx2 only).

@@ -65,6 +65,7 @@ impl Estimator for EkfEstimator {
             set_pose_accepted: c.set_pose_accepted,
             set_pose_rejected: c.set_pose_rejected,
             resumes: c.resumes,
+            inputs_late: c.inputs_late,
             vision_invalid: c.vision_invalid,
             drive_out_of_order: c.too_old + c.duplicates,
             vision_accepted: c.vision_accepted,

@@ -52,8 +52,11 @@ pub trait Estimator {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct EstimatorCounters {
     pub imu_accepted: u64,
-    /// IMU samples not newer than the newest one seen (late or duplicate).
+    /// IMU samples not newer than the newest one seen (late or duplicate): dropped.
     pub imu_out_of_order: u64,
+    /// Inputs stamped before ones already fused (late, reordered, or a clock that went
+    /// backwards) that were still fused at their stamp (the EKF's history).
+    pub inputs_late: u64,
     /// IMU samples without a yaw reading: they cannot steer the heading.
     pub imu_without_yaw: u64,
     /// IMU samples with physically implausible readings (beyond the configured limits).

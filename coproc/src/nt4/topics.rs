@@ -78,6 +78,13 @@ pub struct HealthIds {
     pub nt_connects: usize,
     pub nt_dropped: usize,
     pub nt_rejected_frames: usize,
+    pub fusion_inputs_rejected: usize,
+    pub fusion_inputs_late: usize,
+    pub fusion_vision_accepted: usize,
+    pub fusion_vision_rejected: usize,
+    pub fusion_rebaselines: usize,
+    pub fusion_recoveries: usize,
+    pub fusion_resumed: usize,
 }
 
 impl Layout {
@@ -119,6 +126,13 @@ impl Layout {
             nt_connects: h("nt_connects", "int"),
             nt_dropped: h("nt_dropped", "int"),
             nt_rejected_frames: h("nt_rejected_frames", "int"),
+            fusion_inputs_rejected: h("fusion_inputs_rejected", "int"),
+            fusion_inputs_late: h("fusion_inputs_late", "int"),
+            fusion_vision_accepted: h("fusion_vision_accepted", "int"),
+            fusion_vision_rejected: h("fusion_vision_rejected", "int"),
+            fusion_rebaselines: h("fusion_rebaselines", "int"),
+            fusion_recoveries: h("fusion_recoveries", "int"),
+            fusion_resumed: h("fusion_resumed", "boolean"),
         };
         Layout {
             table: t.to_string(),
@@ -260,6 +274,16 @@ impl Rates {
             (ids.nt_rtt_us, int(nt.rtt_us.unwrap_or(0))),
             (ids.nt_connects, int(nt.connects)),
             (ids.nt_dropped, int(nt.dropped)),
+            (ids.fusion_inputs_rejected, int(h.fusion.inputs_rejected())),
+            (ids.fusion_inputs_late, int(h.fusion.inputs_late)),
+            (ids.fusion_vision_accepted, int(h.fusion.vision_accepted)),
+            (
+                ids.fusion_vision_rejected,
+                int(h.fusion.vision_not_applied()),
+            ),
+            (ids.fusion_rebaselines, int(h.fusion.rebaselines)),
+            (ids.fusion_recoveries, int(h.fusion.recoveries)),
+            (ids.fusion_resumed, Value::Bool(h.fusion.resumed > 0)),
             (ids.nt_rejected_frames, int(nt.rejected_frames)),
         ]
     }

@@ -37,7 +37,7 @@
 extern "C" {
 #endif
 
-#define PHIL_ABI_VERSION 1u
+#define PHIL_ABI_VERSION 2u
 #define PHIL_MAX_MODULES 4
 
 /* Result codes. */
@@ -128,6 +128,16 @@ typedef struct phil_client_status {
     uint64_t poses_received, poses_lost;
     uint32_t clock_resets;
     uint32_t datagrams_rejected;
+    uint64_t fpga_stamps_rejected;   /* FPGA stamps refused as wild (phil_feed_fpga) */
+    /* Fusion's counters from the newest health report (0 before one): */
+    uint64_t fusion_inputs_rejected; /* implausible drive/IMU/set_pose, unusable camera fixes */
+    uint64_t fusion_inputs_late;     /* stamped before inputs already fused: fused at their stamp */
+    uint64_t fusion_vision_accepted;
+    uint64_t fusion_vision_rejected; /* gated out or too old */
+    uint64_t fusion_rebaselines;     /* new session, encoder reset/wrap, gyro re-zero: not motion */
+    uint64_t fusion_recoveries;      /* estimate restored after becoming unusable */
+    uint32_t fusion_resumed;         /* 1: fusion was restarted and resumed from its last pose */
+    uint32_t reserved_;
 } phil_client_status;
 
 typedef struct phil_vision {

@@ -106,6 +106,18 @@ pub struct PhilClientStatus {
     pub poses_lost: u64,
     pub clock_resets: u32,
     pub datagrams_rejected: u32,
+    /// FPGA timestamps refused as wild (`phil_feed_fpga` and friends).
+    pub fpga_stamps_rejected: u64,
+    /// Fusion's counters from the newest health report (0 before one): see
+    /// `phil_wire::FusionCounters`.
+    pub fusion_inputs_rejected: u64,
+    pub fusion_inputs_late: u64,
+    pub fusion_vision_accepted: u64,
+    pub fusion_vision_rejected: u64,
+    pub fusion_rebaselines: u64,
+    pub fusion_recoveries: u64,
+    pub fusion_resumed: u32,
+    pub _reserved: u32,
 }
 
 #[repr(C)]
@@ -473,6 +485,7 @@ pub unsafe extern "C" fn phil_status(c: *mut PhilClient, out: *mut PhilClientSta
         // SAFETY: null or valid, per the contract.
         let out = unsafe { out.as_mut() }.ok_or_else(|| null_arg("phil: out status is NULL"))?;
         let s = h.with_client(|client| Ok(client.status()))?;
+        let f = s.health.map(|h| h.fusion).unwrap_or_default();
         *out = PhilClientStatus {
             connected: i32::from(s.connected),
             clock_synced: i32::from(s.clock_synced),
@@ -489,6 +502,15 @@ pub unsafe extern "C" fn phil_status(c: *mut PhilClient, out: *mut PhilClientSta
             poses_lost: s.poses_lost,
             clock_resets: s.clock_resets,
             datagrams_rejected: s.rejected.total().min(u64::from(u32::MAX)) as u32,
+            fpga_stamps_rejected: h.fpga_clock().rejected(),
+            fusion_inputs_rejected: f.inputs_rejected(),
+            fusion_inputs_late: f.inputs_late,
+            fusion_vision_accepted: f.vision_accepted,
+            fusion_vision_rejected: f.vision_not_applied(),
+            fusion_rebaselines: f.rebaselines,
+            fusion_recoveries: f.recoveries,
+            fusion_resumed: u32::from(f.resumed > 0),
+            _reserved: 0,
         };
         Ok(PHIL_OK)
     })

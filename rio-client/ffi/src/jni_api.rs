@@ -16,7 +16,7 @@ use crate::*;
 /// Length of the array `nativeLatestPose` fills (see `Phil.java`).
 const POSE_LEN: usize = 13;
 /// Length of the array `nativeStatus` fills.
-const STATUS_LEN: usize = 10;
+const STATUS_LEN: usize = 18;
 
 fn handle<'a>(h: jlong) -> Result<&'a Handle, FfiError> {
     // SAFETY: a non-zero value is a pointer from `nativeNew` that `Phil` frees only once it is
@@ -248,10 +248,11 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeStatus(
         if out.is_null() || env.get_array_length(&out).map_err(jni_err)? as usize != STATUS_LEN {
             return Err(FfiError::new(
                 PHIL_ERR_BAD_ARG,
-                "phil: status array must hold 10 longs",
+                "phil: status array must hold 18 longs",
             ));
         }
         let s = h.with_client(|c| Ok(c.status()))?;
+        let f = s.health.map(|h| h.fusion).unwrap_or_default();
         let sat = |v: u64| i64::try_from(v).unwrap_or(i64::MAX);
         let v: [i64; STATUS_LEN] = [
             i64::from(s.connected),
@@ -264,6 +265,14 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeStatus(
             sat(s.samples_dropped),
             sat(s.samples_rejected),
             sat(s.rejected.total()),
+            sat(h.fpga_clock().rejected()),
+            sat(f.inputs_rejected()),
+            sat(f.inputs_late),
+            sat(f.vision_accepted),
+            sat(f.vision_not_applied()),
+            sat(f.rebaselines),
+            sat(f.recoveries),
+            i64::from(f.resumed > 0),
         ];
         env.set_long_array_region(&out, 0, &v).map_err(jni_err)?;
         Ok(PHIL_OK)

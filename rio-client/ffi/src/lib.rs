@@ -36,7 +36,7 @@ use phil_rio::{Client, Config, DriveReading, FeedOutcome, FusedPose, ImuReading,
 use crate::fpga::{FpgaClock, fpga_s_to_us};
 
 /// Bumped whenever a struct in `phil_rio.h` changes layout.
-pub const ABI_VERSION: u32 = 1;
+pub const ABI_VERSION: u32 = 2;
 
 pub const PHIL_OK: i32 = 0;
 /// Warning, not an error: queued, but the queue was full and the oldest samples were dropped.

@@ -162,6 +162,9 @@ pub struct EkfCounters {
     pub drive_gaps: u64,
     /// Late inputs that made the filter rewind, and entries re-run for them.
     pub rewinds: u64,
+    /// Inputs other than camera fixes stamped before the newest one fused (late, reordered,
+    /// backwards), fused at their stamp.
+    pub inputs_late: u64,
     pub replayed: u64,
     /// Drive samples beyond the physical limits (speed, distance): dropped ([`limits`]).
     pub implausible_drive: u64,
@@ -544,6 +547,11 @@ impl Ekf {
             return None;
         }
         let is_drive = matches!(input, Input::Drive(_));
+        // Camera fixes are late by nature (their exposure); anything else stamped before what
+        // was already fused is a late, reordered or backwards-stamped input, fused at its stamp.
+        if t_us < self.newest_us && !matches!(input, Input::Vision(_)) {
+            self.external.inputs_late += 1;
+        }
         let mut start = pos;
         let mut starts_chain = new_baseline;
         if is_drive && !new_baseline {
@@ -687,6 +695,7 @@ impl Ekf {
             yaw_reinits: rc.yaw_reinits,
             drive_gaps: rc.drive_gaps,
             rewinds: ex.rewinds,
+            inputs_late: ex.inputs_late,
             replayed: ex.replayed,
             implausible_drive: ex.implausible_drive,
             implausible_imu: ex.implausible_imu,

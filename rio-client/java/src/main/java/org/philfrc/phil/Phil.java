@@ -141,6 +141,18 @@ public final class Phil implements AutoCloseable {
     public final boolean connected, clockSynced;
     public final long offsetMicros, offsetUncertaintyMicros, rttMicros;
     public final long posesReceived, posesLost, samplesDropped, samplesRejected, datagramsRejected;
+    /** FPGA timestamps refused as wild (a stamp hours off the others). */
+    public final long fpgaStampsRejected;
+    /**
+     * Fusion's counters from the newest health report (0 before one): inputs refused as
+     * impossible, inputs stamped before ones already fused, camera fixes applied and not, new
+     * wheel/gyro baselines (robot-code restart, encoder reset, gyro re-zero: not motion), and
+     * estimates restored after becoming unusable.
+     */
+    public final long fusionInputsRejected, fusionInputsLate, fusionVisionAccepted,
+        fusionVisionRejected, fusionRebaselines, fusionRecoveries;
+    /** Fusion was restarted by the supervisor and resumed from its last pose. */
+    public final boolean fusionResumed;
 
     Status(long[] v) {
       connected = v[0] != 0;
@@ -153,6 +165,14 @@ public final class Phil implements AutoCloseable {
       samplesDropped = v[7];
       samplesRejected = v[8];
       datagramsRejected = v[9];
+      fpgaStampsRejected = v[10];
+      fusionInputsRejected = v[11];
+      fusionInputsLate = v[12];
+      fusionVisionAccepted = v[13];
+      fusionVisionRejected = v[14];
+      fusionRebaselines = v[15];
+      fusionRecoveries = v[16];
+      fusionResumed = v[17] != 0;
     }
   }
 
@@ -376,7 +396,7 @@ public final class Phil implements AutoCloseable {
     if (LOAD_ERROR != null) {
       return null;
     }
-    long[] v = new long[10];
+    long[] v = new long[18];
     try {
       return nativeStatus(handle, v) == OK ? new Status(v) : null;
     } finally {
