@@ -170,6 +170,17 @@ pub fn publisher<T: Debug + ZeroCopySend + 'static>(
         .with_context(|| format!("cannot create publisher on {}", topic.suffix))
 }
 
+/// How many subscribers `topic` has now (tools and tests wait for a process to be connected).
+pub fn subscriber_count<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<Ipc>,
+    instance: &str,
+    topic: &Topic<T>,
+) -> Result<usize> {
+    Ok(open_topic(node, instance, topic)?
+        .dynamic_config()
+        .number_of_subscribers())
+}
+
 pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
     node: &Node<Ipc>,
     instance: &str,

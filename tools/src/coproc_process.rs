@@ -124,6 +124,11 @@ impl CoprocService {
         })
     }
 
+    /// The config file the service runs with.
+    pub fn config_path(&self) -> &Path {
+        &self.config_path
+    }
+
     pub fn pid(&self) -> Option<u32> {
         self.child.as_ref().map(|c| c.id())
     }

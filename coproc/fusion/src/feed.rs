@@ -106,3 +106,22 @@ impl Feeder {
         }
     }
 }
+
+/// Feeds a recorded stream the way the live process meets it: `(arrival, input)` pairs in
+/// arrival order (µs, any clock), where everything that arrived at the same instant is one
+/// batch, ordered by a [`Feeder`]. `on_pose` gets each drive sample's pose. `phil-eval` and the
+/// replay tests run through this, so a replay of what the fusion process received, batch for
+/// batch, gives the poses it published, bit for bit.
+pub fn replay(
+    estimator: &mut dyn Estimator,
+    arrivals: &[(u64, Input)],
+    mut on_pose: impl FnMut(&DriveSample, PoseEstimate),
+) {
+    let mut feeder = Feeder::new();
+    for (k, (arrival, input)) in arrivals.iter().enumerate() {
+        feeder.push(*input);
+        if arrivals.get(k + 1).is_none_or(|next| next.0 != *arrival) {
+            feeder.feed(estimator, &mut on_pose);
+        }
+    }
+}

@@ -21,7 +21,7 @@ pub mod kinematics;
 
 pub use dead_reckoning::{DeadReckoning, DeadReckoningParams};
 pub use ekf_estimator::EkfEstimator;
-pub use feed::{Feeder, Input, Kind};
+pub use feed::{Feeder, Input, Kind, replay};
 
 use phil_wire::{DriveSample, ImuSample, PoseEstimate, SetPose, VisionFix};
 

@@ -23,8 +23,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use phil_fusion::EkfEstimator;
+use phil_fusion::Input;
 use phil_fusion::ekf::{EkfConfig, EkfCounters};
-use phil_fusion::{Feeder, Input};
 use serde_json::{Value, json};
 
 use convert::{Inputs, truth_at, unwrap};
@@ -109,7 +109,7 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
     let mut ekf = EkfEstimator::new(cfg).map_err(|e| anyhow::anyhow!("filter config: {e}"))?;
 
     // Arrival order: (arrival µs, input). What arrives at the same instant is one batch, which
-    // the live process's feeder orders ([`Feeder`]).
+    // the live process's feeder orders ([`phil_fusion::Feeder`]).
     let latency_us = (opts.vision_latency_ms.max(0.0) * 1e3).round() as u64;
     let mut events: Vec<(u64, Input)> = Vec::new();
     events.push((inputs.set_pose.stamp.t_us, Input::SetPose(inputs.set_pose)));
@@ -145,32 +145,28 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
 
     let yaw_u = unwrap(trial.truth.iter().map(|r| r.yaw_rad));
     let mut estimate = Vec::new();
-    let total = events.len();
-    let mut last_pct = usize::MAX;
-    let mut feeder = Feeder::new();
-    for (k, (arrival, input)) in events.iter().enumerate() {
-        feeder.push(*input);
-        if events.get(k + 1).is_some_and(|next| next.0 == *arrival) {
-            continue;
-        }
-        feeder.feed(&mut ekf, |d, p| {
-            let Some(&i) = row_of.get(&d.stamp.t_us) else {
-                return;
-            };
-            let t = trial.wheels[i].t_s;
-            if i >= inputs.start_row && truth_at(&trial.truth, &yaw_u, t).is_some() {
-                estimate.push((t, [p.pose.x_m, p.pose.y_m, p.pose.yaw_rad]));
-            }
-        });
+    let total = inputs.drive.len().max(1);
+    let (mut poses, mut last_pct) = (0usize, usize::MAX);
+    // The live process's batching and order: the same function the replay tests check
+    // against the live fusion process, bit for bit.
+    phil_fusion::replay(&mut ekf, &events, |d, p| {
+        poses += 1;
         if opts.progress {
-            let pct = (k + 1) * 100 / total.max(1);
-            if pct / 10 != last_pct / 10 || k + 1 == total {
+            let pct = poses * 100 / total;
+            if pct / 10 != last_pct / 10 {
                 last_pct = pct;
                 eprint!("\rphil-eval: {name}: filtering {pct:3}%");
                 let _ = std::io::stderr().flush();
             }
         }
-    }
+        let Some(&i) = row_of.get(&d.stamp.t_us) else {
+            return;
+        };
+        let t = trial.wheels[i].t_s;
+        if i >= inputs.start_row && truth_at(&trial.truth, &yaw_u, t).is_some() {
+            estimate.push((t, [p.pose.x_m, p.pose.y_m, p.pose.yaw_rad]));
+        }
+    });
     if opts.progress {
         eprintln!(" ({:.2} s)", started.elapsed().as_secs_f64());
     }
