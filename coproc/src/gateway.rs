@@ -241,7 +241,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                         "client team {} session {:08x} at {}",
                         e.team,
                         e.session_id,
-                        ingest::endpoint_addr(&e)
+                        e.socket_addr()
                     ));
                     out.errors += endpoint_pub.send_copy(e).is_err() as u64;
                     out.errors += wake_publish.notify().is_err() as u64;

@@ -14,7 +14,6 @@ use iceoryx2::prelude::*;
 use phil_wire::{ClientEndpoint, MAX_DATAGRAM_BYTES, Message, ServiceHealth, encode_one};
 
 use crate::config::Config;
-use crate::gateway::ingest::endpoint_addr;
 use crate::ipc::{self, Ipc};
 use crate::logging::Log;
 use crate::nt4::{NtHandle, Update};
@@ -54,7 +53,7 @@ impl Sender {
             self.dropped_no_client += 1;
             return;
         };
-        let to = endpoint_addr(client);
+        let to = client.socket_addr();
         let mut buf = [0u8; MAX_DATAGRAM_BYTES];
         let seq = self.seq;
         let (team, session_id) = (client.team, self.session_id);

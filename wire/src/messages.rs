@@ -395,6 +395,49 @@ pub struct ClientEndpoint {
     pub last_seen: Stamp,
 }
 
+impl ClientEndpoint {
+    /// The endpoint of `addr` (an IPv4-mapped IPv6 address is stored as IPv4).
+    pub fn new(team: u16, session_id: u32, addr: core::net::SocketAddr, last_seen: Stamp) -> Self {
+        use core::net::IpAddr;
+        let mut ip = [0u8; 16];
+        let is_ipv6 = match addr.ip() {
+            IpAddr::V4(v4) => {
+                ip[..4].copy_from_slice(&v4.octets());
+                false
+            }
+            IpAddr::V6(v6) => match v6.to_ipv4_mapped() {
+                Some(v4) => {
+                    ip[..4].copy_from_slice(&v4.octets());
+                    false
+                }
+                None => {
+                    ip = v6.octets();
+                    true
+                }
+            },
+        };
+        Self {
+            team,
+            session_id,
+            ip,
+            is_ipv6,
+            port: addr.port(),
+            last_seen,
+        }
+    }
+
+    /// The socket address it describes.
+    pub fn socket_addr(&self) -> core::net::SocketAddr {
+        use core::net::IpAddr;
+        let ip = if self.is_ipv6 {
+            IpAddr::from(self.ip)
+        } else {
+            IpAddr::from([self.ip[0], self.ip[1], self.ip[2], self.ip[3]])
+        };
+        core::net::SocketAddr::new(ip, self.port)
+    }
+}
+
 /// One message inside a datagram. A datagram batches several of them.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {

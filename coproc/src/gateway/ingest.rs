@@ -3,7 +3,7 @@
 //! Kept apart from the process so every decision (reject, drop unsynced, convert clocks, track the
 //! client) is unit tested with plain bytes.
 
-use std::net::{IpAddr, SocketAddr};
+use std::net::SocketAddr;
 
 use phil_wire::{
     ClientEndpoint, Clock, ClockReport, Datagram, DriveSample, ImuSample, Kind, Message, Reject,
@@ -271,31 +271,7 @@ impl Ingest {
 
     /// Records the client's address; true if it differs from what the publish process knows.
     fn saw_client(&mut self, team: u16, session_id: u32, from: SocketAddr, t_us: u64) -> bool {
-        let mut ip = [0u8; 16];
-        let is_ipv6 = match from.ip() {
-            IpAddr::V4(v4) => {
-                ip[..4].copy_from_slice(&v4.octets());
-                false
-            }
-            IpAddr::V6(v6) => match v6.to_ipv4_mapped() {
-                Some(v4) => {
-                    ip[..4].copy_from_slice(&v4.octets());
-                    false
-                }
-                None => {
-                    ip = v6.octets();
-                    true
-                }
-            },
-        };
-        let new = ClientEndpoint {
-            team,
-            session_id,
-            ip,
-            is_ipv6,
-            port: from.port(),
-            last_seen: Stamp::coproc(t_us),
-        };
+        let new = ClientEndpoint::new(team, session_id, from, Stamp::coproc(t_us));
         let changed = self.client.is_none_or(|old| {
             (old.team, old.session_id, old.ip, old.is_ipv6, old.port)
                 != (new.team, new.session_id, new.ip, new.is_ipv6, new.port)
@@ -303,16 +279,6 @@ impl Ingest {
         self.client = Some(new);
         changed
     }
-}
-
-/// The socket address a [`ClientEndpoint`] describes.
-pub fn endpoint_addr(e: &ClientEndpoint) -> SocketAddr {
-    let ip = if e.is_ipv6 {
-        IpAddr::from(e.ip)
-    } else {
-        IpAddr::from([e.ip[0], e.ip[1], e.ip[2], e.ip[3]])
-    };
-    SocketAddr::new(ip, e.port)
 }
 
 #[cfg(test)]
@@ -480,7 +446,7 @@ mod tests {
                 assert!(!ing.handle(&d, spoofer, t + 1, &mut sink).endpoint_changed);
                 spoofed += 1;
             }
-            assert_eq!(endpoint_addr(&ing.client().unwrap()), robot);
+            assert_eq!(ing.client().unwrap().socket_addr(), robot);
         }
         assert_eq!(sink.drive.len(), robot_fed, "every robot sample fused");
         assert!(sink.drive.iter().all(|s| s.reading == drive_reading(1.0)));
@@ -527,7 +493,7 @@ mod tests {
         ing.handle(&d, FROM.parse().unwrap(), 555, &mut sink);
         assert_eq!(sink.syncs, vec![(FROM.parse().unwrap(), 1234, req, 555)]);
         let c = ing.client().unwrap();
-        assert_eq!(endpoint_addr(&c), FROM.parse::<SocketAddr>().unwrap());
+        assert_eq!(c.socket_addr(), FROM.parse::<SocketAddr>().unwrap());
         assert_eq!((c.team, c.last_seen), (1234, Stamp::coproc(555)));
     }
 
@@ -553,13 +519,13 @@ mod tests {
         );
         assert!(!ing.handle(&d, probe, 2, &mut sink).endpoint_changed);
         assert_eq!(sink.syncs.len(), 1);
-        assert_eq!(endpoint_addr(&ing.client().unwrap()), robot);
+        assert_eq!(ing.client().unwrap().socket_addr(), robot);
 
         // The robot's next samples from a new address (a re-plugged cable, DHCP) do move it.
         let moved: SocketAddr = "10.12.34.2:40001".parse().unwrap();
         let d = datagram(1234, 1, Kind::Samples, &[clock(0, true), drive(20, 0.0)]);
         assert!(ing.handle(&d, moved, 3, &mut sink).endpoint_changed);
-        assert_eq!(endpoint_addr(&ing.client().unwrap()), moved);
+        assert_eq!(ing.client().unwrap().socket_addr(), moved);
     }
 
     #[test]
