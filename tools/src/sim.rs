@@ -758,9 +758,24 @@ mod tests {
         let (mut moving_s, mut strafing_s, mut crabbing_s, mut turning_s) = (0.0, 0.0, 0.0, 0.0);
         let (mut max_speed, mut min_x, mut max_x) = (0.0f64, f64::MAX, 0.0f64);
         let mut backwards_s = 0.0;
+        // Standing with no module turning: the estimator learns its IMU's noise floor then.
+        let (mut still_s, mut longest_still_s) = (0.0, 0.0f64);
+        let mut prev = modules_of(&sim.step(0.0));
         for _ in 0..(150 * 100) {
             let r = sim.step(0.01);
             let t = sim.truth();
+            let now = modules_of(&r);
+            if prev
+                .iter()
+                .zip(&now)
+                .all(|(a, b)| a.distance_m == b.distance_m)
+            {
+                still_s += 0.01;
+                longest_still_s = longest_still_s.max(still_s);
+            } else {
+                still_s = 0.0;
+            }
+            prev = now;
             assert!((0.0..=FIELD_LENGTH_M).contains(&t.pose.x_m));
             assert!((0.0..=FIELD_WIDTH_M).contains(&t.pose.y_m));
             let speed = t.v_mps.hypot(t.vy_mps);
@@ -799,6 +814,10 @@ mod tests {
         assert!(
             backwards_s > 5.0,
             "modules drove backwards (flipped) for {backwards_s:.1} module-seconds"
+        );
+        assert!(
+            longest_still_s > 1.2,
+            "the robot never stood still longer than {longest_still_s:.2} s"
         );
     }
 

@@ -23,8 +23,12 @@ use super::SimConfig;
 /// The motion a held module does not see is its speed across the wheel, under this for a few ms.
 const HOLD_BELOW_MPS: f64 = 0.02;
 
-/// The heading controller's gain (1/s), as the differential robot's.
+/// The heading controller's feedback gain (1/s), as the differential robot's.
 const HEADING_GAIN_1_S: f64 = 3.0;
+
+/// Heading errors below this are not corrected (a heading controller's tolerance): a robot that
+/// has arrived stops turning instead of creeping toward its aim for seconds.
+const HEADING_TOLERANCE_RAD: f64 = 0.01;
 
 /// An aim point is given up for another only when that one is this much nearer, so the robot
 /// does not swing back and forth between two about equally far.
@@ -110,9 +114,10 @@ impl Swerve {
         }
     }
 
-    /// The heading to hold at `pose`: towards the aim point (switching to a nearer one with
-    /// hysteresis), or the start heading when there is none.
-    fn heading_target(&mut self, cfg: &SimConfig, pose: Pose2d) -> f64 {
+    /// The heading to hold at `pose` and the rate at which it turns as the robot drives:
+    /// towards the aim point (switching to a nearer one with hysteresis), or the start heading
+    /// when there is none.
+    fn heading_target(&mut self, cfg: &SimConfig, pose: Pose2d) -> (f64, f64) {
         let dist = |i: usize| {
             let [x, y] = cfg.aim_points_m[i];
             (x - pose.x_m).hypot(y - pose.y_m)
@@ -125,9 +130,13 @@ impl Swerve {
         match self.aim {
             Some(i) => {
                 let [x, y] = cfg.aim_points_m[i];
-                (y - pose.y_m).atan2(x - pose.x_m)
+                let (dx, dy) = (x - pose.x_m, y - pose.y_m);
+                // d/dt atan2(dy, dx) with the aim point fixed and the robot moving at v.
+                let [vx, vy] = self.vel_field_mps;
+                let rate = (dy * vx - dx * vy) / (dx * dx + dy * dy).max(0.25);
+                (dy.atan2(dx), rate)
             }
-            None => self.hold_yaw_rad,
+            None => (self.hold_yaw_rad, 0.0),
         }
     }
 
@@ -140,9 +149,15 @@ impl Swerve {
         target: Option<(f64, f64, f64)>,
         h: f64,
     ) -> Motion {
-        let yaw_err = angle::diff(self.heading_target(cfg, pose), pose.yaw_rad);
-        let mut w_cmd =
-            (HEADING_GAIN_1_S * yaw_err).clamp(-cfg.max_turn_rate_rad_s, cfg.max_turn_rate_rad_s);
+        // Feedforward of the aim's own rate, feedback of the error beyond the tolerance: the
+        // heading keeps up while driving and settles once the robot stands.
+        let (yaw_target, yaw_rate) = self.heading_target(cfg, pose);
+        let mut yaw_err = angle::diff(yaw_target, pose.yaw_rad);
+        if yaw_err.abs() < HEADING_TOLERANCE_RAD {
+            yaw_err = 0.0;
+        }
+        let mut w_cmd = (yaw_rate + HEADING_GAIN_1_S * yaw_err)
+            .clamp(-cfg.max_turn_rate_rad_s, cfg.max_turn_rate_rad_s);
         let mut v_cmd = match target {
             Some((limit_mps, ux, uy)) => {
                 let v = cfg.max_speed_mps.min(limit_mps);
