@@ -1,6 +1,7 @@
 //! `phil-demo`: the live demo. Starts the real co-processor service on loopback, drives a
-//! simulated robot around the 2026 field, feeds its sensor reads through the real roboRIO client
-//! over UDP, and scores the fused pose that comes back against the simulator's ground truth.
+//! simulated robot (swerve by default, `--drive differential`) around the 2026 field, feeds its
+//! sensor reads through the real roboRIO client over UDP, and scores the fused pose that comes
+//! back against the simulator's ground truth.
 //!
 //! Camera fixes, by default, come from the service's own camera process: a `synthetic` camera
 //! renders the field's tags from the robot's true pose (which the demo publishes on `sim/truth`
@@ -23,7 +24,9 @@ use phil_fusion::{DeadReckoning, DeadReckoningParams, Estimator, angle};
 use phil_rio::{Client, Config, ImuReading};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
 use phil_tools::host_canary::{ComputeStalls, HostCanary, WakeupLateness};
-use phil_tools::sim::{Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
+use phil_tools::sim::{
+    Drivetrain, Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim,
+};
 use phil_tools::stats::{percentile, rms};
 use phil_wire::{
     DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, health_flags, imu_valid,
@@ -44,6 +47,10 @@ struct Args {
     /// Simulator seed (noise, slip, bias drift).
     #[arg(long, default_value_t = 2026)]
     seed: u64,
+    /// The simulated robot's drivetrain: swerve (four modules, fed as module states) or
+    /// differential (left and right wheel distances).
+    #[arg(long, value_enum, default_value_t = Drive::Swerve)]
+    drive: Drive,
     /// Team number the client and service use.
     #[arg(long, default_value_t = 9999)]
     team: u16,
@@ -92,6 +99,39 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Drive {
+    Swerve,
+    Differential,
+}
+
+impl Drive {
+    fn drivetrain(self) -> Drivetrain {
+        match self {
+            Drive::Swerve => Drivetrain::Swerve,
+            Drive::Differential => Drivetrain::Differential,
+        }
+    }
+}
+
+/// The simulated robot of this run.
+fn sim_config(args: &Args) -> SimConfig {
+    SimConfig {
+        seed: args.seed,
+        drive: args.drive.drivetrain(),
+        ..SimConfig::default()
+    }
+}
+
+/// The service's `[drive]` section: the simulated robot's geometry, so fusion's kinematics are
+/// the robot's whichever drivetrain it has.
+fn drive_toml(sim: &SimConfig) -> String {
+    format!(
+        "\n[drive]\ntrack_width_m = {:?}\nmodule_positions_m = {:?}\n",
+        sim.track_width_m, sim.module_positions_m
+    )
 }
 
 /// What the demo measured.
@@ -226,6 +266,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     if vision == Vision::Camera {
         options.extra_toml = camera_toml(args.camera_fps);
     }
+    options.extra_toml.push_str(&drive_toml(&sim_config(args)));
     if !args.service_cores.is_empty() || args.service_nice != 0 {
         options.extra_toml.push_str(&format!(
             "\n[supervisor]\ncores = {:?}\nnice = {}\n",
@@ -323,14 +364,16 @@ fn verdict(service_survived: bool, r: &Results) -> anyhow::Result<()> {
 }
 
 fn drive(args: &Args, mode: Vision, instance: &str, client: &Client) -> anyhow::Result<Results> {
-    let mut sim = Simulator::new(SimConfig {
-        seed: args.seed,
-        ..SimConfig::default()
+    let sim_cfg = sim_config(args);
+    let mut baseline = DeadReckoning::new(DeadReckoningParams {
+        track_width_m: sim_cfg.track_width_m,
+        module_positions_m: sim_cfg.module_positions_m.clone(),
+        ..DeadReckoningParams::default()
     });
+    let mut sim = Simulator::new(sim_cfg);
     let dt_s = 1.0 / args.rate_hz;
     let ticks = (args.duration * args.rate_hz).round() as u64;
     client.set_pose(sim.start_pose(), None);
-    let mut baseline = DeadReckoning::new(DeadReckoningParams::default());
     baseline.on_set_pose(&SetPose {
         stamp: Stamp::robot(client.now_us()),
         pose: sim.start_pose(),
@@ -593,6 +636,18 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
     let ratio = r.poses_received as f64 / r.drive_samples_sent.max(1) as f64;
 
     eprintln!("phil-demo: {:.1} s on the 2026 field", r.duration_s);
+    let sim = sim_config(args);
+    match sim.drive {
+        Drivetrain::Swerve => eprintln!(
+            "  drive             swerve: {} modules at {:?} m, fed as module states (--drive)",
+            sim.module_positions_m.len(),
+            sim.module_positions_m
+        ),
+        Drivetrain::Differential => eprintln!(
+            "  drive             differential: track {} m, fed as wheel distances (--drive)",
+            sim.track_width_m
+        ),
+    }
     eprintln!(
         "  samples sent      {} ({} drive)   poses received {} ({:.1} %), lost {}",
         r.samples_sent,
@@ -700,6 +755,7 @@ fn report(args: &Args, vision: Vision, r: &Results, status: &phil_rio::Status) {
             "final_error_m": r.final_error_m,
             "heading_rmse_deg": yaw_rmse_deg,
             "duration_s": r.duration_s,
+            "drive": sim.drive.name(),
             "baseline": {
                 "position_rmse_m": b_rmse,
                 "position_max_m": b_max,
