@@ -2,7 +2,8 @@
 //! sockets, no wall clock): wheels with scale error and slip, drifting gyro bias, collisions, and
 //! late, noisy, sometimes wrong camera fixes with gaps. The live demo runs the same inputs
 //! through the real processes; this pins the filter's part of that result, once with an ideal
-//! feed and once with the live path's timing (`live_feed`).
+//! feed and once with the live path's timing (`live_feed`), for the differential robot and for
+//! the swerve one (module states; heading turning independently of the direction of travel).
 
 use std::collections::VecDeque;
 
@@ -13,7 +14,7 @@ use phil_coproc::config::Config;
 use phil_fusion::angle::wrap as wrap_angle;
 use phil_fusion::{DeadReckoning, DeadReckoningParams, EkfEstimator, Estimator};
 use phil_fusion::{Feeder, Input};
-use phil_tools::sim::{SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
+use phil_tools::sim::{Drivetrain, SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
 use phil_tools::stats::rms;
 use phil_wire::{DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, imu_valid};
 
@@ -22,8 +23,15 @@ struct Run {
     yaw_rmse_deg: f64,
 }
 
-fn run(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Run {
-    let mut sim = Simulator::new(SimConfig::default());
+fn swerve() -> SimConfig {
+    SimConfig {
+        drive: Drivetrain::Swerve,
+        ..SimConfig::default()
+    }
+}
+
+fn run(estimator: &mut dyn Estimator, sim: SimConfig, vision: bool, duration_s: f64) -> Run {
+    let mut sim = Simulator::new(sim);
     let mut cams = vision.then(|| VisionSim::new(VisionConfig::default()));
     let dt = 0.01;
     let t_us = |t_s: f64| 1_000_000 + (t_s * 1e6).round() as u64;
@@ -88,11 +96,20 @@ fn run(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Run {
 
 #[test]
 fn filter_holds_5_cm_and_1_degree_through_the_impaired_match() {
+    holds_through_the_impaired_match(SimConfig::default());
+}
+
+#[test]
+fn filter_holds_5_cm_and_1_degree_through_the_impaired_match_on_swerve() {
+    holds_through_the_impaired_match(swerve());
+}
+
+fn holds_through_the_impaired_match(sim: SimConfig) {
     let config = Config::default();
     let mut ekf = EkfEstimator::new(config.effective_ekf()).unwrap();
-    let fused = run(&mut ekf, true, 150.0);
+    let fused = run(&mut ekf, sim.clone(), true, 150.0);
     let mut dr = DeadReckoning::new(DeadReckoningParams::default());
-    let baseline = run(&mut dr, false, 150.0);
+    let baseline = run(&mut dr, sim, false, 150.0);
     eprintln!(
         "phil {:.3} m / {:.2}°, dead reckoning {:.3} m / {:.2}°",
         fused.pos_rmse_m, fused.yaw_rmse_deg, baseline.pos_rmse_m, baseline.yaw_rmse_deg
@@ -121,10 +138,10 @@ fn filter_holds_5_cm_and_1_degree_through_the_impaired_match() {
 /// sharing a stamp; the clock-offset estimate moving stamps by a few µs between datagrams;
 /// SetPose first; camera fixes 30–120 ms late; and the fusion process handling what arrived in
 /// batches of one to four reads, through the process's own [`Feeder`].
-fn live_feed(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Run {
+fn live_feed(estimator: &mut dyn Estimator, sim: SimConfig, vision: bool, duration_s: f64) -> Run {
     const BASE_US: u64 = 3_600_000_000;
     let mut rng = StdRng::seed_from_u64(99);
-    let mut sim = Simulator::new(SimConfig::default());
+    let mut sim = Simulator::new(sim);
     let mut cams = vision.then(|| VisionSim::new(VisionConfig::default()));
     let mut offset_us: i64 = 0;
     let to_coproc = |t_robot: u64, offset: i64| (t_robot as i64 + offset) as u64;
@@ -219,13 +236,22 @@ fn live_feed(estimator: &mut dyn Estimator, vision: bool, duration_s: f64) -> Ru
 
 #[test]
 fn filter_holds_with_the_live_paths_timing() {
+    holds_with_the_live_paths_timing(SimConfig::default());
+}
+
+#[test]
+fn filter_holds_with_the_live_paths_timing_on_swerve() {
+    holds_with_the_live_paths_timing(swerve());
+}
+
+fn holds_with_the_live_paths_timing(sim: SimConfig) {
     let config = Config::default();
     let mut ekf = EkfEstimator::new(config.effective_ekf()).unwrap();
-    let fused = live_feed(&mut ekf, true, 150.0);
+    let fused = live_feed(&mut ekf, sim.clone(), true, 150.0);
     let mut ekf_blind = EkfEstimator::new(config.effective_ekf()).unwrap();
-    let blind = live_feed(&mut ekf_blind, false, 150.0);
+    let blind = live_feed(&mut ekf_blind, sim.clone(), false, 150.0);
     let mut dr = DeadReckoning::new(DeadReckoningParams::default());
-    let baseline = live_feed(&mut dr, false, 150.0);
+    let baseline = live_feed(&mut dr, sim, false, 150.0);
     eprintln!(
         "phil {:.3} m / {:.2}°, without camera {:.3} m / {:.2}°, dead reckoning {:.3} m / {:.2}°",
         fused.pos_rmse_m,
