@@ -294,8 +294,10 @@ fn demo_runs_and_reports_json() {
     for key in ["baseline", "e2e_latency_us"] {
         assert!(v.get(key).is_some(), "missing {key} in {last}");
     }
-    // By default the fixes come from the service's synthetic camera, through the camera process
-    // and iceoryx2, and fusion applies them.
+    // By default the robot is a swerve, fed as module states, and the fixes come from the
+    // service's synthetic camera, through the camera process and iceoryx2, and fusion applies
+    // them.
+    assert_eq!(v["drive"], "swerve", "{last}");
     assert_eq!(v["vision_source"], "camera", "{last}");
     let frames = v["camera_frames"].as_f64().unwrap();
     let published = v["camera_fixes_published"].as_f64().unwrap();
@@ -323,12 +325,19 @@ fn demo_runs_and_reports_json() {
 }
 
 #[test]
-fn demo_without_vision_uses_no_camera() {
+fn demo_without_vision_uses_no_camera_and_drives_differential_on_request() {
     let demo = phil_tools::coproc_process::find_coproc_binary()
         .unwrap()
         .with_file_name("phil-demo");
     let out = std::process::Command::new(&demo)
-        .args(["--duration", "3", "--json", "--no-vision"])
+        .args([
+            "--duration",
+            "3",
+            "--json",
+            "--no-vision",
+            "--drive",
+            "differential",
+        ])
         .output()
         .expect("run phil-demo");
     assert!(
@@ -340,6 +349,14 @@ fn demo_without_vision_uses_no_camera() {
     let last = stdout.lines().last().expect("json line");
     let v: serde_json::Value = serde_json::from_str(last).expect("last line is JSON");
     assert_eq!(v["vision_source"], "off", "{last}");
+    assert_eq!(v["drive"], "differential", "{last}");
+    let drive = v["drive_samples_sent"].as_f64().unwrap();
+    let poses = v["poses_received"].as_f64().unwrap();
+    assert!(
+        poses >= 0.95 * drive,
+        "{poses} poses for {drive} drive samples"
+    );
+    assert!(v["position_rmse_m"].as_f64().unwrap() < 0.5, "{last}");
     assert_eq!(v["camera_frames"].as_f64(), Some(0.0), "{last}");
     assert_eq!(v["fusion_vision_accepted"].as_f64(), Some(0.0), "{last}");
 }
