@@ -21,6 +21,9 @@ pub struct Config {
     pub instance: String,
     /// Accept datagrams of this FRC team only; 0 accepts any team.
     pub team: u16,
+    /// The team key's passphrase (empty: none). With one, every datagram in and out carries a
+    /// MAC, and unkeyed or wrongly keyed ones are counted and dropped.
+    pub team_key: String,
     pub gateway: GatewayConfig,
     pub supervisor: SupervisorConfig,
     pub drive: DriveConfig,
@@ -40,6 +43,7 @@ impl Default for Config {
         Self {
             instance: "default".into(),
             team: 0,
+            team_key: String::new(),
             gateway: GatewayConfig::default(),
             supervisor: SupervisorConfig::default(),
             drive: DriveConfig::default(),
@@ -229,6 +233,9 @@ impl Config {
     /// Semantic checks serde cannot do; each error names its key.
     pub fn validate(&self) -> Result<()> {
         check_instance(&self.instance)?;
+        if !self.team_key.is_empty() && self.team_key.chars().count() < 8 {
+            bail!("key `team_key`: at least 8 characters, or empty for no key");
+        }
         if self.team != 0 && phil_wire::frc::check_team(self.team as u32).is_err() {
             bail!(
                 "key `team`: {} is not a team number (1..={}, or 0 for any team)",
@@ -313,6 +320,11 @@ impl Config {
             }
         }
         Ok(())
+    }
+
+    /// The team key, when one is configured.
+    pub fn team_key(&self) -> Option<phil_wire::TeamKey> {
+        (!self.team_key.is_empty()).then(|| phil_wire::TeamKey::from_passphrase(&self.team_key))
     }
 
     /// The EKF settings with the drivetrain geometry taken from `[drive]` (one source of truth).

@@ -13,8 +13,9 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::update_connections::UpdateConnections;
 use phil_wire::{
-    DriveSample, ImuSample, MAX_DATAGRAM_BYTES, Message, ServiceHealth, SetPose, Stamp,
-    TimeSyncReply, TimeSyncRequest, VisionFix, encode_one, health_flags,
+    DriveSample, Header, ImuSample, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, ServiceHealth,
+    SetPose, Stamp, TeamKey, TimeSyncReply, TimeSyncRequest, VisionFix, encode_one_keyed,
+    health_flags,
 };
 use socket2::{Domain, Protocol, Socket, Type};
 
@@ -49,6 +50,7 @@ pub fn bind_socket(addr: SocketAddr, recv_buffer_bytes: usize) -> Result<UdpSock
 /// Publishes what [`Ingest`] accepts and answers time sync.
 struct Outputs<'a> {
     socket: &'a UdpSocket,
+    key: Option<TeamKey>,
     server_session: u32,
     reply_seq: u32,
     imu: Publisher<Ipc, ImuSample, ()>,
@@ -73,7 +75,14 @@ impl Sink for Outputs<'_> {
         let msg = Message::TimeSyncReply(reply);
         let seq = self.reply_seq;
         self.reply_seq = self.reply_seq.wrapping_add(1);
-        match encode_one(&mut buf, team, self.server_session, seq, &msg) {
+        let header = Header {
+            version: PROTOCOL_VERSION,
+            kind: msg.kind(),
+            team,
+            session_id: self.server_session,
+            seq,
+        };
+        match encode_one_keyed(&mut buf, self.key.as_ref(), header, &msg) {
             Ok(bytes) => {
                 if self.socket.send_to(bytes, to).is_err() {
                     self.errors += 1;
@@ -115,6 +124,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     };
     let mut out = Outputs {
         socket: &socket,
+        key: config.team_key(),
         server_session,
         reply_seq: 0,
         imu: ipc::publisher(&node, inst, &ipc::IMU)?,
@@ -123,7 +133,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         vision: ipc::publisher(&node, inst, &ipc::VISION)?,
         errors: 0,
     };
-    let mut ingest = Ingest::new(config.team);
+    let mut ingest = Ingest::with_key(config.team, config.team_key());
     let period_us = config.gateway.health_period_ms.saturating_mul(1000);
     let mut next_tick_us = monotonic_us();
     let timeout_step_us = (period_us / 8).max(1000);

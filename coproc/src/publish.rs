@@ -11,7 +11,10 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use phil_wire::{ClientEndpoint, MAX_DATAGRAM_BYTES, Message, ServiceHealth, encode_one};
+use phil_wire::{
+    ClientEndpoint, Header, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, ServiceHealth, TeamKey,
+    encode_one_keyed,
+};
 
 use crate::config::Config;
 use crate::ipc::{self, Ipc};
@@ -29,6 +32,8 @@ struct Sender {
     v6: Option<UdpSocket>,
     session_id: u32,
     seq: u32,
+    /// The team key: every datagram to the robot is sealed with it.
+    key: Option<TeamKey>,
     sent: u64,
     dropped_no_client: u64,
     errors: u64,
@@ -57,7 +62,14 @@ impl Sender {
         let mut buf = [0u8; MAX_DATAGRAM_BYTES];
         let seq = self.seq;
         let (team, session_id) = (client.team, self.session_id);
-        let Ok(bytes) = encode_one(&mut buf, team, session_id, seq, msg) else {
+        let header = Header {
+            version: PROTOCOL_VERSION,
+            kind: msg.kind(),
+            team,
+            session_id,
+            seq,
+        };
+        let Ok(bytes) = encode_one_keyed(&mut buf, self.key.as_ref(), header, msg) else {
             self.errors += 1;
             return;
         };
@@ -113,6 +125,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             }
         },
         seq: 0,
+        key: config.team_key(),
         sent: 0,
         dropped_no_client: 0,
         errors: 0,

@@ -61,7 +61,16 @@ impl ConfigFile {
         let prefix = format!("phil-coproc-{}-", config.instance);
         remove_orphaned_config_files(&dir, &prefix);
         let path = dir.join(format!("{prefix}{}.toml", std::process::id()));
-        std::fs::write(&path, config.to_toml_string())
+        // Readable by the service's user only: it may hold the team key.
+        use std::io::Write as _;
+        use std::os::unix::fs::OpenOptionsExt as _;
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .mode(0o600)
+            .open(&path)
+            .and_then(|mut f| f.write_all(config.to_toml_string().as_bytes()))
             .with_context(|| format!("cannot write effective config {}", path.display()))?;
         Ok(ConfigFile(path))
     }

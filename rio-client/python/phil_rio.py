@@ -83,6 +83,7 @@ class _Config(ctypes.Structure):
         ("pose_timeout_ms", c_uint32),
         ("coproc_addr", c_char_p),
         ("bind_addr", c_char_p),
+        ("team_key", c_char_p),
     ]
 
 
@@ -365,9 +366,10 @@ class Phil:
     def __exit__(self, *exc):
         self.close()
 
-    def start(self, team: int, coproc_addr: Optional[str] = None) -> None:
-        """Starts talking to team ``team``'s co-processor (10.TE.AM.11:5808, or "HOST[:PORT]").
-        Without the library: does nothing."""
+    def start(self, team: int, coproc_addr: Optional[str] = None, team_key: Optional[str] = None) -> None:
+        """Starts talking to team ``team``'s co-processor (10.TE.AM.11:5808, or "HOST[:PORT]"),
+        with the co-processor's ``team_key`` passphrase if it has one. Without the library: does
+        nothing."""
         if self._lib is None:
             return
         if not 0 <= team <= 0xFFFFFFFF:
@@ -376,6 +378,8 @@ class Phil:
         self._lib.phil_config_init(byref(cfg), team)
         if coproc_addr is not None:
             cfg.coproc_addr = coproc_addr.encode()
+        if team_key is not None:
+            cfg.team_key = team_key.encode()
         rc = self._lib.phil_start(self._c, byref(cfg))
         if rc != OK:
             raise PhilError(rc, last_error())

@@ -4,6 +4,7 @@ use std::fmt;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::time::Duration;
 
+use phil_wire::TeamKey;
 use phil_wire::frc::{self, BadTeam};
 
 /// Largest queue accepted: a second of samples at 1 kHz is plenty; more only hides a stall.
@@ -26,6 +27,9 @@ pub struct Config {
     pub sync_interval: Duration,
     /// "Connected" means a pose or a sync reply arrived within this (default 500 ms).
     pub pose_timeout: Duration,
+    /// The team key, if the co-processor has one too (`team_key` in its config): every
+    /// datagram then carries a MAC, and only the co-processor's verified ones are taken.
+    pub team_key: Option<TeamKey>,
 }
 
 impl Config {
@@ -39,7 +43,15 @@ impl Config {
             queue_capacity: 512,
             sync_interval: Duration::from_millis(100),
             pose_timeout: Duration::from_millis(500),
+            team_key: None,
         })
+    }
+
+    /// Sign and verify every datagram with the team key derived from `passphrase` (the same
+    /// passphrase as the co-processor's `team_key`).
+    pub fn with_team_key(mut self, passphrase: &str) -> Self {
+        self.team_key = Some(TeamKey::from_passphrase(passphrase));
+        self
     }
 
     /// Another co-processor address (simulation, a non-default host or port).

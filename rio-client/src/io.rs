@@ -19,8 +19,8 @@ use crossbeam_utils::CachePadded;
 use crossbeam_utils::atomic::AtomicCell;
 use phil_wire::{
     ClockReport, DatagramWriter, Header, Kind, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION,
-    PoseEstimate, PushError, Reject, RejectCounters, ServiceHealth, TeamFilter, TimeSyncReply,
-    TimeSyncRequest, decode, encode_one,
+    PoseEstimate, PushError, Reject, RejectCounters, ServiceHealth, TeamFilter, TeamKey,
+    TimeSyncReply, TimeSyncRequest, decode_keyed, encode_one_keyed,
 };
 use socket2::SockRef;
 
@@ -137,6 +137,8 @@ pub(crate) struct Shared {
     pub clock: AtomicCell<ClockState>,
     pub pose: AtomicCell<Option<FusedPose>>,
     pub health: AtomicCell<Option<ServiceHealth>>,
+    /// Seals what we send and must verify what we receive.
+    key: Option<TeamKey>,
 }
 
 impl Shared {
@@ -146,8 +148,10 @@ impl Shared {
         queue_capacity: usize,
         sock: UdpSocket,
         coproc: SocketAddr,
+        key: Option<TeamKey>,
     ) -> Shared {
         Shared {
+            key,
             team,
             session_id,
             queue: ArrayQueue::new(queue_capacity),
@@ -290,7 +294,12 @@ impl Sender {
                 }
             }
             if w.message_count() > 1 {
-                send(&shared.sock, shared.coproc, w.finish(), &shared.io);
+                send(
+                    &shared.sock,
+                    shared.coproc,
+                    w.seal(shared.key.as_ref()),
+                    &shared.io,
+                );
             }
         }
     }
@@ -306,7 +315,14 @@ impl Sender {
         });
         self.seq = self.seq.wrapping_add(1);
         let seq = self.seq;
-        if let Ok(bytes) = encode_one(&mut self.buf, shared.team, shared.session_id, seq, &msg) {
+        let header = Header {
+            version: PROTOCOL_VERSION,
+            kind: msg.kind(),
+            team: shared.team,
+            session_id: shared.session_id,
+            seq,
+        };
+        if let Ok(bytes) = encode_one_keyed(&mut self.buf, shared.key.as_ref(), header, &msg) {
             send(&shared.sock, shared.coproc, bytes, &shared.io);
         }
     }
@@ -386,7 +402,7 @@ impl Receiver {
 impl RxState {
     fn handle(&mut self, bytes: &[u8], t4: u64) {
         let shared = Arc::clone(&self.shared);
-        let dg = match decode(bytes, TeamFilter::Only(shared.team)) {
+        let dg = match decode_keyed(bytes, TeamFilter::Only(shared.team), shared.key.as_ref()) {
             Ok(dg) => dg,
             Err(reason) => return shared.io.reject(reason),
         };

@@ -199,6 +199,7 @@ impl Client {
             config.queue_capacity,
             sock,
             config.coproc,
+            config.team_key.clone(),
         ));
 
         let sender = Sender::new(Arc::clone(&shared), config.sync_interval);

@@ -719,7 +719,16 @@ fn handle_learns_the_fpga_offset_from_feeds() {
     use philrio::{Handle, PHIL_OK, build_config};
     let service = start_dead_reckoning_service("bind-fpga");
     let h = Handle::new();
-    let cfg = build_config(TEAM as u32, Some(&service_addr(&service)), None, 0, 0, 0).unwrap();
+    let cfg = build_config(
+        TEAM as u32,
+        Some(&service_addr(&service)),
+        None,
+        0,
+        0,
+        0,
+        None,
+    )
+    .unwrap();
     assert_eq!(h.start(cfg), Ok(PHIL_OK));
     // An FPGA clock 5000 s behind (at most half the time since boot: FPGA times are never
     // negative); every feed is stamped 0–3 ms late (the read happened earlier).

@@ -890,7 +890,10 @@ fn coproc_real_run_installs_enables_and_starts_over_ssh() {
 
 /// The line `team = N` of a config (panics if there is none or several).
 fn team_line(config: &str) -> String {
-    let lines: Vec<&str> = config.lines().filter(|l| l.starts_with("team")).collect();
+    let lines: Vec<&str> = config
+        .lines()
+        .filter(|l| l.starts_with("team ") || l.starts_with("team="))
+        .collect();
     assert_eq!(lines.len(), 1, "one team line: {lines:?}");
     lines[0].to_string()
 }

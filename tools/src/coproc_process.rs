@@ -60,8 +60,10 @@ pub struct ServiceOptions {
     pub instance: String,
     pub team: u16,
     pub port: u16,
-    /// Extra TOML appended to the generated config.
+    /// Extra TOML appended to the generated config (tables).
     pub extra_toml: String,
+    /// Extra top-level keys (`team_key = "…"`), written before the first table.
+    pub top_level_toml: String,
     /// Forward the service's stderr to ours (the demo does; tests capture it).
     pub inherit_stderr: bool,
 }
@@ -78,6 +80,7 @@ impl ServiceOptions {
             team,
             port: free_udp_port()?,
             extra_toml: String::new(),
+            top_level_toml: String::new(),
             inherit_stderr: false,
         })
     }
@@ -94,11 +97,15 @@ pub struct CoprocService {
 impl CoprocService {
     pub fn start(binary: &Path, options: ServiceOptions) -> anyhow::Result<Self> {
         let config_path = std::env::temp_dir().join(format!("phil-{}.toml", options.instance));
-        let toml = loopback_config(
-            &options.instance,
-            options.team,
-            options.port,
-            &options.extra_toml,
+        let toml = format!(
+            "{}\n{}",
+            options.top_level_toml,
+            loopback_config(
+                &options.instance,
+                options.team,
+                options.port,
+                &options.extra_toml,
+            )
         );
         std::fs::File::create(&config_path)
             .and_then(|mut f| f.write_all(toml.as_bytes()))

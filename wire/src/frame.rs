@@ -4,13 +4,19 @@
 //! offset  size  field
 //! 0       2     magic "PH"
 //! 2       1     protocol version (PROTOCOL_VERSION)
-//! 3       1     kind (Kind)
+//! 3       1     kind (Kind); bit 7 set: the datagram carries a team-key MAC
 //! 4       2     team number, little-endian
 //! 6       4     session id, little-endian (random, chosen when the sender started)
 //! 10      4     sequence number, little-endian (per session, +1 per datagram)
 //! 14      n     body: one or more postcard-encoded `Message`s, back to back
 //! 14+n    4     CRC-32 (ISO-HDLC) of bytes 0..14+n, little-endian
+//! 18+n    32    only with bit 7 of kind: keyed BLAKE3 of bytes 0..18+n (the team key's MAC)
 //! ```
+//!
+//! The team key is optional, and set on both sides (robot and co-processor) or neither. With a
+//! key, a receiver takes only datagrams whose MAC verifies (compared in constant time); without
+//! one, it refuses keyed datagrams, so a one-sided key shows up as counted rejections
+//! ([`Reject::Unauthenticated`]) instead of silently working half-way.
 //!
 //! The header is fixed-layout (not postcard) so that a receiver can check the version before it
 //! tries to understand the body. Encoding and decoding never allocate.
@@ -23,6 +29,36 @@ pub const PROTOCOL_VERSION: u8 = 3;
 pub const MAX_DATAGRAM_BYTES: usize = 1200;
 pub const HEADER_BYTES: usize = 14;
 pub const CRC_BYTES: usize = 4;
+/// The team-key MAC, when there is one.
+pub const MAC_BYTES: usize = 32;
+/// Bit 7 of the kind byte: a MAC follows the CRC.
+const KEYED: u8 = 0x80;
+
+/// A team's shared secret for the datagram MAC, derived from the passphrase both sides are
+/// configured with.
+#[derive(Clone, PartialEq, Eq)]
+pub struct TeamKey([u8; 32]);
+
+impl TeamKey {
+    /// The key of a passphrase (any length; a long random one is best).
+    pub fn from_passphrase(passphrase: &str) -> TeamKey {
+        TeamKey(blake3::derive_key(
+            "phil 2027 datagram MAC team key",
+            passphrase.as_bytes(),
+        ))
+    }
+
+    fn mac(&self, bytes: &[u8]) -> blake3::Hash {
+        blake3::keyed_hash(&self.0, bytes)
+    }
+}
+
+impl core::fmt::Debug for TeamKey {
+    /// Never prints the key.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("TeamKey(…)")
+    }
+}
 
 const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
@@ -59,10 +95,12 @@ pub enum Reject {
     /// Samples from a client session that is not the robot's (another program on the network
     /// with the same team number, or a new robot program before it has taken over): dropped.
     NotTheRobot = 8,
+    /// The team key's MAC is missing, wrong, or present while this side has no key.
+    Unauthenticated = 9,
 }
 
 impl Reject {
-    pub const COUNT: usize = 9;
+    pub const COUNT: usize = 10;
     pub const ALL: [Reject; Reject::COUNT] = [
         Reject::Truncated,
         Reject::Oversized,
@@ -73,6 +111,7 @@ impl Reject {
         Reject::UnknownKind,
         Reject::Malformed,
         Reject::NotTheRobot,
+        Reject::Unauthenticated,
     ];
 
     pub fn name(self) -> &'static str {
@@ -86,6 +125,7 @@ impl Reject {
             Reject::UnknownKind => "unknown_kind",
             Reject::Malformed => "malformed",
             Reject::NotTheRobot => "not_the_robot",
+            Reject::Unauthenticated => "unauthenticated",
         }
     }
 }
@@ -153,7 +193,8 @@ impl<'a> DatagramWriter<'a> {
         if msg.kind() != self.kind {
             return Err(PushError::WrongKind);
         }
-        let room = MAX_DATAGRAM_BYTES - CRC_BYTES;
+        // Room for the CRC and a MAC, keyed or not: a batch holds the same either way.
+        let room = MAX_DATAGRAM_BYTES - CRC_BYTES - MAC_BYTES;
         match postcard::to_slice(msg, &mut self.buf[self.len..room]) {
             Ok(written) => {
                 self.len += written.len();
@@ -174,14 +215,28 @@ impl<'a> DatagramWriter<'a> {
 
     /// Bytes the next message can use.
     pub fn remaining(&self) -> usize {
-        MAX_DATAGRAM_BYTES - CRC_BYTES - self.len
+        MAX_DATAGRAM_BYTES - CRC_BYTES - MAC_BYTES - self.len
     }
 
-    /// Appends the CRC and returns the finished datagram.
+    /// Appends the CRC and returns the finished datagram (no team key).
     pub fn finish(self) -> &'a [u8] {
+        self.seal(None)
+    }
+
+    /// Appends the CRC and, with a team key, marks the datagram keyed and appends its MAC.
+    pub fn seal(self, key: Option<&TeamKey>) -> &'a [u8] {
+        if key.is_some() {
+            self.buf[3] |= KEYED;
+        }
         let crc = CRC32.checksum(&self.buf[..self.len]);
-        self.buf[self.len..self.len + CRC_BYTES].copy_from_slice(&crc.to_le_bytes());
-        &self.buf[..self.len + CRC_BYTES]
+        let mut end = self.len + CRC_BYTES;
+        self.buf[self.len..end].copy_from_slice(&crc.to_le_bytes());
+        if let Some(key) = key {
+            let mac = key.mac(&self.buf[..end]);
+            self.buf[end..end + MAC_BYTES].copy_from_slice(mac.as_bytes());
+            end += MAC_BYTES;
+        }
+        &self.buf[..end]
     }
 }
 
@@ -205,6 +260,18 @@ pub fn encode_one<'a>(
     );
     w.push(msg)?;
     Ok(w.finish())
+}
+
+/// [`encode_one`], sealed with the team key when there is one.
+pub fn encode_one_keyed<'a>(
+    buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+    key: Option<&TeamKey>,
+    header: Header,
+    msg: &Message,
+) -> Result<&'a [u8], PushError> {
+    let mut w = DatagramWriter::new(buf, header);
+    w.push(msg)?;
+    Ok(w.seal(key))
 }
 
 /// A validated datagram, borrowing the received bytes.
@@ -253,9 +320,20 @@ pub enum TeamFilter {
     Only(u16),
 }
 
-/// Validates a received datagram: size, magic, version, CRC, team, kind, and that the body is a
-/// non-empty sequence of messages of the header's kind. Never panics, for any input.
+/// Validates a received datagram without a team key: size, magic, version, CRC, team, kind, and
+/// that the body is a non-empty sequence of messages of the header's kind. Never panics, for
+/// any input.
 pub fn decode(bytes: &[u8], team: TeamFilter) -> Result<Datagram<'_>, Reject> {
+    decode_keyed(bytes, team, None)
+}
+
+/// [`decode`] with the receiver's team key, if it has one: then only datagrams whose MAC
+/// verifies pass; without one, keyed datagrams are refused.
+pub fn decode_keyed<'a>(
+    bytes: &'a [u8],
+    team: TeamFilter,
+    key: Option<&TeamKey>,
+) -> Result<Datagram<'a>, Reject> {
     if bytes.len() > MAX_DATAGRAM_BYTES {
         return Err(Reject::Oversized);
     }
@@ -268,6 +346,24 @@ pub fn decode(bytes: &[u8], team: TeamFilter) -> Result<Datagram<'_>, Reject> {
     if bytes[2] != PROTOCOL_VERSION {
         return Err(Reject::BadVersion);
     }
+    let keyed = bytes[3] & KEYED != 0;
+    let bytes = match (keyed, key) {
+        (false, None) => bytes,
+        (true, Some(key)) => {
+            if bytes.len() < HEADER_BYTES + CRC_BYTES + MAC_BYTES {
+                return Err(Reject::Truncated);
+            }
+            let (signed, mac) = bytes.split_at(bytes.len() - MAC_BYTES);
+            let mut got = [0u8; MAC_BYTES];
+            got.copy_from_slice(mac);
+            // blake3::Hash's equality is constant time.
+            if key.mac(signed) != blake3::Hash::from(got) {
+                return Err(Reject::Unauthenticated);
+            }
+            signed
+        }
+        _ => return Err(Reject::Unauthenticated),
+    };
     let (payload, crc_bytes) = bytes.split_at(bytes.len() - CRC_BYTES);
     let crc = u32::from_le_bytes([crc_bytes[0], crc_bytes[1], crc_bytes[2], crc_bytes[3]]);
     if CRC32.checksum(payload) != crc {
@@ -279,7 +375,7 @@ pub fn decode(bytes: &[u8], team: TeamFilter) -> Result<Datagram<'_>, Reject> {
     {
         return Err(Reject::WrongTeam);
     }
-    let kind = Kind::from_u8(bytes[3]).ok_or(Reject::UnknownKind)?;
+    let kind = Kind::from_u8(bytes[3] & !KEYED).ok_or(Reject::UnknownKind)?;
     let header = Header {
         version: bytes[2],
         kind,

@@ -18,7 +18,8 @@ pub mod frc;
 pub mod messages;
 
 pub use frame::{
-    Datagram, DatagramWriter, Header, MAX_DATAGRAM_BYTES, PROTOCOL_VERSION, PushError, Reject,
-    RejectCounters, TeamFilter, decode, encode_one,
+    Datagram, DatagramWriter, Header, MAC_BYTES, MAX_DATAGRAM_BYTES, PROTOCOL_VERSION, PushError,
+    Reject, RejectCounters, TeamFilter, TeamKey, decode, decode_keyed, encode_one,
+    encode_one_keyed,
 };
 pub use messages::*;

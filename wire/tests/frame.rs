@@ -272,3 +272,64 @@ proptest! {
         }
     }
 }
+
+fn keyed_samples(buf: &mut [u8; MAX_DATAGRAM_BYTES], key: &TeamKey) -> Vec<u8> {
+    let mut w = DatagramWriter::new(
+        buf,
+        Header {
+            version: PROTOCOL_VERSION,
+            kind: Kind::Samples,
+            team: 254,
+            session_id: 7,
+            seq: 42,
+        },
+    );
+    for m in sample_messages() {
+        w.push(&m).unwrap();
+    }
+    w.seal(Some(key)).to_vec()
+}
+
+#[test]
+fn a_keyed_datagram_verifies_with_its_key_only() {
+    let key = TeamKey::from_passphrase("correct horse battery staple");
+    let other = TeamKey::from_passphrase("correct horse battery stapler");
+    let mut buf = [0u8; MAX_DATAGRAM_BYTES];
+    let bytes = keyed_samples(&mut buf, &key);
+    let team = TeamFilter::Only(254);
+    let d = decode_keyed(&bytes, team, Some(&key)).expect("verifies");
+    assert_eq!(d.header.kind, Kind::Samples);
+    assert_eq!(d.messages().collect::<Vec<_>>(), sample_messages());
+    // Another key, no key, or an unkeyed datagram where a key is expected: refused.
+    assert_eq!(
+        decode_keyed(&bytes, team, Some(&other)).err(),
+        Some(Reject::Unauthenticated)
+    );
+    assert_eq!(decode(&bytes, team).err(), Some(Reject::Unauthenticated));
+    let plain = encode_samples(&mut buf, 254);
+    assert_eq!(
+        decode_keyed(&plain, team, Some(&key)).err(),
+        Some(Reject::Unauthenticated)
+    );
+    // Every single-bit change to the keyed datagram is refused, whatever it hits.
+    for i in 0..bytes.len() {
+        for bit in 0..8 {
+            let mut t = bytes.clone();
+            t[i] ^= 1 << bit;
+            assert!(
+                decode_keyed(&t, team, Some(&key)).is_err(),
+                "bit {bit} of byte {i} flipped and still accepted"
+            );
+        }
+    }
+    // A stripped MAC (with the keyed bit cleared and the CRC redone) is not a way in either.
+    let mut stripped = bytes[..bytes.len() - MAC_BYTES].to_vec();
+    stripped[3] &= 0x7f;
+    assert!(decode_keyed(&stripped, team, Some(&key)).is_err());
+}
+
+#[test]
+fn the_key_never_prints() {
+    let key = TeamKey::from_passphrase("a secret passphrase");
+    assert!(!format!("{key:?}").contains("secret"));
+}

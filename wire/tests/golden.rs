@@ -266,8 +266,8 @@ fn golden() -> Vec<(&'static str, Message, &'static str)> {
             health(),
             "50480305d2040df0ad8b2c010000 | \
             0880ceca8dd1ee020180b8992980d0acf30e81f085da2c64c901ae029303f803 \
-            dd04c205a7068c0703000103e0c0c48dd1ee0280ac8f04c0843db0b63ca84684 \
-            0764020100ac021e040001 | 4009e777",
+            dd04c205a7068c07f10703000103e0c0c48dd1ee0280ac8f04c0843db0b63ca8 \
+            46840764020100ac021e040001 | 4a1233c7",
         ),
     ]
 }

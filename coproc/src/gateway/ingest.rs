@@ -7,7 +7,7 @@ use std::net::SocketAddr;
 
 use phil_wire::{
     ClientEndpoint, Clock, ClockReport, Datagram, DriveSample, ImuSample, Kind, Message, Reject,
-    RejectCounters, SetPose, Stamp, TeamFilter, TimeSyncRequest, VisionFix, decode,
+    RejectCounters, SetPose, Stamp, TeamFilter, TeamKey, TimeSyncRequest, VisionFix, decode_keyed,
 };
 
 /// Where [`Ingest`] sends what it accepted.
@@ -77,6 +77,7 @@ struct Contender {
 #[derive(Clone, Debug)]
 pub struct Ingest {
     filter: TeamFilter,
+    key: Option<TeamKey>,
     counters: Counters,
     client: Option<ClientEndpoint>,
     /// When the robot's session last sent samples (`None`: never; known from time sync only).
@@ -89,7 +90,14 @@ pub struct Ingest {
 impl Ingest {
     /// `team` 0 accepts any team.
     pub fn new(team: u16) -> Self {
+        Self::with_key(team, None)
+    }
+
+    /// With a team key, only datagrams whose MAC verifies are taken; the rest are counted
+    /// ([`Reject::Unauthenticated`]).
+    pub fn with_key(team: u16, key: Option<TeamKey>) -> Self {
         Self {
+            key,
             filter: if team == 0 {
                 TeamFilter::Any
             } else {
@@ -126,7 +134,7 @@ impl Ingest {
         sink: &mut impl Sink,
     ) -> Handled {
         self.counters.datagrams_in += 1;
-        let datagram = match decode(bytes, self.filter) {
+        let datagram = match decode_keyed(bytes, self.filter, self.key.as_ref()) {
             Ok(d) => d,
             Err(reason) => {
                 self.counters.rejects.record(reason);

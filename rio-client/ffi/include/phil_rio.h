@@ -78,6 +78,7 @@ typedef struct phil_config {
     uint32_t pose_timeout_ms;    /* "connected" window; 0 = default 500 */
     const char *coproc_addr;     /* "HOST[:PORT]"; NULL = 10.TE.AM.11:5808 */
     const char *bind_addr;       /* NULL = any local address */
+    const char *team_key;        /* the co-processor's team_key passphrase; NULL = none */
 } phil_config;
 
 typedef struct phil_imu {

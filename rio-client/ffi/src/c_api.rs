@@ -31,6 +31,8 @@ pub struct PhilConfig {
     pub pose_timeout_ms: u32,
     pub coproc_addr: *const c_char,
     pub bind_addr: *const c_char,
+    /// The team key's passphrase (the co-processor's `team_key`); null = none.
+    pub team_key: *const c_char,
 }
 
 #[repr(C)]
@@ -321,6 +323,7 @@ pub unsafe extern "C" fn phil_config_init(cfg: *mut PhilConfig, team: u32) -> i3
             pose_timeout_ms: 0,
             coproc_addr: ptr::null(),
             bind_addr: ptr::null(),
+            team_key: ptr::null(),
         };
         Ok(PHIL_OK)
     })
@@ -336,6 +339,7 @@ pub unsafe extern "C" fn phil_start(c: *mut PhilClient, cfg: *const PhilConfig) 
         let cfg = unsafe { cfg.as_ref() }.ok_or_else(|| null_arg("phil: cfg is NULL"))?;
         let coproc = c_str(cfg.coproc_addr, "phil: coproc_addr is not UTF-8")?;
         let bind = c_str(cfg.bind_addr, "phil: bind_addr is not UTF-8")?;
+        let team_key = c_str(cfg.team_key, "phil: team_key is not UTF-8")?;
         let config = build_config(
             cfg.team,
             coproc,
@@ -343,6 +347,7 @@ pub unsafe extern "C" fn phil_start(c: *mut PhilClient, cfg: *const PhilConfig) 
             cfg.queue_capacity,
             cfg.sync_interval_ms,
             cfg.pose_timeout_ms,
+            team_key,
         )?;
         h.start(config)
     })

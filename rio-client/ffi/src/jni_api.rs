@@ -60,6 +60,7 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeStart(
     h: jlong,
     team: jint,
     coproc: JString,
+    team_key: JString,
 ) -> jint {
     guard(|| {
         let h = handle(h)?;
@@ -68,13 +69,18 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeStart(
         } else {
             Some(env.get_string(&coproc).map_err(jni_err)?.into())
         };
+        let team_key: Option<String> = if team_key.is_null() {
+            None
+        } else {
+            Some(env.get_string(&team_key).map_err(jni_err)?.into())
+        };
         let team = u32::try_from(team).map_err(|_| {
             FfiError::new(
                 PHIL_ERR_BAD_TEAM,
                 format!("phil: team number {team} is not valid: FRC team numbers are 1..=25599"),
             )
         })?;
-        let config = build_config(team, coproc.as_deref(), None, 0, 0, 0)?;
+        let config = build_config(team, coproc.as_deref(), None, 0, 0, 0, team_key.as_deref())?;
         h.start(config)
     })
 }

@@ -159,8 +159,18 @@ pub fn build_config(
     queue_capacity: u32,
     sync_interval_ms: u32,
     pose_timeout_ms: u32,
+    team_key: Option<&str>,
 ) -> Result<Config, FfiError> {
     let mut config = Config::for_team(team)?;
+    if let Some(key) = team_key.filter(|k| !k.is_empty()) {
+        if key.chars().count() < 8 {
+            return Err(FfiError::new(
+                crate::PHIL_ERR_CONFIG,
+                "phil: team_key must be at least 8 characters (the co-processor's team_key)",
+            ));
+        }
+        config = config.with_team_key(key);
+    }
     if let Some(addr) = coproc {
         config.coproc = parse_addr(addr, phil_wire::frc::DEFAULT_PORT, "coproc")?;
         if config.coproc.is_ipv6() {
@@ -403,19 +413,19 @@ mod tests {
 
     #[test]
     fn config_defaults_and_addresses() {
-        let c = build_config(1234, None, None, 0, 0, 0).unwrap();
+        let c = build_config(1234, None, None, 0, 0, 0, None).unwrap();
         assert_eq!(c.coproc, "10.12.34.11:5808".parse().unwrap());
-        let c = build_config(1, Some("127.0.0.1"), None, 8, 20, 100).unwrap();
+        let c = build_config(1, Some("127.0.0.1"), None, 8, 20, 100, None).unwrap();
         assert_eq!(c.coproc, "127.0.0.1:5808".parse().unwrap());
         assert_eq!(c.queue_capacity, 8);
-        let c = build_config(1, Some("[::1]:6000"), None, 0, 0, 0).unwrap();
+        let c = build_config(1, Some("[::1]:6000"), None, 0, 0, 0, None).unwrap();
         assert!(c.bind.is_ipv6());
-        let e = build_config(0, None, None, 0, 0, 0).unwrap_err();
+        let e = build_config(0, None, None, 0, 0, 0, None).unwrap_err();
         assert_eq!(e.code, PHIL_ERR_BAD_TEAM);
         assert!(e.message.contains("1..=25599"), "{}", e.message);
-        let e = build_config(1, Some("roborio"), None, 0, 0, 0).unwrap_err();
+        let e = build_config(1, Some("roborio"), None, 0, 0, 0, None).unwrap_err();
         assert_eq!(e.code, PHIL_ERR_CONFIG);
-        let e = build_config(1, None, None, 1 << 20, 0, 0).unwrap_err();
+        let e = build_config(1, None, None, 1 << 20, 0, 0, None).unwrap_err();
         assert_eq!(e.code, PHIL_ERR_CONFIG);
     }
 
@@ -426,7 +436,16 @@ mod tests {
             h.feed(None, None, None).unwrap_err().code,
             PHIL_ERR_NOT_STARTED
         );
-        let cfg = build_config(9999, Some("127.0.0.1:9"), Some("127.0.0.1:0"), 0, 0, 0).unwrap();
+        let cfg = build_config(
+            9999,
+            Some("127.0.0.1:9"),
+            Some("127.0.0.1:0"),
+            0,
+            0,
+            0,
+            None,
+        )
+        .unwrap();
         assert_eq!(h.start(cfg.clone()), Ok(PHIL_OK));
         assert_eq!(
             h.start(cfg.clone()).unwrap_err().code,

@@ -204,12 +204,20 @@ public final class Phil implements AutoCloseable {
 
   /** Starts talking to the co-processor at {@code coprocAddress} ("HOST[:PORT]"). */
   public void start(int team, String coprocAddress) {
+    start(team, coprocAddress, null);
+  }
+
+  /**
+   * Like {@link #start(int, String)} ({@code coprocAddress} null: 10.TE.AM.11:5808), with the
+   * co-processor's {@code team_key} passphrase: every datagram then carries a MAC.
+   */
+  public void start(int team, String coprocAddress, String teamKey) {
     if (LOAD_ERROR != null) {
       return;
     }
     int rc;
     try {
-      rc = nativeStart(handle, team, coprocAddress);
+      rc = nativeStart(handle, team, coprocAddress, teamKey);
     } finally {
       Reference.reachabilityFence(this);
     }
@@ -446,7 +454,7 @@ public final class Phil implements AutoCloseable {
 
   private static native long nativeNowUs();
 
-  private static native int nativeStart(long handle, int team, String coproc);
+  private static native int nativeStart(long handle, int team, String coproc, String teamKey);
 
   private static native int nativeClose(long handle);
 
