@@ -33,7 +33,8 @@ struct Args {
     /// Write the trajectories (t, estimate, baseline, truth) as CSV.
     #[arg(long, value_name = "FILE")]
     trajectory_csv: Option<PathBuf>,
-    /// Filter config: a TOML file with the `[fusion]` keys (top level or under `[fusion]`).
+    /// Filter config: the service's config file (its `[ekf]` section), or a TOML file of bare
+    /// `[ekf]` keys.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// Camera fixes reach the filter this long after exposure (exercises the rewind).
@@ -50,21 +51,25 @@ struct Args {
     quiet: bool,
 }
 
+/// The filter settings of a config file: the service's own (`phil.toml`: `[ekf]`, with the
+/// geometry from `[drive]`; the trial's track width still wins), or a file of bare `[ekf]` keys.
 fn load_config(path: &PathBuf) -> anyhow::Result<EkfConfig> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
-    let table: toml::Table =
-        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let section = match table.get("fusion") {
-        Some(toml::Value::Table(t)) => t.clone(),
-        _ => table,
-    };
-    let cfg: EkfConfig = section
-        .try_into()
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    cfg.validate()
-        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    Ok(cfg)
+    match phil_coproc::config::Config::from_file(path) {
+        Ok(service) => Ok(service.effective_ekf()),
+        Err(service_err) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+            let bare: Result<EkfConfig, _> = toml::from_str(&text);
+            match bare {
+                Ok(cfg) => {
+                    cfg.validate()
+                        .map_err(|e| anyhow::anyhow!("{}: [ekf]: {e}", path.display()))?;
+                    Ok(cfg)
+                }
+                Err(_) => Err(service_err),
+            }
+        }
+    }
 }
 
 fn main() -> ExitCode {

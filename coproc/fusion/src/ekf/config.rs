@@ -1,8 +1,8 @@
 //! Every tunable of the EKF, with the reason for its default.
 //!
 //! The defaults are physical statements about FRC-class drivetrains, MEMS IMUs and tag cameras,
-//! not values fitted to any recording. This struct is meant to become the `[fusion]` section of
-//! the service's TOML: every field has a default (`#[serde(default)]`).
+//! not values fitted to any recording. This struct is the `[ekf]` section of the service's TOML
+//! (and what `phil-eval --config` reads from it): every field has a default (`#[serde(default)]`).
 
 use serde::{Deserialize, Serialize};
 
@@ -326,7 +326,7 @@ impl EkfConfig {
         ];
         for (key, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("fusion.{key}: must be a positive number, got {v}"));
+                return Err(format!("ekf.{key}: must be a positive number, got {v}"));
             }
         }
         let non_negative = [
@@ -371,24 +371,24 @@ impl EkfConfig {
         for (key, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!(
-                    "fusion.{key}: must be a non-negative number, got {v}"
+                    "ekf.{key}: must be a non-negative number, got {v}"
                 ));
             }
         }
         if self.history_s > 10.0 {
-            return Err("fusion.history_s: at most 10 s (memory and replay cost)".into());
+            return Err("ekf.history_s: at most 10 s (memory and replay cost)".into());
         }
         if self.reloc_min_fixes < 2 || self.reloc_min_fixes as usize > super::vision::RELOC_CAPACITY
         {
             return Err(format!(
-                "fusion.reloc_min_fixes: must be in 2..={}",
+                "ekf.reloc_min_fixes: must be in 2..={}",
                 super::vision::RELOC_CAPACITY
             ));
         }
         let n = self.module_positions_m.len();
         if n > phil_wire::MAX_MODULES {
             return Err(format!(
-                "fusion.module_positions_m: {n} modules, at most {}",
+                "ekf.module_positions_m: {n} modules, at most {}",
                 phil_wire::MAX_MODULES
             ));
         }
@@ -398,7 +398,7 @@ impl EkfConfig {
             .flatten()
             .any(|v| !v.is_finite())
         {
-            return Err("fusion.module_positions_m: positions must be finite".into());
+            return Err("ekf.module_positions_m: positions must be finite".into());
         }
         Ok(())
     }
