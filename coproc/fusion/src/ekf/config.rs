@@ -370,9 +370,7 @@ impl EkfConfig {
         ];
         for (key, v) in non_negative {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(format!(
-                    "ekf.{key}: must be a non-negative number, got {v}"
-                ));
+                return Err(format!("ekf.{key}: must be a non-negative number, got {v}"));
             }
         }
         if self.history_s > 10.0 {
