@@ -69,7 +69,8 @@ impl Sender {
             session_id,
             seq,
         };
-        let Ok(bytes) = encode_one_keyed(&mut buf, self.key.as_ref(), header, msg) else {
+        let key = self.key.clone();
+        let Ok(bytes) = encode_one_keyed(&mut buf, key.as_ref(), header, msg) else {
             self.errors += 1;
             return;
         };

@@ -270,7 +270,11 @@ impl Sender {
             let now = monotonic_us();
             let report = shared.clock.load().report(now);
             self.seq = self.seq.wrapping_add(1);
-            let mut w = DatagramWriter::new(&mut self.buf, header(shared, Kind::Samples, self.seq));
+            let mut w = DatagramWriter::with_key(
+                &mut self.buf,
+                header(shared, Kind::Samples, self.seq),
+                shared.key.as_ref(),
+            );
             // An empty datagram always has room for a ClockReport.
             let _ = w.push(&Message::Clock(report));
             let mut next = Some(first);
@@ -294,12 +298,7 @@ impl Sender {
                 }
             }
             if w.message_count() > 1 {
-                send(
-                    &shared.sock,
-                    shared.coproc,
-                    w.seal(shared.key.as_ref()),
-                    &shared.io,
-                );
+                send(&shared.sock, shared.coproc, w.finish(), &shared.io);
             }
         }
     }

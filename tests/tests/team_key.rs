@@ -38,7 +38,7 @@ fn spoof(service: &CoprocService, key: Option<&TeamKey>, datagrams: u32) {
     let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut buf = [0u8; MAX_DATAGRAM_BYTES];
     for seq in 0..datagrams {
-        let mut w = DatagramWriter::new(
+        let mut w = DatagramWriter::with_key(
             &mut buf,
             Header {
                 version: PROTOCOL_VERSION,
@@ -47,6 +47,7 @@ fn spoof(service: &CoprocService, key: Option<&TeamKey>, datagrams: u32) {
                 session_id: 0x5bad_5eed,
                 seq,
             },
+            key,
         );
         w.push(&Message::Drive(DriveSample {
             stamp: Stamp::robot(phil_rio::monotonic_us()),
@@ -58,7 +59,7 @@ fn spoof(service: &CoprocService, key: Option<&TeamKey>, datagrams: u32) {
             },
         }))
         .unwrap();
-        sock.send_to(w.seal(key), service.addr).unwrap();
+        sock.send_to(w.finish(), service.addr).unwrap();
         std::thread::sleep(Duration::from_millis(20));
     }
 }

@@ -39,7 +39,7 @@ fn encode(
     full: bool,
     key: Option<&TeamKey>,
 ) -> Vec<u8> {
-    let mut w = DatagramWriter::new(
+    let mut w = DatagramWriter::with_key(
         buf,
         Header {
             version: PROTOCOL_VERSION,
@@ -48,6 +48,7 @@ fn encode(
             session_id: 1,
             seq: 2,
         },
+        key,
     );
     'fill: loop {
         for m in msgs {
@@ -59,7 +60,7 @@ fn encode(
             break;
         }
     }
-    w.seal(key).to_vec()
+    w.finish().to_vec()
 }
 
 fn time_ns(iters: u32, mut f: impl FnMut()) -> f64 {

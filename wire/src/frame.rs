@@ -167,13 +167,25 @@ pub enum PushError {
 /// Builds one datagram in a caller-owned buffer, without allocating.
 pub struct DatagramWriter<'a> {
     buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+    /// Seals the datagram at [`Self::finish`]; room for its MAC is kept free.
+    key: Option<&'a TeamKey>,
     len: usize,
     kind: Kind,
     messages: usize,
 }
 
 impl<'a> DatagramWriter<'a> {
+    /// A datagram without a team key.
     pub fn new(buf: &'a mut [u8; MAX_DATAGRAM_BYTES], header: Header) -> Self {
+        Self::with_key(buf, header, None)
+    }
+
+    /// A datagram sealed with `key` (if any) when finished: its MAC's room is kept free.
+    pub fn with_key(
+        buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+        header: Header,
+        key: Option<&'a TeamKey>,
+    ) -> Self {
         buf[0..2].copy_from_slice(&MAGIC);
         buf[2] = header.version;
         buf[3] = header.kind as u8;
@@ -182,6 +194,7 @@ impl<'a> DatagramWriter<'a> {
         buf[10..14].copy_from_slice(&header.seq.to_le_bytes());
         Self {
             buf,
+            key,
             len: HEADER_BYTES,
             kind: header.kind,
             messages: 0,
@@ -193,8 +206,7 @@ impl<'a> DatagramWriter<'a> {
         if msg.kind() != self.kind {
             return Err(PushError::WrongKind);
         }
-        // Room for the CRC and a MAC, keyed or not: a batch holds the same either way.
-        let room = MAX_DATAGRAM_BYTES - CRC_BYTES - MAC_BYTES;
+        let room = MAX_DATAGRAM_BYTES - CRC_BYTES - self.mac_bytes();
         match postcard::to_slice(msg, &mut self.buf[self.len..room]) {
             Ok(written) => {
                 self.len += written.len();
@@ -203,6 +215,11 @@ impl<'a> DatagramWriter<'a> {
             }
             Err(_) => Err(PushError::Full),
         }
+    }
+
+    /// Bytes written so far: the header and the messages (no CRC or MAC yet).
+    pub fn len(&self) -> usize {
+        self.len
     }
 
     pub fn message_count(&self) -> usize {
@@ -215,16 +232,17 @@ impl<'a> DatagramWriter<'a> {
 
     /// Bytes the next message can use.
     pub fn remaining(&self) -> usize {
-        MAX_DATAGRAM_BYTES - CRC_BYTES - MAC_BYTES - self.len
+        MAX_DATAGRAM_BYTES - CRC_BYTES - self.mac_bytes() - self.len
     }
 
-    /// Appends the CRC and returns the finished datagram (no team key).
+    fn mac_bytes(&self) -> usize {
+        if self.key.is_some() { MAC_BYTES } else { 0 }
+    }
+
+    /// Appends the CRC and, with a team key, marks the datagram keyed and appends its MAC;
+    /// returns the finished datagram.
     pub fn finish(self) -> &'a [u8] {
-        self.seal(None)
-    }
-
-    /// Appends the CRC and, with a team key, marks the datagram keyed and appends its MAC.
-    pub fn seal(self, key: Option<&TeamKey>) -> &'a [u8] {
+        let key = self.key;
         if key.is_some() {
             self.buf[3] |= KEYED;
         }
@@ -265,13 +283,13 @@ pub fn encode_one<'a>(
 /// [`encode_one`], sealed with the team key when there is one.
 pub fn encode_one_keyed<'a>(
     buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
-    key: Option<&TeamKey>,
+    key: Option<&'a TeamKey>,
     header: Header,
     msg: &Message,
 ) -> Result<&'a [u8], PushError> {
-    let mut w = DatagramWriter::new(buf, header);
+    let mut w = DatagramWriter::with_key(buf, header, key);
     w.push(msg)?;
-    Ok(w.seal(key))
+    Ok(w.finish())
 }
 
 /// A validated datagram, borrowing the received bytes.

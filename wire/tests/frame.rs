@@ -274,7 +274,7 @@ proptest! {
 }
 
 fn keyed_samples(buf: &mut [u8; MAX_DATAGRAM_BYTES], key: &TeamKey) -> Vec<u8> {
-    let mut w = DatagramWriter::new(
+    let mut w = DatagramWriter::with_key(
         buf,
         Header {
             version: PROTOCOL_VERSION,
@@ -283,11 +283,12 @@ fn keyed_samples(buf: &mut [u8; MAX_DATAGRAM_BYTES], key: &TeamKey) -> Vec<u8> {
             session_id: 7,
             seq: 42,
         },
+        Some(key),
     );
     for m in sample_messages() {
         w.push(&m).unwrap();
     }
-    w.seal(Some(key)).to_vec()
+    w.finish().to_vec()
 }
 
 #[test]

@@ -49,7 +49,7 @@ pub fn encode_probe(
     });
     // An empty datagram always has room for one request.
     let _ = w.push(&probe);
-    let used = MAX_DATAGRAM_BYTES - phil_wire::frame::CRC_BYTES - w.remaining();
+    let used = w.len();
     let target = size_bytes.min(MAX_DATAGRAM_BYTES);
     let fill = target.saturating_sub(used + phil_wire::frame::CRC_BYTES);
     if fill >= MIN_PAD_MESSAGE {
