@@ -9,5 +9,6 @@ pub mod latency;
 pub mod netem;
 pub mod plot_file;
 pub mod priority;
+pub mod scenarios;
 pub mod sim;
 pub mod stats;
