@@ -35,8 +35,9 @@ pub struct GyroHistory {
 
 impl GyroHistory {
     /// `capacity` readings are kept (at least 2); a query newer than the newest reading is
-    /// extrapolated with the last yaw rate for at most `extrapolate_max_us`, and a gyro silent for
-    /// longer than `timeout_us` counts as absent.
+    /// extrapolated with the last yaw rate for at most `extrapolate_max_us`; beyond that, or
+    /// beyond `timeout_us`, the gyro counts as absent (its yaw held at the last extrapolation
+    /// would freeze the heading of a robot that keeps turning: the wheels know better).
     pub fn new(capacity: usize, extrapolate_max_us: u64, timeout_us: u64) -> Self {
         let capacity = capacity.max(2);
         Self {
@@ -78,10 +79,10 @@ impl GyroHistory {
         let last = *self.readings.back()?;
         if t_us >= last.t_us {
             let dt_us = t_us - last.t_us;
-            if dt_us > self.timeout_us {
+            if dt_us > self.timeout_us.min(self.extrapolate_max_us) {
                 return None;
             }
-            let dt_s = dt_us.min(self.extrapolate_max_us) as f64 * 1e-6;
+            let dt_s = dt_us as f64 * 1e-6;
             return Some(last.yaw_rad + self.last_rate_rad_s().unwrap_or(0.0) * dt_s);
         }
         // The newest reading is later than t_us, so some reading is; find the first one.
@@ -142,9 +143,10 @@ mod tests {
         g.push(&imu(1_020_000, 0.2, None)).unwrap();
         assert!((g.yaw_at(1_010_000).unwrap() - 0.1).abs() < 1e-12);
         assert_eq!(g.yaw_at(900_000), Some(0.0));
-        // Slope 10 rad/s, extrapolated 10 ms, then clamped to 50 ms.
+        // Slope 10 rad/s, extrapolated 10 ms and up to 50 ms; silent for longer: absent.
         assert!((g.yaw_at(1_030_000).unwrap() - 0.3).abs() < 1e-12);
-        assert!((g.yaw_at(1_200_000).unwrap() - 0.7).abs() < 1e-12);
+        assert!((g.yaw_at(1_070_000).unwrap() - 0.7).abs() < 1e-12);
+        assert_eq!(g.yaw_at(1_070_001), None);
         assert_eq!(g.yaw_at(1_600_000), None);
         assert_eq!(
             g.push(&imu(1_020_000, 5.0, None)),
