@@ -38,6 +38,8 @@ pub struct EkfConfig {
     /// Drift of the IMU's own fused yaw relative to the field (random walk of the yaw offset):
     /// about 1°/√min for MEMS yaw outputs such as the navX or Pigeon.
     pub imu_yaw_drift_psd_rad2_s: f64,
+    /// Random walk of the IMU yaw's drift rate (state `YD`): as slow as a gyro's bias.
+    pub yaw_drift_psd_rad2_s3: f64,
     /// Drift of the effective-track scale (tyre wear, carpet changes): very slow.
     pub track_scale_psd_1_s: f64,
     /// Drift of the wheel distance scale (tread wear, carpet changes): very slow.
@@ -60,6 +62,11 @@ pub struct EkfConfig {
     pub wheel_scale_sigma: f64,
     /// σ of the gyro bias at start (the IMU's own calibration is usually good to this).
     pub gyro_bias_sigma_rad_s: f64,
+    /// σ of the IMU yaw's drift rate at start: 0, because FRC IMUs calibrate their drift away
+    /// when they start (navX, Pigeon 2, WPILib's ADXRS450 calibration); what drift develops
+    /// after is the random walk `yaw_drift_psd_rad2_s3`, which cameras and standstills teach.
+    /// A loose prior lets a mis-calibrated camera teach a false drift from the first fixes.
+    pub yaw_drift_sigma_rad_s: f64,
 
     // ---------------------------------------------------------------- wheels
     /// Wheel-speed noise floor per odometry interval at a normal loop period (encoder
@@ -210,6 +217,7 @@ impl Default for EkfConfig {
             yaw_accel_psd_rad2_s3: 20.0,
             gyro_bias_psd_rad2_s3: 1e-8,
             imu_yaw_drift_psd_rad2_s: 5e-6,
+            yaw_drift_psd_rad2_s3: 1e-8,
             track_scale_psd_1_s: 1e-6,
             wheel_scale_psd_1_s: 1e-6,
             initial_sigma_m: 10.0,
@@ -219,6 +227,7 @@ impl Default for EkfConfig {
             track_scale_sigma: 0.2,
             wheel_scale_sigma: 0.02,
             gyro_bias_sigma_rad_s: 0.01,
+            yaw_drift_sigma_rad_s: 0.0,
             wheel_speed_sigma_mps: 0.01,
             wheel_speed_sigma_frac: 0.02,
             wheel_lateral_sigma_mps: 0.02,
@@ -334,6 +343,8 @@ impl EkfConfig {
             ("yaw_accel_psd_rad2_s3", self.yaw_accel_psd_rad2_s3),
             ("gyro_bias_psd_rad2_s3", self.gyro_bias_psd_rad2_s3),
             ("imu_yaw_drift_psd_rad2_s", self.imu_yaw_drift_psd_rad2_s),
+            ("yaw_drift_psd_rad2_s3", self.yaw_drift_psd_rad2_s3),
+            ("yaw_drift_sigma_rad_s", self.yaw_drift_sigma_rad_s),
             ("track_scale_psd_1_s", self.track_scale_psd_1_s),
             ("track_scale_sigma", self.track_scale_sigma),
             ("wheel_scale_psd_1_s", self.wheel_scale_psd_1_s),

@@ -28,7 +28,8 @@ pub struct WheelVelocity {
     /// Swerve/mecanum: RMS disagreement of the modules with one rigid-body motion (m/s); large
     /// means a module slips.
     pub module_residual_mps: f64,
-    /// Interval length (0 for instantaneous chassis speeds).
+    /// Interval length (0 for chassis speeds at an instant: the newest sample's, before the
+    /// next one is in).
     pub dt_s: f64,
     /// Variances of `vx`, `vy` and `w` from the noise of the two readings that bound the interval
     /// ([`reading_speed_var`]): ∝ 1/dt², so huge for intervals of microseconds. It does not
@@ -172,7 +173,18 @@ pub fn interval_twist(
             })
         }
         (DriveReading::ChassisSpeeds { .. }, DriveReading::ChassisSpeeds { .. }) => {
-            Ok(chassis_twist(cfg, b))
+            // The interval's mean: the trapezoid of the speeds at its two ends (the speed at
+            // one end, held over the interval, turns with the robot: a glide at 180°/s would
+            // drift 0.9° off its line per 10 ms interval).
+            let (ta, tb) = (chassis_twist(cfg, a), chassis_twist(cfg, b));
+            Ok(WheelVelocity {
+                vx_mps: 0.5 * (ta.vx_mps + tb.vx_mps),
+                vy_mps: 0.5 * (ta.vy_mps + tb.vy_mps),
+                w_rad_s: 0.5 * (ta.w_rad_s + tb.w_rad_s),
+                moving: ta.moving || tb.moving,
+                dt_s,
+                ..tb
+            })
         }
         _ => Err(TwistError::Mismatch),
     }

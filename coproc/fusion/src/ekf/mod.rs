@@ -5,7 +5,7 @@
 //! The motion is planar: one rotation angle, so there is no attitude manifold for an
 //! error-state formulation to protect, and wrapping the yaw residual is all the "manifold" care
 //! needed. The models are mildly non-linear (rotation by the heading) and the state is small
-//! (10), so analytic Jacobians are exact enough and cheap — cheap matters, because a late camera
+//! (11), so analytic Jacobians are exact enough and cheap — cheap matters, because a late camera
 //! fix makes the filter rewind and re-run everything after it. A UKF would cost 19 sigma points
 //! per step for no accuracy gain at these nonlinearities.
 //!
@@ -13,13 +13,13 @@
 //! `x, y, yaw` (field pose), `vx, vy` (body velocity as the wheels measure it), `w` (yaw rate),
 //! `bg` (gyro z bias), `psi` (IMU yaw offset: the IMU's zero is not the field's), `kt`
 //! (effective-track scale of a differential drive: skid-steer robots turn as if their track were
-//! wider), `ks` (wheel distance scale: the robot travels `ks` × what the wheels say). See
-//! [`state`].
+//! wider), `ks` (wheel distance scale: the robot travels `ks` × what the wheels say), `yd` (the
+//! IMU yaw's drift rate: `psi` changes at this rate). See [`state`].
 //!
 //! # Models
-//! * Process: constant body velocity and yaw rate between inputs; yaw-rate, bias and offset
-//!   random walks; acceleration noise on the velocity only while it is extrapolated (no
-//!   odometry yet for the current interval).
+//! * Process: constant body velocity and yaw rate between inputs; yaw-rate, bias, offset and
+//!   drift-rate random walks; acceleration noise on the velocity (and yaw-rate noise on the yaw
+//!   rate) only while it is extrapolated (no input yet for the current interval).
 //! * Wheels: each odometry interval `(t_k, t_k+1]` gives the robot's *mean* body twist from the
 //!   integrated distances. It is the process *input* for the body velocity over that interval
 //!   (`v := v_wheels`, variance = wheel noise, correlations dropped), so the position advances
@@ -28,13 +28,25 @@
 //!   is a bias (radius, tread wear: 1–2 %), which white per-interval noise would hide from the
 //!   covariance; the camera learns it. That twist is only known when the next reading arrives,
 //!   so every drive sample rewinds to the previous one (usually one or two IMU samples of
-//!   replay). The wheel yaw rate is a measurement of `kt · w` (or the yaw-rate input when there
-//!   is no gyro). A speed over an interval is a difference of two readings over its length, so
+//!   replay). Chassis speeds give the mean of the interval's two samples. A speed over an
+//!   interval is a difference of two readings over its length, so
 //!   the readings' quantisation and stamp noise grow as 1/dt ([`drive::reading_speed_var`]):
 //!   negligible at a loop period, metres per second for reads microseconds apart (a late loop
 //!   catching up). That noise enters every comparison of the twist (gates, slip tests, the yaw
 //!   rate measurement) but not the velocity input, whose position it does not move.
-//! * Gyro: rate `= w + bg`; yaw `= yaw + psi`, with the stamp uncertainty as extra noise.
+//! * Rotation, the same way: when gyro yaw readings bracket an odometry interval (`GyroCover`:
+//!   at or interpolated to both ends, none farther than 50 ms, no re-zero between), their change
+//!   less `yd · dt` is the interval's rotation, the yaw-rate *input* — exact however the rate
+//!   varied within the interval, which a rate sampled at its ends is not, and as exact as dead
+//!   reckoning on exact inputs. Its readings' noise cancels between intervals as the wheels'
+//!   does. A late gyro reading (or the one after a lost one) rewinds to the interval it
+//!   completes. Then the wheel yaw rate only teaches `kt` (differential), against the gyro
+//!   rate's mean over the same interval (the yaw change's reading noise in a regressor would
+//!   pull the fit toward 0), and the gyro rate teaches `bg` only standing still. Standing still
+//!   (the static detector) the ZUPT holds the rate instead. Without such readings the gyro rate
+//!   is a measurement of `w + bg` and the wheel yaw rate one of `kt · w`; without any gyro
+//!   reading near the interval the wheels are the yaw-rate input.
+//! * Gyro yaw: `= yaw + psi`, with the stamp uncertainty as extra noise.
 //! * Vision: `(x, y, yaw)` with the fix's own full 3×3 covariance (a single-tag fix whose
 //!   heading is off also moves its position the way a rotated solve does) plus stamp
 //!   uncertainty. Each camera's consistency is learned by covariance matching (robust running
@@ -45,7 +57,8 @@
 //!   showed beyond its claim (and beyond what the estimate wanders for an exact camera), within
 //!   `vision_systematic_s` ([`vision::CameraStats::update_covariance`]) — so hundreds of
 //!   correlated fixes, or a mis-calibrated camera, cannot drag a good odometry estimate.
-//! * ZUPT: `vx = vy = w = 0` while the static detector ([`imu`]) says the robot is still.
+//! * ZUPT: `vx = vy = w = 0` while the static detector ([`imu`]) says the robot is still (`w`
+//!   not while the gyro's yaw change is its input).
 //!
 //! # Robustness
 //! * Every measurement is χ²-gated against the prediction; rejections are counted per source.
@@ -110,7 +123,7 @@ pub use config::EkfConfig;
 use drive::{DriveKind, WheelVelocity};
 use imu::ImuPre;
 use limits::{Limits, WheelBaseline};
-use state::{BG, Filter, KS, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y};
+use state::{BG, Filter, KS, KT, N, PSI, TH, UpdateError, VX, VY, W, X, Y, YD};
 use vision::{CHI2_1DOF_999, CHI2_3DOF_999, CameraStats, MAX_CAMERAS, Reloc, RelocBuffer};
 
 /// Measurements rejected by the χ² gate (or unusable), per source.
@@ -207,8 +220,10 @@ struct Core {
     reading_excess: [f64; 3],
     /// The body velocity up to this instant is a known odometry input (not extrapolated).
     input_until_us: u64,
+    /// The yaw rate up to this instant is a known input: the gyro's yaw change over the
+    /// odometry interval (`GyroCover`).
+    rate_input_until_us: u64,
     last_drive: Option<(u64, DriveReading)>,
-    last_gyro_us: Option<u64>,
     last_accel_us: Option<u64>,
     /// The last gyro yaw reading `(t_us, yaw, rate)`, to see a re-zero.
     last_yaw: Option<(u64, f64, Option<f64>)>,
@@ -261,6 +276,29 @@ impl Input {
         }
     }
 }
+
+/// What the gyro says of one odometry interval, from the IMU samples in the history.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct GyroCover {
+    /// The gyro yaw's change over the interval (readings at or interpolated to both ends, none
+    /// farther than [`GYRO_COVER_US`] from them, no re-zero between).
+    turn_rad: Option<f64>,
+    /// The mean of the gyro rate at the interval's two ends (interpolated as the yaw is).
+    mean_rate_rad_s: Option<f64>,
+    /// A gyro rate reading within the interval or [`GYRO_COVER_US`] before it.
+    rate: bool,
+}
+
+impl GyroCover {
+    /// The gyro tells the yaw rate over the interval (else the wheels are its input).
+    fn covers(&self) -> bool {
+        self.turn_rad.is_some() || self.rate
+    }
+}
+
+/// How far from an interval's ends a gyro reading may be and still cover it: a few loop
+/// periods (a gyro silent for longer has stopped; its last rate would be a guess).
+const GYRO_COVER_US: u64 = 50_000;
 
 /// At most this many entries between two saved states of the history: a late input replays at
 /// most this many entries more than it must. Saving a state per entry made every input copy
@@ -503,6 +541,9 @@ impl Ekf {
         let is_drive = matches!(input, Input::Drive(_));
         let mut start = pos;
         let mut starts_chain = new_baseline;
+        if matches!(&input, Input::Imu(s) if s.has(imu_valid::YAW)) {
+            start = self.gyro_rewind(pos, t_us);
+        }
         if is_drive && !new_baseline {
             // The previous drive sample's interval now ends here: re-run from it.
             match (0..pos)
@@ -588,6 +629,9 @@ impl Ekf {
                     .flatten(),
                 _ => None,
             };
+            let gyro = next_drive
+                .map(|(t_next, _)| self.gyro_cover(i, t_next))
+                .unwrap_or_default();
             let prev_in_history = !self.entries[i].starts_chain;
             let t = self.entries[i].t_us;
             self.head.apply(
@@ -595,6 +639,7 @@ impl Ekf {
                 t,
                 &self.entries[i].input,
                 next_drive,
+                gyro,
                 prev_in_history,
             );
             since += 1;
@@ -603,6 +648,104 @@ impl Ekf {
             }
         }
         estimate
+    }
+
+    /// Where to re-run from for a gyro yaw reading at `t_us` inserted at `pos`: it brackets
+    /// the intervals ending at drive samples stamped after the yaw reading before it and up to
+    /// `t_us` (a late reading, or the one after a lost one), so from the start of the first.
+    fn gyro_rewind(&self, pos: usize, t_us: u64) -> usize {
+        let is_drive = |i: usize| matches!(self.entries[i].input, Input::Drive(_));
+        let prev_yaw_us = (0..pos)
+            .rev()
+            .find_map(|j| match &self.entries[j].input {
+                Input::Imu(s) if s.has(imu_valid::YAW) => Some(self.entries[j].t_us),
+                _ => None,
+            })
+            .or(self.base.last_yaw.map(|r| r.0));
+        let first = (0..self.entries.len())
+            .skip_while(|&j| prev_yaw_us.is_some_and(|t| self.entries[j].t_us <= t))
+            .take_while(|&j| self.entries[j].t_us <= t_us)
+            .find(|&j| is_drive(j));
+        let Some(first) = first else {
+            return pos;
+        };
+        match (0..first.min(pos)).rev().find(|&j| is_drive(j)) {
+            Some(prev) if !self.beyond_horizon(self.entries[prev].t_us) => prev,
+            _ => first.min(pos),
+        }
+    }
+
+    /// What the gyro says of the interval from entry `i` (a drive sample) to `t_next_us`.
+    fn gyro_cover(&self, i: usize, t_next_us: u64) -> GyroCover {
+        let t0 = self.entries[i].t_us;
+        let yaw_of = |e: &Entry| match &e.input {
+            Input::Imu(s) if s.has(imu_valid::YAW) => Some((
+                e.t_us,
+                s.yaw_rad,
+                s.has(imu_valid::RATE).then_some(s.rate_rad_s[2]),
+            )),
+            _ => None,
+        };
+        let has_rate = |e: &Entry| matches!(&e.input, Input::Imu(s) if s.has(imu_valid::RATE));
+        let rate_from = t0.saturating_sub(GYRO_COVER_US);
+        let rate = self
+            .entries
+            .range(..i)
+            .rev()
+            .take_while(|e| e.t_us >= rate_from)
+            .any(has_rate)
+            || self
+                .entries
+                .range(i + 1..)
+                .take_while(|e| e.t_us <= t_next_us)
+                .any(has_rate);
+        // The last yaw reading at or before the interval's start (the state before the oldest
+        // entry has one too), then every one up to the first at or after its end.
+        let before = (0..i)
+            .rev()
+            .find_map(|j| yaw_of(&self.entries[j]))
+            .or(self.base.last_yaw.filter(|r| r.0 <= t0));
+        let mut readings: Vec<(u64, f64, Option<f64>)> = before.into_iter().collect();
+        for e in self.entries.range(i + 1..) {
+            if let Some(r) = yaw_of(e) {
+                readings.push(r);
+                if r.0 >= t_next_us {
+                    break;
+                }
+            }
+        }
+        let ends = (|| {
+            let first = *readings.first()?;
+            let last = *readings.last()?;
+            if first.0 > t0 || last.0 < t_next_us {
+                return None;
+            }
+            let limits = self.cfg.limits();
+            if readings.windows(2).any(|w| limits.gyro_jumped(w[0], w[1])) {
+                return None;
+            }
+            // (yaw, rate) at `t`.
+            let at = |t: u64| -> Option<(f64, Option<f64>)> {
+                let k = readings.partition_point(|r| r.0 < t);
+                let b = readings.get(k)?;
+                if b.0 == t {
+                    return Some((b.1, b.2));
+                }
+                let a = readings.get(k.checked_sub(1)?)?;
+                if t - a.0 > GYRO_COVER_US || b.0 - t > GYRO_COVER_US {
+                    return None;
+                }
+                let f = (t - a.0) as f64 / (b.0 - a.0) as f64;
+                let rate = a.2.zip(b.2).map(|(ra, rb)| ra + (rb - ra) * f);
+                Some((a.1 + (b.1 - a.1) * f, rate))
+            };
+            Some((at(t0)?, at(t_next_us)?))
+        })();
+        GyroCover {
+            turn_rad: ends.map(|(a, b)| b.0 - a.0),
+            mean_rate_rad_s: ends.and_then(|(a, b)| Some(0.5 * (a.1? + b.1?))),
+            rate,
+        }
     }
 
     fn finish(&mut self) {
@@ -693,8 +836,8 @@ impl Core {
             twist_from_us: 0,
             reading_excess: [0.0; 3],
             input_until_us: 0,
+            rate_input_until_us: 0,
             last_drive: None,
-            last_gyro_us: None,
             last_accel_us: None,
             last_yaw: None,
             last_good: Filter::new(cfg),
@@ -757,7 +900,8 @@ impl Core {
             let before = (self.f.x[X], self.f.x[Y]);
             let step_end = t0 as f64 + (k + 1) as f64 * h * 1e6;
             let known = !self.slipping && step_end <= self.input_until_us as f64 + 0.5;
-            self.f.predict_step(cfg, h, known);
+            let rate_known = step_end <= self.rate_input_until_us as f64 + 0.5;
+            self.f.predict_step(cfg, h, known, rate_known);
             self.odo_dist_m += (self.f.x[X] - before.0).hypot(self.f.x[Y] - before.1);
             self.odo_turn_rad += (self.f.x[W] * h).abs();
         }
@@ -770,12 +914,13 @@ impl Core {
         t_us: u64,
         input: &Input,
         next_drive: Option<(u64, DriveReading)>,
+        gyro: GyroCover,
         prev_in_history: bool,
     ) {
         self.predict_to(cfg, t_us);
         match input {
             Input::SetPose(p) => self.apply_set_pose(cfg, p),
-            Input::Drive(r) => self.apply_drive(cfg, t_us, r, next_drive, prev_in_history),
+            Input::Drive(r) => self.apply_drive(cfg, t_us, r, next_drive, gyro, prev_in_history),
             Input::Imu(s) => self.apply_imu(cfg, t_us, s),
             Input::Vision(v) => self.apply_vision(cfg, t_us, v),
         }
@@ -826,6 +971,7 @@ impl Core {
         t_us: u64,
         r: &DriveReading,
         next: Option<(u64, DriveReading)>,
+        gyro: GyroCover,
         prev_in_history: bool,
     ) {
         if let Some((_, last)) = &self.last_drive
@@ -839,12 +985,16 @@ impl Core {
         }
         self.last_drive = Some((t_us, *r));
         self.counters.drive_accepted += 1;
+        let interval = next.and_then(|(t_next, rn)| {
+            let dt = t_next.saturating_sub(t_us) as f64 * 1e-6;
+            drive::interval_twist(cfg, r, &rn, dt).ok()
+        });
         let twist = match r {
-            DriveReading::ChassisSpeeds { .. } => Some(drive::chassis_twist(cfg, r)),
-            _ => next.and_then(|(t_next, rn)| {
-                let dt = t_next.saturating_sub(t_us) as f64 * 1e-6;
-                drive::interval_twist(cfg, r, &rn, dt).ok()
-            }),
+            // Speeds are known at the sample itself: until the next one is in, the newest.
+            DriveReading::ChassisSpeeds { .. } => {
+                interval.or_else(|| Some(drive::chassis_twist(cfg, r)))
+            }
+            _ => interval,
         };
         let Some(tw) = twist else {
             // The interval after this sample is not known yet: keep extrapolating.
@@ -853,9 +1003,29 @@ impl Core {
         self.prev_twist = self.twist;
         self.twist = Some(tw);
         self.twist_from_us = t_us;
-        if let (Some((t_next, _)), false) = (next, tw.kind == DriveKind::ChassisSpeeds) {
-            self.input_until_us = t_next;
-        }
+        let gyro_turn = match next {
+            Some((t_next, _)) if tw.dt_s > 0.0 => {
+                self.input_until_us = t_next;
+                gyro.turn_rad.map(|turn| (t_next, turn))
+            }
+            _ => None,
+        };
+        // Standing still (wheels still, IMU quiet) the robot does not turn, whatever a drifting
+        // or noisy yaw says: the zero-velocity update holds the rate then.
+        let rate_input = match gyro_turn.filter(|_| !self.is_static) {
+            Some((t_next, turn)) => {
+                // The gyro's yaw change is the interval's rotation, however the rate varied
+                // within it (as the wheel distances are its translation): the yaw rate's input,
+                // less the yaw's drift rate (`YD`). Its readings' noise cancels between
+                // consecutive intervals, as the wheels' does, so it is left out (the rate noise
+                // floor stands for the gyro's own integration error).
+                self.f
+                    .reset_state_minus(W, turn / tw.dt_s, YD, cfg.gyro_rate_sigma_rad_s.powi(2));
+                self.rate_input_until_us = t_next;
+                true
+            }
+            None => false,
+        };
         if tw.moving {
             self.flags &= !pose_flags::RESET;
         }
@@ -864,7 +1034,7 @@ impl Core {
             self.flag_slip(cfg, t_us);
         }
         self.slipping = t_us < self.slip_until_us;
-        self.wheel_update(cfg, t_us, &tw);
+        self.wheel_update(cfg, &tw, gyro, rate_input);
     }
 
     /// Wheels drive the velocity of the interval that starts now.
@@ -875,7 +1045,14 @@ impl Core {
     /// *measurement* of a random-walk state would. A twist that fails the χ² gate against the
     /// prediction is physically implausible (slip, collision): it flags slip, and while slipping
     /// the wheels become an ordinary, heavily inflated measurement of a persistent velocity.
-    fn wheel_update(&mut self, cfg: &EkfConfig, t_us: u64, tw: &WheelVelocity) {
+    /// `rate_input`: the yaw rate of this interval is the gyro's (it is not measured again).
+    fn wheel_update(
+        &mut self,
+        cfg: &EkfConfig,
+        tw: &WheelVelocity,
+        gyro: GyroCover,
+        rate_input: bool,
+    ) {
         let [sv2, sl2, sw2] = wheel_floor_var(cfg, tw);
         let (sv, sl, sw) = (sv2.sqrt(), sl2.sqrt(), sw2.sqrt());
         let x = self.f.x;
@@ -924,15 +1101,15 @@ impl Core {
             self.f.p[(VY, VY)] += read_prev[1];
             let mut h_slip = h;
             h_slip[(2, KT)] = 0.0;
+            if rate_input {
+                h_slip[(2, W)] = 0.0;
+            }
             let _ = self.f.update(&h_slip, &nu, &r, None);
             return;
         }
         self.f.reset_state(VX, tw.vx_mps, sv * sv);
         self.f.reset_state(VY, tw.vy_mps, sl * sl);
-        let gyro_recent = self
-            .last_gyro_us
-            .is_some_and(|t| t_us.saturating_sub(t) < 500_000);
-        if !gyro_recent {
+        if !gyro.covers() {
             // No gyro: the wheels are the only source of yaw rate, so they are its input too
             // (as a measurement they would retroactively move the heading).
             let k = if tw.kind == DriveKind::Differential {
@@ -941,6 +1118,28 @@ impl Core {
                 1.0
             };
             self.f.reset_state(W, tw.w_rad_s / k, (sw / k).powi(2));
+            return;
+        }
+        if rate_input {
+            // The gyro turns the robot; the wheels say at which track scale (differential). Their
+            // interval's mean against the gyro rate's over the same interval: the yaw change
+            // would do as well on average, but its readings' noise (0.3 rad/s over 10 ms) in a
+            // regressor pulls the fitted scale toward 0.
+            if let (DriveKind::Differential, Some(wg)) = (tw.kind, gyro.mean_rate_rad_s) {
+                let mut hk = SMatrix::<f64, 1, N>::zeros();
+                hk[(0, KT)] = wg;
+                let nu_k = SVector::<f64, 1>::new(tw.w_rad_s - x[KT] * wg);
+                let r_k = SMatrix::<f64, 1, 1>::new(
+                    sw * sw + read[2] + 0.5 * (x[KT] * cfg.gyro_rate_sigma_rad_s).powi(2),
+                );
+                if self
+                    .f
+                    .update(&hk, &nu_k, &r_k, Some((CHI2_1DOF_999, &r_k)))
+                    .is_err()
+                {
+                    self.counters.rejected.wheels += 1;
+                }
+            }
             return;
         }
         let nu_w = SVector::<f64, 1>::new(nu[2]);
@@ -979,19 +1178,26 @@ impl Core {
             self.counters.static_intervals += 1;
         }
 
-        // Gyro rate (levelled robot z).
+        // Gyro rate (levelled robot z). While the yaw change is the rate's input the rate is not
+        // measured again (an instant's rate against an interval's mean would only add their
+        // difference as error); standing still it still teaches the rate's bias.
+        let rate_is_input = t_us <= self.rate_input_until_us;
         if let Some(g) = rate {
             let gz = (self.imu.r_level * Vector3::from(g))[2];
-            self.last_gyro_us = Some(t_us);
             let mut h = SMatrix::<f64, 1, N>::zeros();
-            h[(0, W)] = 1.0;
             h[(0, BG)] = 1.0;
-            let nu = SVector::<f64, 1>::new(gz - self.f.x[W] - self.f.x[BG]);
+            let nu = if rate_is_input {
+                SVector::<f64, 1>::new(gz - self.f.x[BG])
+            } else {
+                h[(0, W)] = 1.0;
+                SVector::<f64, 1>::new(gz - self.f.x[W] - self.f.x[BG])
+            };
             let r = SMatrix::<f64, 1, 1>::new(cfg.gyro_rate_sigma_rad_s.powi(2));
-            if self
-                .f
-                .update(&h, &nu, &r, Some((CHI2_1DOF_999, &r)))
-                .is_err()
+            if (!rate_is_input || frame.is_static)
+                && self
+                    .f
+                    .update(&h, &nu, &r, Some((CHI2_1DOF_999, &r)))
+                    .is_err()
             {
                 self.counters.rejected.gyro_rate += 1;
             }
@@ -1011,7 +1217,6 @@ impl Core {
                 self.psi_known = false;
                 self.counters.gyro_rezeros += 1;
             }
-            self.last_gyro_us = Some(t_us);
             let w = self.f.x[W];
             let r_yaw = cfg.gyro_yaw_sigma_rad.powi(2) + (cfg.imu_time_sigma_s * w).powi(2);
             if !self.psi_known {
@@ -1059,12 +1264,18 @@ impl Core {
             self.check_slip_accel(cfg, t_us, lin, dt);
         }
         if frame.is_static {
+            // The yaw rate, when the gyro's yaw change is its input, is the gyro's to say: a
+            // robot creeping and turning before the detector notices would otherwise teach the
+            // yaw's drift rate a turn.
             let mut h = SMatrix::<f64, 3, N>::zeros();
             h[(0, VX)] = 1.0;
             h[(1, VY)] = 1.0;
-            h[(2, W)] = 1.0;
             let x = &self.f.x;
-            let nu = Vector3::new(-x[VX], -x[VY], -x[W]);
+            let mut nu = Vector3::new(-x[VX], -x[VY], 0.0);
+            if !rate_is_input {
+                h[(2, W)] = 1.0;
+                nu[2] = -x[W];
+            }
             let r = Matrix3::from_diagonal(&Vector3::new(
                 cfg.zupt_sigma_mps.powi(2),
                 cfg.zupt_sigma_mps.powi(2),

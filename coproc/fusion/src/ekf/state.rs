@@ -6,7 +6,7 @@ use super::config::EkfConfig;
 use crate::angle::wrap;
 
 /// Number of states.
-pub const N: usize = 10;
+pub const N: usize = 11;
 /// Field x of the robot's turning centre (m).
 pub const X: usize = 0;
 /// Field y (m).
@@ -30,6 +30,10 @@ pub const KT: usize = 8;
 /// same for every interval: a bias, which white per-interval speed noise cannot represent (the
 /// position error it causes grows with distance, not with √time).
 pub const KS: usize = 9;
+/// Drift rate of the IMU's yaw against the field (rad/s): `PSI` changes at this rate. An
+/// integrating gyro's yaw drifts at its rate bias left after calibration; a fused-yaw IMU's
+/// barely drifts. The yaw change over an odometry interval, less this, is its rotation.
+pub const YD: usize = 10;
 
 pub type Vec9 = SVector<f64, N>;
 pub type Mat9 = SMatrix<f64, N, N>;
@@ -67,6 +71,7 @@ impl Filter {
             cfg.initial_sigma_rad.powi(2),
             cfg.track_scale_sigma.powi(2).max(1e-12),
             cfg.wheel_scale_sigma.powi(2).max(1e-12),
+            cfg.yaw_drift_sigma_rad_s.powi(2).max(1e-12),
         ];
         for (i, d) in diag.iter().enumerate() {
             p[(i, i)] = *d;
@@ -82,7 +87,14 @@ impl Filter {
     /// interval's mean wheel speed.
     /// `velocity_known`: the body velocity over this step is the current odometry interval's
     /// mean, already known (it was set as the input); then no acceleration noise applies.
-    pub fn predict_step(&mut self, cfg: &EkfConfig, dt_s: f64, velocity_known: bool) {
+    /// `rate_known`: the same for the yaw rate (the gyro's yaw change over the interval).
+    pub fn predict_step(
+        &mut self,
+        cfg: &EkfConfig,
+        dt_s: f64,
+        velocity_known: bool,
+        rate_known: bool,
+    ) {
         if dt_s <= 0.0 {
             return;
         }
@@ -97,6 +109,7 @@ impl Filter {
         x[X] += dxf;
         x[Y] += dyf;
         x[TH] = wrap(x[TH] + w * dt_s);
+        x[PSI] = wrap(x[PSI] + x[YD] * dt_s);
 
         let mut f = Mat9::identity();
         f[(X, TH)] = -dyf;
@@ -110,17 +123,21 @@ impl Filter {
         f[(Y, VY)] = ks * c * dt_s;
         f[(Y, KS)] = dyw;
         f[(TH, W)] = dt_s;
+        f[(PSI, YD)] = dt_s;
 
         let mut p = f * self.p * f.transpose();
         if !velocity_known {
             p[(VX, VX)] += cfg.accel_psd_m2_s3 * dt_s;
             p[(VY, VY)] += cfg.accel_psd_m2_s3 * dt_s;
         }
-        p[(W, W)] += cfg.yaw_accel_psd_rad2_s3 * dt_s;
+        if !rate_known {
+            p[(W, W)] += cfg.yaw_accel_psd_rad2_s3 * dt_s;
+        }
         p[(BG, BG)] += cfg.gyro_bias_psd_rad2_s3 * dt_s;
         p[(PSI, PSI)] += cfg.imu_yaw_drift_psd_rad2_s * dt_s;
         p[(KT, KT)] += cfg.track_scale_psd_1_s * dt_s;
         p[(KS, KS)] += cfg.wheel_scale_psd_1_s * dt_s;
+        p[(YD, YD)] += cfg.yaw_drift_psd_rad2_s3 * dt_s;
         self.p = symmetrize(&p);
     }
 
@@ -185,6 +202,20 @@ impl Filter {
             self.p[(j, i)] = 0.0;
         }
         self.p[(i, i)] = variance;
+    }
+
+    /// State `i` becomes the input `measured − x[j]` (a reading that carries state `j`'s
+    /// error): fully correlated with `j`, plus the reading's own `variance`.
+    pub fn reset_state_minus(&mut self, i: usize, measured: f64, j: usize, variance: f64) {
+        self.x[i] = measured - self.x[j];
+        for k in 0..N {
+            if k != i {
+                let v = -self.p[(j, k)];
+                self.p[(i, k)] = v;
+                self.p[(k, i)] = v;
+            }
+        }
+        self.p[(i, i)] = self.p[(j, j)] + variance;
     }
 
     /// True when P is finite, symmetric and positive definite.
