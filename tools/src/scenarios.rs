@@ -14,8 +14,10 @@
 //!
 //! * a straight line at constant body acceleration (no rotation; acceleration along the
 //!   velocity), including braking to rest;
-//! * constant body velocity and yaw rate (arcs, S-curves as staircases of yaw rates, spins from
-//!   rest, cruising);
+//! * constant body velocity and yaw rate (arcs, spins from rest, cruising);
+//! * constant body velocity while the yaw rate ramps linearly (into and out of arcs and
+//!   S-curves; the position has no closed form there and is integrated by 5-point
+//!   Gauss–Legendre on 5 ms panels, accurate to ~1e-13 m);
 //! * a spin in place whose yaw rate ramps (spin-up / spin-down);
 //! * a *glide*: constant field velocity while the yaw rate is constant (a swerve strafing while
 //!   it rotates).
@@ -188,6 +190,8 @@ enum Seg {
     Brake { dur_s: f64 },
     /// Constant body velocity (the current one), yaw rate `w_rad_s` (a step to it).
     Turn { dur_s: f64, w_rad_s: f64 },
+    /// Constant body velocity (the current one), the yaw rate ramping linearly to `w_rad_s`.
+    TurnRamp { dur_s: f64, w_rad_s: f64 },
     /// Standing still, the yaw rate changing at a constant rate.
     Spin { dur_s: f64, alpha_rad_s2: f64 },
     /// Constant field velocity (the current one), yaw rate `w_rad_s`.
@@ -198,6 +202,7 @@ enum Seg {
 enum Motion {
     Line { a_m_s2: [f64; 2] },
     Turn { w_rad_s: f64 },
+    TurnRamp { alpha_rad_s2: f64 },
     Spin { alpha_rad_s2: f64 },
     Glide { w_rad_s: f64, v_field_mps: [f64; 2] },
 }
@@ -264,6 +269,23 @@ const GL5: [(f64, f64); 5] = [
     (0.906_179_845_938_664, 0.236_926_885_056_189_1),
 ];
 
+/// `∫₀^τ f`, 5-point Gauss–Legendre on 5 ms panels (for integrands as smooth as these: ~1e-13).
+fn quadrature(tau: f64, f: impl Fn(f64) -> [f64; 2]) -> [f64; 2] {
+    const PANEL_S: f64 = 0.005;
+    let panels = (tau / PANEL_S).ceil().max(1.0) as usize;
+    let h = tau / panels as f64;
+    let mut sum = [0.0; 2];
+    for k in 0..panels {
+        let mid = (k as f64 + 0.5) * h;
+        for (x, w) in GL5 {
+            let v = f(mid + 0.5 * h * x);
+            sum[0] += w * 0.5 * h * v[0];
+            sum[1] += w * 0.5 * h * v[1];
+        }
+    }
+    sum
+}
+
 impl Piece {
     /// Body velocity and yaw rate at `tau` into the piece.
     fn velocity(&self, tau: f64) -> ([f64; 2], f64) {
@@ -271,6 +293,7 @@ impl Piece {
         match self.motion {
             Motion::Line { a_m_s2: a } => ([s.v_mps[0] + a[0] * tau, s.v_mps[1] + a[1] * tau], 0.0),
             Motion::Turn { w_rad_s } => (s.v_mps, w_rad_s),
+            Motion::TurnRamp { alpha_rad_s2 } => (s.v_mps, s.w_rad_s + alpha_rad_s2 * tau),
             Motion::Spin { alpha_rad_s2 } => ([0.0; 2], s.w_rad_s + alpha_rad_s2 * tau),
             Motion::Glide {
                 w_rad_s,
@@ -286,17 +309,7 @@ impl Piece {
     }
 
     fn speed_integral(&self, r: [f64; 2], tau: f64) -> f64 {
-        const PANEL_S: f64 = 0.005;
-        let panels = (tau / PANEL_S).ceil().max(1.0) as usize;
-        let h = tau / panels as f64;
-        let mut sum = 0.0;
-        for k in 0..panels {
-            let mid = (k as f64 + 0.5) * h;
-            for (x, w) in GL5 {
-                sum += w * 0.5 * h * norm(self.point_velocity(r, mid + 0.5 * h * x));
-            }
-        }
-        sum
+        quadrature(tau, |t| [norm(self.point_velocity(r, t)), 0.0])[0]
     }
 
     fn eval(&self, positions: &[[f64; 2]], tau: f64) -> Truth {
@@ -332,6 +345,17 @@ impl Piece {
                 o.yaw_rad = s.yaw_rad + w_rad_s * tau;
                 o.force_m_s2 = [-w_rad_s * v[1], w_rad_s * v[0]];
                 d_body = [s.v_mps[0] * tau, s.v_mps[1] * tau, w_rad_s * tau];
+                o.path_m += norm(s.v_mps) * tau;
+            }
+            Motion::TurnRamp { alpha_rad_s2 } => {
+                let yaw = |t: f64| s.yaw_rad + s.w_rad_s * t + 0.5 * alpha_rad_s2 * t * t;
+                // No closed form (Fresnel integrals): quadrature of the field velocity.
+                let f = quadrature(tau, |t| rot(yaw(t), s.v_mps));
+                o.x_m += f[0];
+                o.y_m += f[1];
+                o.yaw_rad = yaw(tau);
+                o.force_m_s2 = [-w * v[1], w * v[0]];
+                d_body = [s.v_mps[0] * tau, s.v_mps[1] * tau, o.yaw_rad - s.yaw_rad];
                 o.path_m += norm(s.v_mps) * tau;
             }
             Motion::Spin { alpha_rad_s2 } => {
@@ -393,7 +417,13 @@ impl Piece {
             let prev_dir = [prev.cos(), prev.sin()];
             let u0 = self.point_velocity(*r, 0.0);
             let u1 = self.point_velocity(*r, self.dur_s);
-            let turning = matches!(self.motion, Motion::Glide { w_rad_s, .. } if w_rad_s != 0.0);
+            let turning = match self.motion {
+                Motion::Glide { w_rad_s, .. } => w_rad_s != 0.0,
+                Motion::TurnRamp { alpha_rad_s2 } => {
+                    alpha_rad_s2 != 0.0 && norm(self.start.v_mps) > 0.0
+                }
+                _ => false,
+            };
             self.plans[i] = if turning {
                 let slowest = (0..=1000)
                     .map(|k| norm(self.point_velocity(*r, self.dur_s * k as f64 / 1000.0)))
@@ -462,7 +492,10 @@ impl Traj {
                 }
                 Seg::Accel { dur_s, a_m_s2 } => {
                     let cross = s.v_mps[0] * a_m_s2[1] - s.v_mps[1] * a_m_s2[0];
-                    assert!(cross.abs() < 1e-9, "acceleration must be along the velocity");
+                    assert!(
+                        cross.abs() < 1e-9,
+                        "acceleration must be along the velocity"
+                    );
                     push(&mut s, &mut t, dur_s, Motion::Line { a_m_s2 });
                 }
                 Seg::Brake { dur_s } => {
@@ -472,6 +505,11 @@ impl Traj {
                 }
                 Seg::Turn { dur_s, w_rad_s } => {
                     push(&mut s, &mut t, dur_s, Motion::Turn { w_rad_s });
+                }
+                Seg::TurnRamp { dur_s, w_rad_s } => {
+                    let alpha_rad_s2 = (w_rad_s - s.w_rad_s) / dur_s;
+                    push(&mut s, &mut t, dur_s, Motion::TurnRamp { alpha_rad_s2 });
+                    s.w_rad_s = w_rad_s; // exactly, not to rounding
                 }
                 Seg::Spin {
                     dur_s,
@@ -523,17 +561,6 @@ fn sprint(v: f64, a: f64, cruise_s: f64) -> Vec<Seg> {
         },
         Seg::Brake { dur_s: v / a },
     ]
-}
-
-/// Yaw rate from `w0` to `w1` in `steps` equal steps over `dur_s` (an angular acceleration, as
-/// a staircase of arcs: each exact).
-fn yaw_ramp(w0: f64, w1: f64, dur_s: f64, steps: usize) -> Vec<Seg> {
-    (1..=steps)
-        .map(|k| Seg::Turn {
-            dur_s: dur_s / steps as f64,
-            w_rad_s: w0 + (w1 - w0) * k as f64 / steps as f64,
-        })
-        .collect()
 }
 
 fn wait(dur_s: f64) -> Seg {
@@ -669,7 +696,8 @@ impl Gen {
                 } else {
                     spin_m
                 };
-                let wheel = |b: &Truth, side: f64| b.body_travel[0] + side * half * b.body_travel[2];
+                let wheel =
+                    |b: &Truth, side: f64| b.body_travel[0] + side * half * b.body_travel[2];
                 DriveReading::Differential {
                     left_m: wheel(tr, -1.0) - wheel(&base, -1.0) + spin_m,
                     right_m: wheel(tr, 1.0) - wheel(&base, 1.0) + spin_m,
@@ -803,7 +831,6 @@ impl Gen {
         out
     }
 }
-
 
 // ---------------------------------------------------------------------------- scenarios
 
@@ -964,7 +991,17 @@ fn scenario(
     geometry: Geometry,
     checks: Vec<Check>,
 ) -> Scenario {
-    let traj = Traj::new(start_yaw, &geometry, segs);
+    // Differential and chassis-speeds robots have no modules to plan.
+    let modules = matches!(g.drive, DriveKind::Swerve | DriveKind::Mecanum);
+    let planned = Geometry {
+        module_positions_m: if modules {
+            geometry.module_positions_m.clone()
+        } else {
+            Vec::new()
+        },
+        ..geometry.clone()
+    };
+    let traj = Traj::new(start_yaw, &planned, segs);
     let events = g.events(&traj);
     let travelled_m = events
         .iter()
@@ -1110,7 +1147,9 @@ pub fn run(sc: &Scenario, est: &mut dyn Estimator) -> (Score, EstimatorCounters)
             }
         }
     }
-    let score = scorer.score().unwrap_or_else(|| panic!("{}: no pose", sc.name));
+    let score = scorer
+        .score()
+        .unwrap_or_else(|| panic!("{}: no pose", sc.name));
     (score, est.counters())
 }
 
@@ -1169,7 +1208,10 @@ pub fn markdown_table(rows: &[TableRow]) -> String {
         t,
         "| scenario | drive | Hz | estimator | final m | RMSE m | max m | final yaw ° | final − DR m | bound |"
     );
-    let _ = writeln!(t, "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let _ = writeln!(
+        t,
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    );
     for r in rows {
         let dr = r
             .scores
@@ -1207,7 +1249,11 @@ pub fn markdown_table(rows: &[TableRow]) -> String {
                 } else {
                     "inf".into()
                 },
-                if first { r.scenario.bound() } else { String::new() },
+                if first {
+                    r.scenario.bound()
+                } else {
+                    String::new()
+                },
             );
         }
     }
@@ -1377,7 +1423,10 @@ pub fn run_wpilib(
         ));
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
-    let last = stdout.lines().last().ok_or("wpilib_scenarios.py printed nothing")?;
+    let last = stdout
+        .lines()
+        .last()
+        .ok_or("wpilib_scenarios.py printed nothing")?;
     let v: Value = serde_json::from_str(last).map_err(|e| format!("{e}: {last:.200}"))?;
     wpilib_scores(scenarios, &v)
 }
@@ -1441,12 +1490,18 @@ fn arc() -> Vec<Seg> {
         dur_s: 0.5,
         a_m_s2: [8.0, 0.0],
     }];
-    v.extend(yaw_ramp(0.0, 2.0, 0.2, 10));
+    v.push(Seg::TurnRamp {
+        dur_s: 0.2,
+        w_rad_s: 2.0,
+    });
     v.push(Seg::Turn {
         dur_s: 1.3,
         w_rad_s: 2.0,
     });
-    v.extend(yaw_ramp(2.0, 0.0, 0.2, 10));
+    v.push(Seg::TurnRamp {
+        dur_s: 0.2,
+        w_rad_s: 0.0,
+    });
     v.push(Seg::Brake { dur_s: 0.5 });
     v
 }
@@ -1457,17 +1512,26 @@ fn s_curve() -> Vec<Seg> {
         dur_s: 0.5,
         a_m_s2: [6.0, 0.0],
     }];
-    v.extend(yaw_ramp(0.0, 2.0, 0.2, 10));
+    v.push(Seg::TurnRamp {
+        dur_s: 0.2,
+        w_rad_s: 2.0,
+    });
     v.push(Seg::Turn {
         dur_s: 0.8,
         w_rad_s: 2.0,
     });
-    v.extend(yaw_ramp(2.0, -2.0, 0.4, 20));
+    v.push(Seg::TurnRamp {
+        dur_s: 0.4,
+        w_rad_s: -2.0,
+    });
     v.push(Seg::Turn {
         dur_s: 0.8,
         w_rad_s: -2.0,
     });
-    v.extend(yaw_ramp(-2.0, 0.0, 0.2, 10));
+    v.push(Seg::TurnRamp {
+        dur_s: 0.2,
+        w_rad_s: 0.0,
+    });
     v.push(Seg::Brake { dur_s: 0.5 });
     v
 }
@@ -1541,7 +1605,14 @@ pub fn all() -> Vec<Scenario> {
     let cm = 0.01;
     let half_deg = FinalHeadingWithin { deg: 0.5 };
 
-    v.push(scenario("hard stop", 0.0, &hard_stop(), Gen::default(), diff(), vec![at_1m(mm)]));
+    v.push(scenario(
+        "hard stop",
+        0.0,
+        &hard_stop(),
+        Gen::default(),
+        diff(),
+        vec![at_1m(mm)],
+    ));
     v.push(scenario(
         "trapezoid stop 5 m/s²",
         0.0,
@@ -1752,7 +1823,14 @@ pub fn all() -> Vec<Scenario> {
         diff(),
         vec![FinalWithin { tol_m: mm }, half_deg],
     ));
-    v.push(scenario("arc 4 m/s, r = 2 m", 0.0, &arc(), Gen::default(), diff(), turning.clone()));
+    v.push(scenario(
+        "arc 4 m/s, r = 2 m",
+        0.0,
+        &arc(),
+        Gen::default(),
+        diff(),
+        turning.clone(),
+    ));
     for hz in [100.0, 50.0] {
         v.push(scenario(
             &format!("S-curve 3 m/s at {hz} Hz"),
@@ -1960,13 +2038,43 @@ mod tests {
             ],
         );
         let end = t.at(PI);
-        assert!(close(end.x_m, 0.0, 1e-12) && close(end.y_m, 0.0, 1e-12), "{end:?}");
+        assert!(
+            close(end.x_m, 0.0, 1e-12) && close(end.y_m, 0.0, 1e-12),
+            "{end:?}"
+        );
         assert!(close(end.path_m, 2.0 * PI, 1e-12));
         assert!(close(end.yaw_rad, 0.3 + 2.0 * PI, 1e-12));
         // Halfway round a 1 m radius: 2 m to the left of the start.
         let half = t.at(PI / 2.0);
         let left = rot(0.3, [0.0, 2.0]);
         assert!(close(half.x_m, left[0], 1e-12) && close(half.y_m, left[1], 1e-12));
+    }
+
+    #[test]
+    fn positions_integrate_the_field_velocity() {
+        // Numerical derivative of the position = the body velocity turned by the heading, on
+        // every kind of piece (ramps in the S-curve, the glide, the holonomic arc).
+        let g = Geometry::default();
+        for segs in [s_curve(), strafe_rotating(), holonomic_arc(), arc()] {
+            let t = Traj::new(0.4, &g, &segs);
+            let piece = |ts: f64| t.pieces.partition_point(|p| p.t0_s <= ts);
+            for k in 1..200 {
+                let ts = t.end_s * k as f64 / 200.0;
+                if piece(ts - 1e-6) != piece(ts + 1e-6) {
+                    continue;
+                }
+                let (a, b, tr) = (t.at(ts - 1e-6), t.at(ts + 1e-6), t.at(ts));
+                let v = rot(tr.yaw_rad, tr.v_mps);
+                assert!(close((b.x_m - a.x_m) / 2e-6, v[0], 1e-5), "{ts}");
+                assert!(close((b.y_m - a.y_m) / 2e-6, v[1], 1e-5), "{ts}");
+                assert!(
+                    close((b.yaw_rad - a.yaw_rad) / 2e-6, tr.w_rad_s, 1e-5),
+                    "{ts}"
+                );
+                let travel = (b.body_travel[2] - a.body_travel[2]) / 2e-6;
+                assert!(close(travel, tr.w_rad_s, 1e-5), "{ts}");
+            }
+        }
     }
 
     #[test]
@@ -2015,7 +2123,10 @@ mod tests {
             ],
         );
         let m = t.at(1.5).modules[0];
-        assert!(close(m.angle_rad, 0.0, 1e-12) && close(m.distance_m, 0.5, 1e-12), "{m:?}");
+        assert!(
+            close(m.angle_rad, 0.0, 1e-12) && close(m.distance_m, 0.5, 1e-12),
+            "{m:?}"
+        );
     }
 
     #[test]
@@ -2035,8 +2146,14 @@ mod tests {
 
     #[test]
     fn spinning_wheels_add_distance_not_motion() {
-        assert_eq!(piecewise_linear(&[(1.0, 0.0), (2.0, 2.0), (2.0, 0.0)], 3.0), (0.0, 1.0));
-        assert_eq!(piecewise_linear(&[(1.0, 0.0), (2.0, 2.0)], 1.5), (1.0, 0.25));
+        assert_eq!(
+            piecewise_linear(&[(1.0, 0.0), (2.0, 2.0), (2.0, 0.0)], 3.0),
+            (0.0, 1.0)
+        );
+        assert_eq!(
+            piecewise_linear(&[(1.0, 0.0), (2.0, 2.0)], 1.5),
+            (1.0, 0.25)
+        );
     }
 
     #[test]

@@ -14,13 +14,15 @@ const WORKSPACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 #[test]
 fn scenario_suite() {
     let all = scenarios::all();
-    let wpilib = scenarios::run_wpilib(Path::new(WORKSPACE), &all).unwrap_or_else(|e| panic!("{e}"));
+    let wpilib =
+        scenarios::run_wpilib(Path::new(WORKSPACE), &all).unwrap_or_else(|e| panic!("{e}"));
     let mut rows = Vec::new();
     let mut failures = Vec::new();
     for (sc, (wpilib_name, wpilib)) in all.iter().zip(&wpilib) {
         let mut scores = Vec::new();
         for name in ESTIMATORS {
-            let (s, counters) = scenarios::run(sc, scenarios::estimator(name, &sc.geometry).as_mut());
+            let (s, counters) =
+                scenarios::run(sc, scenarios::estimator(name, &sc.geometry).as_mut());
             assert!(s.max_m.is_finite(), "{} / {name}: non-finite pose", sc.name);
             for c in &sc.checks {
                 if let Err(e) = c.verify(&s, Some(&counters)) {
@@ -37,7 +39,10 @@ fn scenario_suite() {
             failures.push(format!("{}: {e} ({wpilib_name})", sc.name));
         }
         scores.push(("wpilib".to_string(), *wpilib));
-        rows.push(TableRow { scenario: sc, scores });
+        rows.push(TableRow {
+            scenario: sc,
+            scores,
+        });
     }
     eprintln!("{}", scenarios::markdown_table(&rows));
     assert!(failures.is_empty(), "\n{}", failures.join("\n"));
