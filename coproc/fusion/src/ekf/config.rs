@@ -122,6 +122,9 @@ pub struct EkfConfig {
     pub static_min_gyro_var_rad2_s2: f64,
     /// A static robot's mean gyro rate (bias removed) must stay below this.
     pub static_max_rate_rad_s: f64,
+    /// ...and its mean acceleration (bias and gravity removed) below this: more than a MEMS
+    /// accelerometer's bias drifts between standstills (~0.1 m/s²), less than a steady push.
+    pub static_max_accel_m_s2: f64,
     /// σ of the zero-velocity pseudo-measurement.
     pub zupt_sigma_mps: f64,
     /// σ of the zero-yaw-rate pseudo-measurement (what teaches the gyro bias).
@@ -142,6 +145,9 @@ pub struct EkfConfig {
     pub slip_wheel_sigma_mps: f64,
     /// Wheel yaw-rate σ while slipping.
     pub slip_wheel_yaw_rate_sigma_rad_s: f64,
+    /// Longest slip the accelerometer alone keeps going (robots push each other for seconds;
+    /// an accelerometer's bias, integrated for longer, is no better than the wheels).
+    pub slip_max_s: f64,
 
     // ---------------------------------------------------------------- vision
     /// χ² gate of a 3-DOF fix (16.27 = 99.9 %): a fix this unlikely under the prediction and its
@@ -247,6 +253,7 @@ impl Default for EkfConfig {
             static_min_accel_var_m2_s4: 1e-4,
             static_min_gyro_var_rad2_s2: 1e-7,
             static_max_rate_rad_s: 0.01,
+            static_max_accel_m_s2: 0.5,
             zupt_sigma_mps: 0.005,
             zupt_sigma_rad_s: 0.002,
             slip_yaw_rate_abs_rad_s: 0.3,
@@ -256,6 +263,7 @@ impl Default for EkfConfig {
             slip_hold_s: 0.3,
             slip_wheel_sigma_mps: 1.0,
             slip_wheel_yaw_rate_sigma_rad_s: 1.0,
+            slip_max_s: 5.0,
             vision_gate_chi2: 16.27,
             vision_time_sigma_s: 0.02,
             vision_correlation_m: 0.5,
@@ -317,6 +325,7 @@ impl EkfConfig {
             ("zupt_sigma_mps", self.zupt_sigma_mps),
             ("zupt_sigma_rad_s", self.zupt_sigma_rad_s),
             ("slip_cf_tau_s", self.slip_cf_tau_s),
+            ("slip_max_s", self.slip_max_s),
             ("slip_wheel_sigma_mps", self.slip_wheel_sigma_mps),
             (
                 "slip_wheel_yaw_rate_sigma_rad_s",
@@ -365,6 +374,7 @@ impl EkfConfig {
                 self.static_min_gyro_var_rad2_s2,
             ),
             ("static_max_rate_rad_s", self.static_max_rate_rad_s),
+            ("static_max_accel_m_s2", self.static_max_accel_m_s2),
             ("slip_yaw_rate_abs_rad_s", self.slip_yaw_rate_abs_rad_s),
             ("slip_yaw_rate_frac", self.slip_yaw_rate_frac),
             ("slip_speed_mismatch_mps", self.slip_speed_mismatch_mps),

@@ -190,7 +190,17 @@ impl ImuPre {
             }
         }
         let enough = self.len >= 3 && acc.span_s() >= 0.5 * cfg.static_window_s;
-        let mut quiet = enough && acc.var_trace() < self.thr_acc_var;
+        // Quiet, and at rest: a steady push (a robot shoved sideways at a constant 4 m/s²) is
+        // as quiet as standing still, but its mean specific force is not gravity plus the bias
+        // (to within how far the bias drifts between standstills).
+        let m = self.r_level * Vector3::from(acc.mean());
+        let mean_lin = Vector3::new(
+            m[0] - self.accel_bias_m_s2[0],
+            m[1] - self.accel_bias_m_s2[1],
+            m[2] - self.accel_bias_m_s2[2] - cfg.gravity_m_s2,
+        );
+        let at_rest = mean_lin.norm() < cfg.static_max_accel_m_s2;
+        let mut quiet = enough && at_rest && acc.var_trace() < self.thr_acc_var;
         if quiet && all_gyro && gyr.n > 0 {
             let rate = (gyr.mean()[2] - gyro_bias_rad_s).abs();
             quiet = gyr.var_trace() < self.thr_gyro_var && rate < cfg.static_max_rate_rad_s;

@@ -71,8 +71,9 @@
 //!   with no IMU acceleration no motion is invented. Slip/collision is flagged only on
 //!   evidence: wheel yaw rate vs gyro, wheel velocity vs an accelerometer-propagated velocity
 //!   (each on two consecutive IMU samples: one is what a step in the rate looks like, an
-//!   instant's rate against an interval's mean), or swerve modules disagreeing with one rigid
-//!   motion; while flagged (plus a hold time) the wheels become a weak measurement (σ of the
+//!   instant's rate against an interval's mean; the accelerometer's velocity is not pulled
+//!   toward the wheels while the slip it flagged lasts, and it ends once they agree again), or
+//!   swerve modules disagreeing with one rigid motion; while flagged (plus a hold time) the wheels become a weak measurement (σ of the
 //!   order of the speed, one reading's worth of information per hold time, and not of the
 //!   track scale) instead of the input. The IMU-based tests compare an IMU sample with the
 //!   wheels of the interval that ends at it.
@@ -232,6 +233,9 @@ struct Core {
     /// Accelerometer-propagated body velocity pulled toward the wheels (slip detector).
     v_cf: [f64; 2],
     slip_until_us: u64,
+    /// When the accelerometer flagged the current slip (it is not pulled toward the wheels
+    /// while the slip lasts).
+    accel_slip_since_us: Option<u64>,
     slipping: bool,
     /// Consecutive IMU samples whose yaw rate / acceleration disagreed with the wheels.
     yaw_mismatch_run: u8,
@@ -295,6 +299,11 @@ impl GyroCover {
         self.turn_rad.is_some() || self.rate
     }
 }
+
+/// Longest gap between accelerometer samples that one sample's acceleration is integrated
+/// over (1.5 periods of a 50 Hz loop): after an 80 ms late read, the newest sample's
+/// acceleration held over the gap put the slip detector's velocity 0.5 m/s off.
+const ACCEL_MAX_GAP_S: f64 = 0.03;
 
 /// How far from an interval's ends a gyro reading may be and still cover it: a few loop
 /// periods (a gyro silent for longer has stopped; its last rate would be a guess).
@@ -843,6 +852,7 @@ impl Core {
             last_good: Filter::new(cfg),
             v_cf: [0.0; 2],
             slip_until_us: 0,
+            accel_slip_since_us: None,
             slipping: false,
             yaw_mismatch_run: 0,
             accel_mismatch_run: 0,
@@ -1261,7 +1271,13 @@ impl Core {
                 .last_accel_us
                 .map(|t0| (t_us.saturating_sub(t0) as f64 * 1e-6).min(0.1));
             self.last_accel_us = Some(t_us);
-            self.check_slip_accel(cfg, t_us, lin, dt);
+            // The accelerometer's frame turns at the rate the gyro measures now (the filter's
+            // rate is the interval's mean, and over an interval of microseconds the yaw
+            // change's is its readings' noise).
+            let w = rate
+                .map(|g| (self.imu.r_level * Vector3::from(g))[2] - self.f.x[BG])
+                .unwrap_or(self.f.x[W]);
+            self.check_slip_accel(cfg, t_us, lin, dt, w);
         }
         if frame.is_static {
             // The yaw rate, when the gyro's yaw change is its input, is the gyro's to say: a
@@ -1327,8 +1343,20 @@ impl Core {
 
     /// Wheel velocity vs the accelerometer: a velocity propagated with the measured
     /// acceleration and pulled toward the wheels with time constant τ stays within noise of
-    /// the wheels unless they spin, lock, or the robot is hit.
-    fn check_slip_accel(&mut self, cfg: &EkfConfig, t_us: u64, lin: [f64; 3], dt: Option<f64>) {
+    /// the wheels unless they spin, lock, or the robot is hit; two disagreeing samples flag
+    /// slip. While the slip it flagged lasts, that velocity is not pulled toward the wheels
+    /// (they are what is in doubt: pulled, it took on spinning wheels' speed, and a wheel that
+    /// stopped spinning then looked like a new slip), for at most `slip_max_s` (an
+    /// accelerometer's own drift must not keep a slip going); once it agrees with the wheels
+    /// again they are right again, and the slip ends at once.
+    fn check_slip_accel(
+        &mut self,
+        cfg: &EkfConfig,
+        t_us: u64,
+        lin: [f64; 3],
+        dt: Option<f64>,
+        w: f64,
+    ) {
         let (Some(tw), Some(dt)) = (self.twist_before(t_us), dt) else {
             self.v_cf = [self.f.x[VX], self.f.x[VY]];
             return;
@@ -1337,7 +1365,22 @@ impl Core {
             // Same instant as the last sample: nothing elapsed to integrate or compare.
             return;
         }
-        let w = self.f.x[W];
+        if dt > ACCEL_MAX_GAP_S {
+            // One sample cannot stand for a gap this long (a robot's acceleration changes
+            // within it): start again from the filter's velocity.
+            self.v_cf = [self.f.x[VX], self.f.x[VY]];
+            self.accel_mismatch_run = 0;
+            return;
+        }
+        let slip_max_us = (cfg.slip_max_s * 1e6) as u64;
+        let doubting = t_us < self.slip_until_us
+            && self
+                .accel_slip_since_us
+                .is_some_and(|t0| t_us.saturating_sub(t0) < slip_max_us);
+        if t_us >= self.slip_until_us {
+            // Over (past `slip_max_s` it is pulled again until it is).
+            self.accel_slip_since_us = None;
+        }
         // Body-frame dv/dt = a − ω × v.
         let ax = lin[0] + w * self.v_cf[1];
         let ay = lin[1] - w * self.v_cf[0];
@@ -1346,13 +1389,17 @@ impl Core {
         // 4 m/s² would "mismatch" by 0.2 m/s over a 100 ms loop).
         let ex = tw.vx_mps - (self.v_cf[0] + 0.5 * ax * dt);
         let ey = tw.vy_mps - (self.v_cf[1] + 0.5 * ay * dt);
-        let k = (dt / cfg.slip_cf_tau_s).min(1.0);
+        let k = if doubting {
+            0.0
+        } else {
+            (dt / cfg.slip_cf_tau_s).min(1.0)
+        };
         self.v_cf[0] += ax * dt + ex * k;
         self.v_cf[1] += ay * dt + ey * k;
-        let mismatch = ex.hypot(ey) * (1.0 - k);
+        let raw_mismatch = ex.hypot(ey) * (1.0 - k);
         let [vx_read, vy_read, _] = reading_excess_var(cfg, &tw);
-        let reading = 3.0 * (vx_read + vy_read).sqrt();
-        let mismatch = self.imu.learned && mismatch > cfg.slip_speed_mismatch_mps + reading;
+        let threshold = cfg.slip_speed_mismatch_mps + 3.0 * (vx_read + vy_read).sqrt();
+        let mismatch = self.imu.learned && raw_mismatch > threshold;
         self.accel_mismatch_run = if mismatch {
             self.accel_mismatch_run.saturating_add(1)
         } else {
@@ -1360,6 +1407,11 @@ impl Core {
         };
         if self.accel_mismatch_run >= 2 {
             self.flag_slip(cfg, t_us);
+            self.accel_slip_since_us.get_or_insert(t_us);
+        } else if doubting && raw_mismatch <= 0.5 * threshold {
+            self.slip_until_us = t_us;
+            self.slipping = false;
+            self.accel_slip_since_us = None;
         }
     }
 
