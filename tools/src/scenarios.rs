@@ -5,7 +5,7 @@
 //! [`phil_fusion::Feeder`] to `ekf` and `dead_reckoning` and runs WPILib's estimators on the same
 //! inputs ([`run_wpilib`], `peers/wpilib_scenarios.py`); an end-to-end test can replay the very
 //! same events through the client, UDP and the service and score the poses that come back with
-//! [`Scorer`] against [`Scenario::truth_at`].
+//! [`Scorer`] against [`Scenario::truth_by_stamp`].
 //!
 //! # Trajectories
 //! A trajectory is a chain of pieces, each with a closed form for the pose, the body velocity
@@ -54,7 +54,16 @@
 //! is one IMU sample (if the scenario has an IMU) then one drive sample, and a receiver hands each
 //! read to the estimator as one batch. Delivery faults (drops, duplicates, swapped pairs) act
 //! on the list in delivery order. Stamps are on the co-processor clock, [`BASE_US`] being the
-//! trajectory's t = 0, when the start pose is set.
+//! trajectory's t = 0, when the start pose is set ([`Scenario::set_pose`]); a replay through the
+//! robot client keeps the offsets between stamps and maps `BASE_US` to its own start.
+//!
+//! # Scoring
+//! [`Scorer`] turns (pose, truth) pairs into final / RMSE / max position error and final / max
+//! heading error ([`Score`]); [`run`] feeds a scenario to one of phil's estimators in process.
+//! Every scenario states its bound as [`Check`]s on phil's estimators. None has absolute fixes,
+//! so two rules apply to all of them: [`ekf_vs_dead_reckoning`] (the EKF's final error at most
+//! dead reckoning's + 1 mm + 0.5 % of the distance travelled) and [`ekf_vs_wpilib`] (at most
+//! WPILib's + 1 mm). [`markdown_table`] is the README's table.
 
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
@@ -957,8 +966,12 @@ pub struct Scenario {
 }
 
 impl Scenario {
-    /// The stated bound, in words.
+    /// The stated bound, in words (every scenario also has the two rules against dead
+    /// reckoning and WPILib: [`ekf_vs_dead_reckoning`], [`ekf_vs_wpilib`]).
     pub fn bound(&self) -> String {
+        if self.checks.is_empty() {
+            return "the rules only".into();
+        }
         self.checks
             .iter()
             .map(Check::describe)
@@ -966,12 +979,16 @@ impl Scenario {
             .join(", ")
     }
 
-    /// The truth of the drive sample stamped `t_us` (the first, if several are).
-    pub fn truth_at(&self, t_us: u64) -> Option<&Truth> {
-        self.events.iter().find_map(|e| match e {
-            Event::Drive(d, tr) if d.stamp.t_us == t_us => Some(tr),
-            _ => None,
-        })
+    /// The truth of every drive sample by its stamp (the first, where several share one): for
+    /// scoring poses that come back stamped, e.g. through the real client and service.
+    pub fn truth_by_stamp(&self) -> BTreeMap<u64, &Truth> {
+        let mut m = BTreeMap::new();
+        for e in &self.events {
+            if let Event::Drive(d, tr) = e {
+                m.entry(d.stamp.t_us).or_insert(tr);
+            }
+        }
+        m
     }
 
     /// The SetPose that starts the scenario.
