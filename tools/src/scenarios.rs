@@ -582,11 +582,11 @@ fn wait(dur_s: f64) -> Seg {
 // ---------------------------------------------------------------------------- inputs
 
 /// One input in delivery order.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub enum Event {
     Imu(ImuSample),
     /// A drive sample with the truth at the instant it was read; ends a read (a batch).
-    Drive(DriveSample, Truth),
+    Drive(DriveSample, Box<Truth>),
 }
 
 /// Delivery faults between the robot and the estimator.
@@ -718,10 +718,15 @@ impl Gen {
                 assert!(self.wheel_spin.is_empty(), "wheel spin: differential only");
                 let n = traj.geometry.module_positions_m.len();
                 let mut modules = [ModuleState::default(); MAX_MODULES];
-                for i in 0..n {
-                    modules[i] = ModuleState {
-                        distance_m: tr.modules[i].distance_m - base.modules[i].distance_m,
-                        ..tr.modules[i]
+                for ((m, t), b) in modules
+                    .iter_mut()
+                    .zip(&tr.modules)
+                    .zip(&base.modules)
+                    .take(n)
+                {
+                    *m = ModuleState {
+                        distance_m: t.distance_m - b.distance_m,
+                        ..*t
                     };
                 }
                 DriveReading::Modules {
@@ -833,7 +838,7 @@ impl Gen {
                     out.push(Event::Imu(s));
                 }
                 if !(d.drop > 0.0 && rng.random::<f64>() < d.drop) {
-                    out.push(Event::Drive(r.drive, r.truth));
+                    out.push(Event::Drive(r.drive, Box::new(r.truth)));
                 }
             }
         }
@@ -904,7 +909,7 @@ impl Check {
     pub fn verify(&self, s: &Score, counters: Option<&EstimatorCounters>) -> Result<(), String> {
         let fail = |what: String| Err(format!("{what}; bound: {}", self.describe()));
         match *self {
-            Check::FinalWithin { tol_m } if !(s.final_m <= tol_m) => {
+            Check::FinalWithin { tol_m } if !within(s.final_m, tol_m) => {
                 fail(format!("final error {} m", metres(s.final_m)))
             }
             Check::FinalAt { x_m, y_m, tol_m } => {
@@ -920,13 +925,13 @@ impl Check {
                     ))
                 }
             }
-            Check::MaxWithin { tol_m } if !(s.max_m <= tol_m) => {
+            Check::MaxWithin { tol_m } if !within(s.max_m, tol_m) => {
                 fail(format!("max error {} m", metres(s.max_m)))
             }
-            Check::FinalHeadingWithin { deg } if !(s.final_yaw_deg <= deg) => {
+            Check::FinalHeadingWithin { deg } if !within(s.final_yaw_deg, deg) => {
                 fail(format!("final heading error {:.3}°", s.final_yaw_deg))
             }
-            Check::MaxHeadingWithin { deg } if !(s.max_yaw_deg <= deg) => {
+            Check::MaxHeadingWithin { deg } if !within(s.max_yaw_deg, deg) => {
                 fail(format!("max heading error {:.3}°", s.max_yaw_deg))
             }
             Check::Counted(c) => match counters {
@@ -937,6 +942,11 @@ impl Check {
             _ => Ok(()),
         }
     }
+}
+
+/// `v ≤ bound`; NaN is not within anything.
+fn within(v: f64, bound: f64) -> bool {
+    v <= bound
 }
 
 fn length(m: f64) -> String {
@@ -985,7 +995,7 @@ impl Scenario {
         let mut m = BTreeMap::new();
         for e in &self.events {
             if let Event::Drive(d, tr) = e {
-                m.entry(d.stamp.t_us).or_insert(tr);
+                m.entry(d.stamp.t_us).or_insert(tr.as_ref());
             }
         }
         m
@@ -1160,7 +1170,7 @@ pub fn run(sc: &Scenario, est: &mut dyn Estimator) -> (Score, EstimatorCounters)
             Event::Imu(s) => feeder.push(Input::Imu(*s)),
             Event::Drive(d, tr) => {
                 feeder.push(Input::Drive(*d));
-                feeder.feed(est, |_, p| scorer.add(&p.pose, tr));
+                feeder.feed(est, |_, p| scorer.add(&p.pose, tr.as_ref()));
             }
         }
     }
@@ -1378,7 +1388,7 @@ pub fn wpilib_scores(scenarios: &[Scenario], out: &Value) -> Result<Vec<(String,
                 .events
                 .iter()
                 .filter_map(|e| match e {
-                    Event::Drive(_, tr) => Some(tr),
+                    Event::Drive(_, tr) => Some(tr.as_ref()),
                     _ => None,
                 })
                 .collect();
