@@ -38,6 +38,8 @@ pub struct EkfConfig {
     /// Drift of the IMU's own fused yaw relative to the field (random walk of the yaw offset):
     /// about 1°/√min for MEMS yaw outputs such as the navX or Pigeon.
     pub imu_yaw_drift_psd_rad2_s: f64,
+    /// Random walk of the IMU yaw's drift rate (state `YD`): as slow as a gyro's bias.
+    pub yaw_drift_psd_rad2_s3: f64,
     /// Drift of the effective-track scale (tyre wear, carpet changes): very slow.
     pub track_scale_psd_1_s: f64,
     /// Drift of the wheel distance scale (tread wear, carpet changes): very slow.
@@ -60,6 +62,11 @@ pub struct EkfConfig {
     pub wheel_scale_sigma: f64,
     /// σ of the gyro bias at start (the IMU's own calibration is usually good to this).
     pub gyro_bias_sigma_rad_s: f64,
+    /// σ of the IMU yaw's drift rate at start: 0, because FRC IMUs calibrate their drift away
+    /// when they start (navX, Pigeon 2, WPILib's ADXRS450 calibration); what drift develops
+    /// after is the random walk `yaw_drift_psd_rad2_s3`, which cameras and standstills teach.
+    /// A loose prior lets a mis-calibrated camera teach a false drift from the first fixes.
+    pub yaw_drift_sigma_rad_s: f64,
 
     // ---------------------------------------------------------------- wheels
     /// Wheel-speed noise floor per odometry interval at a normal loop period (encoder
@@ -115,6 +122,9 @@ pub struct EkfConfig {
     pub static_min_gyro_var_rad2_s2: f64,
     /// A static robot's mean gyro rate (bias removed) must stay below this.
     pub static_max_rate_rad_s: f64,
+    /// ...and its mean acceleration (bias and gravity removed) below this: more than a MEMS
+    /// accelerometer's bias drifts between standstills (~0.1 m/s²), less than a steady push.
+    pub static_max_accel_m_s2: f64,
     /// σ of the zero-velocity pseudo-measurement.
     pub zupt_sigma_mps: f64,
     /// σ of the zero-yaw-rate pseudo-measurement (what teaches the gyro bias).
@@ -135,6 +145,9 @@ pub struct EkfConfig {
     pub slip_wheel_sigma_mps: f64,
     /// Wheel yaw-rate σ while slipping.
     pub slip_wheel_yaw_rate_sigma_rad_s: f64,
+    /// Longest slip the accelerometer alone keeps going (robots push each other for seconds;
+    /// an accelerometer's bias, integrated for longer, is no better than the wheels).
+    pub slip_max_s: f64,
 
     // ---------------------------------------------------------------- vision
     /// χ² gate of a 3-DOF fix (16.27 = 99.9 %): a fix this unlikely under the prediction and its
@@ -210,6 +223,7 @@ impl Default for EkfConfig {
             yaw_accel_psd_rad2_s3: 20.0,
             gyro_bias_psd_rad2_s3: 1e-8,
             imu_yaw_drift_psd_rad2_s: 5e-6,
+            yaw_drift_psd_rad2_s3: 1e-8,
             track_scale_psd_1_s: 1e-6,
             wheel_scale_psd_1_s: 1e-6,
             initial_sigma_m: 10.0,
@@ -219,6 +233,7 @@ impl Default for EkfConfig {
             track_scale_sigma: 0.2,
             wheel_scale_sigma: 0.02,
             gyro_bias_sigma_rad_s: 0.01,
+            yaw_drift_sigma_rad_s: 0.0,
             wheel_speed_sigma_mps: 0.01,
             wheel_speed_sigma_frac: 0.02,
             wheel_lateral_sigma_mps: 0.02,
@@ -238,6 +253,7 @@ impl Default for EkfConfig {
             static_min_accel_var_m2_s4: 1e-4,
             static_min_gyro_var_rad2_s2: 1e-7,
             static_max_rate_rad_s: 0.01,
+            static_max_accel_m_s2: 0.5,
             zupt_sigma_mps: 0.005,
             zupt_sigma_rad_s: 0.002,
             slip_yaw_rate_abs_rad_s: 0.3,
@@ -247,6 +263,7 @@ impl Default for EkfConfig {
             slip_hold_s: 0.3,
             slip_wheel_sigma_mps: 1.0,
             slip_wheel_yaw_rate_sigma_rad_s: 1.0,
+            slip_max_s: 5.0,
             vision_gate_chi2: 16.27,
             vision_time_sigma_s: 0.02,
             vision_correlation_m: 0.5,
@@ -308,6 +325,7 @@ impl EkfConfig {
             ("zupt_sigma_mps", self.zupt_sigma_mps),
             ("zupt_sigma_rad_s", self.zupt_sigma_rad_s),
             ("slip_cf_tau_s", self.slip_cf_tau_s),
+            ("slip_max_s", self.slip_max_s),
             ("slip_wheel_sigma_mps", self.slip_wheel_sigma_mps),
             (
                 "slip_wheel_yaw_rate_sigma_rad_s",
@@ -334,6 +352,8 @@ impl EkfConfig {
             ("yaw_accel_psd_rad2_s3", self.yaw_accel_psd_rad2_s3),
             ("gyro_bias_psd_rad2_s3", self.gyro_bias_psd_rad2_s3),
             ("imu_yaw_drift_psd_rad2_s", self.imu_yaw_drift_psd_rad2_s),
+            ("yaw_drift_psd_rad2_s3", self.yaw_drift_psd_rad2_s3),
+            ("yaw_drift_sigma_rad_s", self.yaw_drift_sigma_rad_s),
             ("track_scale_psd_1_s", self.track_scale_psd_1_s),
             ("track_scale_sigma", self.track_scale_sigma),
             ("wheel_scale_psd_1_s", self.wheel_scale_psd_1_s),
@@ -354,6 +374,7 @@ impl EkfConfig {
                 self.static_min_gyro_var_rad2_s2,
             ),
             ("static_max_rate_rad_s", self.static_max_rate_rad_s),
+            ("static_max_accel_m_s2", self.static_max_accel_m_s2),
             ("slip_yaw_rate_abs_rad_s", self.slip_yaw_rate_abs_rad_s),
             ("slip_yaw_rate_frac", self.slip_yaw_rate_frac),
             ("slip_speed_mismatch_mps", self.slip_speed_mismatch_mps),
