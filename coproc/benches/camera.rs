@@ -97,7 +97,7 @@ fn process_run(instance: &str, toml: &str, secs: f64) -> Option<(f64, f64, f64, 
         .stderr(Stdio::null())
         .spawn()
         .ok()?;
-    ipc::init_logging();
+    ipc::init_logging(&phil_coproc::logging::Log::new(instance, "bench"));
     let node = ipc::create_node(instance, "bench").ok()?;
     let sub = ipc::subscriber(&node, instance, &ipc::TAG_DETECTIONS).ok()?;
     let mut lat = Vec::new();

@@ -121,7 +121,7 @@ pub fn main() -> ExitCode {
 }
 
 fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
-    crate::ipc::init_logging();
+    crate::ipc::init_logging(log);
     let signals = Signals::install(role == Role::Run)?;
     let placement = match role {
         Role::Gateway | Role::Fusion | Role::Publish => Some(Placement::PosePath),

@@ -108,9 +108,10 @@ pub fn iceoryx2_config() -> Config {
 }
 
 /// Sets iceoryx2's log level once per process: warnings and worse, unless `IOX2_LOG_LEVEL` says
-/// otherwise (iceoryx2 itself defaults to info).
-pub fn init_logging() {
+/// otherwise (iceoryx2 itself defaults to info); its messages go out through `log`, one line each.
+pub fn init_logging(log: &crate::logging::Log) {
     set_log_level_from_env_or(LogLevel::Warn);
+    crate::logging::route_iceoryx2_through(log);
 }
 
 /// A node named `phil/<instance>/<role>`; signals are handled by [`crate::signals`], not iceoryx2.

@@ -39,6 +39,43 @@ impl Log {
     }
 }
 
+/// Routes iceoryx2's own messages through `log`, so they carry the prefix and come out as one
+/// whole line each (iceoryx2's default logger writes multi-line messages in pieces, which split
+/// the service's log). Only the first call in a process takes effect.
+pub fn route_iceoryx2_through(log: &Log) {
+    if ICEORYX2_LOG.set(log.clone()).is_ok() {
+        iceoryx2::prelude::set_logger(&Iceoryx2ToLog);
+    }
+}
+
+static ICEORYX2_LOG: std::sync::OnceLock<Log> = std::sync::OnceLock::new();
+
+/// iceoryx2's origin is often a `Debug` dump of a whole builder (kilobytes); the start says enough.
+const MAX_ORIGIN_CHARS: usize = 160;
+
+struct Iceoryx2ToLog;
+
+impl iceoryx2_log::Log for Iceoryx2ToLog {
+    fn log(&self, level: iceoryx2_log::LogLevel, origin: Arguments, message: Arguments) {
+        let Some(log) = ICEORYX2_LOG.get() else {
+            return;
+        };
+        let one_line = |s: String| s.split_whitespace().collect::<Vec<_>>().join(" ");
+        let mut origin = one_line(origin.to_string());
+        if let Some((end, _)) = origin.char_indices().nth(MAX_ORIGIN_CHARS) {
+            origin.truncate(end);
+            origin.push_str("...");
+        }
+        let message = one_line(message.to_string());
+        let level = format!("{level:?}").to_lowercase();
+        if origin.is_empty() {
+            log.say(format_args!("iceoryx2 {level}: {message}"));
+        } else {
+            log.say(format_args!("iceoryx2 {level}: {message} (at {origin})"));
+        }
+    }
+}
+
 /// POSIX guarantees at least 512 bytes for `PIPE_BUF`; Linux has 4096. A write of up to that many
 /// bytes to a pipe lands whole, never interleaved with other writers'.
 const MAX_LINE_BYTES: usize = 4096;

@@ -66,7 +66,7 @@ fn synthetic_camera_publishes_fixes_and_records_on_time() {
         .spawn()
         .unwrap();
 
-    ipc::init_logging();
+    ipc::init_logging(&phil_coproc::logging::Log::new(&instance, "test"));
     let node = ipc::create_node(&instance, "test").unwrap();
     let vision = ipc::subscriber(&node, &instance, &ipc::VISION).unwrap();
     let records = ipc::subscriber(&node, &instance, &ipc::TAG_DETECTIONS).unwrap();

@@ -530,12 +530,25 @@ fn expand(list: &str) -> Vec<usize> {
 }
 
 /// The supervisor and its children share one stderr; each line must come out whole, from one
-/// process (they used to interleave mid-line at every start).
+/// process (they used to interleave mid-line at every start). iceoryx2's own messages too: its
+/// default logger wrote a multi-line warning in pieces; the last round turns its debug messages
+/// on, so they are sure to be there.
 #[test]
 fn log_lines_from_every_process_come_out_whole() {
     let mut lines = 0;
+    let mut iceoryx2_lines = 0;
     for round in 0..3 {
-        let mut svc = Service::start(&unique_instance(&format!("log{round}")), free_port());
+        let env: &[(&str, &str)] = if round == 2 {
+            &[("IOX2_LOG_LEVEL", "Debug")]
+        } else {
+            &[]
+        };
+        let mut svc = Service::start_with_env(
+            &unique_instance(&format!("log{round}")),
+            free_port(),
+            &[],
+            env,
+        );
         svc.wait_children();
         svc.terminate(Duration::from_secs(5));
         for line in svc.stderr().lines() {
@@ -545,7 +558,12 @@ fn log_lines_from_every_process_come_out_whole() {
                 "mixed or unprefixed line: {line:?}\nwhole log:\n{}",
                 svc.stderr()
             );
+            iceoryx2_lines += usize::from(line.contains(": iceoryx2 "));
         }
     }
     assert!(lines > 10, "only {lines} log lines");
+    assert!(
+        iceoryx2_lines > 0,
+        "no iceoryx2 message came out at debug level"
+    );
 }

@@ -27,7 +27,7 @@ pub struct TruthPublisher {
 
 impl TruthPublisher {
     pub fn new(instance: &str) -> Result<Self> {
-        ipc::init_logging();
+        ipc::init_logging(&crate::logging::Log::new(instance, "sim-truth"));
         let node = ipc::create_node(instance, "sim-truth")?;
         let publisher = ipc::publisher(&node, instance, &ipc::SIM_TRUTH)?;
         Ok(Self {

@@ -147,6 +147,16 @@ impl Service {
     }
 
     pub fn start_with(instance: &str, port: u16, extra_args: &[&str]) -> Service {
+        Self::start_with_env(instance, port, extra_args, &[])
+    }
+
+    /// [`Service::start_with`], with extra environment variables for the service's processes.
+    pub fn start_with_env(
+        instance: &str,
+        port: u16,
+        extra_args: &[&str],
+        env: &[(&str, &str)],
+    ) -> Service {
         let stderr_path = std::env::temp_dir().join(format!(
             "{instance}-{}.stderr",
             std::time::SystemTime::now()
@@ -176,6 +186,7 @@ impl Service {
             .arg("--bind")
             .arg(addr.to_string())
             .args(extra_args)
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(stderr)
