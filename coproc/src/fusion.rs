@@ -90,6 +90,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     // A restarted fusion is a new epoch: the client takes its poses at once (seq starts over).
     let fusion_epoch = rand::random::<u32>().max(1);
     let mut errors: u64 = 0;
+    let mut counters_behind = false;
     log.say(format_args!("ready ({name})"));
 
     while !signals.terminate_requested() {
@@ -127,6 +128,12 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             totals.drive_received += 1;
         }
         if batch.is_empty() {
+            // Idle (the robot stopped feeding): the counters still go out once they changed,
+            // so health never shows a run's counts short of its last inputs.
+            if counters_behind && publish_counters_due(&totals) {
+                errors += publish_counters(&counters_out, &mut totals, estimator.as_ref());
+                counters_behind = false;
+            }
             continue;
         }
         let had_vision = batch.has_vision();
@@ -144,13 +151,10 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         if published > 0 && wake_publish.notify().is_err() {
             errors += 1;
         }
-        let now = monotonic_us();
-        if had_vision
-            || now.saturating_sub(totals.published_coproc_us) >= ipc::FUSION_COUNTERS_PERIOD_US
-        {
-            totals.published_coproc_us = now;
-            fill_counters(&mut totals, &estimator.counters());
-            errors += counters_out.send_copy(totals).is_err() as u64;
+        counters_behind = true;
+        if had_vision || publish_counters_due(&totals) {
+            errors += publish_counters(&counters_out, &mut totals, estimator.as_ref());
+            counters_behind = false;
         }
     }
     let c = estimator.counters();
@@ -166,6 +170,22 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         c.vision_too_old
     ));
     Ok(())
+}
+
+/// At most every [`ipc::FUSION_COUNTERS_PERIOD_US`] (a camera fix sends them at once).
+fn publish_counters_due(totals: &FusionCounters) -> bool {
+    monotonic_us().saturating_sub(totals.published_coproc_us) >= ipc::FUSION_COUNTERS_PERIOD_US
+}
+
+/// Sends the counters as they are now; 1 if the send failed.
+fn publish_counters(
+    out: &iceoryx2::port::publisher::Publisher<Ipc, FusionCounters, ()>,
+    totals: &mut FusionCounters,
+    estimator: &dyn Estimator,
+) -> u64 {
+    totals.published_coproc_us = monotonic_us();
+    fill_counters(totals, &estimator.counters());
+    out.send_copy(*totals).is_err() as u64
 }
 
 /// The estimator's counters, in the form the robot sees them.
