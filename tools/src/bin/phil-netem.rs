@@ -12,17 +12,20 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 
 use phil_tools::latency::stop;
-use phil_tools::netem::{DirectionStats, Impairment, Netem, NetemConfig};
+use phil_tools::netem::{Blackout, DirectionStats, Impairment, Netem, NetemConfig};
 
 #[derive(Parser, Debug)]
 #[command(
     name = "phil-netem",
-    about = "UDP impairment relay: delay, jitter, asymmetric delay, loss, duplication, reordering",
+    about = "UDP impairment relay: delay, jitter, asymmetric delay, loss, loss bursts, duplication, reordering, corruption",
     after_help = "Example (3 ms up, 1 ms down, ±1 ms jitter, 5 % loss):\n  \
         phil-netem --listen 127.0.0.1:6808 --upstream 127.0.0.1:5808 --delay-up-ms 3 \
         --delay-down-ms 1 --jitter-ms 1 --loss 0.05 --dup 0.01 --reorder 0.01 --seed 1\n\n\
         \"up\" is client → upstream, \"down\" upstream → client. Loss, dup and reorder apply to \
-        each direction independently."
+        each direction independently.\n\n\
+        Loss bursts (the link dead in both directions for 2 s every 10 s, from 10 s on):\n  \
+        phil-netem --listen 127.0.0.1:6808 --upstream 127.0.0.1:5808 --blackout-every-s 10 \
+        --blackout-s 2"
 )]
 struct Args {
     /// Where clients send: ADDR:PORT (port 0 picks a free one; the address is printed).
@@ -56,6 +59,16 @@ struct Args {
     /// Reorder probability: such a datagram is held until the next one has overtaken it.
     #[arg(long, default_value_t = 0.0)]
     reorder: f64,
+    /// Probability of flipping one byte of a datagram (phil's CRC must catch it).
+    #[arg(long, default_value_t = 0.0)]
+    corrupt: f64,
+    /// Loss bursts: the link goes dead in both directions every this many seconds (the first
+    /// time this long after the relay starts), for --blackout-s.
+    #[arg(long, requires = "blackout_s")]
+    blackout_every_s: Option<f64>,
+    /// How long each blackout lasts, s.
+    #[arg(long, requires = "blackout_every_s")]
+    blackout_s: Option<f64>,
     /// Seed of the impairment decisions: the same seed and traffic give the same impairments.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -92,6 +105,7 @@ fn config(a: &Args) -> Result<NetemConfig> {
         loss: a.loss,
         duplicate: a.dup,
         reorder: a.reorder,
+        corrupt: a.corrupt,
     };
     c.up = dir(
         ms_to_us("delay-up-ms", a.delay_up_ms)?,
@@ -102,6 +116,13 @@ fn config(a: &Args) -> Result<NetemConfig> {
         ms_to_us("jitter-down-ms", a.jitter_down_ms)?,
     );
     c.seed = a.seed;
+    if let (Some(every), Some(length)) = (a.blackout_every_s, a.blackout_s) {
+        let us = |name: &str, s: f64| ms_to_us(name, Some(s * 1000.0)).map(|v| v.unwrap_or(0));
+        c.blackout = Some(Blackout {
+            every_us: us("blackout-every-s", every)?,
+            length_us: us("blackout-s", length)?,
+        });
+    }
     c.reorder_hold_max_us = ms_to_us("reorder-hold-ms", Some(a.reorder_hold_ms))?.unwrap_or(0);
     if let Err(e) = c.validate() {
         bail!("{e}");
@@ -111,19 +132,28 @@ fn config(a: &Args) -> Result<NetemConfig> {
 
 fn describe(i: &Impairment) -> String {
     format!(
-        "delay {:.3} ms ± {:.3} ms, loss {:.1} %, dup {:.1} %, reorder {:.1} %",
+        "delay {:.3} ms ± {:.3} ms, loss {:.1} %, dup {:.1} %, reorder {:.1} %, corrupt {:.1} %",
         i.delay_us as f64 / 1e3,
         i.jitter_us as f64 / 1e3,
         100.0 * i.loss,
         100.0 * i.duplicate,
-        100.0 * i.reorder
+        100.0 * i.reorder,
+        100.0 * i.corrupt
     )
 }
 
 fn counts(d: &DirectionStats) -> String {
     format!(
-        "{} in, {} dropped, {} duplicated, {} reordered, {} out, {} send errors",
-        d.received, d.dropped, d.duplicated, d.reordered, d.delivered, d.send_errors
+        "{} in, {} dropped ({} in blackouts), {} duplicated, {} reordered, {} corrupted, {} out, \
+         {} send errors",
+        d.received,
+        d.dropped,
+        d.blacked_out,
+        d.duplicated,
+        d.reordered,
+        d.corrupted,
+        d.delivered,
+        d.send_errors
     )
 }
 
@@ -134,8 +164,15 @@ fn run(a: &Args) -> Result<()> {
     let c = config(a)?;
     let stop_flag = stop::install().context("cannot install the Ctrl-C handler")?;
     let netem = Netem::start(c.clone())?;
+    let blackout = c.blackout.map_or(String::new(), |b| {
+        format!(
+            "; blackout {:.1} s every {:.1} s",
+            b.length_us as f64 * 1e-6,
+            b.every_us as f64 * 1e-6
+        )
+    });
     println!(
-        "phil-netem: relaying {} -> {} (seed {}; up: {}; down: {})",
+        "phil-netem: relaying {} -> {} (seed {}; up: {}; down: {}{blackout})",
         netem.local_addr(),
         c.upstream,
         c.seed,

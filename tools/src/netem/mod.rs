@@ -1,11 +1,13 @@
 //! A UDP impairment relay ("netem in user space"): clients talk to it as if it were the
 //! upstream service, and it forwards each datagram after a fixed delay plus jitter, with loss,
-//! duplication and reordering, separately per direction. Kernel netem needs `tc` and
+//! duplication, reordering and corruption, separately per direction, and blackouts (every
+//! datagram in both directions lost for a while, periodically). Kernel netem needs `tc` and
 //! `CAP_NET_ADMIN` on the right interface; this works anywhere, on loopback, in tests.
 //!
-//! - Every decision (drop, duplicate, hold back, jitter draw) comes from a per-direction random
-//!   stream seeded by [`NetemConfig::seed`], four draws per datagram whatever happens to it, so
-//!   the same traffic gets the same impairments on every run. (Timing itself is real time.)
+//! - Every decision (drop, duplicate, hold back, jitter draw, corrupt and where) comes from a
+//!   per-direction random stream seeded by [`NetemConfig::seed`], six draws per datagram whatever
+//!   happens to it, so the same traffic gets the same impairments on every run. (Timing itself,
+//!   and so which datagrams a [`Blackout`] catches, is real time.)
 //! - Each client gets its own upstream socket, like a NAT: replies go back to the client they
 //!   belong to, and several clients (a rio-client and `phil-latency`) can share one relay.
 //!   Whatever reaches that socket, from any port, goes back to its client: phil's poses come from
@@ -34,6 +36,8 @@ pub struct Impairment {
     pub loss: f64,
     pub duplicate: f64,
     pub reorder: f64,
+    /// One byte of the datagram flipped (a bad cable, a broken switch): phil's CRC must catch it.
+    pub corrupt: f64,
 }
 
 impl Impairment {
@@ -43,6 +47,7 @@ impl Impairment {
             ("loss", self.loss),
             ("dup", self.duplicate),
             ("reorder", self.reorder),
+            ("corrupt", self.corrupt),
         ] {
             if !(0.0..=1.0).contains(&p) {
                 return Err(format!(
@@ -57,6 +62,22 @@ impl Impairment {
             ));
         }
         Ok(())
+    }
+}
+
+/// Loss in bursts: every `every_us` the link goes dead in both directions for `length_us` (the
+/// first blackout starts `every_us` after the relay does), like a radio dropping out or a cable
+/// being swapped mid-match.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Blackout {
+    pub every_us: u64,
+    pub length_us: u64,
+}
+
+impl Blackout {
+    /// Is the link dead `since_start_us` after the relay started?
+    pub fn covers(&self, since_start_us: u64) -> bool {
+        since_start_us >= self.every_us && since_start_us % self.every_us < self.length_us
     }
 }
 
@@ -79,6 +100,8 @@ pub struct NetemConfig {
     pub reorder_hold_max_us: u64,
     /// Clients relayed at once; datagrams from further clients are dropped and counted.
     pub max_clients: usize,
+    /// Periodic blackouts of both directions (none by default).
+    pub blackout: Option<Blackout>,
 }
 
 impl NetemConfig {
@@ -92,6 +115,7 @@ impl NetemConfig {
             seed: 1,
             reorder_hold_max_us: 100_000,
             max_clients: 64,
+            blackout: None,
         }
     }
 
@@ -107,11 +131,20 @@ impl NetemConfig {
         if self.max_clients == 0 {
             return Err("max_clients must be at least 1".into());
         }
+        if let Some(b) = self.blackout
+            && (b.length_us == 0 || b.length_us >= b.every_us)
+        {
+            return Err(format!(
+                "a blackout of {} ms every {} ms must be longer than 0 and shorter than its period",
+                b.length_us / 1000,
+                b.every_us / 1000
+            ));
+        }
         Ok(())
     }
 }
 
-/// What happens to one datagram, decided from four draws of its direction's stream.
+/// What happens to one datagram, decided from six draws of its direction's stream.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Fate {
     pub drop: bool,
@@ -119,18 +152,36 @@ pub struct Fate {
     pub hold_back: bool,
     /// Total one-way delay for this datagram (and its duplicate).
     pub delay_us: u64,
+    /// Flip a byte: at this fraction of the datagram's length, in units of 2⁻³² (so [0, 1)).
+    pub corrupt_at: Option<u32>,
+}
+
+impl Fate {
+    /// Flips one byte of `bytes` if this fate says so (every bit of it: never a no-op).
+    pub fn corrupt(&self, bytes: &mut [u8]) -> bool {
+        match self.corrupt_at {
+            Some(at) if !bytes.is_empty() => {
+                let i = ((u64::from(at) * bytes.len() as u64) >> 32) as usize;
+                bytes[i] ^= 0xFF;
+                true
+            }
+            _ => false,
+        }
+    }
 }
 
 impl Fate {
     pub fn draw(imp: &Impairment, rng: &mut SplitMix64) -> Fate {
-        // Always four draws, so one datagram's fate never shifts the next one's.
+        // Always six draws, so one datagram's fate never shifts the next one's.
         let (l, d, r, j) = (rng.unit(), rng.unit(), rng.unit(), rng.unit());
+        let (c, at) = (rng.unit(), rng.unit());
         let jitter = (2.0 * j - 1.0) * imp.jitter_us as f64;
         Fate {
             drop: l < imp.loss,
             duplicate: d < imp.duplicate,
             hold_back: r < imp.reorder,
             delay_us: (imp.delay_us as f64 + jitter).round().max(0.0) as u64,
+            corrupt_at: (c < imp.corrupt).then_some((at * 4_294_967_296.0) as u32),
         }
     }
 }
@@ -147,6 +198,7 @@ mod tests {
             loss: 0.05,
             duplicate: 0.01,
             reorder: 0.02,
+            corrupt: 0.03,
         };
         let run = |seed| {
             let mut rng = SplitMix64::new(seed);
@@ -161,6 +213,11 @@ mod tests {
         assert!((frac(|f| f.drop) - 0.05).abs() < 0.006);
         assert!((frac(|f| f.duplicate) - 0.01).abs() < 0.003);
         assert!((frac(|f| f.hold_back) - 0.02).abs() < 0.004);
+        assert!((frac(|f| f.corrupt_at.is_some()) - 0.03).abs() < 0.005);
+        let mut bytes = [0u8; 40];
+        let flipped = a.iter().find(|f| f.corrupt_at.is_some()).unwrap();
+        assert!(flipped.corrupt(&mut bytes));
+        assert_eq!(bytes.iter().filter(|&&b| b == 0xFF).count(), 1);
         let (lo, hi) = a.iter().fold((u64::MAX, 0), |(lo, hi), f| {
             (lo.min(f.delay_us), hi.max(f.delay_us))
         });
@@ -188,5 +245,27 @@ mod tests {
         c.down.jitter_us = 0;
         c.upstream = "0.0.0.0:5808".parse().unwrap();
         assert!(c.validate().unwrap_err().contains("concrete"));
+        c.upstream = "127.0.0.1:5808".parse().unwrap();
+        c.blackout = Some(Blackout {
+            every_us: 1_000_000,
+            length_us: 2_000_000,
+        });
+        assert!(
+            c.validate()
+                .unwrap_err()
+                .contains("shorter than its period")
+        );
+    }
+
+    #[test]
+    fn a_blackout_covers_its_span_of_every_period_after_the_first() {
+        let b = Blackout {
+            every_us: 10_000_000,
+            length_us: 2_000_000,
+        };
+        assert!(!b.covers(0) && !b.covers(1_000_000) && !b.covers(9_999_999));
+        assert!(b.covers(10_000_000) && b.covers(11_999_999));
+        assert!(!b.covers(12_000_000) && !b.covers(19_999_999));
+        assert!(b.covers(20_000_000));
     }
 }

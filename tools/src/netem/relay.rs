@@ -40,6 +40,10 @@ pub struct DirectionStats {
     /// Datagrams sent on (duplicates included).
     pub delivered: u64,
     pub send_errors: u64,
+    /// Delivered with one byte flipped.
+    pub corrupted: u64,
+    /// Lost to a blackout (also counted in `dropped`).
+    pub blacked_out: u64,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -61,6 +65,8 @@ struct Counters {
     reordered: AtomicU64,
     delivered: AtomicU64,
     send_errors: AtomicU64,
+    corrupted: AtomicU64,
+    blacked_out: AtomicU64,
 }
 
 impl Counters {
@@ -73,6 +79,8 @@ impl Counters {
             reordered: g(&self.reordered),
             delivered: g(&self.delivered),
             send_errors: g(&self.send_errors),
+            corrupted: g(&self.corrupted),
+            blacked_out: g(&self.blacked_out),
         }
     }
 }
@@ -121,6 +129,8 @@ struct Queue {
 
 struct Shared {
     config: NetemConfig,
+    /// When the relay started ([`now_us`]): blackouts are timed from here.
+    started_us: u64,
     stop: AtomicBool,
     queue: Mutex<Queue>,
     wake: Condvar,
@@ -151,11 +161,23 @@ impl Shared {
     ) {
         let c = &self.counters[dir];
         bump(&c.received);
-        if fate.drop {
+        let now = now_us();
+        let blacked_out = self
+            .config
+            .blackout
+            .is_some_and(|b| b.covers(now.saturating_sub(self.started_us)));
+        if blacked_out {
+            bump(&c.blacked_out);
+        }
+        if fate.drop || blacked_out {
             bump(&c.dropped);
             return;
         }
-        let due_us = now_us().saturating_add(fate.delay_us);
+        let due_us = now.saturating_add(fate.delay_us);
+        let mut bytes = bytes.to_vec();
+        if fate.corrupt(&mut bytes) {
+            bump(&c.corrupted);
+        }
         let bytes: Arc<[u8]> = Arc::from(bytes);
         let mut q = self.lock_queue();
         let copies = if fate.duplicate { 2 } else { 1 };
@@ -211,6 +233,7 @@ impl Netem {
         listen.set_read_timeout(Some(POLL))?;
         let local_addr = listen.local_addr()?;
         let shared = Arc::new(Shared {
+            started_us: now_us(),
             down_rng: Mutex::new(SplitMix64::new(config.seed ^ 0xD0D0_D0D0_D0D0_D0D0)),
             config,
             stop: AtomicBool::new(false),
