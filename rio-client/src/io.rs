@@ -224,8 +224,12 @@ impl Sender {
 
     pub(crate) fn run(mut self) {
         while !self.shared.stop.load(Ordering::Acquire) {
+            // Until the clock is synced (at start, and again after the co-processor restarts),
+            // samples wait in the queue (the oldest dropped when it is full, and counted): the
+            // gateway could not put them on its clock and would drop them, a set_pose among them.
+            let synced = self.shared.clock.load().synced;
             // Samples first: they are what the robot waits on.
-            if self.carry.is_some() || !self.shared.queue.is_empty() {
+            if synced && (self.carry.is_some() || !self.shared.queue.is_empty()) {
                 self.drain();
             }
             let now = monotonic_us();
@@ -239,7 +243,7 @@ impl Sender {
                     self.next_sync_us = now + self.sync_period_us(now);
                 }
             }
-            if self.carry.is_some() || !self.shared.queue.is_empty() {
+            if synced && (self.carry.is_some() || !self.shared.queue.is_empty()) {
                 continue; // more than one round's worth was queued
             }
             // `feed` pushes, then unparks: an unpark between our look at the queue and this park

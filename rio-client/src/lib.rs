@@ -26,8 +26,10 @@
 //!   [`phil_wire::ClockReport`], and sends them with non-blocking `sendto`s (`MSG_DONTWAIT`).
 //!   UDP to an absent host returns at once, and a full socket buffer is a counted send error,
 //!   not a wait. It also sends the time-sync requests (every 10 ms until synced, then every
-//!   [`Config::sync_interval`], two at a time so one finds the co-processor awake). It sleeps
-//!   whenever the queue is empty;
+//!   [`Config::sync_interval`], two at a time so one finds the co-processor awake). Until the
+//!   clock is synced (at start, and after the co-processor restarts) samples wait in the queue:
+//!   the gateway could not put them on its clock and would drop them, a `set_pose` among them.
+//!   It sleeps whenever the queue is empty or the clock is not synced;
 //! - the receiver stamps each datagram's arrival, feeds sync replies to [`clock_sync::ClockSync`],
 //!   and publishes poses and health for [`Client::latest_pose`] and [`Client::status`].
 //!

@@ -218,12 +218,13 @@ fn no_coproc_never_blocks_and_is_not_connected() {
     assert_eq!(st.offset_uncertainty_us, u32::MAX);
     assert_eq!(st.poses_received, 0);
     assert!(client.latest_pose().is_none());
-    // Still sending (UDP to a closed port is not an error on an unconnected socket): at least
-    // one datagram per burst of 100 feeds, and the sender kept up with a tight loop, mostly: a
-    // machine busy with other tests can hold it off for a few bursts (287 of 10 000 dropped once
-    // under ./test.sh; none alone). A sender that stopped would drop nearly all.
-    assert!(st.datagrams_sent >= 100, "{st:?}");
-    assert!(st.samples_dropped <= 1_000, "{st:?}");
+    // Unsynced, samples wait in the queue for a co-processor to answer (the gateway would drop
+    // samples it cannot put on its clock): the newest queue-full stay, the rest are dropped and
+    // counted. Time-sync requests keep going out (UDP to a closed port is not an error on an
+    // unconnected socket), every 10 ms while unsynced.
+    let capacity = config(dead_port()).queue_capacity as u64;
+    assert_eq!(st.samples_dropped, 10_000 - capacity, "{st:?}");
+    assert!(st.datagrams_sent >= 2, "{st:?}");
     assert_eq!(st.send_errors, 0, "{st:?}");
     let t = Instant::now();
     drop(client);

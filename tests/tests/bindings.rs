@@ -19,7 +19,10 @@ use std::time::{Duration, Instant, SystemTime};
 use phil_rio::ImuReading;
 use phil_tests::*;
 use phil_tools::coproc_process::CoprocService;
-use phil_wire::{DriveReading, ImuSample, Message, Pose2d, TeamFilter, decode, imu_valid};
+use phil_wire::{
+    DriveReading, ImuSample, MAX_DATAGRAM_BYTES, Message, Pose2d, TeamFilter, TimeSyncReply,
+    decode, encode_one, imu_valid,
+};
 
 type PoseLine = BTreeMap<String, f64>;
 
@@ -448,7 +451,8 @@ fn python_binding_matches_the_rust_client_and_survives_misuse() {
     assert!(!out.contains("FAIL"), "{out}");
 }
 
-/// A stand-in co-processor that only listens: every IMU sample a client sends it.
+/// A stand-in co-processor that answers time sync (clients send samples only once synced) and
+/// keeps every IMU sample a client sends it.
 struct ImuListener {
     addr: String,
     stop: Arc<AtomicBool>,
@@ -467,13 +471,31 @@ impl ImuListener {
             let mut imu = Vec::new();
             let mut buf = [0u8; 2048];
             while !flag.load(Ordering::Relaxed) {
-                let Ok(n) = sock.recv(&mut buf) else {
+                let Ok((n, from)) = sock.recv_from(&mut buf) else {
                     continue;
                 };
+                let t2_coproc_us = phil_rio::monotonic_us();
                 if let Ok(d) = decode(&buf[..n], TeamFilter::Any) {
                     for m in d.messages() {
-                        if let Message::Imu(s) = m {
-                            imu.push(s);
+                        match m {
+                            Message::Imu(s) => imu.push(s),
+                            Message::TimeSyncRequest(req) => {
+                                let reply = Message::TimeSyncReply(TimeSyncReply {
+                                    exchange: req.exchange,
+                                    t1_robot_us: req.t1_robot_us,
+                                    t2_coproc_us,
+                                    t3_coproc_us: phil_rio::monotonic_us(),
+                                    server_session: 0x1157_e4e7,
+                                });
+                                let mut out = [0u8; MAX_DATAGRAM_BYTES];
+                                let (team, seq) = (d.header.team, d.header.seq);
+                                if let Ok(bytes) =
+                                    encode_one(&mut out, team, 0x1157_e4e7, seq, &reply)
+                                {
+                                    let _ = sock.send_to(bytes, from);
+                                }
+                            }
+                            _ => {}
                         }
                     }
                 }

@@ -360,3 +360,51 @@ fn demo_without_vision_uses_no_camera_and_drives_differential_on_request() {
     assert_eq!(v["camera_frames"].as_f64(), Some(0.0), "{last}");
     assert_eq!(v["fusion_vision_accepted"].as_f64(), Some(0.0), "{last}");
 }
+
+/// A set_pose (and the samples) fed before the clock is synced wait for the sync instead of
+/// reaching the gateway unplaceable and being dropped there (they were: a robot that set its
+/// pose right at start, or right after the co-processor restarted, kept the old one).
+#[test]
+fn a_set_pose_fed_before_the_clock_syncs_is_applied() {
+    let service = start_dead_reckoning_service("e2e-early-set-pose");
+    let client = start_client(&service);
+    assert!(
+        !client.status().clock_synced,
+        "synced before the first reply"
+    );
+    client.set_pose(Pose2d::new(3.0, 4.0, 0.5), None);
+    let still = phil_wire::DriveReading::Differential {
+        left_m: 0.0,
+        right_m: 0.0,
+        left_mps: 0.0,
+        right_mps: 0.0,
+    };
+    client.feed(None, None, Some(&still));
+    assert!(
+        wait_for(Duration::from_secs(15), || {
+            client.feed(None, None, Some(&still));
+            std::thread::sleep(Duration::from_millis(10));
+            client.latest_pose().is_some()
+        }),
+        "no pose"
+    );
+    let p = client.latest_pose().unwrap().pose;
+    assert!(
+        (p.x_m - 3.0).abs() < 1e-6 && (p.y_m - 4.0).abs() < 1e-6 && (p.yaw_rad - 0.5).abs() < 1e-6,
+        "the early set_pose was lost: pose {p:?}"
+    );
+    let h = service_health(&client);
+    assert_eq!(
+        h.samples_unsynced, 0,
+        "samples reached the gateway unsynced"
+    );
+}
+
+fn service_health(client: &phil_rio::Client) -> phil_wire::ServiceHealth {
+    let mut h = None;
+    wait_for(Duration::from_secs(3), || {
+        h = client.status().health;
+        h.is_some()
+    });
+    h.expect("a health report")
+}
