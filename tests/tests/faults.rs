@@ -40,6 +40,8 @@ struct Robot {
     last_arrival: Option<u64>,
     last_change: Instant,
     longest: Duration,
+    /// When the last read was taken (robot clock).
+    last_read_us: Option<u64>,
 }
 
 impl Robot {
@@ -52,12 +54,19 @@ impl Robot {
             last_arrival: None,
             last_change: Instant::now(),
             longest: Duration::ZERO,
+            last_read_us: None,
         }
     }
 
-    /// One loop: move, feed gyro and wheels, look for a new pose.
+    /// One loop: move (at the speed, over the time since the last read), feed gyro and wheels
+    /// stamped now, look for a new pose.
     fn tick(&mut self) {
-        self.driven_m += self.speed_mps * TICK.as_secs_f64();
+        let now_us = self.client.now_us();
+        let dt_s = self
+            .last_read_us
+            .map_or(0.0, |t| (now_us - t) as f64 * 1e-6);
+        self.last_read_us = Some(now_us);
+        self.driven_m += self.speed_mps * dt_s;
         let imu = ImuReading {
             yaw_rad: Some(0.0),
             rate_rad_s: Some([0.0; 3]),
@@ -70,7 +79,7 @@ impl Robot {
             left_mps: self.speed_mps,
             right_mps: self.speed_mps,
         };
-        self.client.feed(None, Some(&imu), Some(&drive));
+        self.client.feed(Some(now_us), Some(&imu), Some(&drive));
         std::thread::sleep(TICK);
         self.observe();
     }
@@ -117,10 +126,21 @@ impl Robot {
         self.longest.max(self.last_change.elapsed())
     }
 
-    /// Stops, stands 0.5 s, and returns the pose's distance from the truth.
+    /// Stops, stands 0.5 s (and for as long as the link is still down), and returns the
+    /// distance from the truth of a pose of the standing robot.
     fn stop_and_error(&mut self) -> f64 {
         self.speed_mps = 0.0;
+        let stopped_us = self.client.now_us();
         self.drive_for(Duration::from_millis(500));
+        let end = Instant::now() + Duration::from_secs(5);
+        while self
+            .client
+            .latest_pose()
+            .is_none_or(|p| p.t_robot_us < stopped_us + 100_000)
+            && Instant::now() < end
+        {
+            self.tick();
+        }
         self.error()
     }
 
@@ -440,10 +460,14 @@ fn impaired_links(suite: &mut Suite) {
         },
         Duration::from_secs(7),
         Duration::from_millis(2000) + RESTART_OUTAGE,
-        |_, s| {
+        |h, s| {
             let c = format!(
-                "relay blacked out {} up, {} down",
-                s.up.blacked_out, s.down.blacked_out
+                "relay blacked out {} up, {} down; fusion drive received {}, inputs late {}, dropped late {}",
+                s.up.blacked_out,
+                s.down.blacked_out,
+                h.fusion.drive_received,
+                h.fusion.inputs_late,
+                h.fusion.inputs_dropped_late
             );
             if s.up.blacked_out > 50 { Ok(c) } else { Err(c) }
         },
