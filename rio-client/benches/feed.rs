@@ -6,7 +6,10 @@
 //! 2. feed in a tight loop (~200k calls), without and with a co-processor draining the socket;
 //! 3. feed from periodic loops (1 kHz, 250 Hz, 50 Hz) against a co-processor echoing poses:
 //!    feed cost, the sender thread's CPU use and wake-ups, and feed→pose-back latency over
-//!    loopback.
+//!    loopback;
+//! 4. the same 250 Hz loop with and without a team key, side by side: `feed` itself does no
+//!    cryptography (the sender thread seals each datagram, the receiver verifies each pose), so
+//!    the key's cost shows in the sender's CPU and the round trip, not in the call.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -16,6 +19,7 @@ use std::time::{Duration, Instant};
 
 use common::*;
 use phil_rio::{Client, ImuReading, monotonic_us};
+use phil_wire::TeamKey;
 
 struct Summary {
     p50: u64,
@@ -249,5 +253,23 @@ fn main() {
     );
     if let Some((ns, _)) = thread_cpu("phil-rio-send") {
         println!("sender thread total CPU {:.1} ms", ns as f64 / 1e6);
+    }
+    // One client at a time from here: the sender thread is found by name.
+    drop(client);
+    println!("== team key: the same 250 Hz loop, plain then keyed");
+    for key in [None, Some(TeamKey::from_passphrase("bench passphrase"))] {
+        let keyed = key.is_some();
+        let resp = Responder::start(Options {
+            key: key.clone(),
+            ..Options::default()
+        });
+        let mut cfg = config(resp.addr);
+        if keyed {
+            cfg = cfg.with_team_key("bench passphrase");
+        }
+        let c = Client::start(cfg).unwrap();
+        wait_until(Duration::from_secs(2), || c.status().clock_synced);
+        println!("  {}", if keyed { "keyed" } else { "plain" });
+        periodic(&c, 250, 4.0 * scale);
     }
 }

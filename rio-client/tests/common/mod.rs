@@ -11,8 +11,9 @@ use std::time::Duration;
 
 use phil_rio::monotonic_us;
 use phil_wire::{
-    ClockReport, DriveReading, Kind, MAX_DATAGRAM_BYTES, Message, Pose2d, PoseEstimate,
-    ServiceHealth, Stamp, TeamFilter, TimeSyncReply, decode, encode_one,
+    ClockReport, DriveReading, Header, Kind, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, Pose2d,
+    PoseEstimate, PushError, ServiceHealth, Stamp, TeamFilter, TeamKey, TimeSyncReply,
+    decode_keyed, encode_one, encode_one_keyed,
 };
 
 pub const TEAM: u16 = 1234;
@@ -47,6 +48,27 @@ pub struct Options {
     /// Skip one pose seq number after every this many poses (0 = never).
     pub skip_seq_every: u64,
     pub server_session: u32,
+    /// The team key, as a keyed gateway has it: only datagrams whose MAC verifies are taken,
+    /// and replies carry a MAC.
+    pub key: Option<TeamKey>,
+}
+
+/// One message in a datagram, keyed when `key` is set.
+fn encode<'a>(
+    buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+    key: Option<&'a TeamKey>,
+    session_id: u32,
+    seq: u32,
+    msg: &Message,
+) -> Result<&'a [u8], PushError> {
+    let header = Header {
+        version: PROTOCOL_VERSION,
+        kind: msg.kind(),
+        team: TEAM,
+        session_id,
+        seq,
+    };
+    encode_one_keyed(buf, key, header, msg)
 }
 
 impl Default for Options {
@@ -56,6 +78,7 @@ impl Default for Options {
             echo_poses: true,
             skip_seq_every: 0,
             server_session: 0xC0FFEE,
+            key: None,
         }
     }
 }
@@ -136,7 +159,7 @@ fn serve(
             continue;
         };
         let t2 = coproc_now(offset.load(Ordering::Relaxed));
-        let Ok(dg) = decode(&rx[..n], TeamFilter::Only(TEAM)) else {
+        let Ok(dg) = decode_keyed(&rx[..n], TeamFilter::Only(TEAM), opts.key.as_ref()) else {
             seen.rejected.fetch_add(1, Ordering::Relaxed);
             continue;
         };
@@ -153,7 +176,7 @@ fn serve(
                             server_session: session.load(Ordering::Relaxed),
                         });
                         tx_seq += 1;
-                        if let Ok(b) = encode_one(&mut tx, TEAM, 77, tx_seq, &reply) {
+                        if let Ok(b) = encode(&mut tx, opts.key.as_ref(), 77, tx_seq, &reply) {
                             let _ = gw.send_to(b, from);
                         }
                     }
@@ -224,7 +247,8 @@ fn serve(
                                     flags: 0,
                                 });
                                 tx_seq += 1;
-                                if let Ok(b) = encode_one(&mut tx, TEAM, pub_session, tx_seq, &pose)
+                                if let Ok(b) =
+                                    encode(&mut tx, opts.key.as_ref(), pub_session, tx_seq, &pose)
                                 {
                                     let _ = publish.send_to(b, from);
                                     seen.poses_sent.fetch_add(1, Ordering::Relaxed);
