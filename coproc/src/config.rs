@@ -233,8 +233,9 @@ impl Config {
     /// Semantic checks serde cannot do; each error names its key.
     pub fn validate(&self) -> Result<()> {
         check_instance(&self.instance)?;
-        if !self.team_key.is_empty() && self.team_key.chars().count() < 8 {
-            bail!("key `team_key`: at least 8 characters, or empty for no key");
+        let min = phil_wire::TeamKey::MIN_PASSPHRASE_CHARS;
+        if !self.team_key.is_empty() && self.team_key.chars().count() < min {
+            bail!("key `team_key`: at least {min} characters, or empty for no key");
         }
         if self.team != 0 && phil_wire::frc::check_team(self.team as u32).is_err() {
             bail!(

@@ -158,6 +158,7 @@ fn probe(target: std::net::SocketAddr, size: usize, count: u32) -> latency::Run 
         rate_hz: RATE_HZ,
         size_bytes: size,
         team: 0,
+        key: None,
         timeout_us: 500_000,
         progress: false,
     };
@@ -193,6 +194,7 @@ fn probe_once(addr: std::net::SocketAddr) -> bool {
         rate_hz: 100.0,
         size_bytes: 21,
         team: 0,
+        key: None,
         timeout_us: 100_000,
         progress: false,
     };

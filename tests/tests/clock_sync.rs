@@ -134,11 +134,11 @@ fn wait_until_answering(addr: SocketAddr, timeout: Duration) -> Instant {
     };
     while Instant::now() < deadline {
         let _ = s.send_to(
-            encode_probe(&mut buf, h, 1, phil_rio::monotonic_us(), 0),
+            encode_probe(&mut buf, None, h, 1, phil_rio::monotonic_us(), 0),
             addr,
         );
         if let Ok((n, _)) = s.recv_from(&mut rx)
-            && parse_reply(&rx[..n], TeamFilter::Any).is_ok()
+            && parse_reply(&rx[..n], TeamFilter::Any, None).is_ok()
         {
             return Instant::now();
         }

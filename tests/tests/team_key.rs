@@ -119,3 +119,64 @@ fn with_the_key_only_the_robot_is_heard() {
     std::thread::sleep(Duration::from_millis(1500));
     assert!(!keyless.status().clock_synced, "a keyless client synced");
 }
+
+/// `phil-latency --team-key` measures a keyed gateway; without the key its probes are refused
+/// (counted) and it says what to pass.
+#[test]
+fn phil_latency_probes_a_keyed_gateway_with_the_key_only() {
+    let service = keyed_service();
+    let robot = client(&service, Some(PASSPHRASE));
+    wait_until_serving(&robot, 0.0);
+    let bin = phil_tools::latency::process::find_binary("phil-latency", "PHIL_LATENCY_BIN")
+        .expect("phil-latency binary");
+    let run = |key: Option<&str>| {
+        let mut cmd = std::process::Command::new(&bin);
+        cmd.args([
+            "--json",
+            "--quiet",
+            "--count",
+            "50",
+            "--rate",
+            "200",
+            "--timeout-ms",
+            "300",
+        ]);
+        cmd.args(["--team", &TEAM.to_string()]);
+        if let Some(k) = key {
+            cmd.args(["--team-key", k]);
+        }
+        cmd.arg(service.addr.to_string());
+        cmd.output().expect("run phil-latency")
+    };
+    let keyed = run(Some(PASSPHRASE));
+    let stdout = String::from_utf8_lossy(&keyed.stdout);
+    let json: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("no JSON ({e}): {stdout}"));
+    assert!(keyed.status.success(), "{stdout}");
+    assert!(
+        json["samples"].as_u64().is_some_and(|n| n >= 48),
+        "keyed probes answered: {json}"
+    );
+
+    let plain = run(None);
+    let err = String::from_utf8_lossy(&plain.stderr);
+    let out = String::from_utf8_lossy(&plain.stdout);
+    let answered = serde_json::from_str::<serde_json::Value>(out.lines().last().unwrap_or(""))
+        .ok()
+        .and_then(|j| j["samples"].as_u64())
+        .unwrap_or(0);
+    assert_eq!(
+        answered, 0,
+        "a keyed gateway answered unkeyed probes: {out}"
+    );
+    assert!(err.contains("--team-key"), "no hint about the key: {err}");
+    // The gateway counted them.
+    assert!(
+        wait_for(Duration::from_secs(3), || {
+            drive_straight(&robot, 0.0, 0.0, 5);
+            unauthenticated(&robot) >= 50
+        }),
+        "refused probes not counted: {}",
+        unauthenticated(&robot)
+    );
+}

@@ -40,7 +40,10 @@ const KEYED: u8 = 0x80;
 pub struct TeamKey([u8; 32]);
 
 impl TeamKey {
-    /// The key of a passphrase (any length; a long random one is best).
+    /// The shortest passphrase phil's configs accept (a long random one is best).
+    pub const MIN_PASSPHRASE_CHARS: usize = 8;
+
+    /// The key of a passphrase (any length; configs require [`Self::MIN_PASSPHRASE_CHARS`]).
     pub fn from_passphrase(passphrase: &str) -> TeamKey {
         TeamKey(blake3::derive_key(
             "phil 2027 datagram MAC team key",

@@ -163,7 +163,8 @@ pub fn build_config(
 ) -> Result<Config, FfiError> {
     let mut config = Config::for_team(team)?;
     if let Some(key) = team_key.filter(|k| !k.is_empty()) {
-        if key.chars().count() < 8 {
+        // The co-processor's config refuses a shorter `team_key`: say so here too.
+        if key.chars().count() < phil_wire::TeamKey::MIN_PASSPHRASE_CHARS {
             return Err(FfiError::new(
                 crate::PHIL_ERR_CONFIG,
                 "phil: team_key must be at least 8 characters (the co-processor's team_key)",

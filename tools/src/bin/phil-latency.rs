@@ -11,7 +11,7 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 
 use phil_tools::latency::{self, DEFAULT_PROBE_BYTES, ProbeOptions, Responder, SimulatedClock};
-use phil_wire::frc;
+use phil_wire::{TeamKey, frc};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -43,6 +43,10 @@ struct Args {
     /// gateway configured with `team = N` silently drops anything but N.
     #[arg(long, default_value_t = 0)]
     team: u32,
+    /// The gateway's team key (`team_key` in its config), if it has one: a keyed gateway drops
+    /// probes without its MAC, and only replies whose MAC verifies count.
+    #[arg(long, value_name = "PASSPHRASE")]
+    team_key: Option<String>,
     /// Print one JSON object with every figure as the last line.
     #[arg(long)]
     json: bool,
@@ -152,6 +156,14 @@ fn measure(args: &Args) -> Result<ExitCode> {
     if args.expect_offset_us.is_some_and(|v| !v.is_finite()) {
         bail!("--expect-offset-us must be a number");
     }
+    let key = match args.team_key.as_deref() {
+        Some(k) if k.chars().count() < TeamKey::MIN_PASSPHRASE_CHARS => bail!(
+            "--team-key: at least {} characters (the gateway's team_key)",
+            TeamKey::MIN_PASSPHRASE_CHARS
+        ),
+        Some(k) => Some(TeamKey::from_passphrase(k)),
+        None => None,
+    };
     let options = ProbeOptions {
         target,
         bind,
@@ -159,6 +171,7 @@ fn measure(args: &Args) -> Result<ExitCode> {
         rate_hz: args.rate,
         size_bytes: args.size,
         team,
+        key,
         timeout_us: args.timeout_ms * 1000,
         progress: !args.quiet,
     };

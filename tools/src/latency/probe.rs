@@ -8,8 +8,8 @@
 //! and `t1 = 0`, which the rio-client ignores; their replies are counted and dropped.
 
 use phil_wire::{
-    DatagramWriter, Header, Kind, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, Reject,
-    TeamFilter, TimeSyncReply, TimeSyncRequest, decode,
+    DatagramWriter, Header, Kind, MAC_BYTES, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, Reject,
+    TeamFilter, TeamKey, TimeSyncReply, TimeSyncRequest, decode_keyed,
 };
 
 /// Exchange number of padding messages; real probes count from 1.
@@ -26,14 +26,16 @@ const MIN_PAD_MESSAGE: usize = 3;
 
 /// Encodes probe `exchange` sent at `t1_local_us`, padded to `size_bytes` (or within 2 bytes
 /// below it where the exact size cannot be encoded). Returns the datagram.
-pub fn encode_probe(
-    buf: &mut [u8; MAX_DATAGRAM_BYTES],
+/// With a team key (`key`), the datagram carries its MAC, counted in the size.
+pub fn encode_probe<'a>(
+    buf: &'a mut [u8; MAX_DATAGRAM_BYTES],
+    key: Option<&'a TeamKey>,
     header: ProbeHeader,
     exchange: u32,
     t1_local_us: u64,
     size_bytes: usize,
-) -> &[u8] {
-    let mut w = DatagramWriter::new(
+) -> &'a [u8] {
+    let mut w = DatagramWriter::with_key(
         buf,
         Header {
             version: PROTOCOL_VERSION,
@@ -42,6 +44,7 @@ pub fn encode_probe(
             session_id: header.session_id,
             seq: header.seq,
         },
+        key,
     );
     let probe = Message::TimeSyncRequest(TimeSyncRequest {
         exchange,
@@ -51,7 +54,8 @@ pub fn encode_probe(
     let _ = w.push(&probe);
     let used = w.len();
     let target = size_bytes.min(MAX_DATAGRAM_BYTES);
-    let fill = target.saturating_sub(used + phil_wire::frame::CRC_BYTES);
+    let mac = if key.is_some() { MAC_BYTES } else { 0 };
+    let fill = target.saturating_sub(used + phil_wire::frame::CRC_BYTES + mac);
     if fill >= MIN_PAD_MESSAGE {
         let n = fill.div_ceil(MAX_PAD_MESSAGE);
         for k in 0..n {
@@ -106,9 +110,14 @@ pub enum NotAReply {
     OtherKind(Kind),
 }
 
-/// Decodes a received datagram as a time-sync reply. Never panics, for any input.
-pub fn parse_reply(bytes: &[u8], team: TeamFilter) -> Result<ReplyDatagram, NotAReply> {
-    let d = decode(bytes, team).map_err(NotAReply::Rejected)?;
+/// Decodes a received datagram as a time-sync reply (its MAC verified against `key`, if any).
+/// Never panics, for any input.
+pub fn parse_reply(
+    bytes: &[u8],
+    team: TeamFilter,
+    key: Option<&TeamKey>,
+) -> Result<ReplyDatagram, NotAReply> {
+    let d = decode_keyed(bytes, team, key).map_err(NotAReply::Rejected)?;
     if d.header.kind != Kind::TimeSyncReply {
         return Err(NotAReply::OtherKind(d.header.kind));
     }
@@ -140,6 +149,7 @@ pub fn team_filter(team: u16) -> TeamFilter {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use phil_wire::decode;
 
     const H: ProbeHeader = ProbeHeader {
         team: 0,
@@ -153,9 +163,9 @@ mod tests {
         // t1 values of every varint width; exchanges small and large.
         for t1 in [1u64, 300, 5_000_000_000, u64::MAX] {
             for exchange in [1u32, 200, 70_000, u32::MAX] {
-                let natural = encode_probe(&mut buf, H, exchange, t1, 0).len();
+                let natural = encode_probe(&mut buf, None, H, exchange, t1, 0).len();
                 for size in natural..=MAX_DATAGRAM_BYTES {
-                    let d = encode_probe(&mut buf, H, exchange, t1, size);
+                    let d = encode_probe(&mut buf, None, H, exchange, t1, size);
                     let short = size - d.len();
                     assert!(
                         short == 0 || (short <= 2 && size - natural <= 2),
@@ -179,7 +189,7 @@ mod tests {
             }
         }
         // Below the natural size: unpadded, a single message.
-        let d = encode_probe(&mut buf, H, 5, 5_000_000_000, MIN_PROBE_BYTES);
+        let d = encode_probe(&mut buf, None, H, 5, 5_000_000_000, MIN_PROBE_BYTES);
         assert_eq!(decode(d, TeamFilter::Any).unwrap().messages().count(), 1);
     }
 
@@ -196,19 +206,63 @@ mod tests {
         let d = phil_wire::encode_one(&mut buf, 1234, 99, 0, &Message::TimeSyncReply(reply))
             .unwrap()
             .to_vec();
-        let r = parse_reply(&d, TeamFilter::Any).unwrap();
+        let r = parse_reply(&d, TeamFilter::Any, None).unwrap();
         assert_eq!((r.reply, r.team, r.extra_replies), (reply, 1234, 0));
         assert_eq!(
-            parse_reply(&d, team_filter(254)),
+            parse_reply(&d, team_filter(254), None),
             Err(NotAReply::Rejected(Reject::WrongTeam))
         );
-        let probe = encode_probe(&mut buf, H, 1, 5, 96).to_vec();
+        let probe = encode_probe(&mut buf, None, H, 1, 5, 96).to_vec();
         assert_eq!(
-            parse_reply(&probe, TeamFilter::Any),
+            parse_reply(&probe, TeamFilter::Any, None),
             Err(NotAReply::OtherKind(Kind::TimeSyncRequest))
         );
         for junk in [&b""[..], b"PH", &[0xFFu8; 40], &d[..d.len() - 1]] {
-            assert!(parse_reply(junk, TeamFilter::Any).is_err());
+            assert!(parse_reply(junk, TeamFilter::Any, None).is_err());
         }
+    }
+
+    #[test]
+    fn a_keyed_probe_keeps_its_size_and_only_a_keyed_reply_parses() {
+        let key = TeamKey::from_passphrase("probe test key");
+        let mut buf = [0u8; MAX_DATAGRAM_BYTES];
+        let d = encode_probe(&mut buf, Some(&key), H, 1, 5, 96).to_vec();
+        assert!((94..=96).contains(&d.len()), "{}", d.len());
+        assert!(decode_keyed(&d, TeamFilter::Any, Some(&key)).is_ok());
+        let reply = TimeSyncReply {
+            exchange: 1,
+            t1_robot_us: 5,
+            t2_coproc_us: 6,
+            t3_coproc_us: 7,
+            server_session: 99,
+        };
+        let header = Header {
+            version: PROTOCOL_VERSION,
+            kind: Kind::TimeSyncReply,
+            team: 1234,
+            session_id: 99,
+            seq: 0,
+        };
+        let msg = Message::TimeSyncReply(reply);
+        let keyed = phil_wire::encode_one_keyed(&mut buf, Some(&key), header, &msg)
+            .unwrap()
+            .to_vec();
+        assert_eq!(
+            parse_reply(&keyed, TeamFilter::Any, Some(&key))
+                .unwrap()
+                .reply,
+            reply
+        );
+        assert_eq!(
+            parse_reply(&keyed, TeamFilter::Any, None),
+            Err(NotAReply::Rejected(Reject::Unauthenticated))
+        );
+        let plain = phil_wire::encode_one(&mut buf, 1234, 99, 0, &msg)
+            .unwrap()
+            .to_vec();
+        assert_eq!(
+            parse_reply(&plain, TeamFilter::Any, Some(&key)),
+            Err(NotAReply::Rejected(Reject::Unauthenticated))
+        );
     }
 }

@@ -16,7 +16,7 @@ use phil_rio::clock_sync::{
     ClockSync, Exchange, OffsetEstimate, ResetReason, STEP_CONFIRM, SyncEvent, SyncReject,
 };
 use phil_rio::monotonic_us;
-use phil_wire::{MAX_DATAGRAM_BYTES, RejectCounters};
+use phil_wire::{MAX_DATAGRAM_BYTES, RejectCounters, TeamKey};
 
 use super::probe::{
     MIN_PROBE_BYTES, NotAReply, PAD_EXCHANGE, ProbeHeader, encode_probe, parse_reply, team_filter,
@@ -41,6 +41,9 @@ pub struct ProbeOptions {
     pub size_bytes: usize,
     /// Team number in the probes' header; 0 passes a gateway with the default `team = 0`.
     pub team: u16,
+    /// The team key of a gateway that has one (`team_key` in its config): probes carry its MAC
+    /// and only replies whose MAC verifies count. A keyed gateway drops unkeyed probes.
+    pub key: Option<TeamKey>,
     /// How long to wait for late replies after the last probe.
     pub timeout_us: u64,
     /// Print a progress line on stderr.
@@ -363,7 +366,14 @@ impl Sender {
             seq: k,
         };
         let t1 = monotonic_us();
-        let bytes = encode_probe(&mut self.buf, header, k + 1, t1, o.size_bytes);
+        let bytes = encode_probe(
+            &mut self.buf,
+            o.key.as_ref(),
+            header,
+            k + 1,
+            t1,
+            o.size_bytes,
+        );
         let rec = &mut probes[k as usize];
         rec.exchange = k + 1;
         rec.request_bytes = bytes.len() as u32;
@@ -428,7 +438,7 @@ impl<'a> Receiver<'a> {
     }
 
     fn handle(&mut self, bytes: &[u8], t4: u64) {
-        let rd = match parse_reply(bytes, team_filter(self.o.team)) {
+        let rd = match parse_reply(bytes, team_filter(self.o.team), self.o.key.as_ref()) {
             Ok(r) => r,
             Err(NotAReply::Rejected(r)) => return self.rejected.record(r),
             Err(NotAReply::OtherKind(_)) => {
@@ -575,6 +585,9 @@ pub fn no_reply_hint(o: &ProbeOptions, refused: bool, rejected: &RejectCounters)
     }
     if o.team == 0 {
         s.push_str(" If the gateway's config sets `team = N`, it drops other teams' datagrams silently: pass --team N.");
+    }
+    if o.key.is_none() {
+        s.push_str(" If it sets a `team_key`, it drops probes without its MAC: pass --team-key.");
     }
     if rejected.total() > 0 {
         s.push_str(&format!(
