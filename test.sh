@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The whole test suite. Installs what the tests need, then: fmt, clippy, build, test.
+# The whole test suite. Installs what the tests need, then: fmt, clippy, build, test, fuzz.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -62,6 +62,13 @@ if ! isolated true; then
   fi
 fi
 isolated env CARGO_NET_OFFLINE=true cargo test --workspace --release -- --test-threads=2
+
+echo "== fuzzing: every fuzz target for 20 s (fuzz/run.sh; a long run is fuzz/run.sh 480)"
+# Installs cargo-fuzz if missing and builds the targets (nightly, AddressSanitizer) here, with
+# the network; the fuzzing itself runs in the loopback-only namespace like the tests. Any crash
+# fails the test command; the input is left in fuzz/artifacts/<target>/.
+fuzz/run.sh --build
+isolated env CARGO_NET_OFFLINE=true fuzz/run.sh 20
 
 echo "== aarch64 (SystemCore, co-processor boards): cross-build, then the wire, rio-client, bindings and pipeline tests and the demo under qemu"
 # Installs the cross toolchain and qemu itself; its tests run in a loopback-only namespace too.

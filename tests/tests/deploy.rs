@@ -235,6 +235,7 @@ fn shellcheck_passes() {
             "deploy/coproc.sh",
             "deploy/common.sh",
             "deploy/vendordep.sh",
+            "fuzz/run.sh",
         ])
         .current_dir(&root)
         .output()

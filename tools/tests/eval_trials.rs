@@ -245,3 +245,64 @@ fn bad_files_name_file_and_line() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn parse_of_the_files_is_load() {
+    use phil_tools::eval::dataset::{Trial, TrialFiles};
+    // Trial::parse (what the `dataset` fuzz target drives) is Trial::load without the reading.
+    for (name, drop) in [
+        ("turtlebot_3_17_trial0", &[][..]),
+        ("turtlebot_3_17_trial2", &[][..]),
+        ("turtlebot_3_17_trial0", &["tags.csv", "field.json"][..]),
+    ] {
+        let dir = if drop.is_empty() {
+            trial(name)
+        } else {
+            degraded_copy(name, "parse-vs-load", drop, &[])
+        };
+        let read = |f: &str| std::fs::read_to_string(dir.join(f)).ok();
+        let texts: Vec<Option<String>> = [
+            "meta.json",
+            "imu.csv",
+            "wheels.csv",
+            "truth.csv",
+            "tags.csv",
+            "field.json",
+        ]
+        .map(read)
+        .into();
+        let files = TrialFiles {
+            meta: texts[0].as_deref().unwrap(),
+            imu: texts[1].as_deref().unwrap(),
+            wheels: texts[2].as_deref().unwrap(),
+            truth: texts[3].as_deref().unwrap(),
+            tags: texts[4].as_deref(),
+            field: texts[5].as_deref(),
+        };
+        let loaded = Trial::load(&dir).unwrap();
+        let parsed = Trial::parse(&dir, &files).unwrap();
+        assert_eq!(
+            format!("{loaded:?}"),
+            format!("{parsed:?}"),
+            "{name} {drop:?}"
+        );
+        assert_eq!(loaded.warnings.is_empty(), drop.is_empty());
+        // Errors name the same file and line either way.
+        let bad = files.wheels.replacen('\n', "\nx", 2);
+        let e_parse = Trial::parse(
+            &dir,
+            &TrialFiles {
+                wheels: &bad,
+                ..files
+            },
+        )
+        .unwrap_err();
+        assert!(
+            format!("{e_parse:#}").contains(&format!("{}", dir.join("wheels.csv").display())),
+            "{e_parse:#}"
+        );
+        if !drop.is_empty() {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+}

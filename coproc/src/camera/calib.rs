@@ -241,11 +241,17 @@ fn open_brackets(s: &str) -> i32 {
     })
 }
 
+/// How deep `[...]` and `{...}` may nest in a flow value. Calibration files nest two levels (a
+/// list of rows); the parser recurses per level, so without a limit a long enough line of `[`
+/// overflows the stack instead of being an error.
+const MAX_FLOW_DEPTH: usize = 16;
+
 /// A YAML flow value: number, string, `[a, b]` or `{k: v}`.
 fn parse_flow(s: &str) -> Result<Value, String> {
     let mut p = Flow {
         s: s.as_bytes(),
         i: 0,
+        depth: 0,
     };
     let v = p.value()?;
     p.ws();
@@ -258,6 +264,8 @@ fn parse_flow(s: &str) -> Result<Value, String> {
 struct Flow<'a> {
     s: &'a [u8],
     i: usize,
+    /// `[` and `{` open around the current position.
+    depth: usize,
 }
 
 impl Flow<'_> {
@@ -269,57 +277,75 @@ impl Flow<'_> {
     fn value(&mut self) -> Result<Value, String> {
         self.ws();
         match self.s.get(self.i) {
-            Some(b'[') => {
-                self.i += 1;
-                let mut items = Vec::new();
-                loop {
-                    self.ws();
-                    if self.s.get(self.i) == Some(&b']') {
-                        self.i += 1;
-                        return Ok(Value::Array(items));
-                    }
-                    items.push(self.value()?);
-                    self.ws();
-                    match self.s.get(self.i) {
-                        Some(b',') => self.i += 1,
-                        Some(b']') => {}
-                        _ => return Err("expected `,` or `]`".into()),
-                    }
-                }
-            }
-            Some(b'{') => {
-                self.i += 1;
-                let mut m = Map::new();
-                loop {
-                    self.ws();
-                    if self.s.get(self.i) == Some(&b'}') {
-                        self.i += 1;
-                        return Ok(Value::Object(m));
-                    }
-                    let key = self.scalar_text(b':')?;
-                    self.i += 1; // ':'
-                    let v = self.value()?;
-                    m.insert(unquote(key.trim()).to_string(), v);
-                    self.ws();
-                    match self.s.get(self.i) {
-                        Some(b',') => self.i += 1,
-                        Some(b'}') => {}
-                        _ => return Err("expected `,` or `}`".into()),
-                    }
-                }
-            }
-            Some(_) => {
-                let text = self.scalar_text(0)?;
-                let t = unquote(text.trim());
-                Ok(match t.parse::<f64>() {
-                    Ok(x) => serde_json::Number::from_f64(x)
-                        .map(Value::Number)
-                        .unwrap_or(Value::Null),
-                    Err(_) => Value::String(t.to_string()),
-                })
-            }
+            Some(b'[') => self.nested(Self::list),
+            Some(b'{') => self.nested(Self::map),
+            Some(_) => self.scalar(),
             None => Err("missing value".into()),
         }
+    }
+    /// One level deeper: a list or map, within [`MAX_FLOW_DEPTH`].
+    fn nested(&mut self, inner: fn(&mut Self) -> Result<Value, String>) -> Result<Value, String> {
+        if self.depth >= MAX_FLOW_DEPTH {
+            return Err(format!(
+                "`[` and `{{` nested deeper than {MAX_FLOW_DEPTH} levels"
+            ));
+        }
+        self.depth += 1;
+        let v = inner(self);
+        self.depth -= 1;
+        v
+    }
+    /// `[a, b, ...]`, at its `[`.
+    fn list(&mut self) -> Result<Value, String> {
+        self.i += 1;
+        let mut items = Vec::new();
+        loop {
+            self.ws();
+            if self.s.get(self.i) == Some(&b']') {
+                self.i += 1;
+                return Ok(Value::Array(items));
+            }
+            items.push(self.value()?);
+            self.ws();
+            match self.s.get(self.i) {
+                Some(b',') => self.i += 1,
+                Some(b']') => {}
+                _ => return Err("expected `,` or `]`".into()),
+            }
+        }
+    }
+    /// `{k: v, ...}`, at its `{`.
+    fn map(&mut self) -> Result<Value, String> {
+        self.i += 1;
+        let mut m = Map::new();
+        loop {
+            self.ws();
+            if self.s.get(self.i) == Some(&b'}') {
+                self.i += 1;
+                return Ok(Value::Object(m));
+            }
+            let key = self.scalar_text(b':')?;
+            self.i += 1; // ':'
+            let v = self.value()?;
+            m.insert(unquote(key.trim()).to_string(), v);
+            self.ws();
+            match self.s.get(self.i) {
+                Some(b',') => self.i += 1,
+                Some(b'}') => {}
+                _ => return Err("expected `,` or `}`".into()),
+            }
+        }
+    }
+    /// A number, or else a string: the text up to `,`, `]` or `}`.
+    fn scalar(&mut self) -> Result<Value, String> {
+        let text = self.scalar_text(0)?;
+        let t = unquote(text.trim());
+        Ok(match t.parse::<f64>() {
+            Ok(x) => serde_json::Number::from_f64(x)
+                .map(Value::Number)
+                .unwrap_or(Value::Null),
+            Err(_) => Value::String(t.to_string()),
+        })
     }
     /// Text up to `,`, `]`, `}` or `stop`.
     fn scalar_text(&mut self, stop: u8) -> Result<String, String> {
@@ -374,6 +400,31 @@ mod tests {
         assert_eq!((m.width_px, m.height_px), (1280, 800));
         assert_eq!(m.fy_px, 909.8);
         assert_eq!(m.distortion.k6, 0.01);
+    }
+
+    #[test]
+    fn deeply_nested_flow_is_an_error_not_a_stack_overflow() {
+        // Found by the `calibration` fuzz target: one `[` per level of recursion, so a long
+        // enough line of them overflowed the stack (an abort, not an error).
+        let deep = format!(
+            "image_width: 640\ncamera_matrix: {}{}\n",
+            "[".repeat(200_000),
+            "]".repeat(200_000)
+        );
+        let e = parse(&deep).unwrap_err();
+        assert!(format!("{e:#}").contains("nested deeper than 16"), "{e:#}");
+        let maps = format!("K: {}1{}\n", "{a: ".repeat(100_000), "}".repeat(100_000));
+        let e = parse(&maps).unwrap_err();
+        assert!(format!("{e:#}").contains("nested deeper than 16"), "{e:#}");
+        // Balanced, over two lines (a flow list continues until its brackets close).
+        let lines = format!("D: {}\n{}\n", "[".repeat(50_000), "]".repeat(50_000));
+        let e = format!("{:#}", parse(&lines).unwrap_err());
+        assert!(e.contains("line 1") && e.contains("nested deeper"), "{e}");
+        // 16 levels are still fine; the 17th is the error.
+        let ok = format!("{}1{}", "[".repeat(16), "]".repeat(16));
+        assert!(parse_flow(&ok).is_ok());
+        let too_deep = format!("{}1{}", "[".repeat(17), "]".repeat(17));
+        assert!(parse_flow(&too_deep).unwrap_err().contains("16 levels"));
     }
 
     #[test]

@@ -100,6 +100,20 @@ pub struct Trial {
     pub warnings: Vec<String>,
 }
 
+/// The text of a trial's files, as [`Trial::load`] reads them from the directory: for
+/// [`Trial::parse`], which does no I/O (the fuzz targets and tests call it on generated text).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TrialFiles<'a> {
+    pub meta: &'a str,
+    pub imu: &'a str,
+    pub wheels: &'a str,
+    pub truth: &'a str,
+    /// `None`: no tags.csv.
+    pub tags: Option<&'a str>,
+    /// `None`: no field.json.
+    pub field: Option<&'a str>,
+}
+
 impl Trial {
     /// Loads `dir`. Required: meta.json, imu.csv, wheels.csv, truth.csv. Optional: tags.csv and
     /// field.json (without either, there are no camera fixes).
@@ -107,33 +121,76 @@ impl Trial {
         if !dir.is_dir() {
             bail!("{}: not a directory", dir.display());
         }
-        let mut warnings = Vec::new();
-        let meta = load_meta(&dir.join("meta.json"))?;
-        let imu = load_imu(&dir.join("imu.csv"))?;
-        let wheels = load_wheels(&dir.join("wheels.csv"))?;
-        let truth = load_truth(&dir.join("truth.csv"))?;
+        // Each file is read just before it is parsed, so the first bad file is the one named.
+        let meta_path = dir.join("meta.json");
+        let meta = parse_meta(&meta_path, &read(&meta_path)?)?;
+        let imu_path = dir.join("imu.csv");
+        let imu = parse_imu(&imu_path, &read(&imu_path)?)?;
+        let wheels_path = dir.join("wheels.csv");
+        let wheels = parse_wheels(&wheels_path, &read(&wheels_path)?)?;
+        let truth_path = dir.join("truth.csv");
+        let truth = parse_truth(&truth_path, &read(&truth_path)?)?;
         let tags_path = dir.join("tags.csv");
         let tags = if tags_path.exists() {
-            load_tags(&tags_path)?
+            Some(parse_tags(&tags_path, &read(&tags_path)?)?)
         } else {
-            warnings.push("no tags.csv: running without camera fixes".to_string());
-            Vec::new()
+            None
         };
         let field_path = dir.join("field.json");
         let field = if field_path.exists() {
-            load_field(&field_path)?
+            Some(parse_field(&field_path, &read(&field_path)?)?)
         } else {
+            None
+        };
+        Self::assemble(dir, meta, imu, wheels, truth, tags, field)
+    }
+
+    /// [`Trial::load`] on the files' text: parses and checks them exactly as `load` does, and
+    /// names the files inside `dir` in its errors, but reads nothing.
+    pub fn parse(dir: &Path, files: &TrialFiles<'_>) -> Result<Trial> {
+        let meta = parse_meta(&dir.join("meta.json"), files.meta)?;
+        let imu = parse_imu(&dir.join("imu.csv"), files.imu)?;
+        let wheels = parse_wheels(&dir.join("wheels.csv"), files.wheels)?;
+        let truth = parse_truth(&dir.join("truth.csv"), files.truth)?;
+        let tags = match files.tags {
+            Some(text) => Some(parse_tags(&dir.join("tags.csv"), text)?),
+            None => None,
+        };
+        let field = match files.field {
+            Some(text) => Some(parse_field(&dir.join("field.json"), text)?),
+            None => None,
+        };
+        Self::assemble(dir, meta, imu, wheels, truth, tags, field)
+    }
+
+    /// The checks across files, and the warnings for what is missing.
+    fn assemble(
+        dir: &Path,
+        meta: Meta,
+        imu: Vec<ImuRow>,
+        wheels: Vec<WheelRow>,
+        truth: Vec<TruthRow>,
+        tags: Option<Vec<TagRow>>,
+        field: Option<BTreeMap<u32, FieldTag>>,
+    ) -> Result<Trial> {
+        let mut warnings = Vec::new();
+        let tags = tags.unwrap_or_else(|| {
+            warnings.push("no tags.csv: running without camera fixes".to_string());
+            Vec::new()
+        });
+        let field = field.unwrap_or_else(|| {
             if !tags.is_empty() {
                 warnings.push("no field.json: tag detections cannot be used".to_string());
             }
             BTreeMap::new()
-        };
+        });
         if wheels.len() < 2 {
             bail!("{}: need at least 2 rows", dir.join("wheels.csv").display());
         }
         if truth.len() < 2 {
             bail!("{}: need at least 2 rows", dir.join("truth.csv").display());
         }
+        let tags_path = dir.join("tags.csv");
         for t in &tags {
             if !meta.cameras.iter().any(|c| c.id == t.camera) {
                 bail!(
@@ -164,6 +221,10 @@ impl Trial {
     }
 }
 
+fn read(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
+}
+
 // ---------------------------------------------------------------------------- CSV
 
 /// A parsed CSV: header names and rows of optional numbers.
@@ -175,9 +236,8 @@ struct Csv {
 }
 
 impl Csv {
-    fn read(path: &Path) -> Result<Csv> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
+    /// `path` only names the file in errors.
+    fn parse(path: &Path, text: &str) -> Result<Csv> {
         let mut lines = text.lines().enumerate();
         let header: Vec<String> = loop {
             match lines.next() {
@@ -299,8 +359,8 @@ impl Csv {
     }
 }
 
-fn load_imu(path: &Path) -> Result<Vec<ImuRow>> {
-    let csv = Csv::read(path)?;
+fn parse_imu(path: &Path, text: &str) -> Result<Vec<ImuRow>> {
+    let csv = Csv::parse(path, text)?;
     let t = csv.col("t")?;
     let yaw = csv.col("yaw")?;
     let g = [csv.col("gyro_x")?, csv.col("gyro_y")?, csv.col("gyro_z")?];
@@ -323,8 +383,8 @@ fn load_imu(path: &Path) -> Result<Vec<ImuRow>> {
         .collect()
 }
 
-fn load_wheels(path: &Path) -> Result<Vec<WheelRow>> {
-    let csv = Csv::read(path)?;
+fn parse_wheels(path: &Path, text: &str) -> Result<Vec<WheelRow>> {
+    let csv = Csv::parse(path, text)?;
     let (t, l, r) = (csv.col("t")?, csv.col("left")?, csv.col("right")?);
     csv.check_sorted(t)?;
     csv.rows
@@ -339,8 +399,8 @@ fn load_wheels(path: &Path) -> Result<Vec<WheelRow>> {
         .collect()
 }
 
-fn load_truth(path: &Path) -> Result<Vec<TruthRow>> {
-    let csv = Csv::read(path)?;
+fn parse_truth(path: &Path, text: &str) -> Result<Vec<TruthRow>> {
+    let csv = Csv::parse(path, text)?;
     let (t, x, y, yaw) = (csv.col("t")?, csv.col("x")?, csv.col("y")?, csv.col("yaw")?);
     csv.check_sorted(t)?;
     csv.rows
@@ -356,8 +416,8 @@ fn load_truth(path: &Path) -> Result<Vec<TruthRow>> {
         .collect()
 }
 
-fn load_tags(path: &Path) -> Result<Vec<TagRow>> {
-    let csv = Csv::read(path)?;
+fn parse_tags(path: &Path, text: &str) -> Result<Vec<TagRow>> {
+    let csv = Csv::parse(path, text)?;
     let t = csv.col("t")?;
     let cam = csv.col("camera")?;
     let id = csv.col("id")?;
@@ -441,10 +501,8 @@ pub fn m_aruco_wpi() -> Matrix3<f64> {
     Matrix3::new(0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0)
 }
 
-fn load_field(path: &Path) -> Result<BTreeMap<u32, FieldTag>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let f: FieldJson = serde_json::from_str(&text).map_err(|e| json_error(path, e))?;
+fn parse_field(path: &Path, text: &str) -> Result<BTreeMap<u32, FieldTag>> {
+    let f: FieldJson = serde_json::from_str(text).map_err(|e| json_error(path, e))?;
     let mut out = BTreeMap::new();
     for t in f.tags {
         let q = &t.pose.rotation.quaternion;
@@ -536,10 +594,8 @@ pub fn r_body_optical() -> Matrix3<f64> {
     Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0)
 }
 
-fn load_meta(path: &Path) -> Result<Meta> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let m: MetaJson = serde_json::from_str(&text).map_err(|e| json_error(path, e))?;
+fn parse_meta(path: &Path, text: &str) -> Result<Meta> {
+    let m: MetaJson = serde_json::from_str(text).map_err(|e| json_error(path, e))?;
     if m.format != "phil-eval-v1" {
         bail!(
             "{}: `format` is {:?}, expected \"phil-eval-v1\"",
