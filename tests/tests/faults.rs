@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use phil_rio::{Client, Config, FeedOutcome, ImuReading};
 use phil_tests::*;
-use phil_tools::coproc_process::{CoprocService, find_coproc_binary};
+use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
 use phil_tools::netem::{Blackout, Impairment, Netem, NetemConfig};
 use phil_wire::{
     DatagramWriter, DriveReading, DriveSample, Header, Kind, MAX_DATAGRAM_BYTES, Message,
@@ -742,10 +742,45 @@ fn bad_values(suite: &mut Suite) {
     suite.row(fault, outage, NO_OUTAGE, error, counters);
 }
 
+/// The log's disk is full: every write to the service's stderr fails (ENOSPC, `/dev/full`).
+/// Logging is best effort; the service runs, restarts a killed process and stops cleanly.
+fn full_disk(suite: &mut Suite) {
+    let fault = "log disk full (stderr → /dev/full), fusion SIGKILLed";
+    let binary = find_coproc_binary().unwrap();
+    let mut options = ServiceOptions::unique("fault-full-disk", TEAM).unwrap();
+    options.stderr_file = Some("/dev/full".into());
+    let mut service = CoprocService::start(&binary, options).expect("start");
+    let mut robot = Robot::new(start_client(&service));
+    robot.until_serving();
+    robot.drive_for(Duration::from_millis(500));
+    let victim = role_pid(&service, "fusion").expect("fusion");
+    robot.start_watching();
+    kill(victim);
+    robot.drive_for(Duration::from_secs(2));
+    let outage = robot.outage();
+    let error = robot.stop_and_error();
+    let h = robot.fresh_health();
+    suite.check(fault, "fusion not restarted", h.process_restarts >= 1);
+    let status = service.stop(Duration::from_secs(5));
+    suite.check(
+        fault,
+        &format!("did not stop cleanly: {status:?}"),
+        status.is_some_and(|s| s.success()),
+    );
+    let counters = format!(
+        "process_restarts {}, fusion resumed {}, clean stop {}",
+        h.process_restarts,
+        h.fusion.resumed,
+        status.is_some_and(|s| s.success())
+    );
+    suite.row(fault, outage, RESTART_OUTAGE, error, counters);
+}
+
 #[test]
 fn fault_suite() {
     let mut suite = Suite::default();
-    // `PHIL_FAULT=<name>` runs one group: kill, whole, restart, links, floods, spoofer, values.
+    // `PHIL_FAULT=<name>` runs one group: kill, whole, restart, links, floods, spoofer, values,
+    // disk.
     let only = std::env::var("PHIL_FAULT").ok();
     let run = |name: &str| only.as_deref().is_none_or(|o| o == name);
     if run("kill") {
@@ -770,6 +805,9 @@ fn fault_suite() {
     }
     if run("values") {
         bad_values(&mut suite);
+    }
+    if run("disk") {
+        full_disk(&mut suite);
     }
     assert!(!suite.rows.is_empty(), "PHIL_FAULT={only:?} names no group");
     eprintln!("\n{}", suite.table());

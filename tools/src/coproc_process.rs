@@ -66,6 +66,8 @@ pub struct ServiceOptions {
     pub top_level_toml: String,
     /// Forward the service's stderr to ours (the demo does; tests capture it).
     pub inherit_stderr: bool,
+    /// Write the service's stderr to this file instead (e.g. `/dev/full`, a full disk).
+    pub stderr_file: Option<PathBuf>,
 }
 
 impl ServiceOptions {
@@ -82,6 +84,7 @@ impl ServiceOptions {
             extra_toml: String::new(),
             top_level_toml: String::new(),
             inherit_stderr: false,
+            stderr_file: None,
         })
     }
 }
@@ -110,17 +113,23 @@ impl CoprocService {
         std::fs::File::create(&config_path)
             .and_then(|mut f| f.write_all(toml.as_bytes()))
             .with_context(|| format!("writing {}", config_path.display()))?;
+        let stderr = match &options.stderr_file {
+            Some(path) => std::fs::OpenOptions::new()
+                .append(true)
+                .create(true)
+                .open(path)
+                .with_context(|| format!("opening {} for the service's log", path.display()))?
+                .into(),
+            None if options.inherit_stderr => Stdio::inherit(),
+            None => Stdio::piped(),
+        };
         let child = Command::new(binary)
             .arg("run")
             .arg("--config")
             .arg(&config_path)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(if options.inherit_stderr {
-                Stdio::inherit()
-            } else {
-                Stdio::piped()
-            })
+            .stderr(stderr)
             .spawn()
             .with_context(|| format!("starting {}", binary.display()))?;
         Ok(Self {
