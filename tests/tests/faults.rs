@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use phil_rio::{Client, Config, FeedOutcome, ImuReading};
 use phil_tests::*;
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
+use phil_tools::latency::process::ShiftedService;
 use phil_tools::netem::{Blackout, Impairment, Netem, NetemConfig};
 use phil_wire::{
     DatagramWriter, DriveReading, DriveSample, Header, Kind, MAX_DATAGRAM_BYTES, Message,
@@ -42,6 +43,8 @@ struct Robot {
     longest: Duration,
     /// When the last read was taken (robot clock).
     last_read_us: Option<u64>,
+    /// Reads are stamped this far from when they are taken (0: right; else a wrong clock).
+    stamp_shift_us: i64,
 }
 
 impl Robot {
@@ -55,6 +58,7 @@ impl Robot {
             last_change: Instant::now(),
             longest: Duration::ZERO,
             last_read_us: None,
+            stamp_shift_us: 0,
         }
     }
 
@@ -79,7 +83,8 @@ impl Robot {
             left_mps: self.speed_mps,
             right_mps: self.speed_mps,
         };
-        self.client.feed(Some(now_us), Some(&imu), Some(&drive));
+        let stamp_us = now_us.saturating_add_signed(self.stamp_shift_us);
+        self.client.feed(Some(stamp_us), Some(&imu), Some(&drive));
         std::thread::sleep(TICK);
         self.observe();
     }
@@ -351,6 +356,102 @@ fn whole_service_kill(suite: &mut Suite) {
     // the service was down; not a process restart's bound.
     suite.row(fault, outage, Duration::from_secs(3), error, counters);
     drop(service);
+}
+
+/// The co-processor comes back on another clock (rebooted, or its service restarted in a time
+/// namespace 1000 s ahead): the client sees a new session and a clock step, re-syncs, holds its
+/// samples meanwhile, and the robot's poses carry correct robot-clock stamps again.
+fn coproc_clock_step(suite: &mut Suite) {
+    let fault = "co-processor back on a clock 1000 s ahead (whole tree killed)";
+    if let Err(why) = phil_tools::latency::process::time_namespaces_available() {
+        suite.check(fault, &format!("needs time namespaces: {why}"), false);
+        return;
+    }
+    let mut service = start_service("fault-clock-step");
+    let (instance, port) = (service.options.instance.clone(), service.options.port);
+    let mut robot = Robot::new(start_client(&service));
+    robot.until_serving();
+    robot.drive_for(Duration::from_secs(1));
+    robot.start_watching();
+    kill(service.pid().unwrap());
+    robot.drive_for(Duration::from_millis(300));
+    service.stop(Duration::from_millis(100));
+    drop(service);
+    let binary = find_coproc_binary().unwrap();
+    let shifted = ShiftedService::start(&binary, &instance, TEAM, port, Some(1000))
+        .expect("restart on a shifted clock");
+    let resets_before = robot.client.status().clock_resets;
+    let restarted_at = Instant::now();
+    while robot.last_change < restarted_at && restarted_at.elapsed() < Duration::from_secs(10) {
+        robot.tick();
+    }
+    robot.speed_mps = 0.0;
+    robot.drive_for(Duration::from_millis(50));
+    robot
+        .client
+        .set_pose(Pose2d::new(robot.driven_m, 0.0, 0.0), None);
+    robot.drive_for(Duration::from_millis(50));
+    robot.speed_mps = 1.0;
+    robot.drive_for(Duration::from_secs(1));
+    let outage = robot.outage();
+    let error = robot.stop_and_error();
+    let st = robot.client.status();
+    let offset_s = st.offset_us as f64 * 1e-6;
+    let age_ms = robot
+        .client
+        .latest_pose()
+        .map_or(f64::INFINITY, |p| p.age_us as f64 * 1e-3);
+    suite.check(
+        fault,
+        &format!("offset {offset_s:.6} s, not 1000 s"),
+        (offset_s - 1000.0).abs() < 0.001,
+    );
+    suite.check(
+        fault,
+        &format!("the newest pose is {age_ms:.1} ms old: its stamp is off"),
+        age_ms < 50.0,
+    );
+    let counters = format!(
+        "client offset {offset_s:.6} s, clock_resets +{}, newest pose {age_ms:.1} ms old",
+        st.clock_resets - resets_before
+    );
+    suite.row(fault, outage, Duration::from_secs(3), error, counters);
+    drop(shifted);
+}
+
+/// The robot stamps its reads from a wrong clock for 0.5 s (1 h ahead, then 1 h behind): the
+/// client refuses and counts them; the wheels' distance carries over the gap.
+fn robot_clock_step(suite: &mut Suite) {
+    let fault = "robot stamps from a wrong clock for 0.5 s (1 h ahead, then 1 h behind)";
+    let service = start_service("fault-robot-clock");
+    let mut robot = Robot::new(start_client(&service));
+    robot.until_serving();
+    robot.drive_for(Duration::from_millis(500));
+    let before = robot.client.status().samples_rejected;
+    robot.start_watching();
+    robot.stamp_shift_us = 3_600_000_000;
+    robot.drive_for(Duration::from_millis(250));
+    robot.stamp_shift_us = -3_600_000_000;
+    robot.drive_for(Duration::from_millis(250));
+    robot.stamp_shift_us = 0;
+    robot.drive_for(Duration::from_secs(1));
+    let outage = robot.outage();
+    let error = robot.stop_and_error();
+    let refused = robot.client.status().samples_rejected - before;
+    // Two samples (IMU, drive) a read, 50 reads: all refused.
+    suite.check(
+        fault,
+        &format!("{refused} samples refused, not the ~100 stamped wrong"),
+        (90..=110).contains(&refused),
+    );
+    let counters = format!("client samples_rejected +{refused}");
+    suite.row(
+        fault,
+        outage,
+        Duration::from_millis(500) + RESTART_OUTAGE,
+        error,
+        counters,
+    );
 }
 
 /// The robot program restarts: a new client session, encoders from 0.
@@ -779,8 +880,8 @@ fn full_disk(suite: &mut Suite) {
 #[test]
 fn fault_suite() {
     let mut suite = Suite::default();
-    // `PHIL_FAULT=<name>` runs one group: kill, whole, restart, links, floods, spoofer, values,
-    // disk.
+    // `PHIL_FAULT=<name>` runs one group: kill, whole, clock, restart, links, floods, spoofer,
+    // values, disk.
     let only = std::env::var("PHIL_FAULT").ok();
     let run = |name: &str| only.as_deref().is_none_or(|o| o == name);
     if run("kill") {
@@ -790,6 +891,12 @@ fn fault_suite() {
     }
     if run("whole") {
         whole_service_kill(&mut suite);
+    }
+    if run("clock") {
+        coproc_clock_step(&mut suite);
+    }
+    if run("clock") {
+        robot_clock_step(&mut suite);
     }
     if run("restart") {
         robot_code_restart(&mut suite);
