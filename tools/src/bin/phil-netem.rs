@@ -142,9 +142,10 @@ fn describe(i: &Impairment) -> String {
     )
 }
 
+/// "N what" pairs, comma-separated (tests parse them); "blacked out" is part of "dropped".
 fn counts(d: &DirectionStats) -> String {
     format!(
-        "{} in, {} dropped ({} in blackouts), {} duplicated, {} reordered, {} corrupted, {} out, \
+        "{} in, {} dropped, {} blacked out, {} duplicated, {} reordered, {} corrupted, {} out, \
          {} send errors",
         d.received,
         d.dropped,
