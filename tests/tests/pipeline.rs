@@ -320,7 +320,7 @@ fn demo_runs_and_reports_json() {
     let baseline = v["baseline"]["position_rmse_m"].as_f64().unwrap();
     assert!(
         rmse < baseline,
-        "camera-fused rmse {rmse} m not below dead reckoning's {baseline} m"
+        "camera-fused rmse {rmse} m not below dead reckoning's {baseline} m: {last}"
     );
 }
 
