@@ -46,10 +46,17 @@ const SYNC_BURST_SPACING_US: u64 = 300;
 /// Outstanding sync requests remembered, by `exchange % SYNC_SLOTS`. A reply older than 16
 /// requests (≥ 160 ms) is worthless anyway.
 const SYNC_SLOTS: usize = 16;
-/// Samples stamped further than this in the future, or older than [`MAX_SAMPLE_AGE_US`], at send
-/// time are not on the robot clock (e.g. an FPGA timestamp) and are dropped as rejected.
+/// Samples stamped further than this in the future, or older than [`MAX_SAMPLE_AGE_US`], are not
+/// on the robot clock (e.g. an FPGA timestamp, a wrong clock): refused at `feed` (with a reason)
+/// and, should one age in the queue, at send time; counted either way.
 const MAX_SAMPLE_FUTURE_US: u64 = 1_000_000;
 const MAX_SAMPLE_AGE_US: u64 = 10_000_000;
+
+/// Is a sample stamped `t_us` plausibly on the robot clock, `now_us` being now?
+pub(crate) fn stamp_plausible(t_us: u64, now_us: u64) -> bool {
+    t_us <= now_us.saturating_add(MAX_SAMPLE_FUTURE_US)
+        && t_us.saturating_add(MAX_SAMPLE_AGE_US) >= now_us
+}
 /// Datagrams per drain round, so a flood of samples cannot starve time sync.
 const MAX_DATAGRAMS_PER_ROUND: usize = 64;
 /// Big enough that anything over `MAX_DATAGRAM_BYTES` is seen as oversized, not cut to fit.
@@ -283,10 +290,7 @@ impl Sender {
             let _ = w.push(&Message::Clock(report));
             let mut next = Some(first);
             while let Some(s) = next.take().or_else(pop) {
-                let t = s.t_robot_us();
-                if t > now.saturating_add(MAX_SAMPLE_FUTURE_US)
-                    || t.saturating_add(MAX_SAMPLE_AGE_US) < now
-                {
+                if !stamp_plausible(s.t_robot_us(), now) {
                     shared.io.samples_rejected.fetch_add(1, Ordering::Relaxed);
                     continue;
                 }

@@ -95,7 +95,8 @@ pub enum FeedOutcome {
     /// Queued, but the queue was full, so the oldest samples were dropped (and counted): many
     /// threads are feeding faster than one can send.
     QueueFullDroppedOldest,
-    /// At least one reading was refused (non-finite values, nothing to feed); it is counted in
+    /// At least one reading was refused (non-finite values, a timestamp not on the robot clock,
+    /// nothing to feed); it is counted in
     /// [`Status::samples_rejected`] and never sent. Valid readings of the same call are still
     /// queued, so one bad sensor does not blind the other.
     Rejected(&'static str),
@@ -145,8 +146,9 @@ pub struct Status {
     pub samples_queued: u64,
     /// Samples dropped because the queue was full.
     pub samples_dropped: u64,
-    /// Samples refused: non-finite readings at `feed`, or (at send time) timestamps more than
-    /// 1 s ahead of or 10 s behind the robot clock, which usually means the wrong clock.
+    /// Samples refused: non-finite readings, or timestamps more than 1 s ahead of or 10 s behind
+    /// the robot clock (which usually means the wrong clock), at `feed` (which says so) or, for
+    /// one that aged in the queue, at send time.
     pub samples_rejected: u64,
     /// Datagrams sent (samples and sync requests).
     pub datagrams_sent: u64,
@@ -172,6 +174,8 @@ const REJECT_POSE: &str = "pose is not finite (NaN or infinity)";
 const REJECT_VISION: &str = "vision fix is not finite (NaN or infinity)";
 const REJECT_VISION_CLOCK: &str = "vision fix must be stamped on the robot clock (Stamp::robot)";
 const REJECT_EMPTY: &str = "nothing to feed: both imu and drive are None";
+const REJECT_STAMP: &str =
+    "timestamp more than 1 s ahead of or 10 s behind the robot clock (stamp with monotonic_us)";
 
 /// A running phil client. `Send + Sync`: share it (e.g. in an `Arc`) between robot threads.
 /// Dropping it stops the I/O threads.
@@ -422,6 +426,11 @@ impl Tally {
         if !sample.is_finite() {
             self.rejected += 1;
             self.reject_reason.get_or_insert(reason);
+            return;
+        }
+        if !io::stamp_plausible(sample.t_robot_us(), monotonic_us()) {
+            self.rejected += 1;
+            self.reject_reason.get_or_insert(REJECT_STAMP);
             return;
         }
         self.queued = true;

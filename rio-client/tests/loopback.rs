@@ -337,15 +337,18 @@ fn bad_config_is_a_clear_error() {
 }
 
 #[test]
-fn timestamps_off_the_robot_clock_are_rejected_at_send() {
+fn timestamps_off_the_robot_clock_are_rejected_at_feed() {
     let resp = Responder::start(Options::default());
     let client = Client::start(config(resp.addr)).unwrap();
     let now = client.now_us();
-    // 10 s ahead, 60 s behind: not robot-clock times (e.g. an FPGA timestamp).
+    // 10 s ahead, 60 s behind: not robot-clock times (e.g. an FPGA timestamp). `feed` says so.
     for t in [now + 10_000_000, now.saturating_sub(60_000_000)] {
-        assert_eq!(
-            client.feed(Some(t), None, Some(&drive(1.0))),
-            FeedOutcome::Queued
+        assert!(
+            matches!(
+                client.feed(Some(t), None, Some(&drive(1.0))),
+                FeedOutcome::Rejected(r) if r.contains("robot clock")
+            ),
+            "a stamp {t} with now {now} was not refused"
         );
     }
     assert_eq!(

@@ -45,6 +45,8 @@ struct Robot {
     last_read_us: Option<u64>,
     /// Reads are stamped this far from when they are taken (0: right; else a wrong clock).
     stamp_shift_us: i64,
+    /// `feed` calls that returned `Rejected`.
+    feeds_refused: u64,
 }
 
 impl Robot {
@@ -59,6 +61,7 @@ impl Robot {
             longest: Duration::ZERO,
             last_read_us: None,
             stamp_shift_us: 0,
+            feeds_refused: 0,
         }
     }
 
@@ -84,7 +87,10 @@ impl Robot {
             right_mps: self.speed_mps,
         };
         let stamp_us = now_us.saturating_add_signed(self.stamp_shift_us);
-        self.client.feed(Some(stamp_us), Some(&imu), Some(&drive));
+        if let FeedOutcome::Rejected(_) = self.client.feed(Some(stamp_us), Some(&imu), Some(&drive))
+        {
+            self.feeds_refused += 1;
+        }
         std::thread::sleep(TICK);
         self.observe();
     }
@@ -438,13 +444,24 @@ fn robot_clock_step(suite: &mut Suite) {
     let outage = robot.outage();
     let error = robot.stop_and_error();
     let refused = robot.client.status().samples_rejected - before;
-    // Two samples (IMU, drive) a read, 50 reads: all refused.
+    // Two samples (IMU, drive) a read, ~50 reads: all refused, each feed call saying so.
     suite.check(
         fault,
         &format!("{refused} samples refused, not the ~100 stamped wrong"),
         (90..=110).contains(&refused),
     );
-    let counters = format!("client samples_rejected +{refused}");
+    suite.check(
+        fault,
+        &format!(
+            "{} feed calls returned Rejected, not the ~50 stamped wrong",
+            robot.feeds_refused
+        ),
+        (45..=55).contains(&robot.feeds_refused),
+    );
+    let counters = format!(
+        "client samples_rejected +{refused}, {} feed calls returned Rejected",
+        robot.feeds_refused
+    );
     suite.row(
         fault,
         outage,
