@@ -12,6 +12,7 @@
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
+use phil_coproc::camera::sim_truth::TruthPublisher;
 use phil_rio::{Client, Config, FeedOutcome, ImuReading};
 use phil_tests::*;
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
@@ -47,6 +48,10 @@ struct Robot {
     stamp_shift_us: i64,
     /// `feed` calls that returned `Rejected`.
     feeds_refused: u64,
+    /// Where the robot starts on the field (it drives along +x from here).
+    start: (f64, f64),
+    /// The synthetic camera's truth, when the service has one.
+    truth: Option<TruthPublisher>,
 }
 
 impl Robot {
@@ -62,6 +67,8 @@ impl Robot {
             last_read_us: None,
             stamp_shift_us: 0,
             feeds_refused: 0,
+            start: (0.0, 0.0),
+            truth: None,
         }
     }
 
@@ -90,6 +97,9 @@ impl Robot {
         if let FeedOutcome::Rejected(_) = self.client.feed(Some(stamp_us), Some(&imu), Some(&drive))
         {
             self.feeds_refused += 1;
+        }
+        if let (Some(t), Some(coproc_us)) = (&self.truth, self.client.robot_to_coproc_us(now_us)) {
+            let _ = t.publish(coproc_us, self.truth_pose());
         }
         std::thread::sleep(TICK);
         self.observe();
@@ -120,8 +130,7 @@ impl Robot {
             assert!(Instant::now() < end, "no pose within 15 s");
             self.tick();
         }
-        self.client
-            .set_pose(Pose2d::new(self.driven_m, 0.0, 0.0), None);
+        self.set_pose_to_truth();
         self.drive_for(Duration::from_millis(200));
         self.speed_mps = 1.0;
     }
@@ -155,9 +164,20 @@ impl Robot {
         self.error()
     }
 
+    /// Where the robot is.
+    fn truth_pose(&self) -> Pose2d {
+        Pose2d::new(self.start.0 + self.driven_m, self.start.1, 0.0)
+    }
+
+    /// "The robot is here", as robot code says it.
+    fn set_pose_to_truth(&self) {
+        self.client.set_pose(self.truth_pose(), None);
+    }
+
     fn error(&self) -> f64 {
+        let t = self.truth_pose();
         self.client.latest_pose().map_or(f64::INFINITY, |p| {
-            (p.pose.x_m - self.driven_m).hypot(p.pose.y_m)
+            (p.pose.x_m - t.x_m).hypot(p.pose.y_m - t.y_m)
         })
     }
 
@@ -341,9 +361,7 @@ fn whole_service_kill(suite: &mut Suite) {
         h0.samples_unsynced,
         robot.client.status()
     );
-    let set = robot
-        .client
-        .set_pose(Pose2d::new(robot.driven_m, 0.0, 0.0), None);
+    let set = robot.client.set_pose(robot.truth_pose(), None);
     robot.drive_for(Duration::from_millis(50));
     robot.speed_mps = 1.0;
     robot.drive_for(Duration::from_secs(1));
@@ -393,9 +411,7 @@ fn coproc_clock_step(suite: &mut Suite) {
     }
     robot.speed_mps = 0.0;
     robot.drive_for(Duration::from_millis(50));
-    robot
-        .client
-        .set_pose(Pose2d::new(robot.driven_m, 0.0, 0.0), None);
+    robot.set_pose_to_truth();
     robot.drive_for(Duration::from_millis(50));
     robot.speed_mps = 1.0;
     robot.drive_for(Duration::from_secs(1));
@@ -860,6 +876,56 @@ fn bad_values(suite: &mut Suite) {
     suite.row(fault, outage, NO_OUTAGE, error, counters);
 }
 
+/// SIGKILL of the camera process: poses never depend on it (fusion dead-reckons on), the
+/// supervisor restarts it, and its fixes come back.
+fn camera_kill(suite: &mut Suite) {
+    let fault = "SIGKILL camera (synthetic camera at 15 fps)";
+    let binary = find_coproc_binary().unwrap();
+    let mut options = ServiceOptions::unique("fault-kill-camera", TEAM).unwrap();
+    // Tags 25/26 (2026 field) on x = 4.022 face −x; the robot drives slowly towards them.
+    options.extra_toml = "[[camera]]\nname = \"front\"\nsource = \"synthetic\"\nfps = 15.0\n\
+        mount_translation_m = [0.25, 0.0, 0.45]\nmount_rotation_rad = [0.0, -0.2, 0.0]\n"
+        .into();
+    let instance = options.instance.clone();
+    let service = CoprocService::start(&binary, options).expect("start");
+    let mut robot = Robot::new(start_client(&service));
+    robot.start = (0.5, 4.21);
+    robot.truth = Some(TruthPublisher::new(&instance).expect("sim truth"));
+    robot.until_serving();
+    robot.speed_mps = 0.3;
+    robot.drive_for(Duration::from_secs(2));
+    let before = robot.fresh_health().fusion.vision_received;
+    let victim = role_pid(&service, "camera").expect("camera process");
+    robot.start_watching();
+    kill(victim);
+    robot.drive_for(Duration::from_secs(3));
+    let outage = robot.outage();
+    let error = robot.stop_and_error();
+    let h = robot.fresh_health();
+    let restarted = role_pid(&service, "camera");
+    suite.check(
+        fault,
+        "not restarted",
+        restarted.is_some_and(|p| p != victim),
+    );
+    suite.check(
+        fault,
+        &format!("no camera fixes before the kill ({before})"),
+        before > 5,
+    );
+    let after = h.fusion.vision_received - before;
+    suite.check(
+        fault,
+        &format!("only {after} fixes after the restart"),
+        after > 5,
+    );
+    let counters = format!(
+        "process_restarts {}, camera fixes {before} before the kill, {after} after ({} accepted in all)",
+        h.process_restarts, h.fusion.vision_accepted
+    );
+    suite.row(fault, outage, NO_OUTAGE, error, counters);
+}
+
 /// The log's disk is full: every write to the service's stderr fails (ENOSPC, `/dev/full`).
 /// Logging is best effort; the service runs, restarts a killed process and stops cleanly.
 fn full_disk(suite: &mut Suite) {
@@ -905,6 +971,7 @@ fn fault_suite() {
         for role in ["gateway", "fusion", "publish"] {
             process_kill(&mut suite, role);
         }
+        camera_kill(&mut suite);
     }
     if run("whole") {
         whole_service_kill(&mut suite);
