@@ -16,7 +16,8 @@
 //!   refusals).
 //!
 //! Each scenario's stated bound must hold end to end, and the final pose must agree with the
-//! in-process run of the same scenario within [`AGREE_M`] / [`AGREE_DEG`] (the stamps cross
+//! in-process run of the same scenario within [`AGREE_M`] / [`AGREE_DEG`] ([`AGREE_SPEEDS_ONLY_M`]
+//! for a robot that reports chassis speeds only) (the stamps cross
 //! two integer clock conversions, so the two runs are not bit-identical). One more case exists
 //! only here: fusion SIGKILLed mid-drive, which must end within 1 cm of the truth. Prints a
 //! table (`-- --nocapture`).
@@ -28,7 +29,9 @@ use phil_fusion::EstimatorCounters;
 use phil_rio::{Client, FeedOutcome, ImuReading};
 use phil_tests::*;
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
-use phil_tools::scenarios::{self, BASE_US, Check, ESTIMATORS, Event, Scenario, Score, Scorer};
+use phil_tools::scenarios::{
+    self, BASE_US, Check, DriveKind, ESTIMATORS, Event, Scenario, Score, Scorer,
+};
 use phil_wire::{ImuSample, imu_valid};
 
 /// Longer scenarios (the 5-minute stand-still) run in process only.
@@ -39,6 +42,11 @@ const RESTART_GAP_US: u64 = 200_000;
 /// End to end against in process: final position and heading.
 const AGREE_M: f64 = 0.001;
 const AGREE_DEG: f64 = 0.05;
+/// The same for a robot that reports chassis speeds only: its distance is speed × the time
+/// between stamps, and the stamps crossed the clock conversion, whose offset the client
+/// re-estimates as it goes; under load a re-estimate moved by about 1 ms once, which at 3.6 m/s
+/// is 3.6 mm (seen in CI). Wheel and module distances do not depend on the stamps.
+const AGREE_SPEEDS_ONLY_M: f64 = 0.01;
 /// The scenario's t = 0 is this long before the replay starts, so most scenarios run faster
 /// than real time without a stamp ever being ahead of the robot clock.
 const HEAD_START_US: u64 = 8_000_000;
@@ -308,7 +316,12 @@ fn scenario_suite_end_to_end() {
             let apart_deg = phil_fusion::angle::wrap(a.yaw_rad - b.yaw_rad)
                 .abs()
                 .to_degrees();
-            if !(apart_m <= AGREE_M && apart_deg <= AGREE_DEG) {
+            let agree_m = if sc.drive == DriveKind::ChassisSpeeds {
+                AGREE_SPEEDS_ONLY_M
+            } else {
+                AGREE_M
+            };
+            if !(apart_m <= agree_m && apart_deg <= AGREE_DEG) {
                 failures.push(format!(
                     "{who}: end to end ends at {b:?}, in process at {a:?} ({apart_m:.4} m, {apart_deg:.3}° apart)"
                 ));
