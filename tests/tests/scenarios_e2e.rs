@@ -44,8 +44,9 @@ const AGREE_M: f64 = 0.001;
 const AGREE_DEG: f64 = 0.05;
 /// The same for a robot that reports chassis speeds only: its distance is speed × the time
 /// between stamps, and the stamps crossed the clock conversion, whose offset the client
-/// re-estimates as it goes; under load a re-estimate moved by about 1 ms once, which at 3.6 m/s
-/// is 3.6 mm (seen in CI). Wheel and module distances do not depend on the stamps.
+/// re-estimates as it goes. Under CI's load one run ended 3.6 mm apart at 3.6 m/s, as ~1 ms of
+/// stamp shift would (the likely cause; not yet traced). Wheel and module distances do not
+/// depend on the stamps.
 const AGREE_SPEEDS_ONLY_M: f64 = 0.01;
 /// The scenario's t = 0 is this long before the replay starts, so most scenarios run faster
 /// than real time without a stamp ever being ahead of the robot clock.
