@@ -960,45 +960,38 @@ fn full_disk(suite: &mut Suite) {
     suite.row(fault, outage, RESTART_OUTAGE, error, counters);
 }
 
+/// The cases of one `PHIL_FAULT` group.
+type Group = fn(&mut Suite);
+
 #[test]
 fn fault_suite() {
     let mut suite = Suite::default();
     // `PHIL_FAULT=<name>` runs one group: kill, whole, clock, restart, links, floods, spoofer,
     // values, disk.
     let only = std::env::var("PHIL_FAULT").ok();
-    let run = |name: &str| only.as_deref().is_none_or(|o| o == name);
-    if run("kill") {
-        for role in ["gateway", "fusion", "publish"] {
-            process_kill(&mut suite, role);
+    let groups: [(&str, Group); 9] = [
+        ("kill", |s| {
+            for role in ["gateway", "fusion", "publish"] {
+                process_kill(s, role);
+            }
+            camera_kill(s);
+        }),
+        ("whole", whole_service_kill),
+        ("clock", |s| {
+            coproc_clock_step(s);
+            robot_clock_step(s);
+        }),
+        ("restart", robot_code_restart),
+        ("links", impaired_links),
+        ("floods", floods),
+        ("spoofer", spoofer),
+        ("values", bad_values),
+        ("disk", full_disk),
+    ];
+    for (name, run_group) in groups {
+        if only.as_deref().is_none_or(|o| o == name) {
+            run_group(&mut suite);
         }
-        camera_kill(&mut suite);
-    }
-    if run("whole") {
-        whole_service_kill(&mut suite);
-    }
-    if run("clock") {
-        coproc_clock_step(&mut suite);
-    }
-    if run("clock") {
-        robot_clock_step(&mut suite);
-    }
-    if run("restart") {
-        robot_code_restart(&mut suite);
-    }
-    if run("links") {
-        impaired_links(&mut suite);
-    }
-    if run("floods") {
-        floods(&mut suite);
-    }
-    if run("spoofer") {
-        spoofer(&mut suite);
-    }
-    if run("values") {
-        bad_values(&mut suite);
-    }
-    if run("disk") {
-        full_disk(&mut suite);
     }
     assert!(!suite.rows.is_empty(), "PHIL_FAULT={only:?} names no group");
     eprintln!("\n{}", suite.table());
