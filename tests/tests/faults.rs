@@ -130,7 +130,7 @@ impl Robot {
             assert!(Instant::now() < end, "no pose within 15 s");
             self.tick();
         }
-        self.set_pose_to_truth();
+        let _ = self.set_pose_to_truth();
         self.drive_for(Duration::from_millis(200));
         self.speed_mps = 1.0;
     }
@@ -170,8 +170,19 @@ impl Robot {
     }
 
     /// "The robot is here", as robot code says it.
-    fn set_pose_to_truth(&self) {
-        self.client.set_pose(self.truth_pose(), None);
+    fn set_pose_to_truth(&self) -> FeedOutcome {
+        self.client.set_pose(self.truth_pose(), None)
+    }
+
+    /// Stops, sets the pose as robot code does standing still (a set_pose applies at the next
+    /// drive sample), and drives on at 1 m/s.
+    fn reanchor_standing(&mut self) -> FeedOutcome {
+        self.speed_mps = 0.0;
+        self.drive_for(Duration::from_millis(50));
+        let set = self.set_pose_to_truth();
+        self.drive_for(Duration::from_millis(50));
+        self.speed_mps = 1.0;
+        set
     }
 
     fn error(&self) -> f64 {
@@ -352,18 +363,7 @@ fn whole_service_kill(suite: &mut Suite) {
     // A new service starts at the origin; robot code re-anchors it (README: "Where the pose
     // starts"): here with the pose it knows.
     let error_before = robot.error();
-    // Standing still, as at the start of autonomous: a set_pose applies at the next drive sample.
-    robot.speed_mps = 0.0;
-    robot.drive_for(Duration::from_millis(50));
-    let h0 = robot.fresh_health();
-    eprintln!(
-        "DEBUG before set_pose: unsynced {} status {:?}",
-        h0.samples_unsynced,
-        robot.client.status()
-    );
-    let set = robot.client.set_pose(robot.truth_pose(), None);
-    robot.drive_for(Duration::from_millis(50));
-    robot.speed_mps = 1.0;
+    let set = robot.reanchor_standing();
     robot.drive_for(Duration::from_secs(1));
     let outage = robot.outage();
     let error = robot.stop_and_error();
@@ -409,11 +409,7 @@ fn coproc_clock_step(suite: &mut Suite) {
     while robot.last_change < restarted_at && restarted_at.elapsed() < Duration::from_secs(10) {
         robot.tick();
     }
-    robot.speed_mps = 0.0;
-    robot.drive_for(Duration::from_millis(50));
-    robot.set_pose_to_truth();
-    robot.drive_for(Duration::from_millis(50));
-    robot.speed_mps = 1.0;
+    robot.reanchor_standing();
     robot.drive_for(Duration::from_secs(1));
     let outage = robot.outage();
     let error = robot.stop_and_error();
@@ -557,6 +553,12 @@ fn through_relay(
     suite.row(fault, outage, max_outage, error, counters);
 }
 
+/// The same impairment in both directions.
+fn both_ways(c: &mut NetemConfig, i: Impairment) {
+    c.up = i;
+    c.down = i;
+}
+
 fn lossy(p: f64) -> Impairment {
     Impairment {
         loss: p,
@@ -569,10 +571,7 @@ fn impaired_links(suite: &mut Suite) {
         suite,
         "30 % loss both ways",
         "fault-loss",
-        |c| {
-            c.up = lossy(0.3);
-            c.down = lossy(0.3);
-        },
+        |c| both_ways(c, lossy(0.3)),
         Duration::from_secs(3),
         RESTART_OUTAGE,
         |_, s| {
@@ -611,13 +610,14 @@ fn impaired_links(suite: &mut Suite) {
         "20 % duplication, 20 % reordering",
         "fault-dup",
         |c| {
-            let i = Impairment {
-                duplicate: 0.2,
-                reorder: 0.2,
-                ..Impairment::default()
-            };
-            c.up = i;
-            c.down = i;
+            both_ways(
+                c,
+                Impairment {
+                    duplicate: 0.2,
+                    reorder: 0.2,
+                    ..Impairment::default()
+                },
+            )
         },
         Duration::from_secs(3),
         NO_OUTAGE,
@@ -641,12 +641,13 @@ fn impaired_links(suite: &mut Suite) {
         "10 % corruption both ways",
         "fault-corrupt",
         |c| {
-            let i = Impairment {
-                corrupt: 0.1,
-                ..Impairment::default()
-            };
-            c.up = i;
-            c.down = i;
+            both_ways(
+                c,
+                Impairment {
+                    corrupt: 0.1,
+                    ..Impairment::default()
+                },
+            )
         },
         Duration::from_secs(3),
         RESTART_OUTAGE,
