@@ -116,83 +116,9 @@ impl Default for SupervisorConfig {
     }
 }
 
-/// Drivetrain geometry, robot frame (x forward, y left), metres.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DriveConfig {
-    /// Differential drive: distance between the left and right wheel contact lines.
-    pub track_width_m: f64,
-    /// Swerve / mecanum: each module's position `[x, y]`, in the order the robot reports them.
-    pub module_positions_m: Vec<[f64; 2]>,
-}
-
-impl Default for DriveConfig {
-    fn default() -> Self {
-        // The fusion crate's default geometry (a 0.6 m square robot).
-        let ekf = EkfConfig::default();
-        Self {
-            track_width_m: ekf.track_width_m,
-            module_positions_m: ekf.module_positions_m,
-        }
-    }
-}
-
-/// Dead-reckoning parameters: gyro handling and the covariance growth model.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct FusionConfig {
-    /// Which estimator the fusion process runs: `"ekf"` (the filter: wheels, gyro, accelerometer
-    /// and camera fixes) or `"dead_reckoning"` (wheels + gyro only; a reference and fallback).
-    pub estimator: EstimatorKind,
-    /// A drive sample newer than the last IMU sample extrapolates the gyro yaw with the last
-    /// yaw rate for at most this long.
-    pub gyro_extrapolate_max_ms: u64,
-    /// A gyro silent for longer than this is ignored and heading comes from the wheels.
-    pub gyro_timeout_ms: u64,
-    /// How many recent IMU samples are kept to interpolate the yaw at a drive sample's time.
-    pub imu_history_len: usize,
-    /// Chassis-speeds gaps longer than this are not integrated (the robot may have done
-    /// anything meanwhile); the next sample only re-initialises.
-    pub chassis_max_dt_ms: u64,
-    /// Position noise: per step, σ_x² and σ_y² grow by `(pos_noise_per_m · |Δd|)²`.
-    pub pos_noise_per_m: f64,
-    /// Gyro heading noise: per step, σ_yaw² grows by `(yaw_noise_rad_per_s · dt)²`.
-    pub yaw_noise_rad_per_s: f64,
-    /// Wheel heading noise: per step, σ_yaw² grows by `(wheel_yaw_noise_per_rad · |Δθ|)²`.
-    pub wheel_yaw_noise_per_rad: f64,
-    /// σ of x and y right after a SetPose.
-    pub set_pose_sigma_m: f64,
-    /// σ of yaw right after a SetPose.
-    pub set_pose_sigma_rad: f64,
-}
-
-/// See [`FusionConfig::estimator`].
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EstimatorKind {
-    #[default]
-    Ekf,
-    DeadReckoning,
-}
-
-impl Default for FusionConfig {
-    /// The dead-reckoning defaults are the fusion crate's, in the config's units.
-    fn default() -> Self {
-        let d = DeadReckoningParams::default();
-        Self {
-            estimator: EstimatorKind::Ekf,
-            gyro_extrapolate_max_ms: d.gyro_extrapolate_max_us / 1000,
-            gyro_timeout_ms: d.gyro_timeout_us / 1000,
-            imu_history_len: d.imu_history_len,
-            chassis_max_dt_ms: d.chassis_max_dt_us / 1000,
-            pos_noise_per_m: d.pos_noise_per_m,
-            yaw_noise_rad_per_s: d.yaw_noise_rad_per_s,
-            wheel_yaw_noise_per_rad: d.wheel_yaw_noise_per_rad,
-            set_pose_sigma_m: d.set_pose_sigma_m,
-            set_pose_sigma_rad: d.set_pose_sigma_rad,
-        }
-    }
-}
+// The filter's sections are the fusion crate's, so `phil-eval` applies a config file exactly as
+// the service does without linking the service.
+pub use phil_fusion::settings::{DriveConfig, EstimatorKind, FusionConfig};
 
 impl Config {
     /// Reads, parses and validates a config file. Errors name the file and the offending key.
@@ -275,39 +201,8 @@ impl Config {
         if self.gateway.health_period_ms == 0 {
             bail!("key `gateway.health_period_ms`: must be at least 1");
         }
-        let d = &self.drive;
-        if !(d.track_width_m.is_finite() && d.track_width_m > 0.0) {
-            bail!("key `drive.track_width_m`: must be a positive number of metres");
-        }
-        let n = d.module_positions_m.len();
-        if !(2..=phil_wire::MAX_MODULES).contains(&n) {
-            bail!(
-                "key `drive.module_positions_m`: {n} modules given, need 2..={}",
-                phil_wire::MAX_MODULES
-            );
-        }
-        if d.module_positions_m
-            .iter()
-            .flatten()
-            .any(|v| !v.is_finite())
-        {
-            bail!("key `drive.module_positions_m`: positions must be finite numbers");
-        }
-        let f = &self.fusion;
-        if f.imu_history_len < 2 {
-            bail!("key `fusion.imu_history_len`: must be at least 2");
-        }
-        for (key, v) in [
-            ("pos_noise_per_m", f.pos_noise_per_m),
-            ("yaw_noise_rad_per_s", f.yaw_noise_rad_per_s),
-            ("wheel_yaw_noise_per_rad", f.wheel_yaw_noise_per_rad),
-            ("set_pose_sigma_m", f.set_pose_sigma_m),
-            ("set_pose_sigma_rad", f.set_pose_sigma_rad),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                bail!("key `fusion.{key}`: must be a non-negative number");
-            }
-        }
+        self.drive.validate().map_err(anyhow::Error::msg)?;
+        self.fusion.validate().map_err(anyhow::Error::msg)?;
         if let Err(e) = self.effective_ekf().validate() {
             bail!("section `[ekf]`: {e}");
         }
@@ -328,33 +223,16 @@ impl Config {
         (!self.team_key.is_empty()).then(|| phil_wire::TeamKey::from_passphrase(&self.team_key))
     }
 
-    /// The EKF settings with the drivetrain geometry taken from `[drive]` (one source of truth).
+    /// The EKF settings with the drivetrain geometry taken from `[drive]`
+    /// ([`phil_fusion::settings::effective_ekf`]).
     pub fn effective_ekf(&self) -> EkfConfig {
-        EkfConfig {
-            track_width_m: self.drive.track_width_m,
-            module_positions_m: self.drive.module_positions_m.clone(),
-            ..self.ekf.clone()
-        }
+        phil_fusion::settings::effective_ekf(&self.drive, &self.ekf)
     }
 
-    /// The dead-reckoning estimator's parameters: geometry from `[drive]`, gyro handling and
-    /// noise from `[fusion]`, reading limits from `[ekf]`.
+    /// The dead-reckoning estimator's parameters
+    /// ([`phil_fusion::settings::dead_reckoning_params`]).
     pub fn dead_reckoning_params(&self) -> DeadReckoningParams {
-        let f = &self.fusion;
-        DeadReckoningParams {
-            track_width_m: self.drive.track_width_m,
-            module_positions_m: self.drive.module_positions_m.clone(),
-            imu_history_len: f.imu_history_len,
-            gyro_extrapolate_max_us: f.gyro_extrapolate_max_ms.saturating_mul(1000),
-            gyro_timeout_us: f.gyro_timeout_ms.saturating_mul(1000),
-            chassis_max_dt_us: f.chassis_max_dt_ms.saturating_mul(1000),
-            pos_noise_per_m: f.pos_noise_per_m,
-            yaw_noise_rad_per_s: f.yaw_noise_rad_per_s,
-            wheel_yaw_noise_per_rad: f.wheel_yaw_noise_per_rad,
-            set_pose_sigma_m: f.set_pose_sigma_m,
-            set_pose_sigma_rad: f.set_pose_sigma_rad,
-            limits: self.effective_ekf().limits(),
-        }
+        phil_fusion::settings::dead_reckoning_params(&self.drive, &self.fusion, &self.ekf)
     }
 }
 

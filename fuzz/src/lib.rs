@@ -12,7 +12,7 @@
 //! | `config`       | `phil_coproc::config::Config::from_toml_str` (`Config::from_file`)    |
 //! | `field_layout` | `phil_coproc::camera::field::FieldLayout::from_json_str` (`::load`)   |
 //! | `calibration`  | `phil_coproc::camera::calib::parse` (`calib::load`)                   |
-//! | `dataset`      | `phil_tools::eval::dataset::Trial::parse` (`Trial::load`)             |
+//! | `dataset`      | `phil_eval::dataset::Trial::parse` (`Trial::load`)             |
 //!
 //! Text loaders get the bytes as UTF-8 with invalid sequences replaced (as `read_to_string` would
 //! refuse them, the parsers only ever see valid text).
@@ -23,7 +23,7 @@ use std::sync::OnceLock;
 use phil_coproc::camera::calib;
 use phil_coproc::camera::field::FieldLayout;
 use phil_coproc::config::Config;
-use phil_tools::eval::dataset::{Trial, TrialFiles};
+use phil_eval::dataset::{Trial, TrialFiles};
 use phil_wire::{
     ClockReport, Datagram, DatagramWriter, DriveReading, DriveSample, Header, ImuSample, Kind,
     MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, Pose2d, PoseEstimate, Reject, ServiceHealth,

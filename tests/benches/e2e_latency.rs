@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use phil_coproc::affinity::{self, PipelineCore};
 use phil_coproc::wake_latency::{self, WakeLatencyCap};
 use phil_tests::*;
-use phil_tools::stats::percentile;
+use phil_tools_common::stats::percentile;
 use phil_wire::{DriveReading, Pose2d};
 
 const ROUND_TRIPS: usize = 2000;

@@ -13,9 +13,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use phil_tests::spawn_udp_echo;
-use phil_tools::latency::process::{ShiftedService, find_binary};
-use phil_tools::latency::{self, ProbeOptions, Responder, SimulatedClock};
-use phil_tools::stats::percentile;
+use phil_tests::process::{ShiftedService, find_binary};
+use phil_net::latency::{self, ProbeOptions, Responder, SimulatedClock};
+use phil_tools_common::stats::percentile;
 
 const ROUND_TRIPS: u32 = 2000;
 const RATE_HZ: f64 = 200.0;

@@ -1,6 +1,8 @@
 //! Helpers for phil's end-to-end tests: start the real service, find its processes, drive a
 //! real client against it.
 
+pub mod process;
+
 use std::time::{Duration, Instant};
 
 use phil_rio::{Client, Config, ImuReading};
@@ -75,7 +77,7 @@ pub fn drive_straight(client: &Client, start_m: f64, speed_mps: f64, ticks: u32)
 
 /// Direct children of `pid` with their command lines (from /proc).
 pub fn children_of(pid: u32) -> Vec<(u32, String)> {
-    phil_tools::latency::process::children_of(pid)
+    process::children_of(pid)
         .into_iter()
         .map(|child| {
             let cmd = std::fs::read(format!("/proc/{child}/cmdline"))

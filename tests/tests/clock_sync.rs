@@ -12,8 +12,8 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 use phil_rio::{Client, Config};
-use phil_tools::latency::probe::{ProbeHeader, encode_probe, parse_reply};
-use phil_tools::latency::process::{
+use phil_net::latency::probe::{ProbeHeader, encode_probe, parse_reply};
+use phil_tests::process::{
     ShiftedService, ToolProcess, find_binary, time_namespaces_available,
 };
 use phil_wire::{MAX_DATAGRAM_BYTES, TeamFilter};

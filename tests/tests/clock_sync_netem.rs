@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use phil_tools::latency::process::{ToolProcess, find_binary};
+use phil_tests::process::{ToolProcess, find_binary};
 use serde_json::Value;
 
 fn netem(upstream: SocketAddr, impairments: &[&str]) -> (ToolProcess, SocketAddr) {

@@ -16,8 +16,8 @@ use phil_coproc::camera::sim_truth::TruthPublisher;
 use phil_rio::{Client, Config, FeedOutcome, ImuReading};
 use phil_tests::*;
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
-use phil_tools::latency::process::ShiftedService;
-use phil_tools::netem::{Blackout, Impairment, Netem, NetemConfig};
+use phil_tests::process::ShiftedService;
+use phil_net::netem::{Blackout, Impairment, Netem, NetemConfig};
 use phil_wire::{
     DatagramWriter, DriveReading, DriveSample, Header, Kind, MAX_DATAGRAM_BYTES, Message,
     PROTOCOL_VERSION, Pose2d, Reject, ServiceHealth, Stamp, VisionFix,
@@ -387,7 +387,7 @@ fn whole_service_kill(suite: &mut Suite) {
 /// samples meanwhile, and the robot's poses carry correct robot-clock stamps again.
 fn coproc_clock_step(suite: &mut Suite) {
     let fault = "co-processor back on a clock 1000 s ahead (whole tree killed)";
-    if let Err(why) = phil_tools::latency::process::time_namespaces_available() {
+    if let Err(why) = phil_tests::process::time_namespaces_available() {
         suite.check(fault, &format!("needs time namespaces: {why}"), false);
         return;
     }
@@ -529,7 +529,7 @@ fn through_relay(
     impair: impl Fn(&mut NetemConfig),
     run_for: Duration,
     max_outage: Duration,
-    counted: impl Fn(&ServiceHealth, &phil_tools::netem::NetemStats) -> Result<String, String>,
+    counted: impl Fn(&ServiceHealth, &phil_net::netem::NetemStats) -> Result<String, String>,
 ) {
     let service = start_service(tag);
     let mut config = NetemConfig::new("127.0.0.1:0".parse().unwrap(), service.addr);

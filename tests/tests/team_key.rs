@@ -127,7 +127,7 @@ fn phil_latency_probes_a_keyed_gateway_with_the_key_only() {
     let service = keyed_service();
     let robot = client(&service, Some(PASSPHRASE));
     wait_until_serving(&robot, 0.0);
-    let bin = phil_tools::latency::process::find_binary("phil-latency", "PHIL_LATENCY_BIN")
+    let bin = phil_tests::process::find_binary("phil-latency", "PHIL_LATENCY_BIN")
         .expect("phil-latency binary");
     let run = |key: Option<&str>| {
         let mut cmd = std::process::Command::new(&bin);

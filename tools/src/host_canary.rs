@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::stats::percentile;
+use phil_tools_common::stats::percentile;
 
 /// The sleep the canary asks for each time.
 pub const PERIOD: Duration = Duration::from_millis(10);

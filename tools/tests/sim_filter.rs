@@ -15,7 +15,7 @@ use phil_fusion::angle::wrap as wrap_angle;
 use phil_fusion::{DeadReckoning, DeadReckoningParams, EkfEstimator, Estimator};
 use phil_fusion::{Feeder, Input};
 use phil_tools::sim::{Drivetrain, SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
-use phil_tools::stats::rms;
+use phil_tools_common::stats::rms;
 use phil_wire::{DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, imu_valid};
 
 struct Run {

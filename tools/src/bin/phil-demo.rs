@@ -27,7 +27,7 @@ use phil_tools::host_canary::{ComputeStalls, HostCanary, WakeupLateness};
 use phil_tools::sim::{
     Drivetrain, Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim,
 };
-use phil_tools::stats::{percentile, rms};
+use phil_tools_common::stats::{percentile, rms};
 use phil_wire::{
     DriveSample, ImuSample, Pose2d, SetPose, Stamp, VisionFix, health_flags, imu_valid,
 };

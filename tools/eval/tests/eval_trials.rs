@@ -248,7 +248,7 @@ fn bad_files_name_file_and_line() {
 
 #[test]
 fn parse_of_the_files_is_load() {
-    use phil_tools::eval::dataset::{Trial, TrialFiles};
+    use phil_eval::dataset::{Trial, TrialFiles};
     // Trial::parse (what the `dataset` fuzz target drives) is Trial::load without the reading.
     for (name, drop) in [
         ("turtlebot_3_17_trial0", &[][..]),

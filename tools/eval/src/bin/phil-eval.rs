@@ -11,7 +11,8 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use phil_fusion::ekf::EkfConfig;
-use phil_tools::eval::{self, EvalOptions};
+use phil_fusion::settings::{EstimatorKind, FilterSections};
+use phil_eval::{self as eval, EvalOptions};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -51,25 +52,39 @@ struct Args {
     quiet: bool,
 }
 
-/// The filter settings of a config file: the service's own (`phil.toml`: `[ekf]`, with the
-/// geometry from `[drive]`; the trial's track width still wins), or a file of bare `[ekf]` keys.
+/// The filter settings of a config file, applied as the service applies them
+/// ([`phil_fusion::settings`]): the service's own `phil.toml` (its `[drive]`, `[fusion]` and
+/// `[ekf]` sections; the other sections are the service's and are not read here; the trial's
+/// track width still wins), or a file of bare `[ekf]` keys (no section header).
 fn load_config(path: &PathBuf) -> anyhow::Result<EkfConfig> {
-    match phil_coproc::config::Config::from_file(path) {
-        Ok(service) => Ok(service.effective_ekf()),
-        Err(service_err) => {
-            let text = std::fs::read_to_string(path)
-                .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
-            let bare: Result<EkfConfig, _> = toml::from_str(&text);
-            match bare {
-                Ok(cfg) => {
-                    cfg.validate()
-                        .map_err(|e| anyhow::anyhow!("{}: [ekf]: {e}", path.display()))?;
-                    Ok(cfg)
-                }
-                Err(_) => Err(service_err),
-            }
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow::anyhow!("cannot read config file {}: {e}", path.display()))?;
+    let table: toml::Table = toml::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("config file {}: {}", path.display(), e.message()))?;
+    // A service config is sections (`[gateway]`, `[ekf]`, …); a bare file is `[ekf]`'s keys.
+    let is_service_config = table.values().any(|v| v.is_table() || v.is_array());
+    let ekf = if is_service_config {
+        let sections: FilterSections = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("config file {}: {}", path.display(), e.message()))?;
+        sections
+            .validate()
+            .map_err(|e| anyhow::anyhow!("config file {}: {e}", path.display()))?;
+        if sections.fusion.estimator != EstimatorKind::Ekf {
+            eprintln!(
+                "phil-eval: note: {} runs `[fusion] estimator = \"dead_reckoning\"`; phil-eval scores \
+                 the EKF, with its `[ekf]` settings",
+                path.display()
+            );
         }
-    }
+        sections.effective_ekf()
+    } else {
+        let bare: EkfConfig = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("config file {} ([ekf] keys): {}", path.display(), e.message()))?;
+        bare.validate()
+            .map_err(|e| anyhow::anyhow!("{}: [ekf]: {e}", path.display()))?;
+        bare
+    };
+    Ok(ekf)
 }
 
 fn main() -> ExitCode {

@@ -9,7 +9,7 @@ use phil_rio::clock_sync::{DRIFT_MIN_SPAN_US, OffsetEstimate, ResetReason, SyncE
 use serde_json::{Value, json};
 
 use super::prober::{ClockReset, Run};
-use crate::stats::percentile;
+use phil_tools_common::stats::percentile;
 
 /// A robot moving this fast turns a clock error into a position error (the example).
 pub const ROBOT_SPEED_MPS: f64 = 4.0;

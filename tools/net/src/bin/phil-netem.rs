@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
-use phil_tools::latency::stop;
-use phil_tools::netem::{Blackout, DirectionStats, Impairment, Netem, NetemConfig};
+use phil_net::latency::stop;
+use phil_net::netem::{Blackout, DirectionStats, Impairment, Netem, NetemConfig};
 
 #[derive(Parser, Debug)]
 #[command(

@@ -545,7 +545,7 @@ impl<'a> Receiver<'a> {
         // The recent RTTs only: the line must stay cheap in a long run.
         let tail = self.rtts_seen.len().saturating_sub(5000);
         let mut rtts = self.rtts_seen[tail..].to_vec();
-        let p50 = crate::stats::percentile(&mut rtts, 50.0);
+        let p50 = phil_tools_common::stats::percentile(&mut rtts, 50.0);
         let lost = sent.saturating_sub(self.answered);
         let offset = match self.clock.estimate() {
             Some(e) if self.clock.is_synced() => {

@@ -297,7 +297,7 @@ impl ShiftedService {
         shift_s: Option<i64>,
     ) -> Result<ShiftedService> {
         let config_path = std::env::temp_dir().join(format!("phil-{instance}.toml"));
-        let toml = crate::coproc_process::loopback_config(instance, team, port, "");
+        let toml = phil_tools::coproc_process::loopback_config(instance, team, port, "");
         std::fs::File::create(&config_path)
             .and_then(|mut f| f.write_all(toml.as_bytes()))
             .with_context(|| format!("writing {}", config_path.display()))?;

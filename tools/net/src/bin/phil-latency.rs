@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
-use phil_tools::latency::{self, DEFAULT_PROBE_BYTES, ProbeOptions, Responder, SimulatedClock};
+use phil_net::latency::{self, DEFAULT_PROBE_BYTES, ProbeOptions, Responder, SimulatedClock};
 use phil_wire::{TeamKey, frc};
 
 #[derive(Parser, Debug)]

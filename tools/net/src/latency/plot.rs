@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use anyhow::{Result, anyhow};
-use plotters::coord::Shift;
-use plotters::prelude::*;
+use phil_tools_common::plotters::coord::Shift;
+use phil_tools_common::plotters::prelude::*;
 
 use super::prober::Run;
 use super::report::Summary;
@@ -14,12 +14,12 @@ use super::report::Summary;
 const MAX_POINTS: usize = 20_000;
 
 pub fn plot(run: &Run, summary: &Summary, path: &Path) -> Result<()> {
-    crate::plot_file::write(&LatencyFigure(run, summary), path, (1100, 900))
+    phil_tools_common::plot_file::write(&LatencyFigure(run, summary), path, (1100, 900))
 }
 
 struct LatencyFigure<'a>(&'a Run, &'a Summary);
 
-impl crate::plot_file::Figure for LatencyFigure<'_> {
+impl phil_tools_common::plot_file::Figure for LatencyFigure<'_> {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
     where
         DB::ErrorType: 'static,

@@ -7,14 +7,11 @@
 //! - [`responder`]: `--serve`, answering exactly as the gateway does;
 //! - [`report`]: RTT percentiles, jitter, loss, duplicates, reordering, the clock offset with
 //!   its uncertainty and drift, as a table, JSON or CSV; [`plot`]: the picture;
-//! - [`process`]: finding and starting the tool binaries (tests, benchmarks), including in a
-//!   time namespace with a shifted `CLOCK_MONOTONIC`;
 //! - [`stop`]: Ctrl-C / SIGTERM as a flag.
 
 pub mod plot;
 pub mod probe;
 pub mod prober;
-pub mod process;
 pub mod report;
 pub mod responder;
 pub mod stop;

@@ -4,18 +4,18 @@
 use std::path::Path;
 
 use anyhow::{Result, anyhow};
-use plotters::coord::Shift;
-use plotters::prelude::*;
+use phil_tools_common::plotters::coord::Shift;
+use phil_tools_common::plotters::prelude::*;
 
 use super::Report;
 
 pub fn plot(report: &Report, path: &Path) -> Result<()> {
-    crate::plot_file::write(&TrajectoryFigure(report), path, (1100, 1400))
+    phil_tools_common::plot_file::write(&TrajectoryFigure(report), path, (1100, 1400))
 }
 
 struct TrajectoryFigure<'a>(&'a Report);
 
-impl crate::plot_file::Figure for TrajectoryFigure<'_> {
+impl phil_tools_common::plot_file::Figure for TrajectoryFigure<'_> {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
     where
         DB::ErrorType: 'static,
