@@ -23,11 +23,16 @@
 
 use crate::messages::{Kind, Message};
 
+/// The first two bytes of every phil datagram.
 pub const MAGIC: [u8; 2] = *b"PH";
+/// The header version this build speaks; a datagram with another is rejected
+/// ([`Reject::BadVersion`]). Raised whenever the header or a message's encoding changes.
 pub const PROTOCOL_VERSION: u8 = 3;
 /// Datagrams stay under a typical path MTU, fragment-free on the robot network.
 pub const MAX_DATAGRAM_BYTES: usize = 1200;
+/// Size of the fixed header (see the module docs' layout).
 pub const HEADER_BYTES: usize = 14;
+/// Size of the CRC-32 after the body.
 pub const CRC_BYTES: usize = 4;
 /// The team-key MAC, when there is one.
 pub const MAC_BYTES: usize = 32;
@@ -68,10 +73,15 @@ const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 /// The fixed datagram header.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Header {
+    /// Protocol version; senders write [`PROTOCOL_VERSION`].
     pub version: u8,
+    /// What the body carries (without the MAC bit).
     pub kind: Kind,
+    /// The sender's FRC team number.
     pub team: u16,
+    /// Random id the sender chose when it started: a new one means a restarted sender.
     pub session_id: u32,
+    /// Datagram counter within the session, +1 per datagram.
     pub seq: u32,
 }
 
@@ -103,7 +113,9 @@ pub enum Reject {
 }
 
 impl Reject {
+    /// Number of reasons: the length of every per-reason array.
     pub const COUNT: usize = 10;
+    /// Every reason, in discriminant order (`ALL[r as usize] == r`).
     pub const ALL: [Reject; Reject::COUNT] = [
         Reject::Truncated,
         Reject::Oversized,
@@ -117,6 +129,7 @@ impl Reject {
         Reject::Unauthenticated,
     ];
 
+    /// The reason in snake_case, as `Display` prints it.
     pub fn name(self) -> &'static str {
         match self {
             Reject::Truncated => "truncated",
@@ -142,17 +155,23 @@ impl core::fmt::Display for Reject {
 /// Rejections counted by reason.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct RejectCounters {
+    /// Rejections per reason, indexed by `Reject as usize`.
     pub by_reason: [u32; Reject::COUNT],
 }
 
 impl RejectCounters {
+    /// Counts one rejection (saturating).
     pub fn record(&mut self, reason: Reject) {
         let c = &mut self.by_reason[reason as usize];
         *c = c.saturating_add(1);
     }
+
+    /// Rejections for `reason` so far.
     pub fn get(&self, reason: Reject) -> u32 {
         self.by_reason[reason as usize]
     }
+
+    /// Rejections for all reasons together.
     pub fn total(&self) -> u64 {
         self.by_reason.iter().map(|&c| c as u64).sum()
     }
@@ -225,10 +244,12 @@ impl<'a> DatagramWriter<'a> {
         self.len
     }
 
+    /// Messages pushed so far.
     pub fn message_count(&self) -> usize {
         self.messages
     }
 
+    /// No message pushed yet.
     pub fn is_empty(&self) -> bool {
         self.messages == 0
     }
@@ -298,6 +319,7 @@ pub fn encode_one_keyed<'a>(
 /// A validated datagram, borrowing the received bytes.
 #[derive(Clone, Copy, Debug)]
 pub struct Datagram<'a> {
+    /// The header as received (its `kind` without the MAC bit).
     pub header: Header,
     body: &'a [u8],
 }
@@ -337,7 +359,9 @@ impl Iterator for Messages<'_> {
 /// Which team's datagrams to accept.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum TeamFilter {
+    /// Any team number (a gateway configured with team 0, tools that listen to any robot).
     Any,
+    /// Only this team number's; others are [`Reject::WrongTeam`].
     Only(u16),
 }
 

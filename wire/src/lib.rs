@@ -12,6 +12,7 @@
 //!
 //! `no_std` and allocation-free, so the roboRIO client can encode in its hot path.
 #![no_std]
+#![warn(missing_docs)]
 
 pub mod frame;
 pub mod frc;

@@ -28,17 +28,22 @@ pub enum Clock {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct Stamp {
+    /// Microseconds on `clock`.
     pub t_us: u64,
+    /// The clock `t_us` is on.
     pub clock: Clock,
 }
 
 impl Stamp {
+    /// `t_us` on the robot clock.
     pub const fn robot(t_us: u64) -> Self {
         Self {
             t_us,
             clock: Clock::Robot,
         }
     }
+
+    /// `t_us` on the co-processor clock.
     pub const fn coproc(t_us: u64) -> Self {
         Self {
             t_us,
@@ -52,15 +57,21 @@ impl Stamp {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct Pose2d {
+    /// Field x, metres (along the field, away from the blue-alliance origin).
     pub x_m: f64,
+    /// Field y, metres (to the left of +x).
     pub y_m: f64,
+    /// Heading, counter-clockwise from the field's +x, radians.
     pub yaw_rad: f64,
 }
 
 impl Pose2d {
+    /// A pose from its field coordinates (metres) and heading (radians).
     pub const fn new(x_m: f64, y_m: f64, yaw_rad: f64) -> Self {
         Self { x_m, y_m, yaw_rad }
     }
+
+    /// True when x, y and yaw are all finite (no NaN or infinity).
     pub fn is_finite(&self) -> bool {
         self.x_m.is_finite() && self.y_m.is_finite() && self.yaw_rad.is_finite()
     }
@@ -68,9 +79,13 @@ impl Pose2d {
 
 /// Bits of [`ImuSample::valid`]: which readings the IMU actually provided.
 pub mod imu_valid {
+    /// [`super::ImuSample::yaw_rad`] is present.
     pub const YAW: u8 = 1 << 0;
+    /// [`super::ImuSample::rate_rad_s`] is present.
     pub const RATE: u8 = 1 << 1;
+    /// [`super::ImuSample::accel_m_s2`] is present.
     pub const ACCEL: u8 = 1 << 2;
+    /// [`super::ImuSample::temperature_c`] is present.
     pub const TEMPERATURE: u8 = 1 << 3;
 }
 
@@ -90,10 +105,12 @@ pub struct ImuSample {
     pub rate_rad_s: [f64; 3],
     /// Specific force along robot x, y, z, including gravity (a still, level robot reads +9.81 z).
     pub accel_m_s2: [f64; 3],
+    /// IMU temperature, °C.
     pub temperature_c: f64,
 }
 
 impl ImuSample {
+    /// True when `bit`, an [`imu_valid`] bit, is set in `valid`.
     pub fn has(&self, bit: u8) -> bool {
         self.valid & bit != 0
     }
@@ -115,9 +132,11 @@ pub const MAX_MODULES: usize = 4;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct ModuleState {
+    /// Wheel distance driven since the encoder's zero, metres, signed (forward positive).
     pub distance_m: f64,
     /// Module angle, robot frame, CCW positive (mecanum: the roller's effective drive direction).
     pub angle_rad: f64,
+    /// Wheel speed along `angle_rad`, m/s, signed.
     pub speed_mps: f64,
 }
 
@@ -128,21 +147,30 @@ pub struct ModuleState {
 pub enum DriveReading {
     /// Differential ("tank") drive: integrated wheel distances and wheel velocities.
     Differential {
+        /// Left wheels' distance driven since the encoder's zero, metres, forward positive.
         left_m: f64,
+        /// Right wheels' distance driven since the encoder's zero, metres, forward positive.
         right_m: f64,
+        /// Left wheels' speed, m/s, forward positive.
         left_mps: f64,
+        /// Right wheels' speed, m/s, forward positive.
         right_mps: f64,
     },
     /// Swerve or mecanum module states; `count` of `modules` are used, in the order of the
     /// module positions in the co-processor's config.
     Modules {
+        /// How many entries of `modules` are used (at most [`MAX_MODULES`]).
         count: u8,
+        /// The module states; entries from `count` on are ignored.
         modules: [ModuleState; MAX_MODULES],
     },
     /// Robot-relative chassis speeds (WPILib `ChassisSpeeds`).
     ChassisSpeeds {
+        /// Forward speed, robot frame, m/s.
         vx_mps: f64,
+        /// Leftward speed, robot frame, m/s.
         vy_mps: f64,
+        /// Yaw rate, CCW positive, rad/s.
         omega_rad_s: f64,
     },
 }
@@ -162,11 +190,15 @@ impl Default for DriveReading {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct DriveSample {
+    /// When the drivetrain was read.
     pub stamp: Stamp,
+    /// What it read.
     pub reading: DriveReading,
 }
 
 impl DriveSample {
+    /// True when every value in use is finite and a module reading has at most
+    /// [`MAX_MODULES`] modules.
     pub fn is_finite(&self) -> bool {
         match self.reading {
             DriveReading::Differential {
@@ -199,7 +231,9 @@ impl DriveSample {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct SetPose {
+    /// The instant the robot was at `pose`.
     pub stamp: Stamp,
+    /// Where it was, field frame.
     pub pose: Pose2d,
 }
 
@@ -224,6 +258,7 @@ pub struct VisionFix {
 }
 
 impl VisionFix {
+    /// True when the pose, the covariance and the ambiguity are all finite.
     pub fn is_finite(&self) -> bool {
         self.pose.is_finite()
             && self.covariance.iter().all(|v| v.is_finite())
@@ -238,16 +273,21 @@ impl VisionFix {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct ClockReport {
+    /// Co-processor clock minus robot clock, µs, at the time the report was made.
     pub offset_us: i64,
+    /// About one standard deviation of `offset_us`, µs (`u32::MAX` with no estimate yet).
     pub uncertainty_us: u32,
     /// The co-processor session this estimate was made against (see [`TimeSyncReply`]).
     pub server_session: u32,
+    /// The client has enough exchanges to trust `offset_us`; until then the gateway drops the
+    /// samples the report comes with.
     pub synced: bool,
 }
 
 /// Time-sync request (Cristian / NTP style two-way exchange).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimeSyncRequest {
+    /// The client's counter for this exchange (+1 per request), echoed in the reply.
     pub exchange: u32,
     /// Client send time, robot clock ("t1").
     pub t1_robot_us: u64,
@@ -256,7 +296,9 @@ pub struct TimeSyncRequest {
 /// Time-sync reply: the request's fields echoed, plus the server's receive and send times.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimeSyncReply {
+    /// [`TimeSyncRequest::exchange`], echoed.
     pub exchange: u32,
+    /// [`TimeSyncRequest::t1_robot_us`], echoed (robot clock).
     pub t1_robot_us: u64,
     /// Server receive time, co-processor clock ("t2").
     pub t2_coproc_us: u64,
@@ -281,12 +323,15 @@ pub mod pose_flags {
 pub struct PoseEstimate {
     /// The instant the pose describes (the measurement time of the newest input it contains).
     pub stamp: Stamp,
+    /// The fused field pose at `stamp`.
     pub pose: Pose2d,
     /// Row-major 3×3 covariance of (x_m, y_m, yaw_rad).
     pub covariance: [f64; 9],
-    /// Field-frame velocity.
+    /// Field-frame velocity along x, m/s.
     pub vx_mps: f64,
+    /// Field-frame velocity along y, m/s.
     pub vy_mps: f64,
+    /// Yaw rate, CCW positive, rad/s.
     pub omega_rad_s: f64,
     /// When the fusion process published it, co-processor clock.
     pub published_coproc_us: u64,
@@ -296,11 +341,14 @@ pub struct PoseEstimate {
     /// starts. A restarted fusion counts `seq` from 0 again; a new epoch tells the client to
     /// take its poses at once rather than as stale reordered ones.
     pub fusion_epoch: u32,
+    /// [`pose_flags`] bits.
     pub flags: u8,
 }
 
 /// Bits of [`ServiceHealth::flags`].
 pub mod health_flags {
+    /// The robot's newest [`super::ClockReport`] says it is synced, so the gateway takes its
+    /// samples.
     pub const CLIENT_CLOCK_SYNCED: u8 = 1 << 0;
     /// The gateway holds the co-processor's CPUs out of deep idle while the robot streams.
     pub const CPUS_HELD_AWAKE: u8 = 1 << 1;
@@ -311,9 +359,13 @@ pub mod health_flags {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct ServiceHealth {
+    /// When the gateway made the report, co-processor clock.
     pub stamp: Stamp,
+    /// Milliseconds since the service (its supervisor) started, across child restarts.
     pub uptime_ms: u64,
+    /// Datagrams the gateway received, accepted or not.
     pub datagrams_in: u64,
+    /// Samples (IMU, drive, SetPose, vision) in accepted datagrams, whatever became of them.
     pub samples_in: u64,
     /// Datagrams rejected, per [`crate::Reject`] reason (indexed by `Reject as usize`).
     pub rejected: [u32; crate::Reject::COUNT],
@@ -321,7 +373,9 @@ pub struct ServiceHealth {
     pub samples_rejected: u32,
     /// Samples dropped because the client's clock was not yet synced.
     pub samples_unsynced: u32,
+    /// Child processes the supervisor has restarted since the service started.
     pub process_restarts: u32,
+    /// [`health_flags`] bits.
     pub flags: u8,
     /// Fusion's newest totals (all zero until fusion has published them).
     pub fusion: FusionCounters,
@@ -337,8 +391,11 @@ pub struct ServiceHealth {
 pub struct FusionCounters {
     /// When published, co-processor clock.
     pub published_coproc_us: u64,
+    /// Drive samples fusion took off iceoryx2.
     pub drive_received: u64,
+    /// Camera fixes fusion took off iceoryx2 (the camera process's and the robot's).
     pub vision_received: u64,
+    /// Camera fixes the filter applied.
     pub vision_accepted: u64,
     /// Camera fixes gated out (inconsistent with the estimate or the other cameras).
     pub vision_rejected: u64,
@@ -386,12 +443,17 @@ impl FusionCounters {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct ClientEndpoint {
+    /// The team number in the client's datagrams.
     pub team: u16,
+    /// The client's datagram session id ([`crate::Header::session_id`]).
     pub session_id: u32,
     /// IPv4 in the first 4 bytes when `is_ipv6` is false.
     pub ip: [u8; 16],
+    /// `ip` holds all 16 bytes of an IPv6 address.
     pub is_ipv6: bool,
+    /// UDP source port.
     pub port: u16,
+    /// When the gateway last received a datagram from it, co-processor clock.
     pub last_seen: Stamp,
 }
 
@@ -441,14 +503,23 @@ impl ClientEndpoint {
 /// One message inside a datagram. A datagram batches several of them.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {
+    /// Robot → co-processor, in [`Kind::Samples`].
     Imu(ImuSample),
+    /// Robot → co-processor, in [`Kind::Samples`].
     Drive(DriveSample),
+    /// Robot → co-processor, in [`Kind::Samples`].
     SetPose(SetPose),
+    /// Robot → co-processor, in [`Kind::Samples`]: a fix from a camera the robot runs itself.
     Vision(VisionFix),
+    /// Robot → co-processor, first in every [`Kind::Samples`] datagram.
     Clock(ClockReport),
+    /// Robot → co-processor.
     TimeSyncRequest(TimeSyncRequest),
+    /// Co-processor → robot.
     TimeSyncReply(TimeSyncReply),
+    /// Co-processor → robot.
     Pose(PoseEstimate),
+    /// Co-processor → robot.
     Health(ServiceHealth),
 }
 
@@ -475,7 +546,9 @@ impl Message {
 pub enum Kind {
     /// Robot → co-processor: sensor samples, pose resets and the clock report.
     Samples = 1,
+    /// Robot → co-processor: one [`TimeSyncRequest`].
     TimeSyncRequest = 2,
+    /// Co-processor → robot: one [`TimeSyncReply`].
     TimeSyncReply = 3,
     /// Co-processor → robot: fused poses.
     Pose = 4,
@@ -484,6 +557,7 @@ pub enum Kind {
 }
 
 impl Kind {
+    /// The kind whose header byte is `v` (the MAC bit already cleared), if any.
     pub fn from_u8(v: u8) -> Option<Kind> {
         Some(match v {
             1 => Kind::Samples,
