@@ -50,15 +50,19 @@ pub const STEP_MARGIN_US: f64 = 100.0;
 /// What [`ClockSync::add_exchange`] did with an exchange.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SyncEvent {
+    /// Added to the history; the estimate was refitted.
     Accepted,
     /// The old estimate was discarded; the estimate now starts from this exchange (and, for a
     /// clock step, the ones that confirmed it).
     Reset {
+        /// Why the old estimate was discarded.
         reason: ResetReason,
     },
+    /// Not used; the estimate is unchanged.
     Rejected(SyncReject),
 }
 
+/// Why [`ClockSync`] discarded its estimate ([`SyncEvent::Reset`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ResetReason {
     /// The remote reported a different session id: it restarted, its clock is another clock.
@@ -67,6 +71,7 @@ pub enum ResetReason {
     ClockStep,
 }
 
+/// Why an exchange was not used ([`SyncEvent::Rejected`], [`Exchange::new`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SyncReject {
     /// t4 < t1, t3 < t2, or the remote held the request longer than the whole round trip.
@@ -95,6 +100,7 @@ pub struct OffsetEstimate {
     pub best_rtt_us: f64,
     /// Exchanges the estimate was computed from.
     pub samples: usize,
+    /// The remote session the exchanges came from ([`phil_wire::TimeSyncReply::server_session`]).
     pub server_session: u32,
 }
 
@@ -203,6 +209,7 @@ impl Default for ClockSync {
 }
 
 impl ClockSync {
+    /// An estimator with no history: no estimate, not synced.
     pub fn new() -> Self {
         Self {
             ring: [Exchange::default(); RING_LEN],
@@ -341,10 +348,12 @@ impl ClockSync {
         self.estimate.map(|e| e.offset_at(t_local_us))
     }
 
+    /// [`OffsetEstimate::local_to_remote`] with the current estimate; `None` without one.
     pub fn local_to_remote(&self, t_local_us: u64) -> Option<u64> {
         self.estimate.and_then(|e| e.local_to_remote(t_local_us))
     }
 
+    /// [`OffsetEstimate::remote_to_local`] with the current estimate; `None` without one.
     pub fn remote_to_local(&self, t_remote_us: u64) -> Option<u64> {
         self.estimate.and_then(|e| e.remote_to_local(t_remote_us))
     }
@@ -374,6 +383,7 @@ impl ClockSync {
         self.len
     }
 
+    /// No exchange held yet (a reset keeps the exchange that caused it).
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }

@@ -13,6 +13,7 @@ pub const MAX_QUEUE_CAPACITY: usize = 1 << 16;
 /// How to reach the co-processor. Start from [`Config::for_team`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Config {
+    /// FRC team number, written in every datagram; the co-processor drops other teams'.
     pub team: u16,
     /// The co-processor gateway (default `10.TE.AM.11:5808`).
     pub coproc: SocketAddr,

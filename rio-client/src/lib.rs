@@ -40,6 +40,8 @@
 //! Portability (the roboRIO's 32-bit ARM, aarch64 co-processors and the SystemCore): what was
 //! checked on each target, and how to repeat it, is in `rio-client/PORTABILITY.md`.
 
+#![warn(missing_docs)]
+
 pub mod clock_sync;
 mod config;
 mod io;
@@ -105,6 +107,7 @@ pub enum FeedOutcome {
 /// The newest fused pose, with its time moved onto the robot clock.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct FusedPose {
+    /// The fused field pose at `t_robot_us`.
     pub pose: Pose2d,
     /// Row-major 3×3 covariance of (x_m, y_m, yaw_rad).
     pub covariance: [f64; 9],
@@ -113,9 +116,11 @@ pub struct FusedPose {
     pub t_robot_us: u64,
     /// `now − t_robot_us` when [`Client::latest_pose`] returned it.
     pub age_us: u64,
-    /// Field-frame velocity.
+    /// Field-frame velocity along x, m/s.
     pub vx_mps: f64,
+    /// Field-frame velocity along y, m/s.
     pub vy_mps: f64,
+    /// Yaw rate, CCW positive, rad/s.
     pub omega_rad_s: f64,
     /// The fusion process's pose counter.
     pub seq: u32,
@@ -139,6 +144,8 @@ pub struct Status {
     pub offset_us: i64,
     /// About one standard deviation of `offset_us` (`u32::MAX` before any exchange).
     pub offset_uncertainty_us: u32,
+    /// Co-processor clock rate relative to the robot clock, parts per million (0 until
+    /// fitted).
     pub drift_ppm: f64,
     /// Best round trip among recent sync exchanges.
     pub rtt_us: Option<u32>,
@@ -155,6 +162,7 @@ pub struct Status {
     /// Failed sends (network unreachable, cable out, socket buffer full). An absent co-processor
     /// is not a send error for UDP: watch `connected`.
     pub send_errors: u64,
+    /// Poses taken as the newest (reordered and duplicate ones excluded).
     pub poses_received: u64,
     /// Gaps in `PoseEstimate::seq`: poses the co-processor published that never arrived.
     pub poses_lost: u64,
@@ -311,6 +319,8 @@ impl Client {
         })
     }
 
+    /// Connection, clock sync and counters now. Reads atomics only; never waits on the I/O
+    /// threads.
     pub fn status(&self) -> Status {
         let now = monotonic_us();
         let s = &*self.shared;
@@ -368,6 +378,7 @@ impl Client {
         self.shared.session_id
     }
 
+    /// The configuration the client was started with.
     pub fn config(&self) -> &Config {
         &self.config
     }

@@ -14,6 +14,7 @@ pub struct ImuReading {
     pub rate_rad_s: Option<[f64; 3]>,
     /// Specific force along robot x, y, z, including gravity.
     pub accel_m_s2: Option<[f64; 3]>,
+    /// IMU temperature, °C.
     pub temperature_c: Option<f64>,
 }
 
