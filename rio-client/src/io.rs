@@ -3,7 +3,8 @@
 //! - `feed` pushes its samples on a lock-free queue and unparks the sender thread: an atomic
 //!   swap, plus one futex wake if the sender was asleep. The sender packs the queue into
 //!   `Samples` datagrams, each led by the current clock report, and sends time-sync requests on
-//!   their schedule. It sleeps whenever the queue is empty; there is no poll period.
+//!   their schedule. Until the next request is due it sleeps whenever the queue is empty or the
+//!   clock is not synced (samples wait in the queue until it is); there is no poll period.
 //! - The receiver blocks in `recv_from` (with a short timeout, so shutdown is prompt), stamps t4
 //!   right after it returns, and handles sync replies, poses and health.
 //!

@@ -25,8 +25,8 @@ use crate::messages::{Kind, Message};
 
 /// The first two bytes of every phil datagram.
 pub const MAGIC: [u8; 2] = *b"PH";
-/// The header version this build speaks; a datagram with another is rejected
-/// ([`Reject::BadVersion`]). Raised whenever the header or a message's encoding changes.
+/// The protocol version this build speaks; a datagram with another is rejected
+/// ([`Reject::BadVersion`]), so both sides must run builds of the same version.
 pub const PROTOCOL_VERSION: u8 = 3;
 /// Datagrams stay under a typical path MTU, fragment-free on the robot network.
 pub const MAX_DATAGRAM_BYTES: usize = 1200;
