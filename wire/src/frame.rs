@@ -75,7 +75,8 @@ const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 pub struct Header {
     /// Protocol version; senders write [`PROTOCOL_VERSION`].
     pub version: u8,
-    /// What the body carries (without the MAC bit).
+    /// What the body carries. On the wire, bit 7 of this byte marks a keyed datagram; it is not
+    /// part of the kind.
     pub kind: Kind,
     /// The sender's FRC team number.
     pub team: u16,
@@ -319,7 +320,7 @@ pub fn encode_one_keyed<'a>(
 /// A validated datagram, borrowing the received bytes.
 #[derive(Clone, Copy, Debug)]
 pub struct Datagram<'a> {
-    /// The header as received (its `kind` without the MAC bit).
+    /// The validated header.
     pub header: Header,
     body: &'a [u8],
 }

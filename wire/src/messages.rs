@@ -132,7 +132,8 @@ pub const MAX_MODULES: usize = 4;
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
 pub struct ModuleState {
-    /// Wheel distance driven since the encoder's zero, metres, signed (forward positive).
+    /// Wheel distance driven since the encoder's zero, metres, signed (positive along
+    /// `angle_rad`).
     pub distance_m: f64,
     /// Module angle, robot frame, CCW positive (mecanum: the roller's effective drive direction).
     pub angle_rad: f64,
@@ -453,7 +454,8 @@ pub struct ClientEndpoint {
     pub is_ipv6: bool,
     /// UDP source port.
     pub port: u16,
-    /// When the gateway last received a datagram from it, co-processor clock.
+    /// When the gateway last received a datagram that names this client (the robot's samples; a
+    /// time-sync request only while no client is known), co-processor clock.
     pub last_seen: Stamp,
 }
 
