@@ -19,8 +19,8 @@ pub struct Config {
     pub coproc: SocketAddr,
     /// Local address to bind (default `0.0.0.0:0`: any interface, any port).
     pub bind: SocketAddr,
-    /// Samples held while another robot thread is sending (see the crate docs); the oldest are
-    /// dropped beyond this (default 512).
+    /// Samples the queue holds for the sender thread (see the crate docs), also while the clock
+    /// is not synced; the oldest are dropped beyond this (default 512).
     pub queue_capacity: usize,
     /// Time-sync request period once synced (default 100 ms). Until synced (at start, after a
     /// reset) requests go out every 10 ms (or this, if shorter) while the co-processor answers,

@@ -25,11 +25,12 @@
 //! - the sender packs the queue into `Samples` datagrams, each starting with the current
 //!   [`phil_wire::ClockReport`], and sends them with non-blocking `sendto`s (`MSG_DONTWAIT`).
 //!   UDP to an absent host returns at once, and a full socket buffer is a counted send error,
-//!   not a wait. It also sends the time-sync requests (every 10 ms until synced, then every
-//!   [`Config::sync_interval`], two at a time so one finds the co-processor awake). Until the
-//!   clock is synced (at start, and after the co-processor restarts) samples wait in the queue:
-//!   the gateway could not put them on its clock and would drop them, a `set_pose` among them.
-//!   It sleeps whenever the queue is empty or the clock is not synced;
+//!   not a wait. It also sends the time-sync requests (every 10 ms until synced while the
+//!   co-processor answers, otherwise every [`Config::sync_interval`], two at a time so one finds
+//!   the co-processor awake). Until the clock is synced (at start, and after the co-processor
+//!   restarts) samples wait in the queue: the gateway could not put them on its clock and would
+//!   drop them, a `set_pose` among them. It sleeps whenever the queue is empty or the clock is
+//!   not synced;
 //! - the receiver stamps each datagram's arrival, feeds sync replies to [`clock_sync::ClockSync`],
 //!   and publishes poses and health for [`Client::latest_pose`] and [`Client::status`].
 //!
@@ -92,10 +93,10 @@ pub fn monotonic_us() -> u64 {
 /// What became of a [`Client::feed`] or [`Client::set_pose`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FeedOutcome {
-    /// Handed to the network (or to the robot thread sending at that moment).
+    /// On the queue; the sender thread sends it at once, or once the clock is synced.
     Queued,
-    /// Queued, but the queue was full, so the oldest samples were dropped (and counted): many
-    /// threads are feeding faster than one can send.
+    /// Queued, but the queue was full, so the oldest samples were dropped (and counted): the
+    /// feeds outpace the sender thread, or the clock has been unsynced long enough to fill it.
     QueueFullDroppedOldest,
     /// At least one reading was refused (non-finite values, a timestamp not on the robot clock,
     /// nothing to feed); it is counted in
