@@ -58,7 +58,8 @@ pub enum SyncEvent {
         /// Why the old estimate was discarded.
         reason: ResetReason,
     },
-    /// Not used; the estimate is unchanged.
+    /// Not added to the history and the estimate is unchanged (an
+    /// [`SyncReject::Inconsistent`] one is held as evidence of a clock step).
     Rejected(SyncReject),
 }
 

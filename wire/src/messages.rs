@@ -288,7 +288,8 @@ pub struct ClockReport {
 /// Time-sync request (Cristian / NTP style two-way exchange).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TimeSyncRequest {
-    /// The client's counter for this exchange (+1 per request), echoed in the reply.
+    /// The requester's id for this exchange (the client counts +1 per request), echoed in the
+    /// reply so the two can be matched.
     pub exchange: u32,
     /// Client send time, robot clock ("t1").
     pub t1_robot_us: u64,
@@ -548,9 +549,10 @@ impl Message {
 pub enum Kind {
     /// Robot → co-processor: sensor samples, pose resets and the clock report.
     Samples = 1,
-    /// Robot → co-processor: one [`TimeSyncRequest`].
+    /// Robot (or `phil-latency`) → co-processor: [`TimeSyncRequest`]s, one per datagram from
+    /// the client; each is answered with its own reply datagram.
     TimeSyncRequest = 2,
-    /// Co-processor → robot: one [`TimeSyncReply`].
+    /// Co-processor → robot: one [`TimeSyncReply`] per datagram.
     TimeSyncReply = 3,
     /// Co-processor → robot: fused poses.
     Pose = 4,
