@@ -13,13 +13,14 @@ pub const MAX_QUEUE_CAPACITY: usize = 1 << 16;
 /// How to reach the co-processor. Start from [`Config::for_team`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Config {
+    /// FRC team number, written in every datagram; the co-processor drops other teams'.
     pub team: u16,
     /// The co-processor gateway (default `10.TE.AM.11:5808`).
     pub coproc: SocketAddr,
     /// Local address to bind (default `0.0.0.0:0`: any interface, any port).
     pub bind: SocketAddr,
-    /// Samples held while another robot thread is sending (see the crate docs); the oldest are
-    /// dropped beyond this (default 512).
+    /// Samples the queue holds for the sender thread (see the crate docs), also while the clock
+    /// is not synced; the oldest are dropped beyond this (default 512).
     pub queue_capacity: usize,
     /// Time-sync request period once synced (default 100 ms). Until synced (at start, after a
     /// reset) requests go out every 10 ms (or this, if shorter) while the co-processor answers,
