@@ -12,9 +12,9 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use phil_tests::spawn_udp_echo;
-use phil_tests::process::{ShiftedService, find_binary};
 use phil_net::latency::{self, ProbeOptions, Responder, SimulatedClock};
+use phil_tests::service::CoprocService;
+use phil_tests::spawn_udp_echo;
 use phil_tools_common::stats::percentile;
 
 const ROUND_TRIPS: u32 = 2000;
@@ -165,11 +165,9 @@ fn probe(target: std::net::SocketAddr, size: usize, count: u32) -> latency::Run 
     latency::run(&o, &AtomicBool::new(false)).expect("probe run")
 }
 
-fn start_gateway() -> anyhow::Result<ShiftedService> {
-    let coproc = find_binary("phil-coproc", "PHIL_COPROC_BIN")?;
+fn start_gateway() -> anyhow::Result<CoprocService> {
     let port = UdpSocket::bind("127.0.0.1:0")?.local_addr()?.port();
-    let service = ShiftedService::start(
-        &coproc,
+    let service = phil_tests::start_shifted_service(
         &format!("bench-latency-{}", std::process::id()),
         0,
         port,

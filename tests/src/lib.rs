@@ -1,13 +1,28 @@
-//! Helpers for phil's end-to-end tests: start the real service, find its processes, drive a
-//! real client against it.
+//! phil's end-to-end test harness, in the spirit of ripgrep's `testutil`: the real service, real
+//! child processes, real sockets. Every process-level test in the workspace lives in this
+//! crate's `tests/` and uses these helpers; library tests stay beside their crates.
+//!
+//! - [`service`]: the co-processor service ([`Service`] for tests of the service itself; the
+//!   [`start_service`] family for tests driving it through the real client);
+//! - [`process`]: other child processes (the tools, in a shifted clock if asked), and `/proc`;
+//! - [`raw`]: a robot that speaks raw datagrams;
+//! - [`wait`]: polling until something holds;
+//! - here: the real client against a service ([`start_client`], [`drive_straight`],
+//!   [`wait_until_serving`]).
 
 pub mod process;
+pub mod raw;
+pub mod service;
+pub mod wait;
 
 use std::time::{Duration, Instant};
 
 use phil_rio::{Client, Config, ImuReading};
-use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
 use phil_wire::DriveReading;
+
+pub use process::{alive, role_children};
+pub use service::{CoprocService, Service, ServiceOptions, coproc_bin, free_udp_port};
+pub use wait::{wait_for, wait_for_some};
 
 pub const TEAM: u16 = 9999;
 
@@ -23,11 +38,24 @@ pub fn start_dead_reckoning_service(prefix: &str) -> CoprocService {
 }
 
 fn start_service_with(prefix: &str, extra_toml: &str) -> CoprocService {
-    let binary =
-        find_coproc_binary().expect("phil-coproc binary (run `cargo build --release` first)");
     let mut options = ServiceOptions::unique(prefix, TEAM).expect("options");
     options.extra_toml = extra_toml.into();
-    CoprocService::start(&binary, options).expect("start phil-coproc")
+    CoprocService::start(&coproc_bin(), options).expect("start phil-coproc")
+}
+
+/// A service instance (`instance`, `team`, loopback `port`) whose `CLOCK_MONOTONIC` runs
+/// `shift_s` seconds away from ours ([`ServiceOptions::monotonic_shift_s`]); `None`: unshifted.
+pub fn start_shifted_service(
+    instance: &str,
+    team: u16,
+    port: u16,
+    shift_s: Option<i64>,
+) -> anyhow::Result<CoprocService> {
+    let mut options = ServiceOptions::new(instance, team, port);
+    options.monotonic_shift_s = shift_s;
+    // A clock-shifted service's log is noise in these tests' output, as a ToolProcess's is.
+    options.stderr_file = Some("/dev/null".into());
+    CoprocService::start(&coproc_bin(), options)
 }
 
 pub fn start_client(service: &CoprocService) -> Client {
@@ -37,18 +65,6 @@ pub fn start_client(service: &CoprocService) -> Client {
             .with_coproc(service.addr),
     )
     .expect("client")
-}
-
-/// Waits until `cond` holds, polling; false on timeout.
-pub fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if cond() {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    cond()
 }
 
 /// A robot driving straight along +x at `speed_mps`, fed at 100 Hz for `ticks` ticks starting at
@@ -75,19 +91,6 @@ pub fn drive_straight(client: &Client, start_m: f64, speed_mps: f64, ticks: u32)
     d
 }
 
-/// Direct children of `pid` with their command lines (from /proc).
-pub fn children_of(pid: u32) -> Vec<(u32, String)> {
-    process::children_of(pid)
-        .into_iter()
-        .map(|child| {
-            let cmd = std::fs::read(format!("/proc/{child}/cmdline"))
-                .map(|b| String::from_utf8_lossy(&b).replace('\0', " "))
-                .unwrap_or_default();
-            (child, cmd)
-        })
-        .collect()
-}
-
 /// A bare UDP echo server on loopback (std sockets, one blocking thread): the reference the
 /// latency benchmarks compare phil with. A 1-byte datagram `0xFF` stops it.
 pub fn spawn_udp_echo() -> std::net::SocketAddr {
@@ -105,25 +108,12 @@ pub fn spawn_udp_echo() -> std::net::SocketAddr {
     addr
 }
 
-/// The pid of the service's child process running `role` (gateway, fusion, publish).
+/// The pid of the service's child process running `role` (gateway, fusion, publish, camera).
 pub fn role_pid(service: &CoprocService, role: &str) -> Option<u32> {
-    let sup = service.pid()?;
-    children_of(sup)
+    role_children(service.pid()?)
         .into_iter()
-        .find(|(_, cmd)| cmd.split_whitespace().any(|w| w == role))
+        .find(|(_, r)| r == role)
         .map(|(pid, _)| pid)
-}
-
-/// Is the process alive (and not a zombie)?
-pub fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| {
-            let state = s
-                .rsplit_once(')')
-                .and_then(|(_, r)| r.split_whitespace().next());
-            !matches!(state, Some("Z") | Some("X"))
-        })
-        .unwrap_or(false)
 }
 
 /// Waits until the whole pipeline serves poses (time sync alone only proves the gateway is up;

@@ -3,9 +3,9 @@
 //! --monotonic S`): every phil binary reads that clock through `clock_gettime`, so the shift is
 //! a known "clock offset between two hosts" on one machine. For tests and benchmarks.
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -13,30 +13,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 
-/// Where to find a phil binary (`phil-latency`, `phil-netem`, `phil-coproc`): `$env_var` if
-/// set, else next to the running executable or its parent (test binaries live in
-/// `target/<profile>/deps`).
-pub fn find_binary(name: &str, env_var: &str) -> Result<PathBuf> {
-    if let Some(p) = std::env::var_os(env_var) {
-        return Ok(PathBuf::from(p));
-    }
-    let exe = std::env::current_exe().context("cannot locate the running executable")?;
-    let mut dir = exe.parent();
-    for _ in 0..2 {
-        if let Some(d) = dir {
-            let candidate = d.join(name);
-            if candidate.is_file() {
-                return Ok(candidate);
-            }
-            dir = d.parent();
-        }
-    }
-    bail!(
-        "{name} was not found next to {}; build it first with \
-         `cargo build --release --workspace --bins` (or set {env_var})",
-        exe.display()
-    )
-}
+pub use phil_tools::coproc_process::{children_of, find_binary};
+use phil_tools::coproc_process::{command_with_clock_shift, unshared_child};
 
 /// Why time namespaces cannot be used here, or `Ok` if they can. Needs Linux ≥ 5.6, the
 /// `unshare` tool (util-linux ≥ 2.36) and the privilege to create namespaces (root here).
@@ -85,15 +63,7 @@ impl ToolProcess {
         shift_s: Option<i64>,
         show_stderr: bool,
     ) -> Result<ToolProcess> {
-        let mut cmd = match shift_s {
-            Some(s) => {
-                let mut c = Command::new("unshare");
-                c.args(["--time", "--fork", "--monotonic", &s.to_string(), "--"])
-                    .arg(program);
-                c
-            }
-            None => Command::new(program),
-        };
+        let mut cmd = command_with_clock_shift(program, shift_s);
         cmd.args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
@@ -128,24 +98,9 @@ impl ToolProcess {
             name,
         };
         if shift_s.is_some() {
-            p.pid = p.find_grandchild(Duration::from_secs(5))?;
+            p.pid = unshared_child(&mut p.child)?;
         }
         Ok(p)
-    }
-
-    fn find_grandchild(&mut self, timeout: Duration) -> Result<u32> {
-        let parent = self.child.id();
-        let deadline = Instant::now() + timeout;
-        while Instant::now() < deadline {
-            if let Some(pid) = children_of(parent).first() {
-                return Ok(*pid);
-            }
-            if let Ok(Some(status)) = self.child.try_wait() {
-                bail!("unshare exited ({status}) before starting {}", self.name);
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
-        bail!("unshare did not start {} within {timeout:?}", self.name)
     }
 
     /// The program's pid (inside the namespace setup, the real program, not `unshare`).
@@ -251,86 +206,58 @@ impl Drop for ToolProcess {
     }
 }
 
-/// Direct children of `pid` (from /proc).
-pub fn children_of(pid: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    let Ok(dir) = std::fs::read_dir("/proc") else {
-        return out;
+/// Live (not zombie) direct children of `parent`, each with its role: the first argument of its
+/// command line (`gateway`, `fusion`, `publish`, `camera` for the service's processes).
+pub fn role_children(parent: u32) -> Vec<(u32, String)> {
+    children_of(parent)
+        .into_iter()
+        .filter(|&pid| alive(pid))
+        .map(|pid| {
+            let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let role = cmdline
+                .split(|&b| b == 0)
+                .nth(1)
+                .map(|r| String::from_utf8_lossy(r).into_owned())
+                .unwrap_or_default();
+            (pid, role)
+        })
+        .collect()
+}
+
+/// Is the process alive (and not a zombie)?
+pub fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            let state = s
+                .rsplit_once(')')
+                .and_then(|(_, r)| r.split_whitespace().next());
+            !matches!(state, Some("Z") | Some("X"))
+        })
+        .unwrap_or(false)
+}
+
+/// Sends `sig` to `pid`.
+pub fn kill(pid: u32, sig: libc::c_int) {
+    // SAFETY: plain kill(2).
+    unsafe { libc::kill(pid as libc::pid_t, sig) };
+}
+
+/// utime + stime of a process, in clock ticks ([`clock_ticks_per_s`]).
+pub fn cpu_ticks(pid: u32) -> u64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return 0;
     };
-    for entry in dir.flatten() {
-        let Some(child) = entry
-            .file_name()
-            .to_str()
-            .and_then(|s| s.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
-            continue;
-        };
-        // After the parenthesised command: state, ppid, ...
-        let ppid = stat
-            .rsplit_once(')')
-            .and_then(|(_, r)| r.split_whitespace().nth(1))
-            .and_then(|s| s.parse::<u32>().ok());
-        if ppid == Some(pid) {
-            out.push(child);
-        }
-    }
-    out
+    let rest = stat.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // After ')': state(0) ppid(1) ... utime is field 14 overall → index 11 here, stime 12.
+    let utime: u64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0);
+    let stime: u64 = f.get(12).and_then(|v| v.parse().ok()).unwrap_or(0);
+    utime + stime
 }
 
-/// The real co-processor service (`phil-coproc run`) on a loopback port, optionally with its
-/// clock shifted. The config is `coproc_process::loopback_config`'s.
-pub struct ShiftedService {
-    pub process: ToolProcess,
-    pub addr: SocketAddr,
-    config_path: PathBuf,
-}
-
-impl ShiftedService {
-    pub fn start(
-        coproc: &Path,
-        instance: &str,
-        team: u16,
-        port: u16,
-        shift_s: Option<i64>,
-    ) -> Result<ShiftedService> {
-        let config_path = std::env::temp_dir().join(format!("phil-{instance}.toml"));
-        let toml = phil_tools::coproc_process::loopback_config(instance, team, port, "");
-        std::fs::File::create(&config_path)
-            .and_then(|mut f| f.write_all(toml.as_bytes()))
-            .with_context(|| format!("writing {}", config_path.display()))?;
-        let args = vec![
-            "run".to_string(),
-            "--config".to_string(),
-            config_path.display().to_string(),
-        ];
-        let process = ToolProcess::spawn(coproc, &args, shift_s, false)?;
-        Ok(ShiftedService {
-            process,
-            addr: SocketAddr::from(([127, 0, 0, 1], port)),
-            config_path,
-        })
-    }
-
-    /// The supervisor's child running `role` (gateway, fusion, publish), by command line.
-    pub fn role_pid(&self, role: &str) -> Option<u32> {
-        children_of(self.process.pid()).into_iter().find(|pid| {
-            std::fs::read(format!("/proc/{pid}/cmdline"))
-                .map(|b| b.split(|&c| c == 0).any(|w| w == role.as_bytes()))
-                .unwrap_or(false)
-        })
-    }
-
-    pub fn stop(&mut self) {
-        self.process.stop(Duration::from_secs(5));
-    }
-}
-
-impl Drop for ShiftedService {
-    fn drop(&mut self) {
-        self.stop();
-        let _ = std::fs::remove_file(&self.config_path);
-    }
+/// The kernel's clock ticks per second (`_SC_CLK_TCK`).
+pub fn clock_ticks_per_s() -> u64 {
+    // SAFETY: sysconf has no preconditions.
+    let v = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if v > 0 { v as u64 } else { 100 }
 }

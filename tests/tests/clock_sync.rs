@@ -11,11 +11,11 @@
 use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
-use phil_rio::{Client, Config};
 use phil_net::latency::probe::{ProbeHeader, encode_probe, parse_reply};
-use phil_tests::process::{
-    ShiftedService, ToolProcess, find_binary, time_namespaces_available,
-};
+use phil_rio::{Client, Config};
+use phil_tests::process::{ToolProcess, find_binary, time_namespaces_available};
+use phil_tests::service::{CoprocService, free_udp_port, unique_instance};
+use phil_tests::{role_pid, start_shifted_service};
 use phil_wire::{MAX_DATAGRAM_BYTES, TeamFilter};
 use serde_json::Value;
 
@@ -32,10 +32,6 @@ fn latency_bin() -> std::path::PathBuf {
 fn netem_bin() -> std::path::PathBuf {
     find_binary("phil-netem", "PHIL_NETEM_BIN").expect("phil-netem binary")
 }
-fn coproc_bin() -> std::path::PathBuf {
-    find_binary("phil-coproc", "PHIL_COPROC_BIN").expect("phil-coproc binary")
-}
-
 /// False (with the reason on stderr) where time namespaces are unavailable.
 fn time_namespaces() -> bool {
     match time_namespaces_available() {
@@ -48,24 +44,12 @@ fn time_namespaces() -> bool {
 }
 
 fn free_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn unique(prefix: &str) -> String {
-    let nonce = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.subsec_nanos())
-        .unwrap_or(0);
-    format!("{prefix}-{}-{nonce:x}", std::process::id())
+    free_udp_port().expect("free port")
 }
 
 /// The co-processor service with its clock shifted, team filter `team = 0` (the default).
-fn shifted_service(prefix: &str, port: u16, shift_s: i64) -> ShiftedService {
-    ShiftedService::start(&coproc_bin(), &unique(prefix), 0, port, Some(shift_s))
+fn shifted_service(prefix: &str, port: u16, shift_s: i64) -> CoprocService {
+    start_shifted_service(&unique_instance(prefix), 0, port, Some(shift_s))
         .expect("start phil-coproc under unshare")
 }
 
@@ -353,7 +337,7 @@ fn service_restart_on_another_clock_reconverges_within_2s_without_a_stale_offset
     let c = client(first.addr);
     assert!(time_to_converge(&c, SHIFT_US, Duration::from_secs(5)).is_some());
     let resets_before = c.status().clock_resets;
-    first.stop();
+    first.stop(Duration::from_secs(5));
     drop(first);
     // The "other host" comes back with another clock (as after a reboot).
     let second = shifted_service("cs-restart-b", port, 2 * SHIFT_S);
@@ -411,7 +395,7 @@ fn gateway_crash_and_new_client_sessions_reconverge_within_2s() {
     assert!(time_to_converge(&c, SHIFT_US, Duration::from_secs(5)).is_some());
     let resets = c.status().clock_resets;
     // The gateway process dies; the supervisor restarts it with a new session id.
-    let gw = service.role_pid("gateway").expect("gateway pid");
+    let gw = role_pid(&service, "gateway").expect("gateway pid");
     // SAFETY: SIGKILL to a process this test started (the service's child).
     unsafe { libc::kill(gw as i32, libc::SIGKILL) };
     let t0 = Instant::now();

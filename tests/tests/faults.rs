@@ -13,11 +13,9 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::{Duration, Instant};
 
 use phil_coproc::camera::sim_truth::TruthPublisher;
+use phil_net::netem::{Blackout, Impairment, Netem, NetemConfig};
 use phil_rio::{Client, Config, FeedOutcome, ImuReading};
 use phil_tests::*;
-use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
-use phil_tests::process::ShiftedService;
-use phil_net::netem::{Blackout, Impairment, Netem, NetemConfig};
 use phil_wire::{
     DatagramWriter, DriveReading, DriveSample, Header, Kind, MAX_DATAGRAM_BYTES, Message,
     PROTOCOL_VERSION, Pose2d, Reject, ServiceHealth, Stamp, VisionFix,
@@ -321,13 +319,13 @@ fn process_kill(suite: &mut Suite, role: &str) {
 /// (as systemd restarts it) and the robot, seeing a new co-processor session, sets its pose.
 fn whole_service_kill(suite: &mut Suite) {
     let fault = "SIGKILL supervisor (whole tree), same instance restarted";
-    let binary = find_coproc_binary().unwrap();
+    let binary = coproc_bin();
     let mut service = start_service("fault-kill-all");
     let options = service.options.clone();
     let mut robot = Robot::new(start_client(&service));
     robot.until_serving();
     robot.drive_for(Duration::from_secs(1));
-    let children: Vec<u32> = children_of(service.pid().unwrap())
+    let children: Vec<u32> = role_children(service.pid().unwrap())
         .into_iter()
         .map(|(p, _)| p)
         .collect();
@@ -401,8 +399,7 @@ fn coproc_clock_step(suite: &mut Suite) {
     robot.drive_for(Duration::from_millis(300));
     service.stop(Duration::from_millis(100));
     drop(service);
-    let binary = find_coproc_binary().unwrap();
-    let shifted = ShiftedService::start(&binary, &instance, TEAM, port, Some(1000))
+    let shifted = phil_tests::start_shifted_service(&instance, TEAM, port, Some(1000))
         .expect("restart on a shifted clock");
     let resets_before = robot.client.status().clock_resets;
     let restarted_at = Instant::now();
@@ -881,7 +878,7 @@ fn bad_values(suite: &mut Suite) {
 /// supervisor restarts it, and its fixes come back.
 fn camera_kill(suite: &mut Suite) {
     let fault = "SIGKILL camera (synthetic camera at 15 fps)";
-    let binary = find_coproc_binary().unwrap();
+    let binary = coproc_bin();
     let mut options = ServiceOptions::unique("fault-kill-camera", TEAM).unwrap();
     // Tags 25/26 (2026 field) on x = 4.022 face −x; the robot drives slowly towards them.
     options.extra_toml = "[[camera]]\nname = \"front\"\nsource = \"synthetic\"\nfps = 15.0\n\
@@ -931,7 +928,7 @@ fn camera_kill(suite: &mut Suite) {
 /// Logging is best effort; the service runs, restarts a killed process and stops cleanly.
 fn full_disk(suite: &mut Suite) {
     let fault = "log disk full (stderr → /dev/full), fusion SIGKILLed";
-    let binary = find_coproc_binary().unwrap();
+    let binary = coproc_bin();
     let mut options = ServiceOptions::unique("fault-full-disk", TEAM).unwrap();
     options.stderr_file = Some("/dev/full".into());
     let mut service = CoprocService::start(&binary, options).expect("start");

@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use phil_tests::*;
 use phil_wire::Pose2d;
 
+/// The client's view of the pipeline (`service.rs` checks the same flow datagram by datagram).
 #[test]
 fn samples_flow_through_every_process_and_the_pose_comes_back() {
     let service = start_dead_reckoning_service("e2e-flow");
@@ -49,7 +50,9 @@ fn samples_flow_through_every_process_and_the_pose_comes_back() {
 
 #[test]
 fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
-    let service = start_service("e2e-kill");
+    // The EKF (the default estimator), the log in a file to check what the supervisor says.
+    let mut service = Service::start_config("e2e-kill", "");
+    service.wait_children();
     let client = start_client(&service);
     wait_until_serving(&client, 0.0);
     client.set_pose(Pose2d::new(0.0, 0.0, 0.0), None);
@@ -80,12 +83,34 @@ fn fusion_killed_mid_stream_is_restarted_and_poses_resume() {
     let resumed_s = t0.elapsed().as_secs_f64();
     let new_fusion = role_pid(&service, "fusion").expect("restarted fusion process");
     assert_ne!(new_fusion, fusion);
+    service.track(new_fusion);
     eprintln!("poses resumed {resumed_s:.2} s after SIGKILL");
     // The restart itself takes ~0.1–0.2 s; 300 poses to catch up would take 3 s.
     assert!(
         resumed_s < 1.5,
         "poses resumed only {resumed_s:.2} s after SIGKILL"
     );
+    // The supervisor says what happened, and health counts it once.
+    let log = service.stderr();
+    assert!(
+        log.contains(&format!("fusion (pid {fusion}) exited")),
+        "{log}"
+    );
+    assert!(log.contains("restarting fusion (restart #1)"), "{log}");
+    assert!(
+        wait_for(Duration::from_secs(3), || client
+            .status()
+            .health
+            .is_some_and(|h| h.process_restarts == 1)),
+        "health never counted the restart: {:?}",
+        client.status().health
+    );
+    // The restarted fusion integrates on from where it resumed: another metre is a metre.
+    let x0 = client.latest_pose().expect("a pose").pose.x_m;
+    let d_end = drive_straight(&client, d, 1.0, 100);
+    assert!(wait_for(Duration::from_secs(3), || client
+        .latest_pose()
+        .is_some_and(|p| (p.pose.x_m - x0 - (d_end - d)).abs() < 0.05)));
 }
 
 /// Kills `role` mid-drive and returns the longest time the client went without a new pose.

@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use phil_tests::children_of;
+use phil_tests::role_children;
 
 const WARM_UP_S: f64 = 20.0;
 const SAMPLE_EVERY: Duration = Duration::from_secs(5);
@@ -37,12 +37,12 @@ fn rss_and_cpu(pid: u32) -> Option<(u64, f64)> {
 }
 
 /// The role of a service process, from its command line (`phil-coproc fusion --config …`).
-fn role(cmd: &str) -> String {
-    let words: Vec<&str> = cmd.split_whitespace().collect();
-    match words.get(1).copied() {
-        Some("run") => "supervisor".to_string(),
-        Some(r) => r.to_string(),
-        None => "?".to_string(),
+/// The service's processes by role; its supervisor is the one started as `phil-coproc run`.
+fn role(first_arg: &str) -> String {
+    match first_arg {
+        "run" => "supervisor".to_string(),
+        "" => "?".to_string(),
+        r => r.to_string(),
     }
 }
 
@@ -81,9 +81,9 @@ fn memory_stays_flat_and_no_pose_is_lost_under_load() {
             next += SAMPLE_EVERY;
             let t = t0.elapsed().as_secs_f64();
             let mut procs = vec![(demo_pid, "demo".to_string())];
-            for (sup, cmd) in children_of(demo_pid) {
-                procs.push((sup, role(&cmd)));
-                procs.extend(children_of(sup).into_iter().map(|(p, c)| (p, role(&c))));
+            for (sup, arg) in role_children(demo_pid) {
+                procs.push((sup, role(&arg)));
+                procs.extend(role_children(sup).into_iter().map(|(p, r)| (p, role(&r))));
             }
             for (pid, name) in procs {
                 if let Some((rss, cpu)) = rss_and_cpu(pid) {

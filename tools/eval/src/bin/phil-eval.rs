@@ -10,9 +10,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use phil_eval::{self as eval, EvalOptions};
 use phil_fusion::ekf::EkfConfig;
 use phil_fusion::settings::{EstimatorKind, FilterSections};
-use phil_eval::{self as eval, EvalOptions};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -78,8 +78,13 @@ fn load_config(path: &PathBuf) -> anyhow::Result<EkfConfig> {
         }
         sections.effective_ekf()
     } else {
-        let bare: EkfConfig = toml::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("config file {} ([ekf] keys): {}", path.display(), e.message()))?;
+        let bare: EkfConfig = toml::from_str(&text).map_err(|e| {
+            anyhow::anyhow!(
+                "config file {} ([ekf] keys): {}",
+                path.display(),
+                e.message()
+            )
+        })?;
         bare.validate()
             .map_err(|e| anyhow::anyhow!("{}: [ekf]: {e}", path.display()))?;
         bare

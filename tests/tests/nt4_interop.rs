@@ -3,8 +3,6 @@
 //! client reads the pose as `wpimath.geometry.Pose2d`. Plus: the server restarted mid-stream,
 //! and a dead NT server that must not slow the UDP pose path.
 
-mod common;
-
 use std::io::{BufRead, BufReader};
 use std::net::{TcpListener, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -13,8 +11,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
-use common::*;
 use phil_coproc::clock::monotonic_us;
+use phil_tests::raw::*;
+use phil_tests::service::*;
 use phil_wire::{Kind, Message, PoseEstimate, TeamFilter, decode};
 use serde_json::Value;
 

@@ -1,18 +1,22 @@
-//! End-to-end: the real supervisor binary, its three children, real UDP and real iceoryx2.
-
-mod common;
+//! The service's own behaviour, end to end: the real supervisor binary, its three children, real
+//! UDP and real iceoryx2, driven by a robot that speaks raw datagrams ([`phil_tests::raw`]), so
+//! every seq, stamp and counter is exact. What the robot's client sees of the same pipeline
+//! (restarts, two instances, set_pose) is in `pipeline.rs`.
 
 use std::f64::consts::PI;
 use std::time::Duration;
 
-use common::*;
 use phil_coproc::clock::monotonic_us;
+use phil_tests::process::*;
+use phil_tests::raw::*;
+use phil_tests::service::*;
+use phil_tests::wait::wait_for_some;
 use phil_wire::{Clock, Kind, Message, Pose2d, Reject, SetPose, Stamp, pose_flags};
 
 const START: Duration = Duration::from_secs(10);
 
 fn started(tag: &str) -> (Service, Robot) {
-    let mut svc = Service::start(&unique_instance(tag), free_port());
+    let mut svc = Service::start(&unique_instance(tag), free_udp_port().unwrap());
     svc.wait_children();
     let mut robot = Robot::new(svc.addr, 254);
     robot
@@ -54,6 +58,8 @@ fn time_sync_reply_is_sane() {
     assert_eq!(complaints, 0, "stderr:\n{}", svc.stderr());
 }
 
+/// The wire view of the pipeline: one pose per drive sample, seq and stamps exact, a SetPose at
+/// its stamp. (`pipeline.rs` checks the same flow as the client sees it.)
 #[test]
 fn dead_reckoned_poses_come_back() {
     let (svc, mut robot) = started("pose");
@@ -182,52 +188,9 @@ fn unsynced_and_malformed_input_is_counted_not_fatal() {
 }
 
 #[test]
-fn killed_fusion_is_restarted_and_poses_resume() {
-    let (mut svc, mut robot) = started("restart");
-    let fusion = svc.child_pid("fusion");
-    kill(fusion, libc::SIGKILL);
-    // A new fusion process appears.
-    let pid = svc.pid;
-    let new_fusion = wait_for(Duration::from_secs(10), || {
-        children(pid)
-            .into_iter()
-            .find(|(p, r)| r == "fusion" && *p != fusion)
-            .map(|(p, _)| p)
-    })
-    .unwrap_or_else(|| panic!("fusion not restarted; stderr:\n{}", svc.stderr()));
-    svc.track(new_fusion);
-    let stderr = svc.stderr();
-    assert!(
-        stderr.contains(&format!("fusion (pid {fusion}) exited")),
-        "{stderr}"
-    );
-    assert!(
-        stderr.contains("restarting fusion (restart #1)"),
-        "{stderr}"
-    );
-
-    // Poses flow again: a fresh estimator (seq from 0) that integrates correctly.
-    let first = robot
-        .wait_pipeline(1.0, START)
-        .unwrap_or_else(|| panic!("no poses after restart:\n{}", svc.stderr()));
-    assert!(first.seq < 100, "{first:?}");
-    let t_last = drive_from(&mut robot, monotonic_us(), 1.0, 1.0, 10, 0.0);
-    let (p, _) = robot.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == t_last);
-    let p = p.expect("pose after restart");
-    assert!(
-        (p.pose.x_m - first.pose.x_m - 1.0).abs() < 1e-9,
-        "{first:?} {p:?}"
-    );
-    let h = robot
-        .wait_health(Duration::from_secs(3), |h| h.process_restarts >= 1)
-        .expect("health counts the restart");
-    assert_eq!(h.process_restarts, 1);
-}
-
-#[test]
 fn sigterm_stops_all_children_and_the_instance_starts_again() {
     let instance = unique_instance("term");
-    let port = free_port();
+    let port = free_udp_port().unwrap();
     let mut svc = Service::start(&instance, port);
     let kids = svc.wait_children();
     let mut robot = Robot::new(svc.addr, 0);
@@ -269,7 +232,7 @@ fn sigterm_stops_all_children_and_the_instance_starts_again() {
 #[test]
 fn sigkilled_instance_leaves_nothing_that_breaks_the_next_start() {
     let instance = unique_instance("kill");
-    let port = free_port();
+    let port = free_udp_port().unwrap();
     let (mut svc, mut robot) = {
         let mut s = Service::start(&instance, port);
         s.wait_children();
@@ -295,23 +258,6 @@ fn sigkilled_instance_leaves_nothing_that_breaks_the_next_start() {
 }
 
 #[test]
-fn two_instances_do_not_interfere() {
-    let (_a, mut ra) = started("twin-a");
-    let (_b, mut rb) = started("twin-b");
-    let t0 = monotonic_us();
-    let ta = drive_straight(&mut ra, t0, 1.0, 10, 0.0);
-    let tb = drive_straight(&mut rb, t0, 2.0, 10, 0.0);
-    let (pa, seen_a) = ra.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == ta);
-    let (pb, seen_b) = rb.wait_pose(Duration::from_secs(5), |p| p.stamp.t_us == tb);
-    assert!((pa.unwrap().pose.x_m - 1.0).abs() < 1e-9);
-    assert!((pb.unwrap().pose.x_m - 2.0).abs() < 1e-9);
-    // Each robot saw exactly its own 11 poses.
-    assert_eq!(seen_a.len(), 11, "{seen_a:?}");
-    assert_eq!(seen_b.len(), 11, "{seen_b:?}");
-    assert!(seen_a.iter().all(|p| p.pose.x_m <= 1.0 + 1e-9));
-}
-
-#[test]
 fn idle_service_uses_almost_no_cpu() {
     let (mut svc, _robot) = started("idle");
     let mut pids: Vec<u32> = svc.wait_children().into_iter().map(|(p, _)| p).collect();
@@ -330,7 +276,11 @@ fn idle_service_uses_almost_no_cpu() {
 
 #[test]
 fn team_filter_rejects_other_teams() {
-    let mut svc = Service::start_with(&unique_instance("team"), free_port(), &["--team", "254"]);
+    let mut svc = Service::start_with(
+        &unique_instance("team"),
+        free_udp_port().unwrap(),
+        &["--team", "254"],
+    );
     svc.wait_children();
     let mut ours = Robot::new(svc.addr, 254);
     assert!(ours.time_sync(START).is_some());
@@ -346,12 +296,12 @@ fn team_filter_rejects_other_teams() {
 
 #[test]
 fn children_do_not_outlive_a_killed_supervisor() {
-    let mut svc = Service::start(&unique_instance("orphan"), free_port());
+    let mut svc = Service::start(&unique_instance("orphan"), free_udp_port().unwrap());
     let kids = svc.wait_children();
     // Each child says so once it has its signal handling in place; killed before that, it would
     // die of the parent-death signal without a word, which is not what this test is about.
     assert!(
-        wait_for(Duration::from_secs(10), || {
+        wait_for_some(Duration::from_secs(10), || {
             let log = svc.stderr();
             ["gateway[", "fusion[", "publish["]
                 .iter()
@@ -365,7 +315,7 @@ fn children_do_not_outlive_a_killed_supervisor() {
     kill(svc.pid, libc::SIGKILL);
     for (pid, role) in &kids {
         assert!(
-            wait_for(Duration::from_secs(5), || (!alive(*pid)).then_some(())).is_some(),
+            wait_for_some(Duration::from_secs(5), || (!alive(*pid)).then_some(())).is_some(),
             "{role} ({pid}) outlived its supervisor"
         );
     }
@@ -474,11 +424,11 @@ fn the_service_stays_off_the_robot_core_at_its_nice() {
     std::fs::write(&path, loopback_only(&toml)).unwrap();
     let mut svc = Service::start_with(
         &instance,
-        free_port(),
+        free_udp_port().unwrap(),
         &["--config", path.to_str().unwrap()],
     );
-    let kids = wait_for(Duration::from_secs(10), || {
-        let k = children(svc.pid);
+    let kids = wait_for_some(Duration::from_secs(10), || {
+        let k = role_children(svc.pid);
         (k.len() == 4).then_some(k)
     })
     .unwrap_or_else(|| panic!("four children did not start; stderr:\n{}", svc.stderr()));
@@ -545,7 +495,7 @@ fn log_lines_from_every_process_come_out_whole() {
         };
         let mut svc = Service::start_with_env(
             &unique_instance(&format!("log{round}")),
-            free_port(),
+            free_udp_port().unwrap(),
             &[],
             env,
         );

@@ -3,9 +3,6 @@
 //! `camera/detections`; achieved rate and exposure-to-fix latency; the `[[camera]]` config; and
 //! the supervisor starting the camera process only when cameras are configured.
 
-#[path = "common/mod.rs"]
-mod common;
-
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -13,6 +10,8 @@ use phil_coproc::camera::sim_truth::TruthPublisher;
 use phil_coproc::clock::monotonic_us;
 use phil_coproc::config::Config;
 use phil_coproc::ipc;
+use phil_tests::process::role_children;
+use phil_tests::service::{coproc_bin, free_udp_port, loopback_only, unique_instance};
 use phil_wire::Pose2d;
 
 /// A robot 3 m in front of the blue hub's tags 25 and 26 (facing them), camera forward.
@@ -38,7 +37,7 @@ fn write_config(text: &str) -> std::path::PathBuf {
         std::process::id(),
         monotonic_us()
     ));
-    std::fs::write(&path, common::loopback_only(text)).unwrap();
+    std::fs::write(&path, loopback_only(text)).unwrap();
     path
 }
 
@@ -56,9 +55,9 @@ fn synthetic_camera_publishes_fixes_and_records_on_time() {
     let _one = ONE_CAMERA_AT_A_TIME
         .lock()
         .unwrap_or_else(|p| p.into_inner());
-    let instance = common::unique_instance("cam");
+    let instance = unique_instance("cam");
     let cfg = write_config(&camera_toml(&instance, ""));
-    let mut child = Command::new(common::BIN)
+    let mut child = Command::new(coproc_bin())
         .args(["camera", "--config"])
         .arg(&cfg)
         .stdin(Stdio::null())
@@ -235,16 +234,16 @@ fn supervisor_starts_the_camera_process_only_with_cameras() {
         .lock()
         .unwrap_or_else(|p| p.into_inner());
     for (extra, want_camera) in [("", true), ("#", false)] {
-        let instance = common::unique_instance("sup-cam");
+        let instance = unique_instance("sup-cam");
         let mut text = format!(
             "instance = \"{instance}\"\n[gateway]\nbind = \"127.0.0.1:{}\"\n",
-            common::free_port()
+            free_udp_port().unwrap()
         );
         if extra.is_empty() {
             text.push_str("\n[[camera]]\nsource = \"synthetic\"\nfps = 5.0\n[camera.synthetic]\nfixed_robot_pose = [1.0, 4.2, 0.0]\n");
         }
         let cfg = write_config(&text);
-        let mut sup = Command::new(common::BIN)
+        let mut sup = Command::new(coproc_bin())
             .args(["run", "--config"])
             .arg(&cfg)
             .stdin(Stdio::null())
@@ -252,14 +251,13 @@ fn supervisor_starts_the_camera_process_only_with_cameras() {
             .spawn()
             .unwrap();
         let deadline = Instant::now() + Duration::from_secs(10);
-        while Instant::now() < deadline
-            && common::children(sup.id()).len() < 3 + want_camera as usize
+        while Instant::now() < deadline && role_children(sup.id()).len() < 3 + want_camera as usize
         {
             std::thread::sleep(Duration::from_millis(50));
         }
         // Give a wrongly started camera process time to show up.
         std::thread::sleep(Duration::from_millis(300));
-        let roles: Vec<String> = common::children(sup.id())
+        let roles: Vec<String> = role_children(sup.id())
             .into_iter()
             .map(|(_, r)| r)
             .collect();

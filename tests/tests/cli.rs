@@ -1,14 +1,12 @@
 //! The command line and config handling of the real binary.
 
-mod common;
-
 use std::process::Command;
 
-use common::BIN;
+use phil_tests::service::{coproc_bin, unique_instance};
 
 #[test]
 fn missing_config_file_is_exit_2_and_named() {
-    let out = Command::new(BIN)
+    let out = Command::new(coproc_bin())
         .args(["run", "--config", "/nonexistent/phil.toml"])
         .output()
         .unwrap();
@@ -21,7 +19,7 @@ fn missing_config_file_is_exit_2_and_named() {
 fn invalid_config_is_exit_2_and_names_the_key() {
     let path = std::env::temp_dir().join(format!("phil-bad-{}.toml", std::process::id()));
     std::fs::write(&path, "[drive]\ntrack_width_m = \"wide\"\n").unwrap();
-    let out = Command::new(BIN)
+    let out = Command::new(coproc_bin())
         .arg("--config")
         .arg(&path)
         .output()
@@ -35,12 +33,15 @@ fn invalid_config_is_exit_2_and_names_the_key() {
 
 #[test]
 fn bad_override_is_exit_2() {
-    let out = Command::new(BIN)
+    let out = Command::new(coproc_bin())
         .args(["gateway", "--instance", "no/slashes"])
         .output()
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
-    let out = Command::new(BIN).args(["--bind", "nope"]).output().unwrap();
+    let out = Command::new(coproc_bin())
+        .args(["--bind", "nope"])
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
 
@@ -77,11 +78,11 @@ fn missing_camera_files_are_exit_2_at_start() {
         )
         .unwrap();
         let t0 = std::time::Instant::now();
-        let out = Command::new(BIN)
+        let out = Command::new(coproc_bin())
             .args([
                 "run",
                 "--instance",
-                &common::unique_instance("camfiles"),
+                &unique_instance("camfiles"),
                 "--config",
             ])
             .arg(&path)
