@@ -7,11 +7,12 @@
 //! - `phil-demo`: the live demo (simulator → rio-client → co-processor service → pose back);
 //! - `phil-detect`: AprilTag detections and the camera pose on image files (`src/detect/`).
 //!
-//! Also the simulator ([`sim`]), the scenario suite with exact truth ([`scenarios`]), the service
+//! Also the demo's robot loop and report ([`demo`]), the simulator ([`sim`]), the scenario suite with exact truth ([`scenarios`]), the service
 //! as a child process for the demo and the tests ([`coproc_process`]), and the host measurements
 //! the demo and benchmarks print beside their latency ([`host_canary`], [`priority`]).
 
 pub mod coproc_process;
+pub mod demo;
 pub mod host_canary;
 pub mod priority;
 pub mod scenarios;
