@@ -129,6 +129,7 @@ fn process_run(instance: &str, toml: &str, secs: f64) -> Option<(f64, f64, f64, 
     Some((fps, q(0.5), q(0.95), q(1.0), n))
 }
 
+// Long on purpose: the benchmark's one run, printing each figure beside its reference.
 fn main() {
     let _ = monotonic_us();
     println!(

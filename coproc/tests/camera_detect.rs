@@ -54,6 +54,8 @@ fn corners_are_in_canonical_order_and_opencv_pixel_convention() {
     assert!(d.corners_px[1][0] > d.corners_px[0][0] && d.corners_px[0][1] > d.corners_px[3][1]);
 }
 
+// Long on purpose: one benchmark-style comparison (render, detect with phil and WPILib, score by
+// category, print the table, assert), whose figures all come from the same frames.
 #[test]
 fn recall_and_corner_error_match_or_beat_wpilib_on_250_frames() {
     let frames = render_set(250, 2026, &ViewRanges::default());

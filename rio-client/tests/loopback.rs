@@ -12,6 +12,8 @@ use phil_wire::{MAX_DATAGRAM_BYTES, Message, PoseEstimate, Reject, Stamp, encode
 
 const OFFSET_US: i64 = 3_000_000_000; // the "co-processor" booted 50 min before us
 
+// One session told start to finish (sync, echo, poses, every counter): each step's counts
+// depend on the ones before, so it stays one test rather than ten with repeated set-up.
 #[test]
 fn syncs_echoes_poses_and_counts_everything() {
     let resp = Responder::start(Options {

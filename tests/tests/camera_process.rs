@@ -50,6 +50,8 @@ const FPS: f64 = 15.0;
 /// at once on a 2-core machine would measure the machine, not the process.
 static ONE_CAMERA_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+// Long on purpose: one camera process run, from start to its published records and fixes, each
+// check reading the same subscriptions.
 #[test]
 fn synthetic_camera_publishes_fixes_and_records_on_time() {
     let _one = ONE_CAMERA_AT_A_TIME

@@ -145,6 +145,8 @@ fn pose_of(v: &Value) -> (f64, f64, f64, i64) {
     (b(0), b(1), b(2), v["server_us"].as_i64().unwrap())
 }
 
+// Long on purpose: one peer session (connect, subscribe, drive, compare every pose bit for bit,
+// check the topics' properties) whose steps share the live peer process.
 #[test]
 fn pyntcore_client_receives_every_pose() {
     let Some(python) = peer_python() else { return };

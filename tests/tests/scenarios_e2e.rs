@@ -164,6 +164,9 @@ fn duration_s(sc: &Scenario) -> f64 {
 
 /// Runs `sc` through a fresh service; SIGKILLs fusion when the drive read stamped
 /// `kill_fusion_at` (scenario clock) has gone in.
+///
+/// Long on purpose: the lockstep replay is one loop whose rules (stamps never ahead of now,
+/// sessions on gaps, the kill) act on the same state; split, they would pass it all around.
 fn run_end_to_end(sc: &Scenario, estimator: &str, kill_fusion_at: Option<u64>) -> Run {
     let service = service_for(sc, estimator);
     let inst = service.options.instance.clone();

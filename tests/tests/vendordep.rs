@@ -444,6 +444,7 @@ fn aarch64_ready() -> bool {
 
 /// A real run (real cargo, javac, jar): the Maven layout, each platform's natives where WPILib
 /// looks for them, and vendordep files naming exactly what the repository holds.
+// Long on purpose: one real script run whose output tree every check below reads.
 #[test]
 fn vendordep_script_builds_the_maven_repository_with_this_machines_natives() {
     let dir = scratch("real");

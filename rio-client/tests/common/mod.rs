@@ -140,6 +140,8 @@ impl Drop for Responder {
     }
 }
 
+// Long on purpose: the stand-in co-processor's one receive loop, a `match` over every message
+// the client can send, kept whole so the protocol it answers reads top to bottom.
 fn serve(
     gw: UdpSocket,
     publish: UdpSocket,

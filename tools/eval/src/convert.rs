@@ -96,19 +96,41 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
         .chain(trial.truth.iter().map(|r| r.t_s))
         .fold(f64::INFINITY, f64::min);
     let offset_s = 1.0 + (-min_t).max(0.0);
-    let to_us = |t: f64| ((t + offset_s) * 1e6).round() as u64;
-    let clock = Clock::Coproc;
+    let stamp = |t: f64| Stamp {
+        t_us: ((t + offset_s) * 1e6).round() as u64,
+        clock: Clock::Coproc,
+    };
+    let imu = imu_samples(trial, &stamp);
+    let drive = drive_samples(trial, &stamp);
+    let (start_row, t0_s, set_pose) = start_pose(trial, &stamp)?;
+    let cameras: Vec<(u32, String)> = trial
+        .meta
+        .cameras
+        .iter()
+        .map(|c| (c.id, c.name.clone()))
+        .collect();
+    let (vision, tags_unmapped) = camera_fixes(trial, noise, &stamp)?;
+    Ok(Inputs {
+        imu,
+        drive,
+        vision,
+        set_pose,
+        t0_s,
+        start_row,
+        offset_s,
+        tags_unmapped,
+        cameras,
+    })
+}
 
-    // IMU: sensor axes → robot axes; yaw made continuous.
+/// IMU rows as samples: sensor axes → robot axes; yaw made continuous.
+fn imu_samples(trial: &Trial, stamp: &impl Fn(f64) -> Stamp) -> Vec<ImuSample> {
     let r = trial.meta.r_robot_imu;
     let mut imu = Vec::with_capacity(trial.imu.len());
     let mut yaw_prev: Option<(f64, f64)> = None; // (raw, continuous)
     for row in &trial.imu {
         let mut s = ImuSample {
-            stamp: Stamp {
-                t_us: to_us(row.t_s),
-                clock,
-            },
+            stamp: stamp(row.t_s),
             ..Default::default()
         };
         if let Some(y) = row.yaw_rad {
@@ -136,8 +158,12 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
             imu.push(s);
         }
     }
+    imu
+}
 
-    // Wheels: integrated distances; speeds as a robot would compute them (causal difference).
+/// Wheel rows as differential drive samples: integrated distances; speeds as a robot would
+/// compute them (a causal difference over two rows).
+fn drive_samples(trial: &Trial, stamp: &impl Fn(f64) -> Stamp) -> Vec<DriveSample> {
     let w = &trial.wheels;
     let mut drive = Vec::with_capacity(w.len());
     for (k, row) in w.iter().enumerate() {
@@ -152,10 +178,7 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
             (0.0, 0.0)
         };
         drive.push(DriveSample {
-            stamp: Stamp {
-                t_us: to_us(row.t_s),
-                clock,
-            },
+            stamp: stamp(row.t_s),
             reading: DriveReading::Differential {
                 left_m: row.left_m,
                 right_m: row.right_m,
@@ -164,8 +187,16 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
             },
         });
     }
+    drive
+}
 
-    // Start: first wheel row inside the truth span.
+/// The start: the first wheel row inside the truth span, its time, and the truth there as a
+/// SetPose (the only use of the truth as input).
+fn start_pose(
+    trial: &Trial,
+    stamp: &impl Fn(f64) -> Stamp,
+) -> anyhow::Result<(usize, f64, SetPose)> {
+    let w = &trial.wheels;
     let yaw_u = unwrap(trial.truth.iter().map(|r| r.yaw_rad));
     let start_row = w
         .iter()
@@ -179,20 +210,18 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
     let t0_s = w[start_row].t_s;
     let p0 = truth_at(&trial.truth, &yaw_u, t0_s).unwrap_or([0.0; 3]);
     let set_pose = SetPose {
-        stamp: Stamp {
-            t_us: to_us(t0_s),
-            clock,
-        },
+        stamp: stamp(t0_s),
         pose: Pose2d::new(p0[0], p0[1], phil_fusion::angle::wrap(p0[2])),
     };
+    Ok((start_row, t0_s, set_pose))
+}
 
-    // Camera fixes.
-    let cameras: Vec<(u32, String)> = trial
-        .meta
-        .cameras
-        .iter()
-        .map(|c| (c.id, c.name.clone()))
-        .collect();
+/// One camera fix per tag detection whose tag and camera are known, and how many were not.
+fn camera_fixes(
+    trial: &Trial,
+    noise: &VisionNoise,
+    stamp: &impl Fn(f64) -> Stamp,
+) -> anyhow::Result<(Vec<FixInfo>, usize)> {
     let mut vision = Vec::new();
     let mut tags_unmapped = 0;
     for row in &trial.tags {
@@ -218,10 +247,7 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
         };
         vision.push(FixInfo {
             fix: VisionFix {
-                stamp: Stamp {
-                    t_us: to_us(row.t_s),
-                    clock,
-                },
+                stamp: stamp(row.t_s),
                 camera_id: cam_idx as u8,
                 tags_used: 1,
                 pose: Pose2d::new(f.pose[0], f.pose[1], f.pose[2]),
@@ -234,15 +260,5 @@ pub fn convert(trial: &Trial, noise: &VisionNoise) -> anyhow::Result<Inputs> {
             range_m: f.range_m,
         });
     }
-    Ok(Inputs {
-        imu,
-        drive,
-        vision,
-        set_pose,
-        t0_s,
-        start_row,
-        offset_s,
-        tags_unmapped,
-        cameras,
-    })
+    Ok((vision, tags_unmapped))
 }

@@ -108,33 +108,7 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
     cfg.track_width_m = trial.meta.track_width_m;
     let mut ekf = EkfEstimator::new(cfg).map_err(|e| anyhow::anyhow!("filter config: {e}"))?;
 
-    // Arrival order: (arrival µs, input). What arrives at the same instant is one batch, which
-    // the live process's feeder orders ([`phil_fusion::Feeder`]).
-    let latency_us = (opts.vision_latency_ms.max(0.0) * 1e3).round() as u64;
-    let mut events: Vec<(u64, Input)> = Vec::new();
-    events.push((inputs.set_pose.stamp.t_us, Input::SetPose(inputs.set_pose)));
-    events.extend(
-        inputs
-            .drive
-            .iter()
-            .map(|d| (d.stamp.t_us, Input::Drive(*d))),
-    );
-    events.extend(inputs.imu.iter().map(|s| (s.stamp.t_us, Input::Imu(*s))));
-    if !opts.no_vision {
-        events.extend(
-            inputs
-                .vision
-                .iter()
-                .enumerate()
-                .filter(|(_, v)| {
-                    opts.cameras
-                        .as_ref()
-                        .is_none_or(|c| c.contains(&v.camera_meta_id))
-                })
-                .map(|(_, v)| (v.fix.stamp.t_us + latency_us, Input::Vision(v.fix))),
-        );
-    }
-    events.sort_by_key(|e| e.0);
+    let events = arrival_order(&inputs, opts);
     let row_of: std::collections::HashMap<u64, usize> = inputs
         .drive
         .iter()
@@ -178,23 +152,7 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
     let est_path: Vec<[f64; 3]> = estimate.iter().map(|e| e.1).collect();
     let filter = metrics::errors(&est_path, &truth_path);
 
-    // Baseline at the same wheel rows.
-    let start_pose = [inputs.set_pose.pose.x_m, inputs.set_pose.pose.y_m, {
-        truth_at(&trial.truth, &yaw_u, inputs.t0_s)
-            .map(|p| p[2])
-            .unwrap_or(0.0)
-    }];
-    let (dr, baseline_source) = baseline::dead_reckoning(&trial, inputs.start_row, start_pose);
-    let mut b_est = Vec::new();
-    let mut b_truth = Vec::new();
-    for (k, p) in dr.iter().enumerate() {
-        let t = trial.wheels[inputs.start_row + k].t_s;
-        if let Some(tr) = truth_at(&trial.truth, &yaw_u, t) {
-            b_est.push(*p);
-            b_truth.push(tr);
-        }
-    }
-    let baseline = metrics::errors(&b_est, &b_truth);
+    let (baseline, b_est, baseline_source) = baseline_at_wheel_rows(&trial, &inputs, &yaw_u);
     Ok(Report {
         counters: *ekf.ekf_counters(),
         camera_scales: ekf.ekf().camera_scales()[..inputs.cameras.len()].to_vec(),
@@ -208,6 +166,62 @@ pub fn run(opts: &EvalOptions) -> Result<Report> {
         truth_path,
         runtime_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Every input in arrival order: (arrival µs, input); camera fixes `vision_latency_ms` after
+/// their exposure. What arrives at the same instant is one batch, which the live process's
+/// feeder orders ([`phil_fusion::Feeder`]).
+fn arrival_order(inputs: &Inputs, opts: &EvalOptions) -> Vec<(u64, Input)> {
+    let latency_us = (opts.vision_latency_ms.max(0.0) * 1e3).round() as u64;
+    let mut events: Vec<(u64, Input)> = Vec::new();
+    events.push((inputs.set_pose.stamp.t_us, Input::SetPose(inputs.set_pose)));
+    events.extend(
+        inputs
+            .drive
+            .iter()
+            .map(|d| (d.stamp.t_us, Input::Drive(*d))),
+    );
+    events.extend(inputs.imu.iter().map(|s| (s.stamp.t_us, Input::Imu(*s))));
+    if !opts.no_vision {
+        events.extend(
+            inputs
+                .vision
+                .iter()
+                .filter(|v| {
+                    opts.cameras
+                        .as_ref()
+                        .is_none_or(|c| c.contains(&v.camera_meta_id))
+                })
+                .map(|v| (v.fix.stamp.t_us + latency_us, Input::Vision(v.fix))),
+        );
+    }
+    events.sort_by_key(|e| e.0);
+    events
+}
+
+/// The dataset's dead-reckoning baseline ([`baseline`]) scored at the same wheel rows as the
+/// filter: its errors, its path, and which heading source it used.
+fn baseline_at_wheel_rows(
+    trial: &Trial,
+    inputs: &Inputs,
+    yaw_u: &[f64],
+) -> (Errors, Vec<[f64; 3]>, &'static str) {
+    let start_pose = [inputs.set_pose.pose.x_m, inputs.set_pose.pose.y_m, {
+        truth_at(&trial.truth, yaw_u, inputs.t0_s)
+            .map(|p| p[2])
+            .unwrap_or(0.0)
+    }];
+    let (dr, baseline_source) = baseline::dead_reckoning(trial, inputs.start_row, start_pose);
+    let mut b_est = Vec::new();
+    let mut b_truth = Vec::new();
+    for (k, p) in dr.iter().enumerate() {
+        let t = trial.wheels[inputs.start_row + k].t_s;
+        if let Some(tr) = truth_at(&trial.truth, yaw_u, t) {
+            b_est.push(*p);
+            b_truth.push(tr);
+        }
+    }
+    (metrics::errors(&b_est, &b_truth), b_est, baseline_source)
 }
 
 fn errors_json(e: &Errors) -> Value {

@@ -100,6 +100,36 @@ where
     Ok(())
 }
 
+/// Equal scale on both axes: the square around `points` (the paths, and the tags if there are
+/// any), with a margin, as (x0, x1, y0, y1).
+fn square_frame<'a>(points: impl Iterator<Item = &'a (f64, f64)>) -> (f64, f64, f64, f64) {
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for &(x, y) in points {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if !x0.is_finite() {
+        (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
+    }
+    let pad = 0.1 * (x1 - x0).max(y1 - y0).max(0.2);
+    let (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
+    let side = (x1 - x0).max(y1 - y0);
+    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
+    (
+        cx - side / 2.0,
+        cx + side / 2.0,
+        cy - side / 2.0,
+        cy + side / 2.0,
+    )
+}
+
 fn draw_paths<DB: DrawingBackend>(report: &Report, root: &DrawingArea<DB, Shift>) -> Result<()>
 where
     DB::ErrorType: 'static,
@@ -115,38 +145,12 @@ where
         .map(|t| (t.t_field_m[0], t.t_field_m[1]))
         .collect();
 
-    // Equal scale on both axes, framing the paths (and the tags if there are any).
     let all = truth
         .iter()
         .chain(est.iter())
         .chain(base.iter())
         .chain(tags.iter());
-    let (mut x0, mut x1, mut y0, mut y1) = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
-    for &(x, y) in all {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    if !x0.is_finite() {
-        (x0, x1, y0, y1) = (-1.0, 1.0, -1.0, 1.0);
-    }
-    let pad = 0.1 * (x1 - x0).max(y1 - y0).max(0.2);
-    let (x0, x1, y0, y1) = (x0 - pad, x1 + pad, y0 - pad, y1 + pad);
-    let (w, h) = (x1 - x0, y1 - y0);
-    let side = w.max(h);
-    let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
-    let (x0, x1, y0, y1) = (
-        cx - side / 2.0,
-        cx + side / 2.0,
-        cy - side / 2.0,
-        cy + side / 2.0,
-    );
+    let (x0, x1, y0, y1) = square_frame(all);
 
     let f = &report.filter;
     let b = &report.baseline;

@@ -301,6 +301,8 @@ impl EkfConfig {
     }
 
     /// Checks what serde cannot; the error names the key.
+    ///
+    /// Long on purpose: one check per key, in the struct's order.
     pub fn validate(&self) -> Result<(), String> {
         let positive = [
             ("track_width_m", self.track_width_m),

@@ -62,6 +62,9 @@ pub enum TwistError {
 /// WheelVelocity over `(t_a, t_b]` from two integrated readings. Distances are used, not the speed
 /// fields: the integrated distance is exact however the stamps jitter; speeds are a fallback for
 /// robots that send zero distances.
+///
+/// Long on purpose: one `match` over the drive kinds (differential, modules, chassis speeds),
+/// each arm a few lines of kinematics.
 pub fn interval_twist(
     cfg: &EkfConfig,
     a: &DriveReading,

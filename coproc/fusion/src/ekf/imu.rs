@@ -110,6 +110,9 @@ impl ImuPre {
     /// Feeds one sample. `wheels_still`: `Some(true/false)` when the robot reports wheels,
     /// `None` when it has none (then the IMU alone decides). `gyro_bias` is the filter's
     /// current z-bias estimate.
+    ///
+    /// Long on purpose: the static detector's windows and the calibration they feed are updated
+    /// together, sample by sample, from the same running sums.
     pub fn push(
         &mut self,
         cfg: &EkfConfig,

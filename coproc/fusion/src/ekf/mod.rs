@@ -1117,6 +1117,8 @@ impl Core {
     /// prediction is physically implausible (slip, collision): it flags slip, and while slipping
     /// the wheels become an ordinary, heavily inflated measurement of a persistent velocity.
     /// `rate_input`: the yaw rate of this interval is the gyro's (it is not measured again).
+    // Long on purpose: one χ²-gated update with its slip branch; the two share the innovation
+    // and its covariance.
     fn wheel_update(
         &mut self,
         cfg: &EkfConfig,
@@ -1232,6 +1234,9 @@ impl Core {
         self.slipping = true;
     }
 
+    // Long on purpose: the IMU step in the order the filter needs it (static detection, gyro
+    // rate, gyro yaw, then the accelerometer's slip check and zero-velocity updates), each using
+    // what the one before decided; split, the steps would pass the whole filter state around.
     fn apply_imu(&mut self, cfg: &EkfConfig, t_us: u64, s: &ImuSample) {
         self.counters.imu_accepted += 1;
         let accel = s.has(imu_valid::ACCEL).then_some(s.accel_m_s2);

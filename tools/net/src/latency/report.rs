@@ -286,6 +286,44 @@ impl Summary {
             }
             None => line("  round trip   no replies".into()),
         }
+        for l in self.clock_lines() {
+            line(l);
+        }
+        if let Some(l) = self.resets_line() {
+            line(l);
+        }
+        let extra = [
+            (self.send_errors, "send errors"),
+            (
+                self.schedule_slips,
+                "stalls of this host past a send time (its own load shows in the tail)",
+            ),
+            (self.refused, "\"port unreachable\" reports"),
+            (self.foreign_replies, "replies to probes of another run"),
+            (self.rejected, "invalid datagrams"),
+        ];
+        let extra: Vec<String> = extra
+            .iter()
+            .filter(|(n, _)| *n > 0)
+            .map(|(n, what)| format!("{n} {what}"))
+            .collect();
+        if !extra.is_empty() {
+            line(format!("  also         {}", extra.join(", ")));
+        }
+        if self.interrupted {
+            line("  (interrupted: figures cover the probes sent before Ctrl-C)".into());
+        }
+        line(String::new());
+        for v in self.verdicts() {
+            line(format!("  [{}] {}: {}", v.level.name(), v.metric, v.note));
+        }
+        s
+    }
+
+    /// The clock offset, drift, asymmetry and expected-offset lines of [`Summary::to_table`].
+    fn clock_lines(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut line = |l: String| out.push(l);
         if let Some(c) = self.clock {
             line(format!(
                 "  clock offset {:+.1} µs ± {:.1} µs  (responder − this host, at the last exchange, {} exchanges over {:.1} s)",
@@ -333,57 +371,37 @@ impl Summary {
         } else {
             line("  clock offset unknown (no usable exchange)".into());
         }
-        if self.new_sessions + self.clock_steps > 0 {
-            let detail: Vec<String> = self
-                .resets
-                .iter()
-                .map(|r| {
-                    format!(
-                        "{} at {:.2} s{}",
-                        reason_name(r.reason).replace('_', " "),
-                        r.t_local_us.saturating_sub(self.started_local_us) as f64 / 1e6,
-                        r.synced_local_us
-                            .map_or(", never re-synced".into(), |s| format!(
-                                ", synced again {:.0} ms later",
-                                s.saturating_sub(r.t_local_us) as f64 / 1e3
-                            ))
-                    )
-                })
-                .collect();
-            line(format!(
-                "  resets       {} responder restarts, {} clock steps: {}; the figures above are \
-                 from after the last one",
-                self.new_sessions,
-                self.clock_steps,
-                detail.join("; ")
-            ));
+        out
+    }
+
+    /// The resets line of [`Summary::to_table`], if the responder restarted or its clock stepped.
+    fn resets_line(&self) -> Option<String> {
+        if self.new_sessions + self.clock_steps == 0 {
+            return None;
         }
-        let extra = [
-            (self.send_errors, "send errors"),
-            (
-                self.schedule_slips,
-                "stalls of this host past a send time (its own load shows in the tail)",
-            ),
-            (self.refused, "\"port unreachable\" reports"),
-            (self.foreign_replies, "replies to probes of another run"),
-            (self.rejected, "invalid datagrams"),
-        ];
-        let extra: Vec<String> = extra
+        let detail: Vec<String> = self
+            .resets
             .iter()
-            .filter(|(n, _)| *n > 0)
-            .map(|(n, what)| format!("{n} {what}"))
+            .map(|r| {
+                format!(
+                    "{} at {:.2} s{}",
+                    reason_name(r.reason).replace('_', " "),
+                    r.t_local_us.saturating_sub(self.started_local_us) as f64 / 1e6,
+                    r.synced_local_us
+                        .map_or(", never re-synced".into(), |s| format!(
+                            ", synced again {:.0} ms later",
+                            s.saturating_sub(r.t_local_us) as f64 / 1e3
+                        ))
+                )
+            })
             .collect();
-        if !extra.is_empty() {
-            line(format!("  also         {}", extra.join(", ")));
-        }
-        if self.interrupted {
-            line("  (interrupted: figures cover the probes sent before Ctrl-C)".into());
-        }
-        line(String::new());
-        for v in self.verdicts() {
-            line(format!("  [{}] {}: {}", v.level.name(), v.metric, v.note));
-        }
-        s
+        Some(format!(
+            "  resets       {} responder restarts, {} clock steps: {}; the figures above are \
+                 from after the last one",
+            self.new_sessions,
+            self.clock_steps,
+            detail.join("; ")
+        ))
     }
 
     /// Plain-language health checks against the thresholds the README gives.
