@@ -45,13 +45,6 @@ fn bad_override_is_exit_2() {
     assert_eq!(out.status.code(), Some(2));
 }
 
-#[test]
-fn shipped_example_config_is_accepted() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/phil.toml");
-    let c = phil_coproc::config::Config::from_file(path).unwrap();
-    assert_eq!(c, phil_coproc::config::Config::default());
-}
-
 /// Camera files are checked with the rest of the config: a missing calibration or field layout
 /// stops the service at start with exit 2 and names the camera and the file, instead of a camera
 /// process that crash-loops with backoff.

@@ -7,8 +7,8 @@ use std::process::Command;
 
 use serde_json::Value;
 
-const DATASETS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/datasets/phil");
-const WORKSPACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+const DATASETS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/datasets/phil");
+const WORKSPACE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
 
 fn trial(name: &str) -> PathBuf {
     Path::new(DATASETS).join(name)
@@ -304,5 +304,51 @@ fn parse_of_the_files_is_load() {
         if !drop.is_empty() {
             let _ = std::fs::remove_dir_all(&dir);
         }
+    }
+}
+
+/// `--config` takes the service's own `phil.toml` and applies it as the service does: the
+/// shipped file (the defaults) changes nothing, a changed `[ekf]` key changes the run exactly as
+/// the same key in a bare `[ekf]` file does, the other sections are the service's business, and
+/// a bad key is named.
+#[test]
+fn the_services_config_file_is_applied_as_the_service_applies_it() {
+    let t = trial("turtlebot_3_17_trial0");
+    let t = t.to_str().unwrap();
+    let rmse = |extra: &[&str]| {
+        let mut args = vec!["--json", "--quiet", t];
+        args.extend_from_slice(extra);
+        let (ok, stdout, stderr) = phil_eval(&args);
+        assert!(ok, "phil-eval {extra:?} failed: {stderr}");
+        num(&last_json(&stdout), &["position_rmse_m"])
+    };
+    let shipped = Path::new(WORKSPACE).join("coproc/config/phil.toml");
+    let default = rmse(&[]);
+    assert_eq!(rmse(&["--config", shipped.to_str().unwrap()]), default);
+
+    let dir = scratch("config");
+    let service = dir.join("service.toml");
+    std::fs::write(
+        &service,
+        "team = 254\n[gateway]\nbind = \"127.0.0.1:5800\"\n[nt]\nenabled = false\n\
+         [ekf]\nwheel_speed_sigma_mps = 0.5\n",
+    )
+    .unwrap();
+    let bare = dir.join("bare.toml");
+    std::fs::write(&bare, "wheel_speed_sigma_mps = 0.5\n").unwrap();
+    let from_service = rmse(&["--config", service.to_str().unwrap()]);
+    assert_ne!(from_service, default, "the [ekf] key was not applied");
+    assert_eq!(from_service, rmse(&["--config", bare.to_str().unwrap()]));
+
+    let bad = dir.join("bad.toml");
+    for (text, named) in [
+        ("[ekf]\nwheel_speed_sigma = 0.5\n", "wheel_speed_sigma"),
+        ("[drive]\ntrack_width_m = -1.0\n", "drive.track_width_m"),
+        ("[fusion]\nimu_history_len = 1\n", "fusion.imu_history_len"),
+    ] {
+        std::fs::write(&bad, text).unwrap();
+        let (ok, _, stderr) = phil_eval(&["--quiet", t, "--config", bad.to_str().unwrap()]);
+        assert!(!ok, "{text:?} was accepted");
+        assert!(stderr.contains(named), "{text:?}: {stderr}");
     }
 }
