@@ -419,22 +419,8 @@ fn the_service_stays_off_the_robot_core_at_its_nice() {
         "[fusion]\nestimator = \"dead_reckoning\"\n\n[supervisor]\ncores = {service_cores:?}\nnice = 5\n\n\
          [[camera]]\nsource = \"synthetic\"\nfps = 10.0\n[camera.synthetic]\nfixed_robot_pose = [1.0, 4.2, 0.0]\n"
     );
-    let instance = unique_instance("cores");
-    let path = std::env::temp_dir().join(format!("{instance}.toml"));
-    std::fs::write(&path, loopback_only(&toml)).unwrap();
-    let mut svc = Service::start_with(
-        &instance,
-        free_udp_port().unwrap(),
-        &["--config", path.to_str().unwrap()],
-    );
-    let kids = wait_for_some(Duration::from_secs(10), || {
-        let k = role_children(svc.pid);
-        (k.len() == 4).then_some(k)
-    })
-    .unwrap_or_else(|| panic!("four children did not start; stderr:\n{}", svc.stderr()));
-    for (p, _) in &kids {
-        svc.track(*p);
-    }
+    let mut svc = Service::start_config("cores", &toml);
+    let kids = svc.wait_n_children(4);
     // Let the camera start its detection threads.
     std::thread::sleep(Duration::from_millis(1500));
     let expected_cores: Vec<String> = service_cores.iter().map(|c| c.to_string()).collect();

@@ -46,13 +46,34 @@ pub fn free_udp_port() -> anyhow::Result<u16> {
     Ok(s.local_addr()?.port())
 }
 
-/// The config of a service that talks to nothing but loopback: its gateway on `127.0.0.1:port`,
-/// and NetworkTables off unless `extra_toml` has an `[nt]` section of its own
-/// ([`loopback_only`]).
+/// The config of a service that talks to nothing but loopback: `extra_toml` (top-level keys and
+/// tables, `[gateway]` among them if it likes) with the instance, the team and the gateway on
+/// `127.0.0.1:port` set, and NetworkTables off unless it has an `[nt]` section of its own
+/// ([`loopback_only`]). Text that is not valid TOML is passed on as it is, after those keys, for
+/// the service to report.
 pub fn loopback_config(instance: &str, team: u16, port: u16, extra_toml: &str) -> String {
-    loopback_only(&format!(
-        "instance = \"{instance}\"\nteam = {team}\n\n[gateway]\nbind = \"127.0.0.1:{port}\"\n\n{extra_toml}\n"
-    ))
+    let Ok(mut table) = extra_toml.parse::<toml::Table>() else {
+        return loopback_only(&format!(
+            "instance = \"{instance}\"\nteam = {team}\n\n[gateway]\nbind = \"127.0.0.1:{port}\"\n\n{extra_toml}\n"
+        ));
+    };
+    table.insert("instance".into(), instance.into());
+    table.insert("team".into(), i64::from(team).into());
+    let gateway = table
+        .entry("gateway")
+        .or_insert_with(|| toml::Table::new().into());
+    if let Some(gateway) = gateway.as_table_mut() {
+        gateway.insert("bind".into(), format!("127.0.0.1:{port}").into());
+    }
+    let nt = table
+        .entry("nt")
+        .or_insert_with(|| toml::Table::new().into());
+    if let Some(nt) = nt.as_table_mut()
+        && !extra_toml.lines().any(|l| l.trim() == "[nt]")
+    {
+        nt.insert("enabled".into(), false.into());
+    }
+    toml::to_string(&table).unwrap_or_default()
 }
 
 /// `toml` with NetworkTables off, unless it has an `[nt]` section of its own (which must then
@@ -144,15 +165,11 @@ impl CoprocService {
     pub fn start(binary: &Path, options: ServiceOptions) -> anyhow::Result<Self> {
         let config_path =
             std::env::temp_dir().join(format!("phil-{}-{:x}.toml", options.instance, nonce()));
-        let toml = format!(
-            "{}\n{}",
-            options.top_level_toml,
-            loopback_config(
-                &options.instance,
-                options.team,
-                options.port,
-                &options.extra_toml,
-            )
+        let toml = loopback_config(
+            &options.instance,
+            options.team,
+            options.port,
+            &format!("{}\n{}", options.top_level_toml, options.extra_toml),
         );
         std::fs::File::create(&config_path)
             .and_then(|mut f| f.write_all(toml.as_bytes()))
