@@ -73,3 +73,7 @@ isolated env CARGO_NET_OFFLINE=true fuzz/run.sh 20
 echo "== aarch64 (SystemCore, co-processor boards): cross-build, then the wire, rio-client, bindings and pipeline tests and the demo under qemu"
 # Installs the cross toolchain and qemu itself; its tests run in a loopback-only namespace too.
 tests/aarch64.sh
+
+echo "== roboRIO (32-bit ARM): phil-latency and phil-netem cross-built, run under qemu-arm against the service"
+# Installs the cross toolchain, qemu and nightly's rust-src itself; runs in a loopback-only namespace.
+tests/roborio.sh
