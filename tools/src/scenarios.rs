@@ -63,7 +63,7 @@
 //! Every scenario states its bound as [`Check`]s on phil's estimators. None has absolute fixes,
 //! so two rules apply to all of them: [`ekf_vs_dead_reckoning`] (the EKF's final error at most
 //! dead reckoning's + 1 mm + 0.5 % of the distance travelled) and [`ekf_vs_wpilib`] (at most
-//! WPILib's + 1 mm). [`markdown_table`] is the README's table.
+//! WPILib's + 1 mm). [`markdown_table`] is the table in `MEASUREMENTS.md` ("The scenario suite").
 
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
@@ -1619,7 +1619,7 @@ fn after_still(rest: Vec<Seg>) -> Vec<Seg> {
 
 /// Every scenario, in table order.
 ///
-/// Long on purpose: it is the scenario table itself, one `v.push` per row in the README's order,
+/// Long on purpose: it is the scenario table itself, one `v.push` per row in the order of the table in `MEASUREMENTS.md`,
 /// so a scenario is found, read and added in one place.
 pub fn all() -> Vec<Scenario> {
     use Check::*;
