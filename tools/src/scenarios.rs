@@ -1619,8 +1619,8 @@ fn after_still(rest: Vec<Seg>) -> Vec<Seg> {
 
 /// Every scenario, in table order.
 ///
-/// Long on purpose: it is the scenario table itself, one `v.push` per row in the order of the table in `MEASUREMENTS.md`,
-/// so a scenario is found, read and added in one place.
+/// Long on purpose: it is the scenario table itself, one `v.push` per row, in the order of the
+/// table in `MEASUREMENTS.md`, so a scenario is found, read and added in one place.
 pub fn all() -> Vec<Scenario> {
     use Check::*;
     use DriveKind::*;
