@@ -62,30 +62,9 @@ use crate::io::{Receiver, Sender, Shared};
 use crate::reading::Sample;
 
 /// The robot clock: `CLOCK_MONOTONIC` in µs. It is what every robot-side timestamp in phil is
-/// on, the same for every `Client` in the process, and never steps. Read through the vDSO, so
-/// normally no syscall.
-#[cfg(unix)]
-pub fn monotonic_us() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    (ts.tv_sec as u64) * 1_000_000 + (ts.tv_nsec as u64) / 1_000
-}
-
-/// The robot clock (non-Unix fallback: µs since the first call, still monotonic).
-#[cfg(not(unix))]
-pub fn monotonic_us() -> u64 {
-    use std::sync::OnceLock;
-    use std::time::Instant;
-    static EPOCH: OnceLock<Instant> = OnceLock::new();
-    EPOCH.get_or_init(Instant::now).elapsed().as_micros() as u64
-}
+/// on, the same for every `Client` in the process, and never steps. One definition for the robot
+/// and the co-processor: [`phil_wire::clock::monotonic_us`].
+pub use phil_wire::clock::monotonic_us;
 
 /// What became of a [`Client::feed`] or [`Client::set_pose`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

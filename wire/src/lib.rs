@@ -9,10 +9,17 @@
 //!   postcard-encoded messages, and a CRC-32. [`frame::decode`] never panics and names why it
 //!   rejected a datagram.
 //! - [`frc`]: FRC network conventions (team addresses, the default port).
+//! - `clock` (feature `std`): `clock::monotonic_us`, the clock every phil timestamp is on.
 //!
-//! `no_std` and allocation-free, so the roboRIO client can encode in its hot path.
+//! `no_std` and allocation-free (but for the `std` feature's clock), so the roboRIO client can
+//! encode in its hot path.
 #![no_std]
 
+#[cfg(feature = "std")]
+extern crate std;
+
+#[cfg(feature = "std")]
+pub mod clock;
 pub mod frame;
 pub mod frc;
 pub mod messages;
