@@ -1,16 +1,18 @@
-//! The `phil-coproc` command line: one binary, the supervisor by default, a child role otherwise.
+//! The `phil-coproc` command line: one binary, the supervisor by default, a child role otherwise
+//! (the roles and their names: [`Role`]).
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use clap::{Parser, Subcommand};
+use clap::Parser;
 
-use crate::affinity::{self, Placement};
-use crate::config::Config;
-use crate::logging::Log;
-use crate::signals::Signals;
+use crate::runtime::affinity::{self, Placement};
+use crate::runtime::config::Config;
+use crate::runtime::launch::Role;
+use crate::runtime::logging::Log;
+use crate::runtime::signals::Signals;
 
 /// Exit code for a bad command line or config: the same clap uses for usage errors.
 pub const EXIT_CONFIG: u8 = 2;
@@ -35,32 +37,6 @@ pub struct Cli {
     /// Accept this team's datagrams only (0 = any); overrides `team` from the config.
     #[arg(long, global = true, value_name = "N")]
     pub team: Option<u16>,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Subcommand)]
-pub enum Role {
-    /// Supervise gateway, fusion and publish (the default).
-    Run,
-    /// Child: robot UDP in, samples on iceoryx2 out, time-sync replies.
-    Gateway,
-    /// Child: samples in, poses out.
-    Fusion,
-    /// Child: poses and health out to the robot over UDP.
-    Publish,
-    /// Child: camera frames in, tag detections and pose fixes out (every `[[camera]]`).
-    Camera,
-}
-
-impl Role {
-    pub fn name(self) -> &'static str {
-        match self {
-            Role::Run => "supervisor",
-            Role::Gateway => "gateway",
-            Role::Fusion => "fusion",
-            Role::Publish => "publish",
-            Role::Camera => "camera",
-        }
-    }
 }
 
 impl Cli {
@@ -121,7 +97,7 @@ pub fn main() -> ExitCode {
 }
 
 fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
-    crate::ipc::init_logging(log);
+    crate::runtime::ipc::init_logging(log);
     let signals = Signals::install(role == Role::Run)?;
     let placement = match role {
         Role::Gateway | Role::Fusion | Role::Publish => Some(Placement::PosePath),

@@ -5,11 +5,11 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 
-use crate::clock::monotonic_us;
-use crate::config::{Config, EstimatorKind};
-use crate::ipc::{self, Ipc};
-use crate::logging::Log;
-use crate::signals::Signals;
+use crate::runtime::clock::monotonic_us;
+use crate::runtime::config::{Config, EstimatorKind};
+use crate::runtime::ipc::{self, Ipc};
+use crate::runtime::logging::Log;
+use crate::runtime::signals::Signals;
 use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters, Feeder, Input};
 use phil_wire::{FusionCounters, PoseEstimate};
 
@@ -66,7 +66,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     // A restarted fusion carries on from the last pose the previous run published; inputs
     // stamped before it (the topics' history hands them over again) were that run's.
     let mut resume_from_us = 0;
-    if crate::launch::is_restart() {
+    if crate::runtime::launch::is_restart() {
         match wait_for_last_pose(&last_pose, signals)? {
             Some(p) => {
                 estimator.on_resume(&p);

@@ -19,12 +19,12 @@ use phil_wire::{
 };
 use socket2::{Domain, Protocol, Socket, Type};
 
-use crate::clock::monotonic_us;
-use crate::config::Config;
-use crate::ipc::{self, Ipc};
-use crate::logging::Log;
-use crate::signals::Signals;
-use crate::wake_latency::{self, WakeLatencyCap};
+use crate::runtime::clock::monotonic_us;
+use crate::runtime::config::Config;
+use crate::runtime::ipc::{self, Ipc};
+use crate::runtime::logging::Log;
+use crate::runtime::signals::Signals;
+use crate::runtime::wake_latency::{self, WakeLatencyCap};
 use ingest::{Ingest, Sink};
 
 /// Longest the socket wait may block, so a signal that lands between the shutdown check and the
@@ -107,7 +107,7 @@ impl Sink for Outputs<'_> {
 
 /// Runs the gateway until SIGINT/SIGTERM.
 pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
-    let started_us = crate::launch::service_started_us();
+    let started_us = crate::runtime::launch::service_started_us();
     let socket = bind_socket(config.gateway.bind, config.gateway.recv_buffer_bytes)?;
     let inst = config.instance.as_str();
     let node = ipc::create_node(inst, "gateway")?;

@@ -1,5 +1,5 @@
-//! `phil-coproc`: see [`phil_coproc::cli`].
+//! `phil-coproc`: see [`phil_coproc::main`].
 
 fn main() -> std::process::ExitCode {
-    phil_coproc::cli::main()
+    phil_coproc::main()
 }

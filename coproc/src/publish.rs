@@ -1,9 +1,11 @@
 //! The publish process: fused poses and service health out to the robot over UDP, and onto
-//! NetworkTables ([`crate::nt4`]).
+//! NetworkTables ([`nt4`], this process's own NT client).
 //!
 //! A process of its own so that sending (and a slow or unreachable robot) can never delay fusion
 //! or the gateway's time-sync replies. The NT client is a thread behind a bounded queue: the UDP
 //! send comes first, then one non-blocking hand-off to NT.
+
+mod nt4;
 
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
@@ -16,11 +18,11 @@ use phil_wire::{
     encode_one_keyed,
 };
 
-use crate::config::Config;
-use crate::ipc::{self, Ipc};
-use crate::logging::Log;
-use crate::nt4::{NtHandle, Update};
-use crate::signals::Signals;
+use crate::runtime::config::Config;
+use crate::runtime::ipc::{self, Ipc};
+use crate::runtime::logging::Log;
+use crate::runtime::signals::Signals;
+use nt4::{NtHandle, Update};
 
 /// Wake at least this often, to pick up inputs published before our listener existed, and to
 /// hand the last pose to a restarted fusion process soon (fusion wakes us while it runs).

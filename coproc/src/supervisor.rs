@@ -14,26 +14,19 @@ use anyhow::{Context, Result};
 use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 
-use crate::clock::monotonic_us;
-use crate::config::Config;
-use crate::ipc::{self, Ipc};
-use crate::launch::{PREVIOUS_STARTS_ENV, STARTED_ENV};
-use crate::logging::Log;
-use crate::signals::Signals;
+use crate::runtime::clock::monotonic_us;
+use crate::runtime::config::Config;
+use crate::runtime::ipc::{self, Ipc};
+use crate::runtime::launch::{PREVIOUS_STARTS_ENV, Role, STARTED_ENV};
+use crate::runtime::logging::Log;
+use crate::runtime::signals::Signals;
 
-/// The child processes, in start order: consumers first, so the gateway's first samples already
-/// have somewhere to go.
-pub const ROLES: [&str; 3] = ["publish", "fusion", "gateway"];
-
-/// The camera process, started last and only when the config has `[[camera]]` entries: one
-/// process runs all of them (see [`crate::camera::process`]).
-pub const CAMERA_ROLE: &str = "camera";
-
-/// The roles this config runs, in start order.
-pub fn roles(config: &Config) -> Vec<&'static str> {
-    let mut r = ROLES.to_vec();
+/// The roles this config runs, in start order ([`Role::CHILDREN`], then the camera process when
+/// the config has `[[camera]]` entries).
+pub fn roles(config: &Config) -> Vec<Role> {
+    let mut r = Role::CHILDREN.to_vec();
     if !config.camera.is_empty() {
-        r.push(CAMERA_ROLE);
+        r.push(Role::Camera);
     }
     r
 }
@@ -42,7 +35,7 @@ pub fn roles(config: &Config) -> Vec<&'static str> {
 const HOUSEKEEPING: Duration = Duration::from_secs(1);
 
 struct Supervised {
-    role: &'static str,
+    role: Role,
     process: Option<Child>,
     started: Instant,
     /// Delay before the next restart.
@@ -117,10 +110,10 @@ struct Supervisor<'a> {
 }
 
 impl Supervisor<'_> {
-    fn spawn(&self, role: &str, previous_starts: u64) -> std::io::Result<Child> {
+    fn spawn(&self, role: Role, previous_starts: u64) -> std::io::Result<Child> {
         let parent = std::process::id() as libc::pid_t;
         let mut cmd = Command::new(&self.exe);
-        cmd.arg(role)
+        cmd.arg(role.name())
             .arg("--config")
             .arg(self.config_path)
             .env(STARTED_ENV, self.started_us.to_string())
@@ -142,11 +135,12 @@ impl Supervisor<'_> {
 
     fn start(&mut self, i: usize) {
         let role = self.children[i].role;
+        let name = role.name();
         let now = Instant::now();
         match self.spawn(role, self.children[i].starts) {
             Ok(child) => {
                 self.log
-                    .say(format_args!("started {role} (pid {})", child.id()));
+                    .say(format_args!("started {name} (pid {})", child.id()));
                 let c = &mut self.children[i];
                 c.process = Some(child);
                 c.starts += 1;
@@ -160,7 +154,7 @@ impl Supervisor<'_> {
                 c.backoff = next;
                 c.restart_at = Some(now + delay);
                 self.log.say(format_args!(
-                    "cannot start {role}: {e}; retrying in {} ms",
+                    "cannot start {name}: {e}; retrying in {} ms",
                     delay.as_millis()
                 ));
             }
@@ -193,8 +187,10 @@ impl Supervisor<'_> {
             any = true;
             let ran = now - c.started;
             if stopping {
-                self.log
-                    .say(format_args!("{} (pid {pid}) exited: {status}", c.role));
+                self.log.say(format_args!(
+                    "{} (pid {pid}) exited: {status}",
+                    c.role.name()
+                ));
                 continue;
             }
             if ran >= stable {
@@ -202,7 +198,7 @@ impl Supervisor<'_> {
             }
             let delay = c.backoff;
             c.restart_at = Some(now + delay);
-            let role = c.role;
+            let role = c.role.name();
             self.children[i].backoff = self.next_backoff(delay);
             self.log.say(format_args!(
                 "{role} (pid {pid}) exited after {:.1} s: {status}; restarting in {} ms",
@@ -228,7 +224,8 @@ impl Supervisor<'_> {
                 self.restarts += 1;
                 self.log.say(format_args!(
                     "restarting {} (restart #{})",
-                    self.children[i].role, self.restarts
+                    self.children[i].role.name(),
+                    self.restarts
                 ));
                 self.start(i);
                 self.publish_restarts();
@@ -258,7 +255,7 @@ impl Supervisor<'_> {
         for c in self.running() {
             if let Some(p) = &c.process {
                 self.log
-                    .say(format_args!("stopping {} (pid {})", c.role, p.id()));
+                    .say(format_args!("stopping {} (pid {})", c.role.name(), p.id()));
             }
         }
         self.signal_all(libc::SIGTERM);
@@ -275,7 +272,7 @@ impl Supervisor<'_> {
                     if let Some(p) = &c.process {
                         self.log.say(format_args!(
                             "{} (pid {}) ignored SIGTERM; killing it",
-                            c.role,
+                            c.role.name(),
                             p.id()
                         ));
                     }

@@ -6,20 +6,23 @@
 //! [`pipeline`]: [`detect`] (AprilTag 36h11, the reference C library) → corners undistorted by the
 //! [`model`] → [`pose`] against the [`field`] layout → robot pose through the mount
 //! ([`geometry`]), gyro-constrained ([`yaw`]) when one tag alone is ambiguous → `VisionFix` to
-//! fusion and `TagDetections` for tools ([`process`]).
+//! fusion and `TagDetections` for tools (the camera process, `process`).
+//!
+//! Public for `phil-detect`, the benches and the tests, which run exactly this code; the process
+//! itself (threads, iceoryx2) and the detector's internals stay private.
 
 pub mod calib;
 pub mod config;
 pub mod detect;
-pub mod family;
+mod family;
 pub mod field;
 pub mod frame;
 pub mod geometry;
 pub mod model;
 pub mod pipeline;
 pub mod pose;
-pub mod process;
-pub mod refine;
+pub(crate) mod process;
+mod refine;
 pub mod render;
 pub mod sim_truth;
 pub mod source;

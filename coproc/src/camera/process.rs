@@ -25,11 +25,11 @@ use super::config::{CameraConfig, Loaded};
 use super::frame::Frame;
 use super::source::{SourceError, SourceEvent};
 use super::yaw::{GyroHeading, ImuYawHistory};
-use crate::clock::monotonic_us;
-use crate::config::Config;
-use crate::ipc;
-use crate::logging::Log;
-use crate::signals::Signals;
+use crate::runtime::clock::monotonic_us;
+use crate::runtime::config::Config;
+use crate::runtime::ipc;
+use crate::runtime::logging::Log;
+use crate::runtime::signals::Signals;
 
 /// How often each camera logs its rates, latency and counters.
 const REPORT_PERIOD: Duration = Duration::from_secs(10);
@@ -55,7 +55,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         return Ok(());
     }
     let nice = camera_nice(config.supervisor.nice);
-    match crate::affinity::set_nice(nice) {
+    match crate::runtime::affinity::set_nice(nice) {
         Ok(()) => log.say(format_args!("running at nice {nice}, below the pose path")),
         Err(e) => log.say(format_args!("{e:#}")),
     }

@@ -16,7 +16,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use phil_wire::{Pose2d, PoseEstimate, Stamp};
 
-use crate::ipc::{self, Ipc};
+use crate::runtime::ipc::{self, Ipc};
 
 /// Publishes the true robot pose; create one per simulator, on the thread that publishes.
 pub struct TruthPublisher {
@@ -27,7 +27,7 @@ pub struct TruthPublisher {
 
 impl TruthPublisher {
     pub fn new(instance: &str) -> Result<Self> {
-        ipc::init_logging(&crate::logging::Log::new(instance, "sim-truth"));
+        ipc::init_logging(&crate::runtime::logging::Log::new(instance, "sim-truth"));
         let node = ipc::create_node(instance, "sim-truth")?;
         let publisher = ipc::publisher(&node, instance, &ipc::SIM_TRUTH)?;
         Ok(Self {
@@ -45,7 +45,7 @@ impl TruthPublisher {
         let msg = PoseEstimate {
             stamp: Stamp::coproc(stamp_coproc_us),
             pose,
-            published_coproc_us: crate::clock::monotonic_us(),
+            published_coproc_us: crate::runtime::clock::monotonic_us(),
             seq: self.seq.get(),
             ..Default::default()
         };

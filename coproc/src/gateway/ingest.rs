@@ -88,7 +88,8 @@ pub struct Ingest {
 }
 
 impl Ingest {
-    /// `team` 0 accepts any team.
+    /// `team` 0 accepts any team. (Without a key: the tests' shorthand.)
+    #[cfg(test)]
     pub fn new(team: u16) -> Self {
         Self::with_key(team, None)
     }

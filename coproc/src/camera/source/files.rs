@@ -12,7 +12,7 @@ use phil_wire::Stamp;
 
 use super::{FrameSource, SourceError};
 use crate::camera::frame::{Frame, check_size};
-use crate::clock::monotonic_us;
+use crate::runtime::clock::monotonic_us;
 
 /// File name extensions read as frames.
 pub const EXTENSIONS: [&str; 4] = ["png", "pgm", "ppm", "pnm"];

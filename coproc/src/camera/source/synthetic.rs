@@ -12,7 +12,7 @@ use crate::camera::frame::Frame;
 use crate::camera::geometry::{Mount, isometry_from_pose2d};
 use crate::camera::render::{Imaging, Renderer, Scene};
 use crate::camera::sim_truth::TruthSubscriber;
-use crate::clock::monotonic_us;
+use crate::runtime::clock::monotonic_us;
 
 /// Where the robot is.
 pub enum Truth {

@@ -24,7 +24,7 @@ use phil_wire::Stamp;
 
 use super::{FrameSource, SourceError};
 use crate::camera::frame::{Frame, luma_from_grey, luma_from_jpeg, luma_from_yuyv};
-use crate::clock::monotonic_us;
+use crate::runtime::clock::monotonic_us;
 
 /// No frame for this long means the camera is gone, whatever the driver says.
 const STALL: Duration = Duration::from_secs(2);

@@ -12,6 +12,9 @@ use phil_fusion::DeadReckoningParams;
 use phil_fusion::ekf::EkfConfig;
 use serde::{Deserialize, Serialize};
 
+mod nt;
+pub use nt::{NT4_PORT, NtConfig, roborio_address};
+
 /// The whole service config. Every process of one service instance reads the same file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -32,10 +35,10 @@ pub struct Config {
     /// `module_positions_m` are taken from `[drive]`, whatever this section says.
     pub ekf: EkfConfig,
     /// The cameras (`[[camera]]` entries, in camera-ID order); none by default. All run in one
-    /// `camera` process, see [`crate::camera::process`].
+    /// `camera` process.
     pub camera: Vec<crate::camera::config::CameraConfig>,
-    /// NetworkTables 4: the pose and health for robot code and dashboards; see [`crate::nt4`].
-    pub nt: crate::nt4::NtConfig,
+    /// NetworkTables 4: the pose and health for robot code and dashboards; published by the publish process.
+    pub nt: NtConfig,
 }
 
 impl Default for Config {
@@ -50,7 +53,7 @@ impl Default for Config {
             fusion: FusionConfig::default(),
             ekf: EkfConfig::default(),
             camera: Vec::new(),
-            nt: crate::nt4::NtConfig::default(),
+            nt: NtConfig::default(),
         }
     }
 }
@@ -65,7 +68,7 @@ pub struct GatewayConfig {
     pub recv_buffer_bytes: usize,
     /// How often health and the client endpoint are re-published.
     pub health_period_ms: u64,
-    /// While samples arrive, cap every CPU's wake-up latency at 0 µs ([`crate::wake_latency`]).
+    /// While samples arrive, cap every CPU's wake-up latency at 0 µs ([`crate::runtime::wake_latency`]).
     pub keep_cpus_awake: bool,
 }
 
@@ -93,8 +96,8 @@ pub struct SupervisorConfig {
     /// On shutdown, children still running this long after SIGTERM get SIGKILL.
     pub stop_timeout_ms: u64,
     /// The core gateway, fusion and publish share; cameras run on the others. See
-    /// [`crate::affinity`].
-    pub pipeline_core: crate::affinity::PipelineCore,
+    /// [`crate::runtime::affinity`].
+    pub pipeline_core: crate::runtime::affinity::PipelineCore,
     /// The cores the whole service may use (every process inherits it); empty: all this
     /// process may use. On a controller that also runs robot code, leave the robot's core out.
     pub cores: Vec<usize>,
@@ -109,7 +112,7 @@ impl Default for SupervisorConfig {
             restart_backoff_max_ms: 5000,
             restart_stable_after_ms: 10_000,
             stop_timeout_ms: 3000,
-            pipeline_core: crate::affinity::PipelineCore::Auto,
+            pipeline_core: crate::runtime::affinity::PipelineCore::Auto,
             cores: Vec::new(),
             nice: 0,
         }
@@ -245,9 +248,9 @@ impl Config {
             );
         }
         let s = &self.supervisor;
-        crate::affinity::validate_cores(&s.cores)?;
-        crate::affinity::validate(s.pipeline_core)?;
-        if let crate::affinity::PipelineCore::Core(c) = s.pipeline_core
+        crate::runtime::affinity::validate_cores(&s.cores)?;
+        crate::runtime::affinity::validate(s.pipeline_core)?;
+        if let crate::runtime::affinity::PipelineCore::Core(c) = s.pipeline_core
             && !s.cores.is_empty()
             && !s.cores.contains(&c)
         {
@@ -385,7 +388,7 @@ fn describe_toml_error(text: &str, e: &toml::de::Error) -> String {
 mod tests {
     use super::*;
 
-    const EXAMPLE: &str = include_str!("../config/phil.toml");
+    const EXAMPLE: &str = include_str!("../../config/phil.toml");
 
     #[test]
     fn example_file_parses_to_defaults() {

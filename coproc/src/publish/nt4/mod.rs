@@ -11,10 +11,9 @@
 //! - [`timesync`]: the server's clock (topic id −1 exchanges, lowest round trip wins);
 //! - [`client`]: WebSocket (4.1, falling back to 4.0), publish, announce, pings, reconnects;
 //! - [`topics`]: topic names and types, struct schemas, value conversion;
-//! - [`config`]: the `[nt]` section.
+//! - the `[nt]` config section is [`NtConfig`], in the runtime's config.
 
 pub mod client;
-pub mod config;
 pub mod msgpack;
 pub mod timesync;
 pub mod topics;
@@ -26,8 +25,8 @@ use anyhow::{Context, Result};
 use crossbeam_channel::{Sender, TrySendError};
 use phil_wire::{PoseEstimate, ServiceHealth};
 
-use crate::logging::Log;
-pub use config::NtConfig;
+pub use crate::runtime::config::NtConfig;
+use crate::runtime::logging::Log;
 
 /// What the publish process hands the NT thread.
 #[derive(Clone, Copy, Debug)]
@@ -64,7 +63,7 @@ impl NtHandle {
             .name("nt4".into())
             .spawn(move || {
                 // It wakes every few ms whether or not poses come: not on the pose path's core.
-                if let Err(e) = crate::affinity::leave_pose_core() {
+                if let Err(e) = crate::runtime::affinity::leave_pose_core() {
                     l.say(format_args!(
                         "NT client: {e:#}; it stays on the pose path's core"
                     ));

@@ -7,7 +7,9 @@
 
 use rmp::Marker;
 
-/// NT4 data type ids (the third array element) and their type strings.
+/// NT4 data type ids (the third array element) and their type strings. The whole table, though
+/// phil publishes only some of the types.
+#[allow(dead_code)]
 pub mod ty {
     pub const BOOLEAN: u8 = 0;
     pub const DOUBLE: u8 = 1;

@@ -1,7 +1,7 @@
 //! NT4 time sync (Cristian's algorithm, as the NT4 spec describes it): the client sends its own
 //! time on topic id −1, the server answers with its time and the client's value; the exchange
 //! with the lowest round trip wins. The offset maps the co-processor clock (`local_us`,
-//! [`crate::clock::monotonic_us`]) onto the NT server's clock (`server_us`).
+//! [`crate::runtime::clock::monotonic_us`]) onto the NT server's clock (`server_us`).
 //!
 //! The lowest round trip is taken over a sliding window of recent exchanges rather than forever,
 //! so the estimate follows the drift between two machines' clocks (tens of ppm) over a match.

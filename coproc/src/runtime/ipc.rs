@@ -109,12 +109,12 @@ pub fn iceoryx2_config() -> Config {
 
 /// Sets iceoryx2's log level once per process: warnings and worse, unless `IOX2_LOG_LEVEL` says
 /// otherwise (iceoryx2 itself defaults to info); its messages go out through `log`, one line each.
-pub fn init_logging(log: &crate::logging::Log) {
+pub fn init_logging(log: &crate::runtime::logging::Log) {
     set_log_level_from_env_or(LogLevel::Warn);
-    crate::logging::route_iceoryx2_through(log);
+    crate::runtime::logging::route_iceoryx2_through(log);
 }
 
-/// A node named `phil/<instance>/<role>`; signals are handled by [`crate::signals`], not iceoryx2.
+/// A node named `phil/<instance>/<role>`; signals are handled by [`crate::runtime::signals`], not iceoryx2.
 pub fn create_node(instance: &str, role: &str) -> Result<Node<Ipc>> {
     let name = format!("phil/{instance}/{role}");
     let node_name =
@@ -261,7 +261,11 @@ pub struct Wakeups<'a, 'w, 'l, 's> {
 impl Wakeups<'_, '_, '_, '_> {
     /// Sleeps until a wake-up, a signal or `timeout`, then drains only what fired: every
     /// syscall counts on the pose path, and an empty pipe costs one like a full one.
-    pub fn wait(&self, signals: &crate::signals::Signals, timeout: Duration) -> Result<()> {
+    pub fn wait(
+        &self,
+        signals: &crate::runtime::signals::Signals,
+        timeout: Duration,
+    ) -> Result<()> {
         let (mut woken, mut signalled) = (false, false);
         self.waitset
             .wait_and_process_once_with_timeout(

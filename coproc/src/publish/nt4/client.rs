@@ -17,15 +17,17 @@ use tungstenite::http::HeaderValue;
 use tungstenite::protocol::WebSocketConfig;
 use tungstenite::{Message as WsMessage, WebSocket};
 
-use super::config::NtConfig;
 use super::msgpack::{self, Value};
 use super::timesync::TimeSync;
 use super::topics::{ClientState, Layout, Rates};
 use super::{Shared, Update};
-use crate::clock::monotonic_us;
-use crate::logging::Log;
+use crate::runtime::clock::monotonic_us;
+use crate::runtime::config::NtConfig;
+use crate::runtime::logging::Log;
 
 pub const PROTOCOL_V41: &str = "v4.1.networktables.first.wpi.edu";
+/// NT 4.0's subprotocol: offered (in the request header below) as the fallback, never matched.
+#[allow(dead_code)]
 pub const PROTOCOL_V40: &str = "networktables.first.wpi.edu";
 
 /// How long the thread sleeps between looks at the updates and the socket. It is paced, never
