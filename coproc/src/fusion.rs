@@ -3,7 +3,9 @@
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use iceoryx2::prelude::*;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 
 use crate::runtime::clock::monotonic_us;
 use crate::runtime::config::{Config, EstimatorKind};
@@ -11,11 +13,40 @@ use crate::runtime::ipc::{self, Ipc};
 use crate::runtime::logging::Log;
 use crate::runtime::signals::Signals;
 use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters, Feeder, Input};
-use phil_wire::{FusionCounters, PoseEstimate};
+use phil_wire::{
+    ClientEndpoint, DriveSample, FusionCounters, ImuSample, PoseEstimate, SetPose, VisionFix,
+};
 
 /// Even without a wake-up, look at the inputs this often: samples published while this process
 /// was (re)starting arrive before its listener existed.
 const HOUSEKEEPING: Duration = Duration::from_secs(1);
+
+/// The fusion process between rounds: its ports, the estimator, and what it counts.
+struct Fusion {
+    imu: Subscriber<Ipc, ImuSample, ()>,
+    drive: Subscriber<Ipc, DriveSample, ()>,
+    set_pose: Subscriber<Ipc, SetPose, ()>,
+    vision: Subscriber<Ipc, VisionFix, ()>,
+    /// The gateway names the robot's client session here (the samples do not carry it): a new
+    /// session is a restarted robot program, whose wheels start a new baseline.
+    endpoints: Subscriber<Ipc, ClientEndpoint, ()>,
+    poses: Publisher<Ipc, PoseEstimate, ()>,
+    wake_publish: Notifier<Ipc>,
+    counters_out: Publisher<Ipc, FusionCounters, ()>,
+    estimator: Box<dyn Estimator>,
+    session: Option<u32>,
+    new_sessions: u64,
+    totals: FusionCounters,
+    /// Inputs stamped before this were the previous run's (a restart): skipped and counted.
+    resume_from_us: u64,
+    previous_run_inputs: u64,
+    batch: Feeder,
+    seq: u32,
+    /// A restarted fusion is a new epoch: the client takes its poses at once (seq starts over).
+    fusion_epoch: u32,
+    errors: u64,
+    counters_behind: bool,
+}
 
 /// Runs the fusion process until SIGINT/SIGTERM.
 pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
@@ -25,33 +56,12 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let drive = ipc::subscriber(&node, inst, &ipc::DRIVE)?;
     let set_pose = ipc::subscriber(&node, inst, &ipc::SET_POSE)?;
     let vision = ipc::subscriber(&node, inst, &ipc::VISION)?;
-    // The gateway names the robot's client session here (the samples do not carry it): a new
-    // session is a restarted robot program, whose wheels start a new baseline.
     let endpoints = ipc::subscriber(&node, inst, &ipc::CLIENT_ENDPOINT)?;
-    let mut session: Option<u32> = None;
-    let mut new_sessions: u64 = 0;
-    let wake = ipc::listener(&node, inst, ipc::FUSION_WAKE)?;
+    let wakeups = ipc::Wakeups::listen(&node, inst, &ipc::FUSION_WAKE)?;
     let poses = ipc::publisher(&node, inst, &ipc::POSE)?;
-    let wake_publish = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
+    let wake_publish = ipc::notifier(&node, inst, &ipc::PUBLISH_WAKE)?;
     let counters_out = ipc::publisher(&node, inst, &ipc::FUSION_COUNTERS)?;
     let last_pose = ipc::subscriber(&node, inst, &ipc::LAST_POSE)?;
-    let mut totals = FusionCounters::default();
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .context("cannot create iceoryx2 WaitSet")?;
-    let wake_guard = waitset
-        .attach_notification(&wake)
-        .context("cannot attach listener to WaitSet")?;
-    let signal_guard = waitset
-        .attach_notification(signals.wake_fd())
-        .context("cannot attach signal pipe to WaitSet")?;
-    let wakeups = ipc::Wakeups {
-        waitset: &waitset,
-        wake: &wake,
-        wake_guard: &wake_guard,
-        signal_guard: &signal_guard,
-    };
 
     let (mut estimator, name): (Box<dyn Estimator>, &str) = match config.fusion.estimator {
         EstimatorKind::Ekf => (
@@ -84,92 +94,134 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         }
     }
     drop(last_pose);
-    let mut previous_run_inputs: u64 = 0;
-    let mut batch = Feeder::new();
-    let mut seq: u32 = 0;
-    // A restarted fusion is a new epoch: the client takes its poses at once (seq starts over).
-    let fusion_epoch = rand::random::<u32>().max(1);
-    let mut errors: u64 = 0;
-    let mut counters_behind = false;
+    let mut fusion = Fusion {
+        imu,
+        drive,
+        set_pose,
+        vision,
+        endpoints,
+        poses,
+        wake_publish,
+        counters_out,
+        estimator,
+        session: None,
+        new_sessions: 0,
+        totals: FusionCounters::default(),
+        resume_from_us,
+        previous_run_inputs: 0,
+        batch: Feeder::new(),
+        seq: 0,
+        fusion_epoch: rand::random::<u32>().max(1),
+        errors: 0,
+        counters_behind: false,
+    };
     log.say(format_args!("ready ({name})"));
+    wakeups.serve(signals, HOUSEKEEPING, || fusion.round())?;
+    fusion.report_stop(log);
+    Ok(())
+}
 
-    while !signals.terminate_requested() {
-        // Any attachment firing (or the timeout) means: look at all inputs.
-        wakeups.wait(signals, HOUSEKEEPING)?;
-
-        while let Some(e) = endpoints.receive().context("receiving client endpoint")? {
+impl Fusion {
+    /// Everything that arrived since the last round: into the estimator, poses out.
+    fn round(&mut self) -> Result<()> {
+        while let Some(e) = self
+            .endpoints
+            .receive()
+            .context("receiving client endpoint")?
+        {
             let id = e.session_id;
-            if session.is_some_and(|s| s != id) {
+            if self.session.is_some_and(|s| s != id) {
                 // Applies to the next drive sample fed: this batch's, or a later one's.
-                estimator.on_new_session();
-                new_sessions += 1;
+                self.estimator.on_new_session();
+                self.new_sessions += 1;
             }
-            session = Some(id);
+            self.session = Some(id);
         }
         let mut take = |input: Input| {
-            if input.t_us() < resume_from_us {
-                previous_run_inputs += 1;
+            if input.t_us() < self.resume_from_us {
+                self.previous_run_inputs += 1;
             } else {
-                batch.push(input);
+                self.batch.push(input);
             }
         };
-        while let Some(s) = imu.receive().context("receiving imu")? {
+        while let Some(s) = self.imu.receive().context("receiving imu")? {
             take(Input::Imu(*s));
         }
-        while let Some(s) = set_pose.receive().context("receiving set_pose")? {
+        while let Some(s) = self.set_pose.receive().context("receiving set_pose")? {
             take(Input::SetPose(*s));
         }
-        while let Some(s) = vision.receive().context("receiving vision")? {
+        while let Some(s) = self.vision.receive().context("receiving vision")? {
             take(Input::Vision(*s));
-            totals.vision_received += 1;
+            self.totals.vision_received += 1;
         }
-        while let Some(s) = drive.receive().context("receiving drive")? {
+        while let Some(s) = self.drive.receive().context("receiving drive")? {
             take(Input::Drive(*s));
-            totals.drive_received += 1;
+            self.totals.drive_received += 1;
         }
-        if batch.is_empty() {
+        if self.batch.is_empty() {
             // Idle (the robot stopped feeding): the counters still go out once they changed,
             // so health never shows a run's counts short of its last inputs.
-            if counters_behind && publish_counters_due(&totals) {
-                errors += publish_counters(&counters_out, &mut totals, estimator.as_ref());
-                counters_behind = false;
+            if self.counters_behind && publish_counters_due(&self.totals) {
+                self.publish_counters();
             }
-            continue;
+            return Ok(());
         }
-        let had_vision = batch.has_vision();
+        let had_vision = self.batch.has_vision();
         let mut published = 0;
-        batch.feed(estimator.as_mut(), |_, mut pose| {
-            pose.seq = seq;
-            pose.fusion_epoch = fusion_epoch;
-            seq = seq.wrapping_add(1);
+        let (seq, epoch, poses, errors) = (
+            &mut self.seq,
+            self.fusion_epoch,
+            &self.poses,
+            &mut self.errors,
+        );
+        self.batch.feed(self.estimator.as_mut(), |_, mut pose| {
+            pose.seq = *seq;
+            pose.fusion_epoch = epoch;
+            *seq = seq.wrapping_add(1);
             pose.published_coproc_us = monotonic_us();
             match poses.send_copy(pose) {
                 Ok(_) => published += 1,
-                Err(_) => errors += 1,
+                Err(_) => *errors += 1,
             }
         });
-        if published > 0 && wake_publish.notify().is_err() {
-            errors += 1;
+        if published > 0 && self.wake_publish.notify().is_err() {
+            self.errors += 1;
         }
-        counters_behind = true;
-        if had_vision || publish_counters_due(&totals) {
-            errors += publish_counters(&counters_out, &mut totals, estimator.as_ref());
-            counters_behind = false;
+        self.counters_behind = true;
+        if had_vision || publish_counters_due(&self.totals) {
+            self.publish_counters();
         }
+        Ok(())
     }
-    let c = estimator.counters();
-    log.say(format_args!(
-        "stopping: {seq} poses, {} drive samples out of order, {} rejected; vision fixes {} \
-         received, {} accepted, {} rejected, {} too old; {new_sessions} new client sessions; \
-         {errors} send errors; {previous_run_inputs} inputs of the previous run skipped",
-        c.drive_out_of_order,
-        c.drive_rejected,
-        totals.vision_received,
-        c.vision_accepted,
-        c.vision_rejected,
-        c.vision_too_old
-    ));
-    Ok(())
+
+    /// Sends the counters as they are now.
+    fn publish_counters(&mut self) {
+        self.errors += publish_counters(
+            &self.counters_out,
+            &mut self.totals,
+            self.estimator.as_ref(),
+        );
+        self.counters_behind = false;
+    }
+
+    fn report_stop(&self, log: &Log) {
+        let c = self.estimator.counters();
+        log.say(format_args!(
+            "stopping: {} poses, {} drive samples out of order, {} rejected; vision fixes {} \
+             received, {} accepted, {} rejected, {} too old; {} new client sessions; {} send \
+             errors; {} inputs of the previous run skipped",
+            self.seq,
+            c.drive_out_of_order,
+            c.drive_rejected,
+            self.totals.vision_received,
+            c.vision_accepted,
+            c.vision_rejected,
+            c.vision_too_old,
+            self.new_sessions,
+            self.errors,
+            self.previous_run_inputs
+        ));
+    }
 }
 
 /// At most every [`ipc::FUSION_COUNTERS_PERIOD_US`] (a camera fix sends them at once).
@@ -179,7 +231,7 @@ fn publish_counters_due(totals: &FusionCounters) -> bool {
 
 /// Sends the counters as they are now; 1 if the send failed.
 fn publish_counters(
-    out: &iceoryx2::port::publisher::Publisher<Ipc, FusionCounters, ()>,
+    out: &Publisher<Ipc, FusionCounters, ()>,
     totals: &mut FusionCounters,
     estimator: &dyn Estimator,
 ) -> u64 {
@@ -210,7 +262,7 @@ const LAST_POSE_WAIT: Duration = Duration::from_millis(300);
 
 /// The last pose publish kept, if it has one, within [`LAST_POSE_WAIT`].
 fn wait_for_last_pose(
-    last_pose: &iceoryx2::port::subscriber::Subscriber<Ipc, PoseEstimate, ()>,
+    last_pose: &Subscriber<Ipc, PoseEstimate, ()>,
     signals: &Signals,
 ) -> Result<Option<PoseEstimate>> {
     let until = std::time::Instant::now() + LAST_POSE_WAIT;

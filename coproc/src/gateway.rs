@@ -114,8 +114,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let endpoint_pub = ipc::publisher(&node, inst, &ipc::CLIENT_ENDPOINT)?;
     let health_pub = ipc::publisher(&node, inst, &ipc::HEALTH)?;
     let restarts_sub = ipc::subscriber(&node, inst, &ipc::RESTARTS)?;
-    let wake_fusion: Notifier<Ipc> = ipc::notifier(&node, inst, ipc::FUSION_WAKE)?;
-    let wake_publish: Notifier<Ipc> = ipc::notifier(&node, inst, ipc::PUBLISH_WAKE)?;
+    let wake_fusion: Notifier<Ipc> = ipc::notifier(&node, inst, &ipc::FUSION_WAKE)?;
+    let wake_publish: Notifier<Ipc> = ipc::notifier(&node, inst, &ipc::PUBLISH_WAKE)?;
     let server_session = loop {
         let s: u32 = rand::random();
         if s != 0 {

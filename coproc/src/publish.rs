@@ -11,11 +11,12 @@ use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::*;
 use phil_wire::{
-    ClientEndpoint, Header, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, ServiceHealth, TeamKey,
-    encode_one_keyed,
+    ClientEndpoint, FusionCounters, Header, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION,
+    PoseEstimate, ServiceHealth, TeamKey, encode_one_keyed,
 };
 
 use crate::runtime::config::Config;
@@ -89,36 +90,32 @@ impl Sender {
     }
 }
 
+/// The publish process between rounds: its ports, the sender, and where the robot is.
+struct Publish {
+    poses: Subscriber<Ipc, PoseEstimate, ()>,
+    last_pose: Publisher<Ipc, PoseEstimate, ()>,
+    last_pose_errors: u64,
+    endpoints: Subscriber<Ipc, ClientEndpoint, ()>,
+    health: Subscriber<Ipc, ServiceHealth, ()>,
+    fusion_counters: Subscriber<Ipc, FusionCounters, ()>,
+    fusion_latest: FusionCounters,
+    sender: Sender,
+    client: Option<ClientEndpoint>,
+    nt: Option<NtHandle>,
+}
+
 /// Runs the publish process until SIGINT/SIGTERM.
 pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let inst = config.instance.as_str();
     let node = ipc::create_node(inst, "publish")?;
     let poses = ipc::subscriber(&node, inst, &ipc::POSE)?;
     let last_pose = ipc::publisher(&node, inst, &ipc::LAST_POSE)?;
-    let mut last_pose_errors: u64 = 0;
     let endpoints = ipc::subscriber(&node, inst, &ipc::CLIENT_ENDPOINT)?;
     let health = ipc::subscriber(&node, inst, &ipc::HEALTH)?;
     let fusion_counters = ipc::subscriber(&node, inst, &ipc::FUSION_COUNTERS)?;
-    let mut fusion_latest = phil_wire::FusionCounters::default();
-    let wake = ipc::listener(&node, inst, ipc::PUBLISH_WAKE)?;
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Ipc>()
-        .context("cannot create iceoryx2 WaitSet")?;
-    let wake_guard = waitset
-        .attach_notification(&wake)
-        .context("cannot attach listener to WaitSet")?;
-    let signal_guard = waitset
-        .attach_notification(signals.wake_fd())
-        .context("cannot attach signal pipe to WaitSet")?;
-    let wakeups = ipc::Wakeups {
-        waitset: &waitset,
-        wake: &wake,
-        wake_guard: &wake_guard,
-        signal_guard: &signal_guard,
-    };
+    let wakeups = ipc::Wakeups::listen(&node, inst, &ipc::PUBLISH_WAKE)?;
 
-    let mut sender = Sender {
+    let sender = Sender {
         v4: None,
         v6: None,
         session_id: loop {
@@ -133,8 +130,28 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         dropped_no_client: 0,
         errors: 0,
     };
-    let mut client: Option<ClientEndpoint> = None;
-    let nt = match config.nt.server_address(config.team) {
+    let nt = start_nt(config, log)?;
+    let mut publish = Publish {
+        poses,
+        last_pose,
+        last_pose_errors: 0,
+        endpoints,
+        health,
+        fusion_counters,
+        fusion_latest: FusionCounters::default(),
+        sender,
+        client: None,
+        nt,
+    };
+    log.say(format_args!("ready"));
+    wakeups.serve(signals, HOUSEKEEPING, || publish.round())?;
+    publish.report_stop(log);
+    Ok(())
+}
+
+/// The NT client, when the config names a server (or a team, for the roboRIO's address).
+fn start_nt(config: &Config, log: &Log) -> Result<Option<NtHandle>> {
+    Ok(match config.nt.server_address(config.team) {
         Some(server) => {
             log.say(format_args!(
                 "nt: publishing under {} to {server}",
@@ -150,60 +167,69 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             }
             None
         }
-    };
-    log.say(format_args!("ready"));
+    })
+}
 
-    while !signals.terminate_requested() {
-        wakeups.wait(signals, HOUSEKEEPING)?;
-
+impl Publish {
+    /// Everything that arrived since the last round, out to the robot and NT.
+    fn round(&mut self) -> Result<()> {
         // The address first, so poses already go to a robot that just moved.
-        while let Some(e) = endpoints.receive().context("receiving client endpoint")? {
-            client = Some(*e);
+        while let Some(e) = self
+            .endpoints
+            .receive()
+            .context("receiving client endpoint")?
+        {
+            self.client = Some(*e);
         }
-        while let Some(c) = fusion_counters
+        while let Some(c) = self
+            .fusion_counters
             .receive()
             .context("receiving fusion counters")?
         {
-            fusion_latest = *c;
+            self.fusion_latest = *c;
         }
-        while let Some(h) = health.receive().context("receiving health")? {
+        while let Some(h) = self.health.receive().context("receiving health")? {
             // The gateway's view, with fusion's newest totals: one health report for the robot.
             let h = ServiceHealth {
-                fusion: fusion_latest,
+                fusion: self.fusion_latest,
                 ..*h
             };
-            sender.send(client.as_ref(), &Message::Health(h));
-            if let Some(nt) = &nt {
+            self.sender.send(self.client.as_ref(), &Message::Health(h));
+            if let Some(nt) = &self.nt {
                 nt.offer(Update::Health(h));
             }
         }
         let mut newest = None;
-        while let Some(p) = poses.receive().context("receiving pose")? {
-            sender.send(client.as_ref(), &Message::Pose(*p));
-            if let Some(nt) = &nt {
+        while let Some(p) = self.poses.receive().context("receiving pose")? {
+            self.sender.send(self.client.as_ref(), &Message::Pose(*p));
+            if let Some(nt) = &self.nt {
                 nt.offer(Update::Pose(*p));
             }
             newest = Some(*p);
         }
         if let Some(p) = newest {
-            last_pose_errors += last_pose.send_copy(p).is_err() as u64;
+            self.last_pose_errors += self.last_pose.send_copy(p).is_err() as u64;
         }
         // Hands the last pose to a fusion process that restarted since the last round.
-        last_pose_errors += last_pose.update_connections().is_err() as u64;
+        self.last_pose_errors += self.last_pose.update_connections().is_err() as u64;
+        Ok(())
     }
-    log.say(format_args!(
-        "stopping: {} datagrams sent, {} dropped without a client, {} send errors, {} last-pose \
-         errors",
-        sender.sent, sender.dropped_no_client, sender.errors, last_pose_errors
-    ));
-    if let Some(nt) = &nt {
+
+    fn report_stop(&self, log: &Log) {
+        let sender = &self.sender;
         log.say(format_args!(
-            "nt: {} connections to {}, {} updates dropped, {} bad frames from the server",
-            nt.connects(),
-            nt.server,
-            nt.dropped(),
-            nt.rejected_frames()
+            "stopping: {} datagrams sent, {} dropped without a client, {} send errors, {} \
+             last-pose errors",
+            sender.sent, sender.dropped_no_client, sender.errors, self.last_pose_errors
         ));
+        if let Some(nt) = &self.nt {
+            log.say(format_args!(
+                "nt: {} connections to {}, {} updates dropped, {} bad frames from the server",
+                nt.connects(),
+                nt.server,
+                nt.dropped(),
+                nt.rejected_frames()
+            ));
+        }
     }
-    Ok(())
 }

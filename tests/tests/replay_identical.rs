@@ -117,7 +117,7 @@ fn live_fusion_and_replay_give_bit_identical_poses() {
     let drive = ipc::publisher(&node, &instance, &ipc::DRIVE).unwrap();
     let set_pose = ipc::publisher(&node, &instance, &ipc::SET_POSE).unwrap();
     let vision = ipc::publisher(&node, &instance, &ipc::VISION).unwrap();
-    let wake = ipc::notifier(&node, &instance, ipc::FUSION_WAKE).unwrap();
+    let wake = ipc::notifier(&node, &instance, &ipc::FUSION_WAKE).unwrap();
     let poses = ipc::subscriber(&node, &instance, &ipc::POSE).unwrap();
     // Fusion must be subscribed before the first batch, or the topics' history would hand it
     // several batches at once.

@@ -136,7 +136,7 @@ fn detection_thread(
     let node = ipc::create_node(instance, &format!("camera-{index}"))?;
     let vision = ipc::publisher(&node, instance, &ipc::VISION)?;
     let records = ipc::publisher(&node, instance, &ipc::TAG_DETECTIONS)?;
-    let wake_fusion = ipc::notifier(&node, instance, ipc::FUSION_WAKE)?;
+    let wake_fusion = ipc::notifier(&node, instance, &ipc::FUSION_WAKE)?;
     let imu = ipc::subscriber(&node, instance, &ipc::IMU)?;
     let poses = ipc::subscriber(&node, instance, &ipc::POSE)?;
     let window_us = (cfg.pose.gyro_offset_window_s * 1e6) as u64;

@@ -14,6 +14,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+
+use crate::runtime::signals::Signals;
 use phil_wire::{
     ClientEndpoint, DriveSample, FusionCounters, ImuSample, PoseEstimate, ServiceHealth, SetPose,
     TagDetections, VisionFix,
@@ -82,10 +84,33 @@ pub const RESTARTS: Topic<u64> = Topic::new("supervisor/restarts", 1);
 /// with a camera fix).
 pub const FUSION_COUNTERS_PERIOD_US: u64 = 200_000;
 
-/// Wakes the fusion process: new samples are waiting.
-pub const FUSION_WAKE: &str = "fusion/wake";
-/// Wakes the publish process: new poses, health or a new client endpoint are waiting.
-pub const PUBLISH_WAKE: &str = "publish/wake";
+/// An iceoryx2 event service: "something is waiting for you", for the one process that listens.
+/// Defined once per event like a [`Topic`], so every notifier and the listener open the same
+/// service the same way.
+pub struct Event {
+    pub suffix: &'static str,
+    /// Notifiers the service admits: every process that wakes the listener, a restarted one
+    /// whose dead predecessor is not yet cleaned up, and tools.
+    pub max_notifiers: usize,
+    /// Listeners the service admits (one process listens; room for its restart).
+    pub max_listeners: usize,
+}
+
+impl Event {
+    const fn new(suffix: &'static str) -> Self {
+        Self {
+            suffix,
+            max_notifiers: 16,
+            max_listeners: 4,
+        }
+    }
+}
+
+/// Wakes the fusion process: new samples are waiting. Notified by the gateway and every camera.
+pub const FUSION_WAKE: Event = Event::new("fusion/wake");
+/// Wakes the publish process: new poses, health or a new client endpoint are waiting. Notified
+/// by fusion and the gateway.
+pub const PUBLISH_WAKE: Event = Event::new("publish/wake");
 
 /// `phil/<instance>/<suffix>`.
 pub fn service_name(instance: &str, suffix: &str) -> String {
@@ -114,7 +139,8 @@ pub fn init_logging(log: &crate::runtime::logging::Log) {
     crate::runtime::logging::route_iceoryx2_through(log);
 }
 
-/// A node named `phil/<instance>/<role>`; signals are handled by [`crate::runtime::signals`], not iceoryx2.
+/// A node named `phil/<instance>/<role>`; signals are handled by [`crate::runtime::signals`],
+/// not iceoryx2.
 pub fn create_node(instance: &str, role: &str) -> Result<Node<Ipc>> {
     let name = format!("phil/{instance}/{role}");
     let node_name =
@@ -194,36 +220,37 @@ pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
         .with_context(|| format!("cannot create subscriber on {}", topic.suffix))
 }
 
-type Event = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+type EventService = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
 
-fn open_event(node: &Node<Ipc>, instance: &str, suffix: &str) -> Result<Event> {
-    node.service_builder(&service(instance, suffix)?)
+fn open_event(node: &Node<Ipc>, instance: &str, event: &Event) -> Result<EventService> {
+    node.service_builder(&service(instance, event.suffix)?)
         .event()
-        // `fusion/wake` is notified by the gateway and every camera.
-        .max_notifiers(16)
-        .max_listeners(4)
+        .max_notifiers(event.max_notifiers)
+        .max_listeners(event.max_listeners)
         .max_nodes(32)
         .open_or_create()
         .with_context(|| {
             format!(
                 "cannot open iceoryx2 event service {}",
-                service_name(instance, suffix)
+                service_name(instance, event.suffix)
             )
         })
 }
 
-pub fn notifier(node: &Node<Ipc>, instance: &str, suffix: &str) -> Result<Notifier<Ipc>> {
-    open_event(node, instance, suffix)?
+/// Wakes whoever listens on `event`.
+pub fn notifier(node: &Node<Ipc>, instance: &str, event: &Event) -> Result<Notifier<Ipc>> {
+    open_event(node, instance, event)?
         .notifier_builder()
         .create()
-        .with_context(|| format!("cannot create notifier on {suffix}"))
+        .with_context(|| format!("cannot create notifier on {}", event.suffix))
 }
 
-pub fn listener(node: &Node<Ipc>, instance: &str, suffix: &str) -> Result<Listener<Ipc>> {
-    open_event(node, instance, suffix)?
+/// The one listener of `event`; processes sleep on it through [`Wakeups`].
+pub fn listener(node: &Node<Ipc>, instance: &str, event: &Event) -> Result<Listener<Ipc>> {
+    open_event(node, instance, event)?
         .listener_builder()
         .create()
-        .with_context(|| format!("cannot create listener on {suffix}"))
+        .with_context(|| format!("cannot create listener on {}", event.suffix))
 }
 
 /// What [`remove_dead_nodes`] did.
@@ -249,29 +276,63 @@ pub fn remove_dead_nodes() -> Cleanup {
     cleanup
 }
 
-/// What a process waits on between batches: its wake-up listener and the signal pipe, both
-/// attached to one WaitSet.
-pub struct Wakeups<'a, 'w, 'l, 's> {
-    pub waitset: &'a WaitSet<Ipc>,
-    pub wake: &'a Listener<Ipc>,
-    pub wake_guard: &'a WaitSetGuard<'w, 'l, Ipc>,
-    pub signal_guard: &'a WaitSetGuard<'w, 's, Ipc>,
+/// What a process sleeps on between batches: the listener of its wake-up event and the signal
+/// pipe, both attached to one WaitSet. Owns the listener and the WaitSet; create it early (the
+/// listener collects wake-ups from then on), then [`Wakeups::serve`] runs the process's rounds.
+pub struct Wakeups {
+    wake: Listener<Ipc>,
+    waitset: WaitSet<Ipc>,
 }
 
-impl Wakeups<'_, '_, '_, '_> {
+impl Wakeups {
+    /// Listens on `event` from now on.
+    pub fn listen(node: &Node<Ipc>, instance: &str, event: &Event) -> Result<Self> {
+        let wake = listener(node, instance, event)?;
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .context("cannot create iceoryx2 WaitSet")?;
+        Ok(Self { wake, waitset })
+    }
+
+    /// Until SIGINT/SIGTERM: sleeps until a wake-up, a signal or `timeout`, then calls `round`,
+    /// which looks at every input (any attachment firing, or the timeout, means: look at all).
+    pub fn serve(
+        &self,
+        signals: &Signals,
+        timeout: Duration,
+        mut round: impl FnMut() -> Result<()>,
+    ) -> Result<()> {
+        let wake_guard = self
+            .waitset
+            .attach_notification(&self.wake)
+            .context("cannot attach listener to WaitSet")?;
+        let signal_guard = self
+            .waitset
+            .attach_notification(signals.wake_fd())
+            .context("cannot attach signal pipe to WaitSet")?;
+        while !signals.terminate_requested() {
+            self.wait(&wake_guard, &signal_guard, signals, timeout)?;
+            round()?;
+        }
+        Ok(())
+    }
+
     /// Sleeps until a wake-up, a signal or `timeout`, then drains only what fired: every
     /// syscall counts on the pose path, and an empty pipe costs one like a full one.
-    pub fn wait(
+    fn wait(
         &self,
-        signals: &crate::runtime::signals::Signals,
+        wake_guard: &WaitSetGuard<'_, '_, Ipc>,
+        signal_guard: &WaitSetGuard<'_, '_, Ipc>,
+        signals: &Signals,
         timeout: Duration,
     ) -> Result<()> {
         let (mut woken, mut signalled) = (false, false);
         self.waitset
             .wait_and_process_once_with_timeout(
                 |id| {
-                    woken |= id.has_event_from(self.wake_guard);
-                    signalled |= id.has_event_from(self.signal_guard);
+                    woken |= id.has_event_from(wake_guard);
+                    signalled |= id.has_event_from(signal_guard);
                     CallbackProgression::Continue
                 },
                 timeout,
