@@ -11,11 +11,12 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use phil_wire::{
-    DriveSample, Header, ImuSample, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION, ServiceHealth,
-    SetPose, Stamp, TeamKey, TimeSyncReply, TimeSyncRequest, VisionFix, encode_one_keyed,
-    health_flags,
+    ClientEndpoint, DriveSample, Header, ImuSample, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION,
+    ServiceHealth, SetPose, Stamp, TeamKey, TimeSyncReply, TimeSyncRequest, VisionFix,
+    encode_one_keyed, health_flags,
 };
 use socket2::{Domain, Protocol, Socket, Type};
 
@@ -105,6 +106,31 @@ impl Sink for Outputs<'_> {
     }
 }
 
+/// The gateway between datagrams: [`Ingest`] and its outputs, the health period, and the CPU
+/// wake-latency hold.
+struct Gateway<'a> {
+    socket: &'a UdpSocket,
+    log: &'a Log,
+    ingest: Ingest,
+    out: Outputs<'a>,
+    endpoint_pub: Publisher<Ipc, ClientEndpoint, ()>,
+    health_pub: Publisher<Ipc, ServiceHealth, ()>,
+    restarts_sub: Subscriber<Ipc, u64, ()>,
+    wake_fusion: Notifier<Ipc>,
+    wake_publish: Notifier<Ipc>,
+    started_us: u64,
+    period_us: u64,
+    next_tick_us: u64,
+    timeout_step_us: u64,
+    timeout_set: Option<Duration>,
+    restarts: u64,
+    reported_errors: u64,
+    wake_cap: WakeLatencyCap,
+    /// Whether to try holding it: a failure is logged once and not retried.
+    want_wake_cap: bool,
+    samples_this_period: bool,
+}
+
 /// Runs the gateway until SIGINT/SIGTERM.
 pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let started_us = crate::runtime::launch::service_started_us();
@@ -114,15 +140,15 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let endpoint_pub = ipc::publisher(&node, inst, &ipc::CLIENT_ENDPOINT)?;
     let health_pub = ipc::publisher(&node, inst, &ipc::HEALTH)?;
     let restarts_sub = ipc::subscriber(&node, inst, &ipc::RESTARTS)?;
-    let wake_fusion: Notifier<Ipc> = ipc::notifier(&node, inst, &ipc::FUSION_WAKE)?;
-    let wake_publish: Notifier<Ipc> = ipc::notifier(&node, inst, &ipc::PUBLISH_WAKE)?;
+    let wake_fusion = ipc::notifier(&node, inst, &ipc::FUSION_WAKE)?;
+    let wake_publish = ipc::notifier(&node, inst, &ipc::PUBLISH_WAKE)?;
     let server_session = loop {
         let s: u32 = rand::random();
         if s != 0 {
             break s;
         }
     };
-    let mut out = Outputs {
+    let out = Outputs {
         socket: &socket,
         key: config.team_key(),
         server_session,
@@ -133,17 +159,28 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         vision: ipc::publisher(&node, inst, &ipc::VISION)?,
         errors: 0,
     };
-    let mut ingest = Ingest::with_key(config.team, config.team_key());
     let period_us = config.gateway.health_period_ms.saturating_mul(1000);
-    let mut next_tick_us = monotonic_us();
-    let timeout_step_us = (period_us / 8).max(1000);
-    let mut timeout_set: Option<Duration> = None;
-    let mut restarts: u64 = 0;
-    let mut reported_errors = 0;
-    let mut wake_cap = WakeLatencyCap::new();
-    // Whether to try holding it: a failure is logged once and not retried.
-    let mut want_wake_cap = config.gateway.keep_cpus_awake;
-    let mut samples_this_period = false;
+    let mut gateway = Gateway {
+        socket: &socket,
+        log,
+        ingest: Ingest::with_key(config.team, config.team_key()),
+        out,
+        endpoint_pub,
+        health_pub,
+        restarts_sub,
+        wake_fusion,
+        wake_publish,
+        started_us,
+        period_us,
+        next_tick_us: monotonic_us(),
+        timeout_step_us: (period_us / 8).max(1000),
+        timeout_set: None,
+        restarts: 0,
+        reported_errors: 0,
+        wake_cap: WakeLatencyCap::new(),
+        want_wake_cap: config.gateway.keep_cpus_awake,
+        samples_this_period: false,
+    };
     log.say(format_args!(
         "listening on udp {} (team filter {}, server session {server_session:08x})",
         socket.local_addr().unwrap_or(config.gateway.bind),
@@ -157,106 +194,15 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let mut buf = [0u8; 2 * MAX_DATAGRAM_BYTES];
     while !signals.terminate_requested() {
         let now_us = monotonic_us();
-        if now_us >= next_tick_us {
-            while let Ok(Some(s)) = restarts_sub.receive() {
-                restarts = *s;
-            }
-            // A whole period without samples: the robot stopped, let the CPUs sleep.
-            if !samples_this_period && wake_cap.is_held() {
-                wake_cap.release();
-                log.say(format_args!("robot quiet: CPUs may idle deeply again"));
-            }
-            samples_this_period = false;
-            let mut flags = 0;
-            if ingest.client_synced() {
-                flags |= health_flags::CLIENT_CLOCK_SYNCED;
-            }
-            if wake_cap.is_held() {
-                flags |= health_flags::CPUS_HELD_AWAKE;
-            }
-            let c = ingest.counters();
-            let health = ServiceHealth {
-                stamp: Stamp::coproc(now_us),
-                uptime_ms: now_us.saturating_sub(started_us) / 1000,
-                datagrams_in: c.datagrams_in,
-                samples_in: c.samples_in,
-                rejected: c.rejects.by_reason,
-                samples_rejected: c.samples_rejected,
-                samples_unsynced: c.samples_unsynced,
-                process_restarts: restarts.min(u32::MAX as u64) as u32,
-                flags,
-                // Fusion's counters: publish fills them in.
-                fusion: Default::default(),
-            };
-            out.errors += health_pub.send_copy(health).is_err() as u64;
-            if let Some(e) = ingest.client() {
-                out.errors += endpoint_pub.send_copy(e).is_err() as u64;
-            }
-            out.errors += wake_publish.notify().is_err() as u64;
-            if out.errors != reported_errors {
-                log.say(format_args!(
-                    "{} send errors so far (iceoryx2 or UDP)",
-                    out.errors
-                ));
-                reported_errors = out.errors;
-            }
-            // Skip missed ticks instead of bursting after a stall.
-            next_tick_us = next_tick_us.saturating_add(period_us).max(now_us);
+        if now_us >= gateway.next_tick_us {
+            gateway.tick(now_us);
         }
-        // Block until the next tick at the latest. The wait is rounded down to steps of an
-        // eighth of the period (exact in the last step), so the socket option changes a few
-        // times per period instead of once per datagram (a syscall each). Rounding down only
-        // makes the loop come round early, never a tick late.
-        let left_us = next_tick_us.saturating_sub(monotonic_us());
-        let stepped_us = left_us - left_us % timeout_step_us;
-        let wait_us = if stepped_us > 0 { stepped_us } else { left_us }.max(1000);
-        let wait = Duration::from_micros(wait_us).min(MAX_RECV_WAIT);
-        if timeout_set != Some(wait) {
-            match socket.set_read_timeout(Some(wait)) {
-                Ok(()) => timeout_set = Some(wait),
-                Err(_) => out.errors += 1,
-            }
-        }
+        gateway.wait_until_tick();
         // Hands the last endpoint to a publish process that (re)started since the last round:
         // a cheap check of a change counter unless a subscriber came or went.
-        out.errors += endpoint_pub.update_connections().is_err() as u64;
+        gateway.out.errors += gateway.endpoint_pub.update_connections().is_err() as u64;
         match socket.recv_from(&mut buf) {
-            Ok((n, from)) => {
-                let t_recv_us = monotonic_us();
-                let handled = ingest.handle(&buf[..n], from, t_recv_us, &mut out);
-                if handled.samples > 0 {
-                    out.errors += wake_fusion.notify().is_err() as u64;
-                    samples_this_period = true;
-                    if want_wake_cap && !wake_cap.is_held() {
-                        match wake_cap.hold() {
-                            Ok(()) => log.say(format_args!(
-                                "robot streaming: CPUs held out of deep idle ({})",
-                                wake_latency::DEVICE
-                            )),
-                            Err(e) => {
-                                want_wake_cap = false;
-                                log.say(format_args!(
-                                    "cannot keep CPUs out of deep idle: {}: {e} (needs root; \
-                                     wake-ups may be slower)",
-                                    wake_latency::DEVICE
-                                ));
-                            }
-                        }
-                    }
-                }
-                if handled.endpoint_changed
-                    && let Some(e) = ingest.client()
-                {
-                    log.say(format_args!(
-                        "client team {} session {:08x} at {}",
-                        e.team,
-                        e.session_id,
-                        e.socket_addr()
-                    ));
-                    out.errors += endpoint_pub.send_copy(e).is_err() as u64;
-                    out.errors += wake_publish.notify().is_err() as u64;
-                }
-            }
+            Ok((n, from)) => gateway.on_datagram(&buf[..n], from, monotonic_us()),
             Err(e)
                 if matches!(
                     e.kind(),
@@ -266,12 +212,12 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 ) => {}
             Err(_) => {
                 // Unexpected socket error: do not spin on it.
-                out.errors += 1;
+                gateway.out.errors += 1;
                 std::thread::sleep(Duration::from_millis(10));
             }
         }
     }
-    let c = ingest.counters();
+    let c = gateway.ingest.counters();
     log.say(format_args!(
         "stopping: {} datagrams, {} samples, {} rejected datagrams",
         c.datagrams_in,
@@ -279,6 +225,119 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         c.rejects.total()
     ));
     Ok(())
+}
+
+impl Gateway<'_> {
+    /// One received datagram: into [`Ingest`], which publishes its samples and answers time
+    /// sync; then wakes fusion, and tells publish when the robot moved.
+    fn on_datagram(&mut self, datagram: &[u8], from: SocketAddr, t_recv_us: u64) {
+        let handled = self.ingest.handle(datagram, from, t_recv_us, &mut self.out);
+        if handled.samples > 0 {
+            self.out.errors += self.wake_fusion.notify().is_err() as u64;
+            self.samples_this_period = true;
+            if self.want_wake_cap && !self.wake_cap.is_held() {
+                self.hold_cpus_awake();
+            }
+        }
+        if handled.endpoint_changed
+            && let Some(e) = self.ingest.client()
+        {
+            self.log.say(format_args!(
+                "client team {} session {:08x} at {}",
+                e.team,
+                e.session_id,
+                e.socket_addr()
+            ));
+            self.out.errors += self.endpoint_pub.send_copy(e).is_err() as u64;
+            self.out.errors += self.wake_publish.notify().is_err() as u64;
+        }
+    }
+
+    /// The robot streams: keep the CPUs out of deep idle (tried once; a failure is logged).
+    fn hold_cpus_awake(&mut self) {
+        match self.wake_cap.hold() {
+            Ok(()) => self.log.say(format_args!(
+                "robot streaming: CPUs held out of deep idle ({})",
+                wake_latency::DEVICE
+            )),
+            Err(e) => {
+                self.want_wake_cap = false;
+                self.log.say(format_args!(
+                    "cannot keep CPUs out of deep idle: {}: {e} (needs root; wake-ups may be \
+                     slower)",
+                    wake_latency::DEVICE
+                ));
+            }
+        }
+    }
+
+    /// Once per health period: health and the robot's endpoint out, publish woken, the CPU hold
+    /// released when the robot went quiet, new send errors logged.
+    fn tick(&mut self, now_us: u64) {
+        while let Ok(Some(s)) = self.restarts_sub.receive() {
+            self.restarts = *s;
+        }
+        // A whole period without samples: the robot stopped, let the CPUs sleep.
+        if !self.samples_this_period && self.wake_cap.is_held() {
+            self.wake_cap.release();
+            self.log
+                .say(format_args!("robot quiet: CPUs may idle deeply again"));
+        }
+        self.samples_this_period = false;
+        let mut flags = 0;
+        if self.ingest.client_synced() {
+            flags |= health_flags::CLIENT_CLOCK_SYNCED;
+        }
+        if self.wake_cap.is_held() {
+            flags |= health_flags::CPUS_HELD_AWAKE;
+        }
+        let c = self.ingest.counters();
+        let health = ServiceHealth {
+            stamp: Stamp::coproc(now_us),
+            uptime_ms: now_us.saturating_sub(self.started_us) / 1000,
+            datagrams_in: c.datagrams_in,
+            samples_in: c.samples_in,
+            rejected: c.rejects.by_reason,
+            samples_rejected: c.samples_rejected,
+            samples_unsynced: c.samples_unsynced,
+            process_restarts: self.restarts.min(u32::MAX as u64) as u32,
+            flags,
+            // Fusion's counters: publish fills them in.
+            fusion: Default::default(),
+        };
+        let out = &mut self.out;
+        out.errors += self.health_pub.send_copy(health).is_err() as u64;
+        if let Some(e) = self.ingest.client() {
+            out.errors += self.endpoint_pub.send_copy(e).is_err() as u64;
+        }
+        out.errors += self.wake_publish.notify().is_err() as u64;
+        if out.errors != self.reported_errors {
+            self.log.say(format_args!(
+                "{} send errors so far (iceoryx2 or UDP)",
+                out.errors
+            ));
+            self.reported_errors = out.errors;
+        }
+        // Skip missed ticks instead of bursting after a stall.
+        self.next_tick_us = self.next_tick_us.saturating_add(self.period_us).max(now_us);
+    }
+
+    /// Sets the socket's receive timeout so `recv` blocks until the next tick at the latest.
+    /// The wait is rounded down to steps of an eighth of the period (exact in the last step),
+    /// so the socket option changes a few times per period instead of once per datagram (a
+    /// syscall each). Rounding down only makes the loop come round early, never a tick late.
+    fn wait_until_tick(&mut self) {
+        let left_us = self.next_tick_us.saturating_sub(monotonic_us());
+        let stepped_us = left_us - left_us % self.timeout_step_us;
+        let wait_us = if stepped_us > 0 { stepped_us } else { left_us }.max(1000);
+        let wait = Duration::from_micros(wait_us).min(MAX_RECV_WAIT);
+        if self.timeout_set != Some(wait) {
+            match self.socket.set_read_timeout(Some(wait)) {
+                Ok(()) => self.timeout_set = Some(wait),
+                Err(_) => self.out.errors += 1,
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -16,7 +16,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use nalgebra::{Isometry3, Matrix3};
-use phil_wire::{MAX_FRAME_TAGS, Pose2d, TagDetections, VisionFix};
+use phil_wire::{MAX_FRAME_TAGS, Pose2d, Stamp, TagDetections, VisionFix};
 use serde::{Deserialize, Serialize};
 
 use super::detect::{Detection, Detector, DetectorConfig, Rejections, TagFilter};
@@ -214,6 +214,28 @@ pub struct FrameResult {
     pub solve_us: u64,
 }
 
+/// A robot pose one solve strategy produced, before [`Pipeline::check`] and before it becomes a
+/// [`Fix`].
+struct Candidate {
+    pose: Pose2d,
+    covariance: Matrix3<f64>,
+    optical: Optical,
+    rms_px: f64,
+    used_gyro: bool,
+    /// The 6-DoF robot pose, whose height and tilt are checked (the free solve only).
+    field_from_robot: Option<Isometry3<f64>>,
+    /// Floor-constrained: how much worse corners + floor fit than the free solve.
+    floor_chi2_increase: Option<f64>,
+}
+
+/// Where a candidate's optical-frame camera pose comes from.
+enum Optical {
+    /// The solve gave it.
+    Solved(Isometry3<f64>),
+    /// Through the mount from the planar robot pose (the gyro-constrained solve).
+    FromRobotPose,
+}
+
 /// Static description of one camera for the pipeline.
 pub struct Pipeline {
     pub camera_id: u8,
@@ -320,13 +342,56 @@ impl Pipeline {
         Ok(out)
     }
 
-    /// The 6-DoF solve (when one ran) and the fix, or why there is none.
+    /// The 6-DoF solve (when one ran) and the fix, or why there is none: one of three strategies
+    /// (the module's decision rules), then one plausibility check ([`Pipeline::check`]).
     fn solve(
         &self,
         frame: &Frame,
         accepted: &[Detection],
         heading: Option<&mut GyroHeading>,
     ) -> (Option<CameraSolve>, Result<Fix, Reject>) {
+        let obs = match self.observations(accepted) {
+            Ok(obs) => obs,
+            Err(reason) => return (None, Err(reason)),
+        };
+        let Some(solve) = pose::solve(
+            &obs,
+            self.tag_size_m,
+            self.focal(),
+            self.cfg.min_corner_sigma_px,
+        ) else {
+            return (None, Err(Reject::Solve));
+        };
+        let stamp = frame.exposure;
+        let gyro = match heading {
+            Some(h) if solve.tags_used == 1 && self.cfg.use_gyro => h.field_yaw_at(stamp.t_us),
+            _ => None,
+        };
+        let candidate = match gyro {
+            // Single tag with a gyro heading: the constrained solve settles the ambiguity.
+            Some((yaw_rad, sigma_rad)) => {
+                let prior = planar::YawPrior { yaw_rad, sigma_rad };
+                self.single_tag_with_gyro(&obs, &solve, prior)
+                    .and_then(|c| self.check(c))
+            }
+            None => self
+                .free(&solve)
+                .and_then(|c| self.check(c))
+                .and_then(|free| {
+                    if self.cfg.floor_constraint && solve.tags_used >= 2 {
+                        self.multi_tag_on_floor(&obs, &solve)
+                            .and_then(|c| self.check(c))
+                    } else {
+                        Ok(free)
+                    }
+                }),
+        };
+        let fix = candidate.map(|c| self.fix(stamp, &solve, c));
+        (Some(solve), fix)
+    }
+
+    /// The accepted field tags' corners, undistorted to normalized image coordinates.
+    fn observations(&self, accepted: &[Detection]) -> Result<Vec<TagObservation>, Reject> {
         let mut obs = Vec::with_capacity(accepted.len());
         for d in accepted {
             let Some(tag) = self.field.tag(d.id) else {
@@ -341,7 +406,7 @@ impl Pipeline {
                 }
             }
             if !ok {
-                return (None, Err(Reject::Undistort));
+                return Err(Reject::Undistort);
             }
             obs.push(TagObservation {
                 id: d.id,
@@ -349,143 +414,159 @@ impl Pipeline {
                 field_from_tag: tag.field_from_tag,
             });
         }
-        let focal = [self.model.fx_px, self.model.fy_px];
-        let Some(solve) = pose::solve(&obs, self.tag_size_m, focal, self.cfg.min_corner_sigma_px)
-        else {
-            return (None, Err(Reject::Solve));
-        };
-        let stamp = frame.exposure;
-        let make = |pose: Pose2d,
-                    cov: &Matrix3<f64>,
-                    field_from_optical: Isometry3<f64>,
-                    rms: f64,
-                    used_gyro: bool| {
-            let mut covariance = [0.0; 9];
-            for r in 0..3 {
-                for c in 0..3 {
-                    covariance[3 * r + c] = cov[(r, c)];
-                }
-            }
-            Fix {
-                vision: VisionFix {
-                    stamp,
-                    camera_id: self.camera_id,
-                    tags_used: solve.tags_used.min(u8::MAX as usize) as u8,
-                    pose,
-                    covariance,
-                    ambiguity: solve.ambiguity,
-                },
-                field_from_optical,
-                reprojection_error_px: rms,
-                used_gyro,
-            }
-        };
-        // Single tag with a gyro heading: the constrained solve settles the ambiguity.
-        if solve.tags_used == 1
-            && self.cfg.use_gyro
-            && let Some(h) = heading
-            && let Some((yaw, sigma)) = h.field_yaw_at(stamp.t_us)
-        {
-            let (points, norm) = pose::flatten(&obs, self.tag_size_m);
-            let mut starts = vec![self.robot_pose2d(&solve.optical_from_field)];
-            if let Some(alt) = &solve.alternative {
-                starts.push(self.robot_pose2d(alt));
-            }
-            let prior = planar::YawPrior {
-                yaw_rad: yaw,
-                sigma_rad: sigma,
-            };
-            let Some(p) = planar::solve(
-                &points,
-                &norm,
-                focal,
-                &self.mount,
-                prior,
-                &starts,
-                self.cfg.min_corner_sigma_px,
-            ) else {
-                return (Some(solve), Err(Reject::Solve));
-            };
-            if p.rms_px > self.cfg.max_reprojection_error_px {
-                return (Some(solve), Err(Reject::Reprojection));
-            }
-            if !self
-                .field
-                .on_field(p.pose.x_m, p.pose.y_m, self.cfg.field_margin_m)
-            {
-                return (Some(solve), Err(Reject::Implausible));
-            }
-            let cam = self
-                .mount
-                .field_from_optical(&isometry_from_pose2d(&p.pose));
-            return (
-                Some(solve),
-                Ok(make(p.pose, &p.covariance, cam, p.rms_px, true)),
-            );
+        Ok(obs)
+    }
+
+    fn focal(&self) -> [f64; 2] {
+        [self.model.fx_px, self.model.fy_px]
+    }
+
+    /// One tag and a gyro heading: the planar solve (robot level on the floor, yaw prior), from
+    /// both of IPPE's poses.
+    fn single_tag_with_gyro(
+        &self,
+        obs: &[TagObservation],
+        solve: &CameraSolve,
+        prior: planar::YawPrior,
+    ) -> Result<Candidate, Reject> {
+        let (points, norm) = pose::flatten(obs, self.tag_size_m);
+        let mut starts = vec![self.robot_pose2d(&solve.optical_from_field)];
+        if let Some(alt) = &solve.alternative {
+            starts.push(self.robot_pose2d(alt));
         }
+        let p = planar::solve(
+            &points,
+            &norm,
+            self.focal(),
+            &self.mount,
+            prior,
+            &starts,
+            self.cfg.min_corner_sigma_px,
+        )
+        .ok_or(Reject::Solve)?;
+        Ok(Candidate {
+            pose: p.pose,
+            covariance: p.covariance,
+            optical: Optical::FromRobotPose,
+            rms_px: p.rms_px,
+            used_gyro: true,
+            field_from_robot: None,
+            floor_chi2_increase: None,
+        })
+    }
+
+    /// The free 6-DoF solve: IPPE's better pose for one tag (dropped when ambiguous), multi-tag
+    /// PnP for more.
+    fn free(&self, solve: &CameraSolve) -> Result<Candidate, Reject> {
         if solve.tags_used == 1 && solve.ambiguity > self.cfg.max_ambiguity {
-            return (Some(solve), Err(Reject::Ambiguous));
-        }
-        if solve.rms_px > self.cfg.max_reprojection_error_px {
-            return (Some(solve), Err(Reject::Reprojection));
+            return Err(Reject::Ambiguous);
         }
         let field_from_optical = solve.field_from_optical();
-        let robot = self.mount.field_from_robot(&field_from_optical);
-        let (pose, cov) =
+        let (pose, covariance) =
             pose::robot_pose(&solve.optical_from_field, &solve.covariance, &self.mount);
-        let up = robot.rotation * nalgebra::Vector3::z();
-        let tilt = up.z.clamp(-1.0, 1.0).acos();
-        if robot.translation.z.abs() > self.cfg.max_height_error_m
-            || tilt > self.cfg.max_tilt_rad
-            || !self
-                .field
-                .on_field(pose.x_m, pose.y_m, self.cfg.field_margin_m)
-            || !pose.is_finite()
-            || !cov.iter().all(|v| v.is_finite())
-        {
-            return (Some(solve), Err(Reject::Implausible));
-        }
-        if !(self.cfg.floor_constraint && solve.tags_used >= 2) {
-            return (
-                Some(solve),
-                Ok(make(pose, &cov, field_from_optical, solve.rms_px, false)),
-            );
-        }
+        Ok(Candidate {
+            pose,
+            covariance,
+            optical: Optical::Solved(field_from_optical),
+            rms_px: solve.rms_px,
+            used_gyro: false,
+            field_from_robot: Some(self.mount.field_from_robot(&field_from_optical)),
+            floor_chi2_increase: None,
+        })
+    }
+
+    /// Two or more tags, refined with the robot held level on the floor up to the mount's
+    /// uncertainty.
+    fn multi_tag_on_floor(
+        &self,
+        obs: &[TagObservation],
+        solve: &CameraSolve,
+    ) -> Result<Candidate, Reject> {
         let sigmas = pose::FloorSigmas {
             height_m: self.cfg.floor_height_sigma_m,
             level_rad: self.cfg.floor_level_sigma_rad,
         };
-        let Some(floor) =
-            pose::solve_on_floor(&obs, self.tag_size_m, focal, &solve, &self.mount, sigmas)
-        else {
-            return (Some(solve), Err(Reject::Solve));
-        };
-        if floor.rms_px > self.cfg.max_reprojection_error_px {
-            return (Some(solve), Err(Reject::Reprojection));
-        }
-        if floor.chi2_increase > self.cfg.max_floor_chi2 {
-            return (Some(solve), Err(Reject::Floor));
-        }
-        let (pose, cov) =
+        let floor = pose::solve_on_floor(
+            obs,
+            self.tag_size_m,
+            self.focal(),
+            solve,
+            &self.mount,
+            sigmas,
+        )
+        .ok_or(Reject::Solve)?;
+        let (pose, covariance) =
             pose::robot_pose(&floor.optical_from_field, &floor.covariance, &self.mount);
+        Ok(Candidate {
+            pose,
+            covariance,
+            optical: Optical::Solved(floor.optical_from_field.inverse()),
+            rms_px: floor.rms_px,
+            used_gyro: false,
+            field_from_robot: None,
+            floor_chi2_increase: Some(floor.chi2_increase),
+        })
+    }
+
+    /// The one plausibility check every strategy's pose goes through, in this order:
+    /// reprojection error, the floor's fit (floor-constrained only), the robot's height and tilt
+    /// (6-DoF only), then on the field with finite numbers.
+    fn check(&self, c: Candidate) -> Result<Candidate, Reject> {
+        if c.rms_px > self.cfg.max_reprojection_error_px {
+            return Err(Reject::Reprojection);
+        }
+        if c.floor_chi2_increase
+            .is_some_and(|chi2| chi2 > self.cfg.max_floor_chi2)
+        {
+            return Err(Reject::Floor);
+        }
+        if let Some(robot) = &c.field_from_robot {
+            let up = robot.rotation * nalgebra::Vector3::z();
+            let tilt = up.z.clamp(-1.0, 1.0).acos();
+            if robot.translation.z.abs() > self.cfg.max_height_error_m
+                || tilt > self.cfg.max_tilt_rad
+            {
+                return Err(Reject::Implausible);
+            }
+        }
         if !self
             .field
-            .on_field(pose.x_m, pose.y_m, self.cfg.field_margin_m)
-            || !pose.is_finite()
-            || !cov.iter().all(|v| v.is_finite())
+            .on_field(c.pose.x_m, c.pose.y_m, self.cfg.field_margin_m)
+            || !c.pose.is_finite()
+            || !c.covariance.iter().all(|v| v.is_finite())
         {
-            return (Some(solve), Err(Reject::Implausible));
+            return Err(Reject::Implausible);
         }
-        (
-            Some(solve),
-            Ok(make(
-                pose,
-                &cov,
-                floor.optical_from_field.inverse(),
-                floor.rms_px,
-                false,
-            )),
-        )
+        Ok(c)
+    }
+
+    /// A checked candidate as the fix fusion gets.
+    fn fix(&self, stamp: Stamp, solve: &CameraSolve, c: Candidate) -> Fix {
+        let mut covariance = [0.0; 9];
+        for r in 0..3 {
+            for col in 0..3 {
+                covariance[3 * r + col] = c.covariance[(r, col)];
+            }
+        }
+        let field_from_optical = match c.optical {
+            Optical::Solved(field_from_optical) => field_from_optical,
+            Optical::FromRobotPose => self
+                .mount
+                .field_from_optical(&isometry_from_pose2d(&c.pose)),
+        };
+        Fix {
+            vision: VisionFix {
+                stamp,
+                camera_id: self.camera_id,
+                tags_used: solve.tags_used.min(u8::MAX as usize) as u8,
+                pose: c.pose,
+                covariance,
+                ambiguity: solve.ambiguity,
+            },
+            field_from_optical,
+            reprojection_error_px: c.rms_px,
+            used_gyro: c.used_gyro,
+        }
     }
 
     fn robot_pose2d(&self, optical_from_field: &Isometry3<f64>) -> Pose2d {

@@ -19,15 +19,20 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
-use crossbeam_channel::{RecvTimeoutError, TrySendError};
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use phil_wire::{ImuSample, PoseEstimate, TagDetections, VisionFix};
 
 use super::config::{CameraConfig, Loaded};
 use super::frame::Frame;
-use super::source::{SourceError, SourceEvent};
+use super::pipeline::Pipeline;
+use super::source::{Opener, SourceError, SourceEvent};
 use super::yaw::{GyroHeading, ImuYawHistory};
 use crate::runtime::clock::monotonic_us;
 use crate::runtime::config::Config;
-use crate::runtime::ipc;
+use crate::runtime::ipc::{self, Ipc};
 use crate::runtime::logging::Log;
 use crate::runtime::signals::Signals;
 
@@ -122,6 +127,8 @@ fn percentile(sorted: &[u64], p: f64) -> f64 {
     sorted[i] as f64 / 1000.0
 }
 
+/// One camera's detection thread: sets up its iceoryx2 ports and the capture thread, then runs
+/// [`Worker::step`] until stopped.
 fn detection_thread(
     index: usize,
     cfg: &CameraConfig,
@@ -131,7 +138,7 @@ fn detection_thread(
     log: &Log,
 ) -> Result<()> {
     let name = loaded.name.clone();
-    let mut pipeline = cfg.pipeline(index, &loaded)?;
+    let pipeline = cfg.pipeline(index, &loaded)?;
     let opener = cfg.opener(instance, index, &loaded)?;
     let node = ipc::create_node(instance, &format!("camera-{index}"))?;
     let vision = ipc::publisher(&node, instance, &ipc::VISION)?;
@@ -140,7 +147,7 @@ fn detection_thread(
     let imu = ipc::subscriber(&node, instance, &ipc::IMU)?;
     let poses = ipc::subscriber(&node, instance, &ipc::POSE)?;
     let window_us = (cfg.pose.gyro_offset_window_s * 1e6) as u64;
-    let mut heading = GyroHeading::new(
+    let heading = GyroHeading::new(
         ImuYawHistory::new(2048, 100_000, 50_000),
         window_us,
         cfg.pose.gyro_sigma_rad,
@@ -148,61 +155,148 @@ fn detection_thread(
 
     // Capture → detection: a one-slot hand-over where the newest frame wins.
     let (tx, rx) = crossbeam_channel::bounded::<Frame>(1);
-    let evict = rx.clone();
     let captured = Arc::new(AtomicU64::new(0));
     let dropped = Arc::new(AtomicU64::new(0));
-    let capture = {
-        let stop = stop.clone();
-        let log = log.clone();
-        let name = name.clone();
-        let (captured, dropped) = (captured.clone(), dropped.clone());
+    let capture = Capture {
+        name: name.clone(),
+        tx,
+        evict: rx.clone(),
+        captured: captured.clone(),
+        dropped: dropped.clone(),
+        stop: stop.clone(),
+        log: log.clone(),
+    }
+    .spawn(index, opener)?;
+    let mut worker = Worker {
+        name,
+        cfg,
+        log,
+        pipeline,
+        vision,
+        records,
+        wake_fusion,
+        imu,
+        poses,
+        heading,
+        captured,
+        dropped,
+        period: Period::default(),
+        errors: 0,
+    };
+    worker.say_ready(index);
+    while !stop.load(Ordering::SeqCst) {
+        worker.step(&rx);
+    }
+    worker.report(true);
+    drop(rx);
+    let bad = capture.join().unwrap_or(0);
+    if bad > 0 {
+        log.say(format_args!(
+            "{}: {bad} unreadable frames skipped",
+            worker.name
+        ));
+    }
+    Ok(())
+}
+
+/// The capture thread's side of the hand-over.
+struct Capture {
+    name: String,
+    tx: Sender<Frame>,
+    /// The receiving end too, to take the waiting frame out when a newer one arrives.
+    evict: Receiver<Frame>,
+    captured: Arc<AtomicU64>,
+    dropped: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+    log: Log,
+}
+
+impl Capture {
+    /// Starts the capture thread; it returns how many unreadable frames its source skipped.
+    fn spawn(self, index: usize, opener: Opener) -> Result<thread::JoinHandle<u64>> {
         thread::Builder::new()
             .name(format!("capture{index}"))
-            .spawn(move || {
-                let mut source = CameraConfig::reopening(opener);
-                while !stop.load(Ordering::SeqCst) {
-                    let r = source.next_frame(|e| match e {
-                        SourceEvent::Opened(d) => log.say(format_args!("{name}: opened {d}")),
-                        SourceEvent::OpenFailed(m) => {
-                            log.say(format_args!("{name}: cannot open source: {m}"))
-                        }
-                        SourceEvent::Lost(m) => log.say(format_args!("{name}: {m}; re-opening")),
-                        // Counted; reported with the period figures.
-                        SourceEvent::BadFrame(_) => {}
-                    });
-                    match r {
-                        Ok(Some(f)) => {
-                            captured.fetch_add(1, Ordering::Relaxed);
-                            if let Err(TrySendError::Full(f)) = tx.try_send(f) {
-                                let _ = evict.try_recv();
-                                dropped.fetch_add(1, Ordering::Relaxed);
-                                let _ = tx.try_send(f);
-                            }
-                        }
-                        Ok(None) => {}
-                        Err(SourceError::Finished) => {
-                            log.say(format_args!("{name}: source has no more frames"));
-                            break;
-                        }
-                        Err(e) => log.say(format_args!("{name}: {e}")),
+            .spawn(move || self.run(opener))
+            .context("cannot start a capture thread")
+    }
+
+    fn run(self, opener: Opener) -> u64 {
+        let Capture {
+            name,
+            tx,
+            evict,
+            captured,
+            dropped,
+            stop,
+            log,
+        } = self;
+        let mut source = CameraConfig::reopening(opener);
+        while !stop.load(Ordering::SeqCst) {
+            let r = source.next_frame(|e| match e {
+                SourceEvent::Opened(d) => log.say(format_args!("{name}: opened {d}")),
+                SourceEvent::OpenFailed(m) => {
+                    log.say(format_args!("{name}: cannot open source: {m}"))
+                }
+                SourceEvent::Lost(m) => log.say(format_args!("{name}: {m}; re-opening")),
+                // Counted; reported with the period figures.
+                SourceEvent::BadFrame(_) => {}
+            });
+            match r {
+                Ok(Some(f)) => {
+                    captured.fetch_add(1, Ordering::Relaxed);
+                    if let Err(TrySendError::Full(f)) = tx.try_send(f) {
+                        let _ = evict.try_recv();
+                        dropped.fetch_add(1, Ordering::Relaxed);
+                        let _ = tx.try_send(f);
                     }
                 }
-                source.bad_frames
-            })
-            .context("cannot start a capture thread")?
-    };
-    log.say(format_args!(
-        "{name}: camera {index} ready ({} tags of field {:?}, {}x{}, fx {:.1} px)",
-        pipeline.field().tags.len(),
-        cfg.field,
-        pipeline.model().width_px,
-        pipeline.model().height_px,
-        pipeline.model().fx_px
-    ));
+                Ok(None) => {}
+                Err(SourceError::Finished) => {
+                    log.say(format_args!("{name}: source has no more frames"));
+                    break;
+                }
+                Err(e) => log.say(format_args!("{name}: {e}")),
+            }
+        }
+        source.bad_frames
+    }
+}
 
-    let mut period = Period::default();
-    let mut errors: u64 = 0;
-    while !stop.load(Ordering::SeqCst) {
+/// The camera worker: one camera's pipeline, its ports, the gyro heading and the period figures.
+struct Worker<'a> {
+    name: String,
+    cfg: &'a CameraConfig,
+    log: &'a Log,
+    pipeline: Pipeline,
+    vision: Publisher<Ipc, VisionFix, ()>,
+    records: Publisher<Ipc, TagDetections, ()>,
+    wake_fusion: Notifier<Ipc>,
+    imu: Subscriber<Ipc, ImuSample, ()>,
+    poses: Subscriber<Ipc, PoseEstimate, ()>,
+    heading: GyroHeading,
+    captured: Arc<AtomicU64>,
+    dropped: Arc<AtomicU64>,
+    period: Period,
+    errors: u64,
+}
+
+impl Worker<'_> {
+    fn say_ready(&self, index: usize) {
+        let model = self.pipeline.model();
+        self.log.say(format_args!(
+            "{}: camera {index} ready ({} tags of field {:?}, {}x{}, fx {:.1} px)",
+            self.name,
+            self.pipeline.field().tags.len(),
+            self.cfg.field,
+            model.width_px,
+            model.height_px,
+            model.fx_px
+        ));
+    }
+
+    /// Waits up to 100 ms for a frame, reads the gyro and the fused pose, and processes the
+    /// frame if one came: the fix to fusion, the frame's record for tools.
+    fn step(&mut self, rx: &Receiver<Frame>) {
         let frame = match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(f) => Some(f),
             Err(RecvTimeoutError::Timeout) => None,
@@ -213,116 +307,86 @@ fn detection_thread(
             }
         };
         // Gyro and fused pose first, so the heading covers this frame's exposure.
-        while let Ok(Some(s)) = imu.receive() {
-            heading.imu.push(&s);
+        while let Ok(Some(s)) = self.imu.receive() {
+            self.heading.imu.push(&s);
         }
-        while let Ok(Some(p)) = poses.receive() {
-            heading.on_fused_pose(&p);
+        while let Ok(Some(p)) = self.poses.receive() {
+            self.heading.on_fused_pose(&p);
         }
-        let Some(frame) = frame else {
-            report(
-                &name,
-                &mut period,
-                &pipeline,
-                &captured,
-                &dropped,
-                errors,
-                log,
-                false,
-            );
-            continue;
-        };
-        let result = match pipeline.process(&frame, cfg.pose.use_gyro.then_some(&mut heading)) {
+        if let Some(frame) = frame
+            && !self.process(&frame)
+        {
+            return;
+        }
+        self.report(false);
+    }
+
+    /// One frame through the pipeline and out; false if it was skipped (an error, logged).
+    fn process(&mut self, frame: &Frame) -> bool {
+        let heading = self.cfg.pose.use_gyro.then_some(&mut self.heading);
+        let result = match self.pipeline.process(frame, heading) {
             Ok(r) => r,
             Err(e) => {
-                errors += 1;
-                log.say(format_args!("{name}: frame {} skipped: {e:#}", frame.seq));
-                continue;
+                self.errors += 1;
+                self.log.say(format_args!(
+                    "{}: frame {} skipped: {e:#}",
+                    self.name, frame.seq
+                ));
+                return false;
             }
         };
         if let Some(fix) = &result.fix {
-            errors += vision.send_copy(fix.vision).is_err() as u64;
-            errors += wake_fusion.notify().is_err() as u64;
+            self.errors += self.vision.send_copy(fix.vision).is_err() as u64;
+            self.errors += self.wake_fusion.notify().is_err() as u64;
         }
         let now = monotonic_us();
-        errors += records
-            .send_copy(pipeline.message(&frame, &result, now))
+        self.errors += self
+            .records
+            .send_copy(self.pipeline.message(frame, &result, now))
             .is_err() as u64;
-        period.processed += 1;
-        period
-            .latency_us
-            .push(now.saturating_sub(frame.exposure.t_us));
-        period.work_us += result.detect_us + result.solve_us;
-        report(
-            &name,
-            &mut period,
-            &pipeline,
-            &captured,
-            &dropped,
-            errors,
-            log,
-            false,
-        );
+        let p = &mut self.period;
+        p.processed += 1;
+        p.latency_us.push(now.saturating_sub(frame.exposure.t_us));
+        p.work_us += result.detect_us + result.solve_us;
+        true
     }
-    report(
-        &name,
-        &mut period,
-        &pipeline,
-        &captured,
-        &dropped,
-        errors,
-        log,
-        true,
-    );
-    drop(rx);
-    let bad = capture.join().unwrap_or(0);
-    if bad > 0 {
-        log.say(format_args!("{name}: {bad} unreadable frames skipped"));
-    }
-    Ok(())
-}
 
-#[allow(clippy::too_many_arguments)]
-fn report(
-    name: &str,
-    p: &mut Period,
-    pipeline: &super::pipeline::Pipeline,
-    captured: &AtomicU64,
-    dropped: &AtomicU64,
-    errors: u64,
-    log: &Log,
-    last: bool,
-) {
-    let started = *p.started.get_or_insert_with(Instant::now);
-    let elapsed = started.elapsed();
-    if elapsed < REPORT_PERIOD && !last {
-        return;
+    /// Logs the period's figures once [`REPORT_PERIOD`] is over, or now if `last`.
+    fn report(&mut self, last: bool) {
+        let (name, p, pipeline, errors) =
+            (&self.name, &mut self.period, &self.pipeline, self.errors);
+        let (captured, dropped, log) = (&self.captured, &self.dropped, self.log);
+        let started = *p.started.get_or_insert_with(Instant::now);
+        let elapsed = started.elapsed();
+        if elapsed < REPORT_PERIOD && !last {
+            return;
+        }
+        let s = elapsed.as_secs_f64().max(1e-3);
+        p.latency_us.sort_unstable();
+        let c = &pipeline.counters;
+        log.say(format_args!(
+            "{name}: {:.1} fps captured, {:.1} processed ({} dropped in total), exposure→fix \
+             latency p50 {:.1} ms p95 {:.1} ms max {:.1} ms, detect+solve {:.1} ms/frame; \
+             totals: {} frames, {} with tags, {} fixes ({} multi-tag, {} gyro), tags rejected \
+             {:?}, fixes rejected {:?}, {errors} iceoryx2 errors",
+            captured.swap(0, Ordering::Relaxed) as f64 / s,
+            p.processed as f64 / s,
+            dropped.load(Ordering::Relaxed),
+            percentile(&p.latency_us, 0.5),
+            percentile(&p.latency_us, 0.95),
+            percentile(&p.latency_us, 1.0),
+            p.work_us as f64 / 1000.0 / p.processed.max(1) as f64,
+            c.frames,
+            c.frames_with_tags,
+            c.fixes,
+            c.multi_tag_fixes,
+            c.gyro_fixes,
+            c.tags_rejected,
+            c.fixes_rejected,
+        ));
+        *p = Period {
+            started: Some(Instant::now()),
+            ..Default::default()
+        };
     }
-    let s = elapsed.as_secs_f64().max(1e-3);
-    p.latency_us.sort_unstable();
-    let c = &pipeline.counters;
-    log.say(format_args!(
-        "{name}: {:.1} fps captured, {:.1} processed ({} dropped in total), exposure→fix latency \
-         p50 {:.1} ms p95 {:.1} ms max {:.1} ms, detect+solve {:.1} ms/frame; totals: {} frames, \
-         {} with tags, {} fixes ({} multi-tag, {} gyro), tags rejected {:?}, fixes rejected {:?}, \
-         {errors} iceoryx2 errors",
-        captured.swap(0, Ordering::Relaxed) as f64 / s,
-        p.processed as f64 / s,
-        dropped.load(Ordering::Relaxed),
-        percentile(&p.latency_us, 0.5),
-        percentile(&p.latency_us, 0.95),
-        percentile(&p.latency_us, 1.0),
-        p.work_us as f64 / 1000.0 / p.processed.max(1) as f64,
-        c.frames,
-        c.frames_with_tags,
-        c.fixes,
-        c.multi_tag_fixes,
-        c.gyro_fixes,
-        c.tags_rejected,
-        c.fixes_rejected,
-    ));
-    *p = Period {
-        started: Some(Instant::now()),
-        ..Default::default()
-    };
 }
