@@ -158,34 +158,9 @@ fn fit_edge(
         if !ok {
             continue;
         }
-        let m = profile.len();
-        let dark = (profile[0] + profile[1]) / 2.0;
-        let bright = (profile[m - 1] + profile[m - 2]) / 2.0;
-        let contrast = bright - dark;
-        if contrast < MIN_CONTRAST_DN {
-            continue;
-        }
-        // The half-way crossing nearest the window's middle: unbiased for any symmetric blur.
-        // (For an edge sharper than a pixel the interpolated profile is lopsided and the crossing
-        // can be ~0.1 px off; real optics blur more than that. An area-based estimate fixes that
-        // case but is worse on oblique, blurred edges, so it is not used.)
-        let thr = 0.5 * (dark + bright);
-        let mut best: Option<f64> = None;
-        for k in 0..m - 1 {
-            let (v0, v1) = (profile[k], profile[k + 1]);
-            if (v0 - thr) * (v1 - thr) <= 0.0 && v1 != v0 {
-                let s = -half + (k as f64 + (thr - v0) / (v1 - v0)) * step;
-                if best.is_none_or(|b: f64| s.abs() < b.abs()) {
-                    best = Some(s);
-                }
-            }
-        }
-        let Some(s) = best else {
+        let Some((s, contrast)) = crossing(&profile, half, step) else {
             continue;
         };
-        if !(-half..=half).contains(&s) {
-            continue;
-        }
         let p = [q[0] + s * n[0], q[1] + s * n[1]];
         let p = match lens {
             // Ideal (undistorted) pixel coordinates.
@@ -200,8 +175,42 @@ fn fit_edge(
     if pts.len() < 5 {
         return None;
     }
-    let line = tls(&pts)?;
-    // Drop points far off the first fit (a bit edge, a glint), refit.
+    tls_rejecting_outliers(&pts)
+}
+
+/// Where the profile (dark inside first, sampled every `step` px over ±`half`) crosses half-way
+/// between its dark and bright ends, px from the middle, and its contrast; `None` for too little
+/// contrast or no crossing within the window.
+fn crossing(profile: &[f64], half: f64, step: f64) -> Option<(f64, f64)> {
+    let m = profile.len();
+    let dark = (profile[0] + profile[1]) / 2.0;
+    let bright = (profile[m - 1] + profile[m - 2]) / 2.0;
+    let contrast = bright - dark;
+    if contrast < MIN_CONTRAST_DN {
+        return None;
+    }
+    // The half-way crossing nearest the window's middle: unbiased for any symmetric blur.
+    // (For an edge sharper than a pixel the interpolated profile is lopsided and the crossing
+    // can be ~0.1 px off; real optics blur more than that. An area-based estimate fixes that
+    // case but is worse on oblique, blurred edges, so it is not used.)
+    let thr = 0.5 * (dark + bright);
+    let mut best: Option<f64> = None;
+    for k in 0..m - 1 {
+        let (v0, v1) = (profile[k], profile[k + 1]);
+        if (v0 - thr) * (v1 - thr) <= 0.0 && v1 != v0 {
+            let s = -half + (k as f64 + (thr - v0) / (v1 - v0)) * step;
+            if best.is_none_or(|b: f64| s.abs() < b.abs()) {
+                best = Some(s);
+            }
+        }
+    }
+    let s = best?;
+    (-half..=half).contains(&s).then_some((s, contrast))
+}
+
+/// [`tls`], then once more without the points far off that first fit (a bit edge, a glint).
+fn tls_rejecting_outliers(pts: &[([f64; 2], f64)]) -> Option<Line> {
+    let line = tls(pts)?;
     let mut res: Vec<f64> = pts
         .iter()
         .map(|(p, _)| ((p[0] - line.p[0]) * line.n[0] + (p[1] - line.p[1]) * line.n[1]).abs())

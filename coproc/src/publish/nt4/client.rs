@@ -215,54 +215,13 @@ impl<'a> Conn<'a> {
     }
 
     fn serve(&mut self, rx: &Receiver<Update>, shared: &Shared, rates: &mut Rates) -> Exit {
-        let publish: Vec<Json> = self
-            .layout
-            .topics
-            .iter()
-            .enumerate()
-            .map(|(pubuid, t)| {
-                json!({"method": "publish", "params": {
-                    "name": t.name, "pubuid": pubuid, "type": t.type_str, "properties": {}
-                }})
-            })
-            .collect();
-        let mut control = publish;
-        // ntcore flushes a client's queued control messages (our announces among them) on the
-        // period of that client's subscriptions: a client without any never hears its announces.
-        // So subscribe, topics only (no values), to our own table.
-        control.push(json!({"method": "subscribe", "params": {
-            "topics": [format!("{}/", self.layout.table)],
-            "subuid": 0,
-            "options": {"topicsonly": true, "prefix": true, "periodic": 0.05}
-        }}));
-        if let Err(e) = self.send(WsMessage::text(Json::Array(control).to_string())) {
+        if let Err(e) = self.announce() {
             return Exit::Lost(e);
         }
         loop {
             let now = Instant::now();
-            if now >= self.next_sync {
-                self.frame.clear();
-                msgpack::encode_time_request(&mut self.frame, monotonic_us());
-                if let Err(e) = self.send(WsMessage::binary(self.frame.clone())) {
-                    return Exit::Lost(e);
-                }
-                self.syncs_sent += 1;
-                self.sync_sent_at = Some(now);
-                self.next_sync = now
-                    + if self.syncs_sent < SYNC_BURST {
-                        SYNC_BURST_PERIOD
-                    } else {
-                        SYNC_PERIOD
-                    };
-            }
-            if self.v41 && now >= self.next_ping {
-                if let Err(e) = self.send(WsMessage::Ping(Vec::new().into())) {
-                    return Exit::Lost(e);
-                }
-                self.next_ping = now + PING_PERIOD;
-            }
-            if now.duration_since(self.last_rx) > self.silence {
-                return Exit::Lost(format!("server silent for {:?}", self.silence));
+            if let Err(e) = self.keep_alive(now) {
+                return Exit::Lost(e);
             }
 
             // Updates from the publish process: sleep a poll period, then take what came.
@@ -290,23 +249,8 @@ impl<'a> Conn<'a> {
             if let Err(e) = self.read_all(shared) {
                 return Exit::Lost(e);
             }
-            if !self.ready && self.sync.is_synced() && self.n_announced == self.announced.len() {
-                self.ready = true;
-                let statics = self.layout.static_values();
-                if let Err(e) = self.send_values(monotonic_us(), &statics, shared) {
-                    return Exit::Lost(e);
-                }
-            }
-            if self.ready {
-                while let Some(u) = self.pending.pop_front() {
-                    let r = match u {
-                        Update::Pose(p) => self.send_pose(&p, shared),
-                        Update::Health(h) => self.send_health(&h, shared, rates),
-                    };
-                    if let Err(e) = r {
-                        return Exit::Lost(e);
-                    }
-                }
+            if let Err(e) = self.send_pending(shared, rates) {
+                return Exit::Lost(e);
             }
             match self.ws.flush() {
                 Ok(()) => {}
@@ -314,6 +258,74 @@ impl<'a> Conn<'a> {
                 Err(e) => return Exit::Lost(e.to_string()),
             }
         }
+    }
+
+    /// Publishes every topic of the layout, and subscribes to our own table.
+    fn announce(&mut self) -> Result<(), String> {
+        let publish: Vec<Json> = self
+            .layout
+            .topics
+            .iter()
+            .enumerate()
+            .map(|(pubuid, t)| {
+                json!({"method": "publish", "params": {
+                    "name": t.name, "pubuid": pubuid, "type": t.type_str, "properties": {}
+                }})
+            })
+            .collect();
+        let mut control = publish;
+        // ntcore flushes a client's queued control messages (our announces among them) on the
+        // period of that client's subscriptions: a client without any never hears its announces.
+        // So subscribe, topics only (no values), to our own table.
+        control.push(json!({"method": "subscribe", "params": {
+            "topics": [format!("{}/", self.layout.table)],
+            "subuid": 0,
+            "options": {"topicsonly": true, "prefix": true, "periodic": 0.05}
+        }}));
+        self.send(WsMessage::text(Json::Array(control).to_string()))
+    }
+
+    /// Time-sync requests (a burst, then periodic), pings (4.1), and the silence timeout.
+    fn keep_alive(&mut self, now: Instant) -> Result<(), String> {
+        if now >= self.next_sync {
+            self.frame.clear();
+            msgpack::encode_time_request(&mut self.frame, monotonic_us());
+            self.send(WsMessage::binary(self.frame.clone()))?;
+            self.syncs_sent += 1;
+            self.sync_sent_at = Some(now);
+            self.next_sync = now
+                + if self.syncs_sent < SYNC_BURST {
+                    SYNC_BURST_PERIOD
+                } else {
+                    SYNC_PERIOD
+                };
+        }
+        if self.v41 && now >= self.next_ping {
+            self.send(WsMessage::Ping(Vec::new().into()))?;
+            self.next_ping = now + PING_PERIOD;
+        }
+        if now.duration_since(self.last_rx) > self.silence {
+            return Err(format!("server silent for {:?}", self.silence));
+        }
+        Ok(())
+    }
+
+    /// Once synced and announced: the static values first, then every pending update.
+    fn send_pending(&mut self, shared: &Shared, rates: &mut Rates) -> Result<(), String> {
+        if !self.ready && self.sync.is_synced() && self.n_announced == self.announced.len() {
+            self.ready = true;
+            let statics = self.layout.static_values();
+            self.send_values(monotonic_us(), &statics, shared)?;
+        }
+        if self.ready {
+            while let Some(u) = self.pending.pop_front() {
+                match u {
+                    Update::Pose(p) => self.send_pose(&p, shared)?,
+                    Update::Health(h) => self.send_health(&h, shared, rates)?,
+                }
+            }
+        }
+        Ok(())
     }
 
     fn send_pose(&mut self, p: &PoseEstimate, shared: &Shared) -> Result<(), String> {

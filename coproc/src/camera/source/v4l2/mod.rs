@@ -239,7 +239,112 @@ fn capture_buffer(index: u32) -> sys::Buffer {
     }
 }
 
+/// The device's capabilities, if it is a streaming capture node.
+fn query_capture_caps(fd: RawFd, device: &str) -> Result<sys::Capability> {
+    let mut caps: sys::Capability = sys::zeroed();
+    sys::ioctl(fd, sys::VIDIOC_QUERYCAP, &mut caps)
+        .with_context(|| format!("{device}: not a V4L2 device"))?;
+    let node_caps = if caps.capabilities & sys::CAP_DEVICE_CAPS != 0 {
+        caps.device_caps
+    } else {
+        caps.capabilities
+    };
+    if node_caps & sys::CAP_VIDEO_CAPTURE == 0 || node_caps & sys::CAP_STREAMING == 0 {
+        bail!(
+            "{device}: not a streaming capture device ({}; a camera's second /dev/video node is \
+             usually its metadata node)",
+            sys::c_str(&caps.card)
+        );
+    }
+    Ok(caps)
+}
+
+/// The first of GREY, YUYV, MJPG the device offers.
+fn choose_format(fd: RawFd, device: &str) -> Result<PixelFormat> {
+    let offered = offered_formats(fd);
+    [PixelFormat::Grey, PixelFormat::Yuyv, PixelFormat::Mjpeg]
+        .into_iter()
+        .find(|f| offered.contains(&f.fourcc()))
+        .with_context(|| {
+            format!(
+                "{device}: offers none of GREY, YUYV, MJPG (has {})",
+                offered
+                    .iter()
+                    .map(|&f| sys::fourcc_str(f))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })
+}
+
+/// Sets `wanted` at the configured size; an error unless the camera took exactly that.
+fn set_format(fd: RawFd, s: &V4l2Settings, wanted: PixelFormat) -> Result<sys::PixFormat> {
+    let mut fmt: sys::Format = sys::zeroed();
+    fmt.type_ = sys::BUF_TYPE_VIDEO_CAPTURE;
+    fmt.fmt.pix = sys::PixFormat {
+        width: s.width_px,
+        height: s.height_px,
+        pixelformat: wanted.fourcc(),
+        field: sys::FIELD_NONE,
+        ..sys::zeroed()
+    };
+    sys::ioctl(fd, sys::VIDIOC_S_FMT, &mut fmt)
+        .with_context(|| format!("{}: cannot set format", s.device))?;
+    // SAFETY: `pix` is the member S_FMT fills for a capture stream.
+    let pix = unsafe { fmt.fmt.pix };
+    if pix.pixelformat != wanted.fourcc() {
+        bail!(
+            "{}: asked for {}, camera gave {}",
+            s.device,
+            sys::fourcc_str(wanted.fourcc()),
+            sys::fourcc_str(pix.pixelformat)
+        );
+    }
+    if pix.width != s.width_px || pix.height != s.height_px {
+        bail!(
+            "{}: asked for {}x{}, camera gave {}x{}; configure a size it supports",
+            s.device,
+            s.width_px,
+            s.height_px,
+            pix.width,
+            pix.height
+        );
+    }
+    Ok(pix)
+}
+
+/// Manual exposure and gain when configured; what the camera refuses becomes a warning.
+fn set_exposure_and_gain(fd: RawFd, s: &V4l2Settings, warnings: &mut Vec<String>) {
+    if let Some(us) = s.exposure_us {
+        for (id, v, what) in [
+            (
+                sys::CID_EXPOSURE_AUTO,
+                sys::EXPOSURE_MANUAL,
+                "manual exposure",
+            ),
+            // V4L2_CID_EXPOSURE_ABSOLUTE is in units of 100 µs.
+            (
+                sys::CID_EXPOSURE_ABSOLUTE,
+                (us / 100).max(1) as i32,
+                "exposure time",
+            ),
+        ] {
+            if let Err(e) = set_control(fd, id, v) {
+                warnings.push(format!("cannot set {what}: {e}"));
+            }
+        }
+    }
+    if let Some(g) = s.gain {
+        let g = g.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+        if let Err(e) = set_control(fd, sys::CID_GAIN, g) {
+            warnings.push(format!("cannot set gain: {e}"));
+        }
+    }
+}
+
 impl V4l2Source {
+    /// Opens the device, sets format, frame rate and controls, maps the buffers and starts
+    /// streaming.
     pub fn open(s: &V4l2Settings) -> Result<Self> {
         // Non-blocking: frames are waited for with poll, so a stalled camera can't hang us.
         let device = OpenOptions::new()
@@ -249,101 +354,16 @@ impl V4l2Source {
             .open(&s.device)
             .with_context(|| format!("cannot open {}", s.device))?;
         let fd = device.as_raw_fd();
-        let mut caps: sys::Capability = sys::zeroed();
-        sys::ioctl(fd, sys::VIDIOC_QUERYCAP, &mut caps)
-            .with_context(|| format!("{}: not a V4L2 device", s.device))?;
-        let node_caps = if caps.capabilities & sys::CAP_DEVICE_CAPS != 0 {
-            caps.device_caps
-        } else {
-            caps.capabilities
-        };
-        if node_caps & sys::CAP_VIDEO_CAPTURE == 0 || node_caps & sys::CAP_STREAMING == 0 {
-            bail!(
-                "{}: not a streaming capture device ({}; a camera's second /dev/video node is \
-                 usually its metadata node)",
-                s.device,
-                sys::c_str(&caps.card)
-            );
-        }
+        let caps = query_capture_caps(fd, &s.device)?;
         let wanted = match s.format {
             Some(f) => f,
-            None => {
-                let offered = offered_formats(fd);
-                [PixelFormat::Grey, PixelFormat::Yuyv, PixelFormat::Mjpeg]
-                    .into_iter()
-                    .find(|f| offered.contains(&f.fourcc()))
-                    .with_context(|| {
-                        format!(
-                            "{}: offers none of GREY, YUYV, MJPG (has {})",
-                            s.device,
-                            offered
-                                .iter()
-                                .map(|&f| sys::fourcc_str(f))
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        )
-                    })?
-            }
+            None => choose_format(fd, &s.device)?,
         };
-        let mut fmt: sys::Format = sys::zeroed();
-        fmt.type_ = sys::BUF_TYPE_VIDEO_CAPTURE;
-        fmt.fmt.pix = sys::PixFormat {
-            width: s.width_px,
-            height: s.height_px,
-            pixelformat: wanted.fourcc(),
-            field: sys::FIELD_NONE,
-            ..sys::zeroed()
-        };
-        sys::ioctl(fd, sys::VIDIOC_S_FMT, &mut fmt)
-            .with_context(|| format!("{}: cannot set format", s.device))?;
-        // SAFETY: `pix` is the member S_FMT fills for a capture stream.
-        let pix = unsafe { fmt.fmt.pix };
-        if pix.pixelformat != wanted.fourcc() {
-            bail!(
-                "{}: asked for {}, camera gave {}",
-                s.device,
-                sys::fourcc_str(wanted.fourcc()),
-                sys::fourcc_str(pix.pixelformat)
-            );
-        }
-        if pix.width != s.width_px || pix.height != s.height_px {
-            bail!(
-                "{}: asked for {}x{}, camera gave {}x{}; configure a size it supports",
-                s.device,
-                s.width_px,
-                s.height_px,
-                pix.width,
-                pix.height
-            );
-        }
+        let pix = set_format(fd, s, wanted)?;
         let mut warnings = Vec::new();
         let interval_us = set_frame_rate(fd, s.fps, &mut warnings)
             .unwrap_or_else(|| (1e6 / s.fps.max(1.0)) as u64);
-        if let Some(us) = s.exposure_us {
-            for (id, v, what) in [
-                (
-                    sys::CID_EXPOSURE_AUTO,
-                    sys::EXPOSURE_MANUAL,
-                    "manual exposure",
-                ),
-                // V4L2_CID_EXPOSURE_ABSOLUTE is in units of 100 µs.
-                (
-                    sys::CID_EXPOSURE_ABSOLUTE,
-                    (us / 100).max(1) as i32,
-                    "exposure time",
-                ),
-            ] {
-                if let Err(e) = set_control(fd, id, v) {
-                    warnings.push(format!("cannot set {what}: {e}"));
-                }
-            }
-        }
-        if let Some(g) = s.gain {
-            let g = g.clamp(i32::MIN as i64, i32::MAX as i64) as i32;
-            if let Err(e) = set_control(fd, sys::CID_GAIN, g) {
-                warnings.push(format!("cannot set gain: {e}"));
-            }
-        }
+        set_exposure_and_gain(fd, s, &mut warnings);
         let buffers = map_buffers(fd, &s.device)?;
         let mut source = Self {
             buffers,
