@@ -1,4 +1,12 @@
-//! The fusion process: samples from the gateway in, one pose per drive sample out.
+//! The fusion process: samples from the gateway (and camera fixes) in, one pose per drive sample
+//! out.
+//!
+//! Each round takes every input that arrived, skips those of a previous run (a restart resumes
+//! from the last pose publish kept), and feeds them through `phil_fusion::Feeder` (the order
+//! every replay uses too) to the estimator `[fusion]` chooses: the `phil-fusion` EKF, or dead
+//! reckoning. A new robot client session starts a new wheel baseline. It publishes one pose per
+//! drive sample and wakes publish; its counters go out at most every
+//! [`ipc::FUSION_COUNTERS_PERIOD_US`], and at once after a camera fix.
 
 use std::time::Duration;
 
