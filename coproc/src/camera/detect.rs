@@ -27,7 +27,7 @@ pub struct DetectorConfig {
     /// Gaussian blur σ applied before the quad search (0 = none); helps very noisy sensors.
     pub blur_sigma_px: f32,
     /// The C library's own edge refinement. Off by default: in 3.4.5 it moves the quads of
-    /// small tags enough that some no longer decode; [`super::refine`] refines the corners of
+    /// small tags enough that some no longer decode; the `refine` module refines the corners of
     /// the decoded tags instead (`subpixel_refine`).
     pub refine_edges: bool,
     /// phil's sub-pixel corner refinement on the full-resolution image, after decoding: edges

@@ -13,6 +13,8 @@ use phil_fusion::ekf::EkfConfig;
 use serde::{Deserialize, Serialize};
 
 mod nt;
+/// The `[nt]` section (the publish process's NT4 client), NT4's port, and a team's roboRIO
+/// address.
 pub use nt::{NT4_PORT, NtConfig, roborio_address};
 
 /// The whole service config. Every process of one service instance reads the same file.

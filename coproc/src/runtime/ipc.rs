@@ -139,7 +139,7 @@ pub fn init_logging(log: &crate::runtime::logging::Log) {
     crate::runtime::logging::route_iceoryx2_through(log);
 }
 
-/// A node named `phil/<instance>/<role>`; signals are handled by [`crate::runtime::signals`],
+/// A node named `phil/<instance>/<role>`; signals are handled by the runtime's `signals`,
 /// not iceoryx2.
 pub fn create_node(instance: &str, role: &str) -> Result<Node<Ipc>> {
     let name = format!("phil/{instance}/{role}");

@@ -1,5 +1,5 @@
 //! V4L2 capture (USB UVC and CSI cameras), memory-mapped streaming, through the kernel's ioctls
-//! declared in [`sys`] (no bindgen, no system libraries: see there for why).
+//! declared in `sys` (no bindgen, no system libraries: see there for why).
 //!
 //! - GREY and YUYV frames are used directly (YUYV's luma bytes); MJPEG is decoded to luma.
 //! - Each frame is stamped with the driver's buffer timestamp, which Linux takes on
