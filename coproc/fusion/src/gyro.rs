@@ -90,9 +90,28 @@ impl GyroHistory {
         if after == 0 {
             return Some(self.readings[0].yaw_rad);
         }
+        Some(between(
+            self.readings[after - 1],
+            self.readings[after],
+            t_us,
+        ))
+    }
+
+    /// The gyro yaw at `t_us` only where the readings cover it closely: interpolated between
+    /// two readings at most `max_gap_us` apart, held at the newest for at most `max_hold_us`;
+    /// `None` before the oldest, and never extrapolated. For a reader that must not guess: the
+    /// camera's gyro-constrained solve, which would rather use no gyro than a wrong one.
+    pub fn yaw_covered(&self, t_us: u64, max_gap_us: u64, max_hold_us: u64) -> Option<f64> {
+        let last = *self.readings.back()?;
+        if t_us >= last.t_us {
+            return (t_us - last.t_us <= max_hold_us).then_some(last.yaw_rad);
+        }
+        let after = self.readings.partition_point(|r| r.t_us <= t_us);
+        if after == 0 {
+            return None;
+        }
         let (a, b) = (self.readings[after - 1], self.readings[after]);
-        let f = (t_us - a.t_us) as f64 / (b.t_us - a.t_us) as f64;
-        Some(a.yaw_rad + (b.yaw_rad - a.yaw_rad) * f)
+        (b.t_us - a.t_us <= max_gap_us).then(|| between(a, b, t_us))
     }
 
     /// The newest yaw rate: the IMU's own, else the slope of the last two readings.
@@ -114,6 +133,12 @@ impl GyroHistory {
         self.yaw_at(t_us)?;
         self.last_rate_rad_s()
     }
+}
+
+/// The yaw at `t_us` on the straight line between readings `a` and `b` (`a.t_us <= t_us < b.t_us`).
+fn between(a: Reading, b: Reading, t_us: u64) -> f64 {
+    let f = (t_us - a.t_us) as f64 / (b.t_us - a.t_us) as f64;
+    a.yaw_rad + (b.yaw_rad - a.yaw_rad) * f
 }
 
 #[cfg(test)]
@@ -166,5 +191,24 @@ mod tests {
         let mut no_yaw = imu(100_000, 0.0, None);
         no_yaw.valid = imu_valid::RATE;
         assert_eq!(g.push(&no_yaw), Err(PushRejected::NoYaw));
+    }
+
+    #[test]
+    fn covered_reads_interpolate_and_hold_but_never_guess() {
+        let mut g = GyroHistory::new(8, 50_000, 500_000);
+        assert_eq!(g.yaw_covered(0, 50_000, 20_000), None);
+        g.push(&imu(1000, 0.0, Some(3.0))).unwrap();
+        g.push(&imu(11_000, 1.0, Some(3.0))).unwrap();
+        // Between readings: the same line yaw_at draws.
+        assert_eq!(g.yaw_covered(6000, 50_000, 20_000), g.yaw_at(6000));
+        assert!((g.yaw_covered(6000, 50_000, 20_000).unwrap() - 0.5).abs() < 1e-12);
+        // Past the newest: held (not extrapolated with the 3 rad/s), and only so long.
+        assert_eq!(g.yaw_covered(25_000, 50_000, 20_000), Some(1.0));
+        assert_eq!(g.yaw_covered(31_001, 50_000, 20_000), None);
+        // Before the oldest, and across a gap longer than allowed: unknown.
+        assert_eq!(g.yaw_covered(500, 50_000, 20_000), None);
+        g.push(&imu(200_000, 2.0, None)).unwrap();
+        assert_eq!(g.yaw_covered(100_000, 50_000, 20_000), None);
+        assert!(g.yaw_covered(100_000, 200_000, 20_000).is_some());
     }
 }

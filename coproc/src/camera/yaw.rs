@@ -7,15 +7,17 @@
 
 use std::collections::VecDeque;
 
-use phil_wire::{Clock, ImuSample, PoseEstimate, imu_valid, pose_flags};
+use phil_wire::{Clock, ImuSample, PoseEstimate, pose_flags};
 
 use phil_fusion::angle;
+use phil_fusion::gyro::GyroHistory;
 
-/// Recent gyro yaw readings, to interpolate the yaw at any recent instant.
+/// Recent gyro yaw readings, to read the yaw at a frame's exposure: the fusion crate's
+/// [`GyroHistory`], read strictly ([`GyroHistory::yaw_covered`]: no extrapolation, no guess
+/// across a gap).
 #[derive(Clone, Debug)]
 pub struct ImuYawHistory {
-    samples: VecDeque<(u64, f64)>,
-    capacity: usize,
+    history: GyroHistory,
     /// Longest gap between two samples still interpolated across.
     max_gap_us: u64,
     /// Longest a query may lie past the newest sample (held at its value).
@@ -23,10 +25,11 @@ pub struct ImuYawHistory {
 }
 
 impl ImuYawHistory {
+    /// Keeps `capacity` samples (at least 2).
     pub fn new(capacity: usize, max_gap_us: u64, max_hold_us: u64) -> Self {
         Self {
-            samples: VecDeque::with_capacity(capacity),
-            capacity: capacity.max(2),
+            // Never extrapolated, so the extrapolation limits do not matter here.
+            history: GyroHistory::new(capacity, 0, 0),
             max_gap_us,
             max_hold_us,
         }
@@ -35,38 +38,13 @@ impl ImuYawHistory {
     /// Takes a sample if it has a finite yaw on the co-processor clock and is not older than the
     /// newest one; returns whether it was taken.
     pub fn push(&mut self, s: &ImuSample) -> bool {
-        if !s.has(imu_valid::YAW) || !s.yaw_rad.is_finite() || s.stamp.clock != Clock::Coproc {
-            return false;
-        }
-        if let Some(&(t, _)) = self.samples.back()
-            && s.stamp.t_us <= t
-        {
-            return false;
-        }
-        if self.samples.len() == self.capacity {
-            self.samples.pop_front();
-        }
-        self.samples.push_back((s.stamp.t_us, s.yaw_rad));
-        true
+        s.stamp.clock == Clock::Coproc && self.history.push(s).is_ok()
     }
 
     /// Gyro yaw (the IMU's own zero, unwrapped) at `t_us`, if the history covers it.
     pub fn yaw_at(&self, t_us: u64) -> Option<f64> {
-        let &(t_last, y_last) = self.samples.back()?;
-        if t_us >= t_last {
-            return (t_us - t_last <= self.max_hold_us).then_some(y_last);
-        }
-        let i = self.samples.partition_point(|&(t, _)| t <= t_us);
-        if i == 0 {
-            return None;
-        }
-        let (t0, y0) = self.samples[i - 1];
-        let (t1, y1) = self.samples[i];
-        if t1 - t0 > self.max_gap_us {
-            return None;
-        }
-        let a = (t_us - t0) as f64 / (t1 - t0) as f64;
-        Some(y0 + a * (y1 - y0))
+        self.history
+            .yaw_covered(t_us, self.max_gap_us, self.max_hold_us)
     }
 }
 
@@ -170,7 +148,7 @@ impl GyroHeading {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use phil_wire::{Pose2d, Stamp};
+    use phil_wire::{Pose2d, Stamp, imu_valid};
 
     fn imu(t_us: u64, yaw: f64) -> ImuSample {
         ImuSample {
