@@ -62,6 +62,23 @@ struct Outputs<'a> {
     errors: u64,
 }
 
+impl Outputs<'_> {
+    /// Hands each topic's history to a fusion process that (re)started since the last round.
+    /// iceoryx2 delivers history when the publisher updates its connections, which `send` does
+    /// too; but a SetPose (or a camera fix) may be the last one for minutes, and one sent while
+    /// fusion was starting or restarting must still reach it. A cheap change-counter check
+    /// unless a subscriber came or went.
+    fn update_connections(&mut self) {
+        let failed = [
+            self.imu.update_connections().is_err(),
+            self.drive.update_connections().is_err(),
+            self.set_pose.update_connections().is_err(),
+            self.vision.update_connections().is_err(),
+        ];
+        self.errors += failed.iter().filter(|f| **f).count() as u64;
+    }
+}
+
 impl Sink for Outputs<'_> {
     fn time_sync(&mut self, to: SocketAddr, team: u16, req: TimeSyncRequest, t2_coproc_us: u64) {
         let mut buf = [0u8; MAX_DATAGRAM_BYTES];
@@ -201,6 +218,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         // Hands the last endpoint to a publish process that (re)started since the last round:
         // a cheap check of a change counter unless a subscriber came or went.
         gateway.out.errors += gateway.endpoint_pub.update_connections().is_err() as u64;
+        gateway.out.update_connections();
         match socket.recv_from(&mut buf) {
             Ok((n, from)) => gateway.on_datagram(&buf[..n], from, monotonic_us()),
             Err(e)

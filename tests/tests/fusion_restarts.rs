@@ -94,3 +94,40 @@ fn fusion_kill_mid_drive_keeps_the_ekf_pose() {
 fn fusion_kill_mid_drive_keeps_the_dead_reckoning_pose() {
     fusion_kill_keeps_the_pose(start_dead_reckoning_service("e2e-fkill-dr"));
 }
+
+/// A `set_pose` robot code sends while fusion is down (killed, not yet restarted) reaches the
+/// restarted fusion and is applied: the gateway hands the SetPose topic's history to the new
+/// subscriber, although no further SetPose comes to carry it. (Before, the reset was lost, and
+/// the restarted fusion carried on from its old pose.)
+#[test]
+fn a_set_pose_sent_while_fusion_restarts_is_applied() {
+    let service = start_dead_reckoning_service("e2e-setpose-restart");
+    let client = start_client(&service);
+    wait_until_serving(&client, 0.0);
+    client.set_pose(Pose2d::new(0.0, 0.0, 0.0), None);
+    let d = drive_straight(&client, -0.01, 1.0, 51);
+    let fusion = role_pid(&service, "fusion").expect("fusion process");
+    // SAFETY: SIGKILL to a process this test started (the service's child).
+    unsafe { libc::kill(fusion as i32, libc::SIGKILL) };
+    assert!(wait_for(Duration::from_secs(2), || !alive(fusion)));
+    // The robot is picked up and put down at (5, 3), facing +y, while fusion is down.
+    client.set_pose(Pose2d::new(5.0, 3.0, std::f64::consts::FRAC_PI_2), None);
+    let restarted = phil_tests::wait_for_some(Duration::from_secs(10), || {
+        role_pid(&service, "fusion").filter(|&p| p != fusion)
+    })
+    .expect("fusion restarted");
+    eprintln!("fusion {fusion} restarted as {restarted}");
+    // Standing there (the same wheel distances), the pose must be the reset's, exactly.
+    let at_reset = |p: &phil_rio::FusedPose| {
+        (p.pose.x_m - 5.0).abs() < 1e-6 && (p.pose.y_m - 3.0).abs() < 1e-6
+    };
+    let applied = wait_for(Duration::from_secs(5), || {
+        drive_straight(&client, d, 0.0, 1);
+        client.latest_pose().is_some_and(|p| at_reset(&p))
+    });
+    assert!(
+        applied,
+        "the restarted fusion ignored the set_pose: {:?}",
+        client.latest_pose().map(|p| p.pose)
+    );
+}
