@@ -206,22 +206,33 @@ impl Drop for ToolProcess {
     }
 }
 
-/// Live (not zombie) direct children of `parent`, each with its role: the first argument of its
-/// command line (`gateway`, `fusion`, `publish`, `camera` for the service's processes).
+/// Live (not zombie) direct children of `parent`, each with its role: the argument after the
+/// `phil-coproc` program on its command line (`gateway`, `fusion`, `publish`, `camera`; `run`
+/// for a supervisor). Under qemu-user through binfmt_misc the command line starts with the
+/// emulator and the program's path (`qemu-aarch64 /…/phil-coproc fusion …`), so the role is
+/// found after the program, not at a fixed place.
 pub fn role_children(parent: u32) -> Vec<(u32, String)> {
     children_of(parent)
         .into_iter()
         .filter(|&pid| alive(pid))
         .map(|pid| {
             let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-            let role = cmdline
+            let args: Vec<String> = cmdline
                 .split(|&b| b == 0)
-                .nth(1)
-                .map(|r| String::from_utf8_lossy(r).into_owned())
-                .unwrap_or_default();
-            (pid, role)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect();
+            (pid, role_in(&args))
         })
         .collect()
+}
+
+/// The argument after the `phil-coproc` program in `args` (else the first argument).
+fn role_in(args: &[String]) -> String {
+    let program = args
+        .iter()
+        .position(|a| std::path::Path::new(a).file_name() == Some("phil-coproc".as_ref()))
+        .unwrap_or(0);
+    args.get(program + 1).cloned().unwrap_or_default()
 }
 
 /// Is the process alive (and not a zombie)?
@@ -260,4 +271,30 @@ pub fn clock_ticks_per_s() -> u64 {
     // SAFETY: sysconf has no preconditions.
     let v = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
     if v > 0 { v as u64 } else { 100 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::role_in;
+
+    fn args(line: &str) -> Vec<String> {
+        line.split(' ').map(String::from).collect()
+    }
+
+    #[test]
+    fn the_role_is_found_natively_and_under_qemu() {
+        assert_eq!(
+            role_in(&args("/t/release/phil-coproc fusion --config x")),
+            "fusion"
+        );
+        assert_eq!(role_in(&args("phil-coproc run --config x")), "run");
+        assert_eq!(
+            role_in(&args(
+                "/usr/bin/qemu-aarch64 /t/aarch64/phil-coproc gateway --config x"
+            )),
+            "gateway"
+        );
+        assert_eq!(role_in(&args("other-tool serve")), "serve");
+        assert_eq!(role_in(&args("phil-coproc")), "");
+    }
 }
