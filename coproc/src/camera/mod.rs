@@ -11,16 +11,13 @@
 //! Public for `phil-detect`, the benches and the tests, which run exactly this code; the process
 //! itself (threads, iceoryx2) and the detector's internals stay private.
 
-pub mod calib;
 pub mod config;
+// Pure camera geometry lives in its own light crate; these are its modules under their old paths.
+pub use phil_camera_model::{calib, field, geometry, model, pose};
 pub mod detect;
 mod family;
-pub mod field;
 pub mod frame;
-pub mod geometry;
-pub mod model;
 pub mod pipeline;
-pub mod pose;
 pub(crate) mod process;
 mod refine;
 pub mod render;

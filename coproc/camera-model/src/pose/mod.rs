@@ -229,8 +229,8 @@ pub fn robot_pose(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::field::FieldLayout;
-    use crate::camera::geometry::isometry_from_pose2d;
+    use crate::field::FieldLayout;
+    use crate::geometry::isometry_from_pose2d;
 
     fn observe(
         field: &FieldLayout,

@@ -166,7 +166,7 @@ fn translation(r: &Matrix3<f64>, plane: &[[f64; 2]; 4], obs: &[[f64; 2]; 4]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::geometry::plane_corners;
+    use crate::geometry::plane_corners;
 
     fn project(pose: &Isometry3<f64>, plane: &[[f64; 2]; 4]) -> [[f64; 2]; 4] {
         plane.map(|m| {

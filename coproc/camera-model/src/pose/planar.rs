@@ -9,7 +9,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 use phil_wire::Pose2d;
 
-use crate::camera::geometry::{Mount, isometry_from_pose2d};
+use crate::geometry::{Mount, isometry_from_pose2d};
 use phil_fusion::angle;
 
 /// A planar solution.
