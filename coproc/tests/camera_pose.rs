@@ -493,3 +493,55 @@ fn implausible_and_ambiguous_fixes_are_rejected_and_counted() {
     let f = Frame::new(640, 480, noise, Stamp::coproc(6), 1).unwrap();
     assert!(pipe.process(&f, None).unwrap().fix.is_none());
 }
+
+#[test]
+fn without_a_map_every_tag_seen_is_listed_with_its_corners_and_no_fix_is_solved() {
+    // Mapping a practice space: the camera knows no tag positions. It must still list each
+    // tag it sees, corners exact, so a recording can build the map; it must not make up a fix.
+    let field = field();
+    let model = lens_hd();
+    let renderer = Renderer::new(model, 7);
+    let scene = Scene::field(&field, TAG_SIZE_M).unwrap();
+    let mut mapping = Pipeline::without_map(
+        0,
+        &DetectorConfig::default(),
+        model,
+        mount(),
+        TAG_SIZE_M,
+        PoseConfig::default(),
+    )
+    .unwrap();
+    assert!(mapping.field().is_none());
+    let mut mapped = pipeline_for(model, PoseConfig::default());
+    let mut rng = Rng::new(7);
+    let mut listed = 0;
+    for (k, &(a, b)) in PAIRS.iter().enumerate() {
+        let truth = robot_facing(&field, a, b, 2.5, 0.0);
+        let cam = mount().field_from_optical(&isometry_from_pose2d(&truth));
+        let r = renderer.render(&scene, &cam, &imaging(&mut rng));
+        let f = frame(&r, 1000 + k as u64, k as u64);
+        let out = mapping.process(&f, None).unwrap();
+        assert!(
+            out.fix.is_none() && out.solve.is_none(),
+            "view {k}: a fix without a map"
+        );
+        for id in [a, b] {
+            let truth = r.truth.iter().find(|t| t.id == id && t.in_view).unwrap();
+            let d = out
+                .accepted
+                .iter()
+                .find(|d| d.id == id)
+                .unwrap_or_else(|| panic!("view {k}: tag {id} not listed"));
+            for (c, t) in d.corners_px.iter().zip(&truth.corners_px) {
+                let e = ((c[0] - t[0]).powi(2) + (c[1] - t[1]).powi(2)).sqrt();
+                assert!(e < 1.0, "view {k} tag {id}: corner {e:.2} px off");
+            }
+            listed += 1;
+        }
+        // The same frame against the map gives a fix: the mapping pipeline's silence is the
+        // missing map, not a frame that could not be solved.
+        assert!(mapped.process(&f, None).unwrap().fix.is_some(), "view {k}");
+    }
+    assert_eq!(listed, 2 * PAIRS.len());
+    assert_eq!(mapping.counters.fixes, 0);
+}

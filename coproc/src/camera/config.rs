@@ -46,6 +46,11 @@ pub struct SyntheticConfig {
     pub read_noise_dn: f64,
     pub exposure_gain: f64,
     pub seed: u64,
+    /// The tags the synthetic camera renders (a built-in field or a layout file): the world as
+    /// it really is, which may differ from the map in `field` (a practice space being mapped, a
+    /// built map with its errors). Empty: the camera's `field`.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub world: String,
 }
 
 impl Default for SyntheticConfig {
@@ -57,6 +62,7 @@ impl Default for SyntheticConfig {
             read_noise_dn: 2.0,
             exposure_gain: 1.0,
             seed: 1,
+            world: String::new(),
         }
     }
 }
@@ -89,7 +95,9 @@ pub struct CameraConfig {
     /// same aspect ratio.
     pub calibration: String,
     /// A built-in field (`2026-welded`, `2026-andymark`, `2025-welded`, `2025-andymark`, `2024`)
-    /// or a WPILib field layout JSON file.
+    /// or a WPILib field layout JSON file, or [`NO_MAP`]: a space without a map, where the
+    /// camera lists every tag it sees with its corners (to record and build a map with
+    /// `phil-map`) and sends no fixes.
     pub field: String,
     /// Black-square size of the field's tags.
     pub tag_size_m: f64,
@@ -128,11 +136,17 @@ impl Default for CameraConfig {
     }
 }
 
+/// The `field` value of a camera in a space without a map.
+pub const NO_MAP: &str = "none";
+
 /// Everything loaded from files for one camera: what the pipeline and the source need.
 pub struct Loaded {
     pub name: String,
     pub model: CameraModel,
-    pub field: FieldLayout,
+    /// `None` for [`NO_MAP`].
+    pub field: Option<FieldLayout>,
+    /// What a synthetic camera renders: `synthetic.world`, else the field.
+    pub world: Option<FieldLayout>,
     pub mount: Mount,
 }
 
@@ -180,6 +194,12 @@ impl CameraConfig {
                 bail!("synthetic.{k} must be a non-negative number");
             }
         }
+        if self.source == SourceKind::Synthetic && self.field == NO_MAP && s.world.is_empty() {
+            bail!(
+                "synthetic.world: a synthetic camera with field = {NO_MAP:?} needs the layout it \
+                 renders"
+            );
+        }
         if let Some(p) = s.fixed_robot_pose
             && p.iter().any(|v| !v.is_finite())
         {
@@ -203,7 +223,16 @@ impl CameraConfig {
                 .scaled_to(self.width_px, self.height_px)
                 .with_context(|| format!("calibration {}", self.calibration))?
         };
-        let field = FieldLayout::resolve(&self.field).context("field")?;
+        let field = if self.field == NO_MAP {
+            None
+        } else {
+            Some(FieldLayout::resolve(&self.field).context("field")?)
+        };
+        let world = match (self.source, self.synthetic.world.as_str()) {
+            (SourceKind::Synthetic, "") => field.clone(),
+            (SourceKind::Synthetic, w) => Some(FieldLayout::resolve(w).context("synthetic.world")?),
+            _ => None,
+        };
         Ok(Loaded {
             name: if self.name.is_empty() {
                 format!("camera{index}")
@@ -212,21 +241,33 @@ impl CameraConfig {
             },
             model,
             field,
+            world,
             mount: Mount::new(self.mount_translation_m, self.mount_rotation_rad),
         })
     }
 
     /// The detection pipeline for this camera.
     pub fn pipeline(&self, index: usize, loaded: &Loaded) -> Result<Pipeline> {
-        Pipeline::new(
-            index.min(u8::MAX as usize) as u8,
-            &self.detector,
-            loaded.model,
-            loaded.field.clone(),
-            loaded.mount,
-            self.tag_size_m,
-            self.pose.clone(),
-        )
+        let camera_id = index.min(u8::MAX as usize) as u8;
+        match &loaded.field {
+            Some(field) => Pipeline::new(
+                camera_id,
+                &self.detector,
+                loaded.model,
+                field.clone(),
+                loaded.mount,
+                self.tag_size_m,
+                self.pose.clone(),
+            ),
+            None => Pipeline::without_map(
+                camera_id,
+                &self.detector,
+                loaded.model,
+                loaded.mount,
+                self.tag_size_m,
+                self.pose.clone(),
+            ),
+        }
     }
 
     /// Opens this camera's source; called (again after each failure) on the capture thread, so
@@ -235,7 +276,7 @@ impl CameraConfig {
         let cfg = self.clone();
         let instance = instance.to_string();
         let model = loaded.model;
-        let field = loaded.field.clone();
+        let world = loaded.world.clone();
         let mount = loaded.mount;
         let open: Opener = match self.source {
             SourceKind::V4l2 => {
@@ -259,7 +300,10 @@ impl CameraConfig {
             }),
             SourceKind::Synthetic => Box::new(move || {
                 let renderer = Renderer::new(model, cfg.synthetic.seed);
-                let scene = Scene::field(&field, cfg.tag_size_m)?;
+                let world = world
+                    .as_ref()
+                    .context("a synthetic camera needs a world to render (synthetic.world)")?;
+                let scene = Scene::field(world, cfg.tag_size_m)?;
                 let s = &cfg.synthetic;
                 let imaging = Imaging {
                     blur_sigma_px: s.blur_sigma_px,
@@ -286,5 +330,44 @@ impl CameraConfig {
     /// [`Self::opener`] wrapped to re-open after failures: 0.25 s, doubling to 5 s.
     pub fn reopening(opener: Opener) -> Reopening {
         Reopening::new(opener, Duration::from_millis(250), Duration::from_secs(5))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn synthetic(field: &str, world: &str) -> CameraConfig {
+        let mut c = CameraConfig {
+            source: SourceKind::Synthetic,
+            field: field.into(),
+            ..CameraConfig::default()
+        };
+        c.synthetic.world = world.into();
+        c
+    }
+
+    #[test]
+    fn a_space_without_a_map_renders_its_world_and_loads_no_field() {
+        let err = synthetic(NO_MAP, "").validate().unwrap_err();
+        assert!(format!("{err:#}").contains("synthetic.world"), "{err:#}");
+
+        let c = synthetic(NO_MAP, "2024");
+        c.validate().unwrap();
+        let loaded = c.load(0).unwrap();
+        assert!(loaded.field.is_none());
+        assert_eq!(loaded.world.as_ref().unwrap().tags.len(), 16);
+        assert!(c.pipeline(0, &loaded).unwrap().field().is_none());
+
+        // By default a synthetic camera renders the map it localizes on.
+        let loaded = synthetic("2024", "").load(0).unwrap();
+        assert_eq!(loaded.field.as_ref().unwrap().tags.len(), 16);
+        assert_eq!(loaded.world.unwrap().tags.len(), 16);
+
+        let err = synthetic(NO_MAP, "/nonexistent/room.json")
+            .load(0)
+            .err()
+            .unwrap();
+        assert!(format!("{err:#}").contains("synthetic.world"), "{err:#}");
     }
 }

@@ -20,7 +20,7 @@ use phil_wire::{MAX_FRAME_TAGS, Pose2d, Stamp, TagDetections, VisionFix};
 use serde::{Deserialize, Serialize};
 
 use super::detect::{Detection, Detector, DetectorConfig, Rejections, TagFilter};
-use super::field::FieldLayout;
+use super::field::{FieldLayout, MAX_TAG_ID};
 use super::frame::Frame;
 use super::geometry::{Mount, field_from_camera, isometry_from_pose2d, pose2d_from_isometry};
 use super::model::CameraModel;
@@ -242,7 +242,9 @@ pub struct Pipeline {
     detector: Detector,
     filter: TagFilter,
     model: CameraModel,
-    field: FieldLayout,
+    /// The tag map the fixes are solved against; `None` maps a space: every 36h11 tag is
+    /// listed with its corners (for a recording and `phil-map`), and no fix is solved.
+    field: Option<FieldLayout>,
     mount: Mount,
     tag_size_m: f64,
     cfg: PoseConfig,
@@ -260,12 +262,49 @@ impl Pipeline {
         tag_size_m: f64,
         cfg: PoseConfig,
     ) -> Result<Self> {
+        Self::build(
+            camera_id,
+            detector,
+            model,
+            Some(field),
+            mount,
+            tag_size_m,
+            cfg,
+        )
+    }
+
+    /// A pipeline without a tag map (mapping a practice space): it detects and lists every
+    /// AprilTag 36h11 tag, and solves no fix.
+    pub fn without_map(
+        camera_id: u8,
+        detector: &DetectorConfig,
+        model: CameraModel,
+        mount: Mount,
+        tag_size_m: f64,
+        cfg: PoseConfig,
+    ) -> Result<Self> {
+        Self::build(camera_id, detector, model, None, mount, tag_size_m, cfg)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        camera_id: u8,
+        detector: &DetectorConfig,
+        model: CameraModel,
+        field: Option<FieldLayout>,
+        mount: Mount,
+        tag_size_m: f64,
+        cfg: PoseConfig,
+    ) -> Result<Self> {
         model.validate()?;
         cfg.validate()?;
         if !(tag_size_m.is_finite() && tag_size_m > 0.0) {
             anyhow::bail!("tag_size_m must be a positive number of metres");
         }
-        let filter = TagFilter::new(detector, field.tags.iter().map(|t| t.id));
+        let filter = match &field {
+            Some(f) => TagFilter::new(detector, f.tags.iter().map(|t| t.id)),
+            None => TagFilter::new(detector, 0..=MAX_TAG_ID),
+        };
         let mut tag_detector = Detector::new(detector)?;
         tag_detector.set_lens(Some(model));
         Ok(Self {
@@ -285,8 +324,9 @@ impl Pipeline {
         &self.model
     }
 
-    pub fn field(&self) -> &FieldLayout {
-        &self.field
+    /// The tag map, or `None` when mapping.
+    pub fn field(&self) -> Option<&FieldLayout> {
+        self.field.as_ref()
     }
 
     pub fn mount(&self) -> &Mount {
@@ -318,6 +358,10 @@ impl Pipeline {
             return Ok(out);
         }
         self.counters.frames_with_tags += 1;
+        if self.field.is_none() {
+            // Mapping: the corners are the product; there is nothing to solve against.
+            return Ok(out);
+        }
         let t1 = Instant::now();
         let (solve, result) = self.solve(frame, &out.accepted, heading.as_deref_mut());
         out.solve_us = t1.elapsed().as_micros() as u64;
@@ -394,7 +438,7 @@ impl Pipeline {
     fn observations(&self, accepted: &[Detection]) -> Result<Vec<TagObservation>, Reject> {
         let mut obs = Vec::with_capacity(accepted.len());
         for d in accepted {
-            let Some(tag) = self.field.tag(d.id) else {
+            let Some(tag) = self.field.as_ref().and_then(|f| f.tag(d.id)) else {
                 continue;
             };
             let mut corners = [[0.0; 2]; 4];
@@ -531,7 +575,8 @@ impl Pipeline {
         }
         if !self
             .field
-            .on_field(c.pose.x_m, c.pose.y_m, self.cfg.field_margin_m)
+            .as_ref()
+            .is_some_and(|f| f.on_field(c.pose.x_m, c.pose.y_m, self.cfg.field_margin_m))
             || !c.pose.is_finite()
             || !c.covariance.iter().all(|v| v.is_finite())
         {

@@ -286,7 +286,7 @@ impl Worker<'_> {
         self.log.say(format_args!(
             "{}: camera {index} ready ({} tags of field {:?}, {}x{}, fx {:.1} px)",
             self.name,
-            self.pipeline.field().tags.len(),
+            self.pipeline.field().map_or(0, |f| f.tags.len()),
             self.cfg.field,
             model.width_px,
             model.height_px,
