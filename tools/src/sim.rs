@@ -154,6 +154,23 @@ pub fn default_route() -> Vec<Waypoint> {
     ]
 }
 
+/// Where the robot starts and the loop it drives (repeated until the run ends).
+#[derive(Clone, Debug)]
+pub struct Course {
+    pub start: Pose2d,
+    pub route: Vec<Waypoint>,
+}
+
+impl Course {
+    /// The 2026 field's match loop ([`default_route`]) from the blue alliance zone.
+    pub fn match_loop() -> Self {
+        Self {
+            start: Pose2d::new(2.4, 4.0, 0.0),
+            route: default_route(),
+        }
+    }
+}
+
 /// Ground truth at one instant.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Truth {
@@ -197,12 +214,23 @@ pub struct Simulator {
 
 impl Simulator {
     pub fn new(cfg: SimConfig) -> Self {
-        Self::with_route(cfg, default_route())
+        Self::on_course(cfg, Course::match_loop())
     }
 
+    /// The match loop's start, another route.
     pub fn with_route(cfg: SimConfig, route: Vec<Waypoint>) -> Self {
+        Self::on_course(
+            cfg,
+            Course {
+                route,
+                ..Course::match_loop()
+            },
+        )
+    }
+
+    pub fn on_course(cfg: SimConfig, course: Course) -> Self {
         let rng = StdRng::seed_from_u64(cfg.seed);
-        let start = Pose2d::new(2.4, 4.0, 0.0);
+        let Course { start, route } = course;
         let swerve = (cfg.drive == Drivetrain::Swerve).then(|| Swerve::new(&cfg, start.yaw_rad));
         Self {
             gyro_bias_rad_s: cfg.gyro_bias_rad_s,

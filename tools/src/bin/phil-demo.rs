@@ -21,7 +21,7 @@ use phil_rio::{Client, Config};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
 use phil_tools::demo::{self, DriveOptions, Results, RunInfo, Vision};
 use phil_tools::host_canary::HostCanary;
-use phil_tools::sim::{Drivetrain, SimConfig};
+use phil_tools::sim::{Course, Drivetrain, SimConfig};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -253,6 +253,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         duration_s: args.duration,
         rate_hz: args.rate_hz,
         vision,
+        course: Course::match_loop(),
     };
     let mut results = demo::drive(&drive_options, &service.options.instance, &client)?;
     results.host = canary.finish();

@@ -15,7 +15,7 @@ use phil_wire::{
 };
 
 use super::{CameraTotals, Results, Vision};
-use crate::sim::{Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
+use crate::sim::{Course, Readings, SimConfig, SimFix, Simulator, VisionConfig, VisionSim};
 
 /// Adds what the camera process and fusion published since its last call to the totals.
 type Drain = Box<dyn FnMut(&mut CameraTotals)>;
@@ -31,6 +31,8 @@ pub struct DriveOptions {
     pub rate_hz: f64,
     /// Where camera fixes come from.
     pub vision: Vision,
+    /// Where the robot starts and drives.
+    pub course: Course,
 }
 
 /// Drives the simulated robot for `options.duration_s` against the service instance `instance`
@@ -94,7 +96,7 @@ impl<'a> Run<'a> {
             module_positions_m: options.sim.module_positions_m.clone(),
             ..DeadReckoningParams::default()
         });
-        let sim = Simulator::new(options.sim.clone());
+        let sim = Simulator::on_course(options.sim.clone(), options.course.clone());
         client.set_pose(sim.start_pose(), None);
         baseline.on_set_pose(&SetPose {
             stamp: Stamp::robot(client.now_us()),
