@@ -20,6 +20,7 @@ use crate::runtime::config::{Config, EstimatorKind};
 use crate::runtime::ipc::{self, Ipc};
 use crate::runtime::logging::Log;
 use crate::runtime::signals::Signals;
+use phil_fusion::imu_calibration::ImuCalibration;
 use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters, Feeder, Input};
 use phil_wire::{
     ClientEndpoint, DriveSample, FusionCounters, ImuSample, PoseEstimate, SetPose, VisionFix,
@@ -42,6 +43,8 @@ struct Fusion {
     wake_publish: Notifier<Ipc>,
     counters_out: Publisher<Ipc, FusionCounters, ()>,
     estimator: Box<dyn Estimator>,
+    /// `[imu] calibration`: applied to every IMU sample before it is fed (as `phil-eval` does).
+    imu_calibration: Option<ImuCalibration>,
     session: Option<u32>,
     new_sessions: u64,
     totals: FusionCounters,
@@ -102,6 +105,10 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         }
     }
     drop(last_pose);
+    let imu_calibration = config.imu.load_calibration().map_err(anyhow::Error::msg)?;
+    if imu_calibration.is_some() {
+        log.say(format_args!("IMU calibration: {}", config.imu.calibration));
+    }
     let mut fusion = Fusion {
         imu,
         drive,
@@ -112,6 +119,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         wake_publish,
         counters_out,
         estimator,
+        imu_calibration,
         session: None,
         new_sessions: 0,
         totals: FusionCounters::default(),
@@ -153,7 +161,11 @@ impl Fusion {
             }
         };
         while let Some(s) = self.imu.receive().context("receiving imu")? {
-            take(Input::Imu(*s));
+            let s = match &self.imu_calibration {
+                Some(cal) => cal.apply(&s),
+                None => *s,
+            };
+            take(Input::Imu(s));
         }
         while let Some(s) = self.set_pose.receive().context("receiving set_pose")? {
             take(Input::SetPose(*s));

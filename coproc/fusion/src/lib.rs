@@ -8,7 +8,8 @@
 //!   [`DeadReckoning`] (wheels + gyro, the baseline) implement it.
 //! - [`Feeder`]: the one order in which inputs reach an estimator.
 //! - [`kinematics`]: wheel and module motion to robot motion; [`angle`]: the one angle wrap.
-//! - [`settings`]: the config file's `[drive]`, `[fusion]` and `[ekf]` sections, and how they
+//! - [`imu_calibration`]: correcting accelerometer and gyro readings with a fitted calibration.
+//! - [`settings`]: the config file's `[drive]`, `[fusion]`, `[ekf]` and `[imu]` sections, and how they
 //!   combine into the estimators' parameters (for the service and `phil-eval` alike).
 //!
 //! Frames are WPILib's: field x along the long side, y left, yaw counter-clockwise from +x.
@@ -19,6 +20,7 @@ pub mod ekf;
 mod ekf_estimator;
 mod feed;
 pub mod gyro;
+pub mod imu_calibration;
 pub mod kinematics;
 pub mod settings;
 

@@ -1,4 +1,4 @@
-//! The filter's sections of the service's config file — `[drive]`, `[fusion]` and `[ekf]` — and
+//! The filter's sections of the service's config file — `[drive]`, `[fusion]`, `[ekf]` and `[imu]` — and
 //! how they combine into the estimators' parameters. The one place this is decided: the service
 //! (`phil-coproc`'s `Config`) and `phil-eval --config phil.toml` both apply a file through here.
 
@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::DeadReckoningParams;
 use crate::ekf::EkfConfig;
+use crate::imu_calibration::ImuCalibration;
 
 /// Drivetrain geometry, robot frame (x forward, y left), metres.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -133,6 +134,34 @@ impl FusionConfig {
     }
 }
 
+/// The IMU's calibration: every accelerometer and gyro sample is corrected with it before any
+/// estimator sees it (the fusion process and `phil-eval` alike).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImuConfig {
+    /// A calibration file written by `phil-calibrate-imu` (TOML); a relative path is taken from
+    /// the working directory. Empty: samples are used as they arrive.
+    pub calibration: String,
+}
+
+impl ImuConfig {
+    /// Reads and checks the calibration file, if one is named.
+    pub fn load_calibration(&self) -> Result<Option<ImuCalibration>, String> {
+        if self.calibration.is_empty() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&self.calibration).map_err(|e| {
+            format!(
+                "key `imu.calibration`: cannot read {}: {e}",
+                self.calibration
+            )
+        })?;
+        ImuCalibration::from_toml_str(&text)
+            .map(Some)
+            .map_err(|e| format!("key `imu.calibration`: {}: {e}", self.calibration))
+    }
+}
+
 /// The EKF settings with the drivetrain geometry taken from `[drive]` (one source of truth:
 /// whatever `[ekf]` says about the geometry is overridden).
 pub fn effective_ekf(drive: &DriveConfig, ekf: &EkfConfig) -> EkfConfig {
@@ -168,7 +197,7 @@ pub fn dead_reckoning_params(
 }
 
 /// Just the filter's sections of a service config file, the rest ignored: what `phil-eval`
-/// reads from the service's `phil.toml`. (The service's own `Config` holds the same three
+/// reads from the service's `phil.toml`. (The service's own `Config` holds the same four
 /// sections beside its others, and rejects unknown keys everywhere.)
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -179,13 +208,17 @@ pub struct FilterSections {
     pub fusion: FusionConfig,
     /// `[ekf]`.
     pub ekf: EkfConfig,
+    /// `[imu]`.
+    pub imu: ImuConfig,
 }
 
 impl FilterSections {
-    /// Checks the three sections as the service does; each error names its key or section.
+    /// Checks the sections as the service does (and reads the IMU calibration file, if one is
+    /// named); each error names its key or section.
     pub fn validate(&self) -> Result<(), String> {
         self.drive.validate()?;
         self.fusion.validate()?;
+        self.imu.load_calibration()?;
         self.effective_ekf()
             .validate()
             .map_err(|e| format!("section `[ekf]`: {e}"))

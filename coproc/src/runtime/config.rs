@@ -36,6 +36,8 @@ pub struct Config {
     /// The EKF's noise model (used when `fusion.estimator = "ekf"`). Its `track_width_m` and
     /// `module_positions_m` are taken from `[drive]`, whatever this section says.
     pub ekf: EkfConfig,
+    /// The IMU's calibration file (`phil-calibrate-imu`), applied to every sample fusion takes.
+    pub imu: ImuConfig,
     /// The cameras (`[[camera]]` entries, in camera-ID order); none by default. All run in one
     /// `camera` process.
     pub camera: Vec<crate::camera::config::CameraConfig>,
@@ -54,6 +56,7 @@ impl Default for Config {
             drive: DriveConfig::default(),
             fusion: FusionConfig::default(),
             ekf: EkfConfig::default(),
+            imu: ImuConfig::default(),
             camera: Vec::new(),
             nt: NtConfig::default(),
         }
@@ -123,7 +126,7 @@ impl Default for SupervisorConfig {
 
 // The filter's sections are the fusion crate's, so `phil-eval` applies a config file exactly as
 // the service does without linking the service.
-pub use phil_fusion::settings::{DriveConfig, EstimatorKind, FusionConfig};
+pub use phil_fusion::settings::{DriveConfig, EstimatorKind, FusionConfig, ImuConfig};
 
 impl Config {
     /// Reads, parses and validates a config file. Errors name the file and the offending key.
@@ -211,6 +214,7 @@ impl Config {
         if let Err(e) = self.effective_ekf().validate() {
             bail!("section `[ekf]`: {e}");
         }
+        self.imu.load_calibration().map_err(anyhow::Error::msg)?;
         if self.camera.len() > u8::MAX as usize {
             bail!("key `camera`: at most {} cameras", u8::MAX);
         }

@@ -1,0 +1,32 @@
+//! # phil-calibrate-imu
+//!
+//! Accelerometer and gyroscope calibration without external equipment, after Tedaldi, Pretto &
+//! Menegatti, "A robust and easy to implement method for IMU calibration without external
+//! equipments" (ICRA 2014):
+//!
+//! 1. an initial still period sets the static detector's threshold (windowed accelerometer
+//!    variance × a multiplier; [`detector`]);
+//! 2. in the static intervals between hand rotations, Levenberg–Marquardt fits the
+//!    accelerometer's misalignment, scale and bias so that every interval's magnitude is 1 g
+//!    ([`accel`]); the multiplier is the one whose intervals fit best;
+//! 3. then the gyroscope's misalignment, scale and bias, so that integrating the rates (RK4 on
+//!    a quaternion) carries each interval's gravity direction to the next one's ([`gyro`]).
+//!
+//! Input is a plain list of [`Sample`]s; [`csv`] reads the navX logs of the 2018 study. The
+//! result is a [`phil_fusion::imu_calibration::ImuCalibration`], the file the service's
+//! `[imu]` section loads. [`synthetic`] makes logs of a known miscalibration (tests);
+//! [`guide`] is the guided mode's instructions and progress line.
+
+pub mod accel;
+mod calibrate;
+pub mod csv;
+pub mod detector;
+pub mod guide;
+pub mod gyro;
+mod lm;
+pub mod plot;
+mod sample;
+pub mod synthetic;
+
+pub use calibrate::{Calibration, Options, calibrate};
+pub use sample::Sample;

@@ -1,0 +1,193 @@
+//! `phil-calibrate-imu FILE [--format a|b] [--out CAL.toml] [--plot FILE] [--json]`: fits an
+//! IMU calibration (Tedaldi et al. 2014) to a log and writes the file the service's `[imu]`
+//! section loads.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use phil_calibrate_imu::{Calibration, Options, calibrate, csv, guide, plot};
+use serde_json::json;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum FormatArg {
+    A,
+    B,
+}
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "phil-calibrate-imu",
+    about = "Calibrates an IMU's accelerometer and gyroscope (misalignment, scale, bias) from a \
+             log of a still period and 36–50 static orientations (Tedaldi, Pretto & Menegatti, \
+             ICRA 2014)"
+)]
+struct Args {
+    /// The log: a navX CSV (format A or B, told apart by the header).
+    #[arg(required_unless_present = "guide")]
+    file: Option<PathBuf>,
+    /// Force the CSV format instead of reading it from the header.
+    #[arg(long, value_enum)]
+    format: Option<FormatArg>,
+    /// Row rate, Hz (the logs' time columns are useless; default: the format's nominal rate,
+    /// A 97.5, B 100).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Length of the initial still period, seconds.
+    #[arg(long, default_value_t = 30.0)]
+    init_s: f64,
+    /// Write the calibration file (TOML) here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Plot the static detector over the signal (.png or .svg).
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+    /// Print the instructions for recording a calibration (with FILE: also replay the progress
+    /// line over it).
+    #[arg(long)]
+    guide: bool,
+}
+
+fn main() -> ExitCode {
+    match run(&Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("phil-calibrate-imu: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<()> {
+    let opts = Options {
+        init_s: args.init_s,
+        ..Options::default()
+    };
+    if args.guide {
+        print!("{}", guide::instructions(&opts));
+    }
+    let Some(file) = &args.file else {
+        return Ok(());
+    };
+    let format = args.format.map(|f| match f {
+        FormatArg::A => csv::Format::A,
+        FormatArg::B => csv::Format::B,
+    });
+    let log = csv::read(file, format, args.rate_hz)?;
+    println!(
+        "{}: format {:?}, {} samples at {} Hz ({:.1} s); {} leading zero rows dropped, {} \
+         repeated rows kept",
+        file.display(),
+        log.format,
+        log.samples.len(),
+        log.rate_hz,
+        log.samples.len() as f64 / log.rate_hz,
+        log.leading_zero_rows,
+        log.repeated_rows
+    );
+    if args.guide {
+        let mut progress = guide::Progress::new(opts.clone(), log.rate_hz);
+        for s in &log.samples {
+            progress.push(s);
+        }
+        println!("progress at the end of the log: {}", progress.line());
+    }
+    let cal = calibrate(&log.samples, &opts)?;
+    print!("{}", text(&cal));
+    if let Some(p) = &args.out {
+        let body = format!(
+            "# IMU calibration by phil-calibrate-imu from {} (format {:?}).\n# Fitted in the \
+             log's sensor axes: if the robot code rotates the IMU's axes into robot axes before \
+             sending, set robot_from_sensor to that rotation (rows).\n{}",
+            file.display(),
+            log.format,
+            cal.imu.to_toml_string()
+        );
+        std::fs::write(p, body).with_context(|| format!("cannot write {}", p.display()))?;
+        println!("calibration: {}", p.display());
+    }
+    if let Some(p) = &args.plot {
+        plot::write(&cal, &log.samples, p)?;
+        println!("plot: {}", p.display());
+    }
+    if args.json {
+        println!("{}", json_line(&cal));
+    }
+    Ok(())
+}
+
+fn text(c: &Calibration) -> String {
+    let a = &c.imu.accel;
+    let g = &c.imu.gyro;
+    let v = |x: &[f64]| {
+        x.iter()
+            .map(|v| format!("{v:+.6}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut out = String::new();
+    out += &format!("still period: {}\n", c.still.describe());
+    out += &format!(
+        "static detector: ς_init {:.3e} g², multiplier {} (threshold {:.3e} g²), {} static \
+         intervals\n",
+        c.init_variance_g2,
+        c.multiplier,
+        c.threshold_g2,
+        c.intervals.len()
+    );
+    out += "multiplier search (intervals, accel residual rms g):";
+    for t in &c.search {
+        match t.residual_rms_g {
+            Some(r) => out += &format!(" {}:{}/{r:.2e}", t.multiplier, t.intervals),
+            None => out += &format!(" {}:{}/-", t.multiplier, t.intervals),
+        }
+    }
+    out += "\n";
+    out += &format!(
+        "accelerometer: misalignment [{}] rad, scale [{}], bias [{}] g ({}, {} evaluations)\n",
+        v(&a.misalignment),
+        v(&a.scale),
+        v(&a.bias_g),
+        c.accel_fit.termination,
+        c.accel_fit.evaluations
+    );
+    out += &format!(
+        "gyroscope: misalignment [{}] rad, scale [{}], bias [{}] rad/s ({}, {} evaluations)\n",
+        v(&g.misalignment),
+        v(&g.scale),
+        v(&g.bias_rad_s),
+        c.gyro_fit.termination,
+        c.gyro_fit.evaluations
+    );
+    out += &format!(
+        "residuals: static |a| spread σ {:.5} → {:.5} g, |1 − |a|| rms {:.5} → {:.5} g; gravity \
+         direction carried by the gyro, rms error {:.3}° → {:.3}°\n",
+        c.magnitude_std_g.before,
+        c.magnitude_std_g.after,
+        c.magnitude_rms_error_g.before,
+        c.magnitude_rms_error_g.after,
+        c.gravity_direction_rms_deg.before,
+        c.gravity_direction_rms_deg.after
+    );
+    out
+}
+
+fn json_line(c: &Calibration) -> serde_json::Value {
+    let a = &c.imu.accel;
+    let g = &c.imu.gyro;
+    json!({
+        "accel": {"misalignment": a.misalignment, "scale": a.scale, "bias": a.bias_g},
+        "gyro": {"misalignment": g.misalignment, "scale": g.scale, "bias": g.bias_rad_s},
+        "static_intervals": c.intervals.len(),
+        "magnitude_std_g": {"before": c.magnitude_std_g.before, "after": c.magnitude_std_g.after},
+        "magnitude_rms_error_g": {"before": c.magnitude_rms_error_g.before,
+                                  "after": c.magnitude_rms_error_g.after},
+        "gravity_direction_rms_deg": {"before": c.gravity_direction_rms_deg.before,
+                                      "after": c.gravity_direction_rms_deg.after},
+        "threshold_multiplier": c.multiplier,
+    })
+}
