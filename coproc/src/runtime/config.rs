@@ -280,6 +280,37 @@ mod tests {
     }
 
     #[test]
+    fn imu_calibration_file_is_read_and_checked() {
+        use phil_fusion::imu_calibration::ImuCalibration;
+        let dir = std::env::temp_dir().join(format!("phil-config-imu-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("imu.toml");
+        let mut cal = ImuCalibration::identity();
+        cal.gyro.scale = [1.01, 0.99, 1.02];
+        std::fs::write(&good, cal.to_toml_string()).unwrap();
+        let text = format!("[imu]\ncalibration = {:?}\n", good.display().to_string());
+        let config = Config::from_toml_str(&text).unwrap();
+        assert_eq!(config.imu.load_calibration().unwrap(), Some(cal.clone()));
+        let missing = format!("[imu]\ncalibration = {:?}\n", dir.join("none.toml"));
+        let e = format!("{:#}", Config::from_toml_str(&missing).unwrap_err());
+        assert!(
+            e.contains("imu.calibration") && e.contains("cannot read"),
+            "{e}"
+        );
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, cal.to_toml_string().replace("1.02", "7.0")).unwrap();
+        let e = format!(
+            "{:#}",
+            Config::from_toml_str(&format!("[imu]\ncalibration = {:?}\n", bad)).unwrap_err()
+        );
+        assert!(
+            e.contains("imu.calibration") && e.contains("gyro.scale"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn empty_file_is_defaults() {
         assert_eq!(Config::from_toml_str("").unwrap(), Config::default());
     }

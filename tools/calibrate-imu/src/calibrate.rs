@@ -11,6 +11,9 @@ use crate::gyro::Pose;
 use crate::lm::Fit;
 use crate::{Sample, accel, detector, gyro};
 
+/// Neighbouring static intervals closer than this in gravity direction are one orientation.
+const MIN_ROTATION_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
+
 /// How to calibrate.
 #[derive(Clone, Debug)]
 pub struct Options {
@@ -97,6 +100,8 @@ impl Still {
 pub struct Trial {
     pub multiplier: f64,
     pub intervals: usize,
+    /// Distinct orientations among them (a rotation of more than 5° between neighbours).
+    pub orientations: usize,
     /// RMS of the accelerometer fit's magnitude residuals, g (`None`: too few intervals).
     pub residual_rms_g: Option<f64>,
 }
@@ -198,13 +203,19 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
     let mut best: Option<(f64, f64, Vec<Range<usize>>, AccelCalibration, Fit)> = None;
     for &k in &opts.multipliers {
         let intervals = detector::static_intervals(&variance, k * init_variance, min_len);
+        let means: Vec<_> = intervals.iter().map(|r| mean_accel(samples, r)).collect();
+        // Still stretches split by a bump are one orientation: count those a rotation separates.
+        let orientations = 1 + means
+            .windows(2)
+            .filter(|w| w[0].angle(&w[1]) > MIN_ROTATION_RAD)
+            .count();
         let mut trial = Trial {
             multiplier: k,
             intervals: intervals.len(),
+            orientations,
             residual_rms_g: None,
         };
-        if intervals.len() >= opts.min_intervals {
-            let means: Vec<_> = intervals.iter().map(|r| mean_accel(samples, r)).collect();
+        if orientations >= opts.min_intervals {
             let (cal, fit) = accel::fit(&means);
             let res = rms(accel::residuals(&cal, &means).iter().copied());
             trial.residual_rms_g = Some(res);
@@ -215,10 +226,10 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
         search.push(trial);
     }
     let Some((multiplier, _, intervals, accel_cal, accel_fit)) = best else {
-        let most = search.iter().map(|t| t.intervals).max().unwrap_or(0);
+        let most = search.iter().map(|t| t.orientations).max().unwrap_or(0);
         bail!(
-            "no rotations found: at most {most} static interval(s) at any threshold multiplier \
-             ({:?}), need at least {} (36–50 orientations recommended, each held still for a \
+            "no rotations found: at most {most} distinct static orientation(s) at any threshold \
+             multiplier ({:?}), need at least {} (36–50 orientations recommended, each held still for a \
              few seconds, separated by rotations); still period: {}",
             opts.multipliers,
             opts.min_intervals,

@@ -25,6 +25,7 @@ use anyhow::{Context, Result};
 use phil_fusion::EkfEstimator;
 use phil_fusion::Input;
 use phil_fusion::ekf::{EkfConfig, EkfCounters};
+use phil_fusion::imu_calibration::ImuCalibration;
 use serde_json::{Value, json};
 
 use convert::{Inputs, truth_at, unwrap};
@@ -46,6 +47,9 @@ pub struct EvalOptions {
     pub cameras: Option<Vec<u32>>,
     /// Print progress on stderr.
     pub progress: bool,
+    /// `[imu] calibration`: every IMU sample is corrected with it before it is fed, as the
+    /// fusion process does.
+    pub imu_calibration: Option<ImuCalibration>,
 }
 
 impl EvalOptions {
@@ -58,6 +62,7 @@ impl EvalOptions {
             no_vision: false,
             cameras: None,
             progress: false,
+            imu_calibration: None,
         }
     }
 }
@@ -181,7 +186,13 @@ fn arrival_order(inputs: &Inputs, opts: &EvalOptions) -> Vec<(u64, Input)> {
             .iter()
             .map(|d| (d.stamp.t_us, Input::Drive(*d))),
     );
-    events.extend(inputs.imu.iter().map(|s| (s.stamp.t_us, Input::Imu(*s))));
+    events.extend(inputs.imu.iter().map(|s| {
+        let s = match &opts.imu_calibration {
+            Some(cal) => cal.apply(s),
+            None => *s,
+        };
+        (s.stamp.t_us, Input::Imu(s))
+    }));
     if !opts.no_vision {
         events.extend(
             inputs

@@ -12,6 +12,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use phil_eval::{self as eval, EvalOptions};
 use phil_fusion::ekf::EkfConfig;
+use phil_fusion::imu_calibration::ImuCalibration;
 use phil_fusion::settings::{EstimatorKind, FilterSections};
 
 #[derive(Parser, Debug)]
@@ -53,16 +54,17 @@ struct Args {
 }
 
 /// The filter settings of a config file, applied as the service applies them
-/// ([`phil_fusion::settings`]): the service's own `phil.toml` (its `[drive]`, `[fusion]` and
+/// ([`phil_fusion::settings`]): the service's own `phil.toml` (its `[drive]`, `[fusion]`, `[imu]` and
 /// `[ekf]` sections; the other sections are the service's and are not read here; the trial's
 /// track width still wins), or a file of bare `[ekf]` keys (no section header).
-fn load_config(path: &PathBuf) -> anyhow::Result<EkfConfig> {
+fn load_config(path: &PathBuf) -> anyhow::Result<(EkfConfig, Option<ImuCalibration>)> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow::anyhow!("cannot read config file {}: {e}", path.display()))?;
     let table: toml::Table = toml::from_str(&text)
         .map_err(|e| anyhow::anyhow!("config file {}: {}", path.display(), e.message()))?;
     // A service config is sections (`[gateway]`, `[ekf]`, …); a bare file is `[ekf]`'s keys.
     let is_service_config = table.values().any(|v| v.is_table() || v.is_array());
+    let mut imu_calibration = None;
     let ekf = if is_service_config {
         let sections: FilterSections = toml::from_str(&text)
             .map_err(|e| anyhow::anyhow!("config file {}: {}", path.display(), e.message()))?;
@@ -76,6 +78,10 @@ fn load_config(path: &PathBuf) -> anyhow::Result<EkfConfig> {
                 path.display()
             );
         }
+        imu_calibration = sections
+            .imu
+            .load_calibration()
+            .map_err(|e| anyhow::anyhow!("config file {}: {e}", path.display()))?;
         sections.effective_ekf()
     } else {
         let bare: EkfConfig = toml::from_str(&text).map_err(|e| {
@@ -89,7 +95,7 @@ fn load_config(path: &PathBuf) -> anyhow::Result<EkfConfig> {
             .map_err(|e| anyhow::anyhow!("{}: [ekf]: {e}", path.display()))?;
         bare
     };
-    Ok(ekf)
+    Ok((ekf, imu_calibration))
 }
 
 fn main() -> ExitCode {
@@ -106,7 +112,7 @@ fn main() -> ExitCode {
 fn run(args: &Args) -> anyhow::Result<()> {
     let mut opts = EvalOptions::new(&args.dir);
     if let Some(c) = &args.config {
-        opts.ekf = load_config(c)?;
+        (opts.ekf, opts.imu_calibration) = load_config(c)?;
     }
     opts.vision_latency_ms = args.vision_latency_ms;
     opts.no_vision = args.no_vision;
