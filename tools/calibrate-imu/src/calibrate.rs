@@ -200,7 +200,14 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
     let variance = detector::window_variance(samples, half);
 
     let mut search = Vec::new();
-    let mut best: Option<(f64, f64, Vec<Range<usize>>, AccelCalibration, Fit)> = None;
+    struct Best {
+        multiplier: f64,
+        residual_g: f64,
+        intervals: Vec<Range<usize>>,
+        cal: AccelCalibration,
+        fit: Fit,
+    }
+    let mut best: Option<Best> = None;
     for &k in &opts.multipliers {
         let intervals = detector::static_intervals(&variance, k * init_variance, min_len);
         let means: Vec<_> = intervals.iter().map(|r| mean_accel(samples, r)).collect();
@@ -219,13 +226,26 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
             let (cal, fit) = accel::fit(&means);
             let res = rms(accel::residuals(&cal, &means).iter().copied());
             trial.residual_rms_g = Some(res);
-            if fit.converged && best.as_ref().is_none_or(|b| res < b.1) {
-                best = Some((k, res, intervals, cal, fit));
+            if fit.converged && best.as_ref().is_none_or(|b| res < b.residual_g) {
+                best = Some(Best {
+                    multiplier: k,
+                    residual_g: res,
+                    intervals,
+                    cal,
+                    fit,
+                });
             }
         }
         search.push(trial);
     }
-    let Some((multiplier, _, intervals, accel_cal, accel_fit)) = best else {
+    let Some(Best {
+        multiplier,
+        intervals,
+        cal: accel_cal,
+        fit: accel_fit,
+        ..
+    }) = best
+    else {
         let most = search.iter().map(|t| t.orientations).max().unwrap_or(0);
         bail!(
             "no rotations found: at most {most} distinct static orientation(s) at any threshold \

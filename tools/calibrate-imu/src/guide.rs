@@ -43,6 +43,8 @@ pub struct Progress {
     /// Static stretches of at least `min_interval_s` so far.
     pub orientations: usize,
     counted_current: bool,
+    /// Orientations that are enough.
+    target: usize,
 }
 
 impl Progress {
@@ -60,7 +62,14 @@ impl Progress {
             still_since: None,
             orientations: 0,
             counted_current: false,
+            target: TARGET_ORIENTATIONS,
         }
+    }
+
+    /// Enough after `target` orientations instead of [`TARGET_ORIENTATIONS`].
+    pub fn with_target(mut self, target: usize) -> Self {
+        self.target = target.max(1);
+        self
     }
 
     fn variance(values: impl Iterator<Item = Vector3<f64>> + Clone) -> f64 {
@@ -108,7 +117,7 @@ impl Progress {
 
     /// Whether enough orientations were held.
     pub fn done(&self) -> bool {
-        self.orientations >= TARGET_ORIENTATIONS
+        self.orientations >= self.target
     }
 
     /// One line saying where the recording is.
@@ -125,8 +134,9 @@ impl Progress {
             None => "moving".into(),
         };
         format!(
-            "orientations held: {:2} / {TARGET_ORIENTATIONS}{} — {now}",
+            "orientations held: {:2} / {}{} — {now}",
             self.orientations,
+            self.target,
             if self.done() {
                 " (enough: stop the recording)"
             } else {
@@ -157,5 +167,11 @@ mod tests {
         assert_eq!(p.orientations, 8, "{}", p.line());
         assert!(!p.done());
         assert!(p.line().contains("holding still"));
+        let p = p.with_target(8);
+        assert!(
+            p.done() && p.line().contains("8 / 8 (enough"),
+            "{}",
+            p.line()
+        );
     }
 }
