@@ -106,9 +106,9 @@ fn bits(p: &PoseEstimate) -> Vec<u64> {
     v
 }
 
-#[test]
-fn live_fusion_and_replay_give_bit_identical_poses() {
-    let service = start_service("e2e-replay");
+/// Feeds the stream to the service's fusion process in lockstep; its poses, and the service's
+/// config.
+fn run_live(service: &CoprocService, stream: &[(u64, Input)]) -> (Vec<PoseEstimate>, Config) {
     let instance = service.options.instance.clone();
     let config = Config::from_toml_str(&std::fs::read_to_string(service.config_path()).unwrap())
         .expect("the service's config");
@@ -130,7 +130,6 @@ fn live_fusion_and_replay_give_bit_identical_poses() {
     );
     std::thread::sleep(Duration::from_millis(200));
 
-    let stream = stream();
     let mut live = Vec::new();
     let mut k = 0;
     while k < stream.len() {
@@ -166,17 +165,26 @@ fn live_fusion_and_replay_give_bit_identical_poses() {
             std::thread::sleep(Duration::from_micros(200));
         }
     }
+    (live, config)
+}
 
+/// The first pose at which two runs differ in any bit.
+fn first_difference(a: &[PoseEstimate], b: &[PoseEstimate]) -> Option<usize> {
+    a.iter().zip(b).position(|(a, b)| bits(a) != bits(b))
+}
+
+#[test]
+fn live_fusion_and_replay_give_bit_identical_poses() {
+    let service = start_service("e2e-replay");
+    let stream = stream();
+    let (live, config) = run_live(&service, &stream);
     let mut ekf = EkfEstimator::new(config.effective_ekf()).unwrap();
     let mut replayed = Vec::new();
     replay(&mut ekf, &stream, |_, p| replayed.push(p));
 
     assert_eq!(live.len(), 1200);
     assert_eq!(replayed.len(), live.len());
-    let differ = live
-        .iter()
-        .zip(&replayed)
-        .position(|(a, b)| bits(a) != bits(b));
+    let differ = first_difference(&live, &replayed);
     assert!(
         differ.is_none(),
         "pose {} differs: live {:?} replay {:?}",
@@ -192,4 +200,57 @@ fn live_fusion_and_replay_give_bit_identical_poses() {
         live.last().unwrap().pose
     );
     assert!(c.vision_accepted > 50, "the fixes must take part");
+}
+
+/// With `[imu] calibration`, the live fusion process corrects every IMU sample exactly as
+/// phil-eval's replay does (`ImuCalibration::apply` before feeding), and the correction matters.
+#[test]
+fn live_fusion_and_replay_apply_the_imu_calibration_alike() {
+    use phil_fusion::imu_calibration::ImuCalibration;
+    let mut cal = ImuCalibration::identity();
+    cal.gyro.scale = [1.0, 1.0, 1.04];
+    cal.gyro.bias_rad_s = [0.0, 0.0, 0.01];
+    cal.accel.bias_g = [0.01, -0.02, 0.0];
+    let path = std::env::temp_dir().join(format!("phil-replay-imu-{}.toml", std::process::id()));
+    std::fs::write(&path, cal.to_toml_string()).unwrap();
+    let mut options = ServiceOptions::unique("e2e-replay-imu", TEAM).expect("options");
+    options.extra_toml = format!("[imu]\ncalibration = {:?}\n", path.display().to_string());
+    let service = CoprocService::start(&coproc_bin(), options).expect("start phil-coproc");
+    let stream = stream();
+    let (live, config) = run_live(&service, &stream);
+    let loaded = config
+        .imu
+        .load_calibration()
+        .unwrap()
+        .expect("the calibration");
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(loaded, cal);
+
+    let corrected: Vec<(u64, Input)> = stream
+        .iter()
+        .map(|(t, i)| match i {
+            Input::Imu(s) => (*t, Input::Imu(loaded.apply(s))),
+            other => (*t, *other),
+        })
+        .collect();
+    let replay_with = |inputs: &[(u64, Input)]| {
+        let mut ekf = EkfEstimator::new(config.effective_ekf()).unwrap();
+        let mut out = Vec::new();
+        replay(&mut ekf, inputs, |_, p| out.push(p));
+        out
+    };
+    let replayed = replay_with(&corrected);
+    assert_eq!(live.len(), 1200);
+    assert_eq!(replayed.len(), live.len());
+    let differ = first_difference(&live, &replayed);
+    assert!(differ.is_none(), "pose {} differs", differ.unwrap());
+    let uncorrected = replay_with(&stream);
+    assert!(
+        first_difference(&live, &uncorrected).is_some(),
+        "the calibration changed nothing"
+    );
+    eprintln!(
+        "{} poses bit-identical with the IMU calibration applied",
+        live.len()
+    );
 }
