@@ -352,3 +352,43 @@ fn the_services_config_file_is_applied_as_the_service_applies_it() {
         assert!(stderr.contains(named), "{text:?}: {stderr}");
     }
 }
+
+/// `[imu] calibration` in the service's config is applied to every IMU sample of the replay, as
+/// the fusion process applies it: an identity calibration changes nothing, a gyro scale error
+/// changes the run, a missing file is named.
+#[test]
+fn the_imu_calibration_of_the_config_is_applied() {
+    use phil_fusion::imu_calibration::ImuCalibration;
+    let t = trial("turtlebot_3_17_trial0");
+    let t = t.to_str().unwrap();
+    let rmse = |extra: &[&str]| {
+        let mut args = vec!["--json", "--quiet", t];
+        args.extend_from_slice(extra);
+        let (ok, stdout, stderr) = phil_eval(&args);
+        assert!(ok, "phil-eval {extra:?} failed: {stderr}");
+        num(&last_json(&stdout), &["position_rmse_m"])
+    };
+    let dir = scratch("imu-calibration");
+    let config = |cal: &ImuCalibration, name: &str| {
+        let file = dir.join(format!("{name}.cal.toml"));
+        std::fs::write(&file, cal.to_toml_string()).unwrap();
+        let service = dir.join(format!("{name}.toml"));
+        std::fs::write(
+            &service,
+            format!("[imu]\ncalibration = {:?}\n", file.display().to_string()),
+        )
+        .unwrap();
+        service
+    };
+    let default = rmse(&[]);
+    let identity = config(&ImuCalibration::identity(), "identity");
+    assert_eq!(rmse(&["--config", identity.to_str().unwrap()]), default);
+    let mut off = ImuCalibration::identity();
+    off.gyro.scale = [1.0, 1.0, 1.2];
+    let off = config(&off, "off");
+    assert_ne!(rmse(&["--config", off.to_str().unwrap()]), default);
+    let missing = dir.join("missing.toml");
+    std::fs::write(&missing, "[imu]\ncalibration = \"/nonexistent/cal.toml\"\n").unwrap();
+    let (ok, _, stderr) = phil_eval(&["--quiet", t, "--config", missing.to_str().unwrap()]);
+    assert!(!ok && stderr.contains("imu.calibration"), "{stderr}");
+}
