@@ -5,7 +5,7 @@ use std::ops::Range;
 
 use anyhow::{Result, bail};
 use nalgebra::Vector3;
-use phil_fusion::imu_calibration::{AccelCalibration, GyroCalibration, ImuCalibration};
+use phil_fusion::imu_calibration::{AccelCalibration, ImuCalibration};
 
 use crate::gyro::Pose;
 use crate::lm::Fit;
@@ -113,6 +113,19 @@ pub struct BeforeAfter {
     pub after: f64,
 }
 
+/// One static interval's residuals.
+#[derive(Clone, Copy, Debug)]
+pub struct IntervalResidual {
+    pub start_s: f64,
+    pub end_s: f64,
+    pub samples: usize,
+    /// Magnitude of the interval's mean reading before / after calibration, g.
+    pub magnitude_g: BeforeAfter,
+    /// Angle between this interval's gravity direction and the previous one's carried here by
+    /// the gyro, before / after calibration, degrees (`None` for the first interval).
+    pub gravity_direction_deg: Option<BeforeAfter>,
+}
+
 /// Everything a calibration found.
 #[derive(Clone, Debug)]
 pub struct Calibration {
@@ -134,6 +147,8 @@ pub struct Calibration {
     /// RMS angle between each interval's gravity direction and the previous one's carried by
     /// the gyro: before = identity with the static-mean bias, after = the fit. Degrees.
     pub gravity_direction_rms_deg: BeforeAfter,
+    /// Per static interval, in time order.
+    pub residuals: Vec<IntervalResidual>,
     pub accel_fit: Fit,
     pub gyro_fit: Fit,
 }
@@ -276,8 +291,28 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
             gyro_fit.termination
         );
     }
-    let dir_rms =
-        |c: &GyroCalibration| rms(gyro::transition_errors_deg(c, samples, &poses).into_iter());
+    let (dir_before, dir_after) = (
+        gyro::transition_errors_deg(&initial, samples, &poses),
+        gyro::transition_errors_deg(&gyro_cal, samples, &poses),
+    );
+    let t0 = samples[0].t_s;
+    let residuals = intervals
+        .iter()
+        .enumerate()
+        .map(|(i, r)| IntervalResidual {
+            start_s: samples[r.start].t_s - t0,
+            end_s: samples[r.end - 1].t_s - t0,
+            samples: r.len(),
+            magnitude_g: BeforeAfter {
+                before: raw_mag[i],
+                after: cal_mag[i],
+            },
+            gravity_direction_deg: i.checked_sub(1).map(|k| BeforeAfter {
+                before: dir_before[k],
+                after: dir_after[k],
+            }),
+        })
+        .collect();
     Ok(Calibration {
         imu: ImuCalibration::new(accel_cal, gyro_cal.clone()),
         still,
@@ -295,9 +330,10 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
             after: rms(cal_mag.iter().map(|m| 1.0 - m)),
         },
         gravity_direction_rms_deg: BeforeAfter {
-            before: dir_rms(&initial),
-            after: dir_rms(&gyro_cal),
+            before: rms(dir_before.iter().copied()),
+            after: rms(dir_after.iter().copied()),
         },
+        residuals,
         intervals,
         accel_fit,
         gyro_fit,

@@ -28,5 +28,7 @@ pub mod plot;
 mod sample;
 pub mod synthetic;
 
-pub use calibrate::{Calibration, Options, calibrate};
+pub use calibrate::{
+    BeforeAfter, Calibration, IntervalResidual, Options, Still, Trial, calibrate, rate_hz,
+};
 pub use sample::Sample;

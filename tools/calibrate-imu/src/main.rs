@@ -43,6 +43,9 @@ struct Args {
     /// Plot the static detector over the signal (.png or .svg).
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Write the residuals of every static interval here (CSV).
+    #[arg(long)]
+    residuals: Option<PathBuf>,
     /// Print one JSON object as the last line.
     #[arg(long)]
     json: bool,
@@ -110,6 +113,11 @@ fn run(args: &Args) -> Result<()> {
         std::fs::write(p, body).with_context(|| format!("cannot write {}", p.display()))?;
         println!("calibration: {}", p.display());
     }
+    if let Some(p) = &args.residuals {
+        std::fs::write(p, residuals_csv(&cal))
+            .with_context(|| format!("cannot write {}", p.display()))?;
+        println!("residuals: {}", p.display());
+    }
     if let Some(p) = &args.plot {
         plot::write(&cal, &log.samples, p)?;
         println!("plot: {}", p.display());
@@ -173,6 +181,25 @@ fn text(c: &Calibration) -> String {
         c.gravity_direction_rms_deg.before,
         c.gravity_direction_rms_deg.after
     );
+    out
+}
+
+/// One row per static interval: where it is, its magnitude and its gravity direction error.
+fn residuals_csv(c: &Calibration) -> String {
+    let mut out = String::from(
+        "interval,start_s,end_s,samples,magnitude_before_g,magnitude_after_g,\
+         gravity_direction_before_deg,gravity_direction_after_deg\n",
+    );
+    for (i, r) in c.residuals.iter().enumerate() {
+        let (db, da) = match r.gravity_direction_deg {
+            Some(d) => (format!("{:.4}", d.before), format!("{:.4}", d.after)),
+            None => (String::new(), String::new()),
+        };
+        out += &format!(
+            "{i},{:.3},{:.3},{},{:.6},{:.6},{db},{da}\n",
+            r.start_s, r.end_s, r.samples, r.magnitude_g.before, r.magnitude_g.after
+        );
+    }
     out
 }
 

@@ -43,7 +43,11 @@ fn calibrate(name: &str, format: &str) {
         std::process::id()
     ));
     std::fs::create_dir_all(&dir).unwrap();
-    let (out, plot) = (dir.join("cal.toml"), dir.join("detector.png"));
+    let (out, plot, res) = (
+        dir.join("cal.toml"),
+        dir.join("detector.png"),
+        dir.join("residuals.csv"),
+    );
     let path = log(name);
     let (ok, stdout, stderr) = run(&[
         path.to_str().unwrap(),
@@ -53,6 +57,8 @@ fn calibrate(name: &str, format: &str) {
         out.to_str().unwrap(),
         "--plot",
         plot.to_str().unwrap(),
+        "--residuals",
+        res.to_str().unwrap(),
         "--json",
     ]);
     assert!(ok, "{stdout}\n{stderr}");
@@ -93,6 +99,11 @@ fn calibrate(name: &str, format: &str) {
         assert!((file - printed).abs() < 1e-12);
     }
     assert!(std::fs::metadata(&plot).unwrap().len() > 10_000);
+    let rows = std::fs::read_to_string(&res).unwrap();
+    assert_eq!(
+        rows.lines().count() as u64,
+        1 + j["static_intervals"].as_u64().unwrap()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
