@@ -149,3 +149,24 @@ fn bad_input_is_a_clear_error() {
     assert!(!ok && stderr.contains("line 2"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn guide_prints_the_sequence_and_the_progress_over_a_log() {
+    let (ok, stdout, _) = run(&["--guide"]);
+    assert!(ok && stdout.contains("36 to 50 times"), "{stdout}");
+    let path = log("imu_12_07_nicolette1.csv");
+    let (ok, stdout, stderr) = run(&["--guide", path.to_str().unwrap()]);
+    assert!(ok, "{stderr}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("progress at the end of the log"))
+        .expect("a progress line");
+    // The log holds about 31 orientations after its still period.
+    let held: usize = line
+        .split("orientations held:")
+        .nth(1)
+        .and_then(|s| s.split('/').next())
+        .and_then(|s| s.trim().parse().ok())
+        .expect("a count");
+    assert!((25..=36).contains(&held), "{line}");
+}

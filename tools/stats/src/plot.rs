@@ -21,7 +21,7 @@ pub fn gaps_over_time(report: &Report, path: &Path) -> Result<()> {
 struct Histogram<'a>(&'a Report);
 struct GapsOverTime<'a>(&'a Report);
 
-const BIN_MS: f64 = 25.0;
+const BINS_PER_DECADE: f64 = 8.0;
 
 impl phil_tools_common::plot_file::Figure for Histogram<'_> {
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>
@@ -31,17 +31,20 @@ impl phil_tools_common::plot_file::Figure for Histogram<'_> {
         let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e:?}");
         let r = self.0;
         root.fill(&WHITE).map_err(err)?;
-        // Gaps beyond 1 s go in the last bin.
-        let n_bins = (1000.0 / BIN_MS) as usize + 1;
+        // Log-spaced bins from 1 ms to 100 s, both axes logarithmic: the rare long gaps are
+        // what matters, next to thousands of short ones.
+        let edge = |k: usize| 10f64.powf(k as f64 / BINS_PER_DECADE);
+        let n_bins = (5.0 * BINS_PER_DECADE) as usize;
         let mut bins = vec![0usize; n_bins];
         for g in &r.fix_gap_list_s {
-            bins[((g * 1e3 / BIN_MS) as usize).min(n_bins - 1)] += 1;
+            let k = ((g * 1e3).max(1.0).log10() * BINS_PER_DECADE).floor() as usize;
+            bins[k.min(n_bins - 1)] += 1;
         }
-        let top = bins.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
+        let top = bins.iter().copied().max().unwrap_or(1).max(1) as f64 * 2.0;
         let mut chart = ChartBuilder::on(root)
             .caption(
                 format!(
-                    "gaps between accepted fixes ({} gaps; last bin: ≥ 1 s)",
+                    "gaps between accepted fixes ({} gaps)",
                     r.fix_gap_list_s.len()
                 ),
                 ("sans-serif", 22),
@@ -49,7 +52,7 @@ impl phil_tools_common::plot_file::Figure for Histogram<'_> {
             .margin(20)
             .x_label_area_size(45)
             .y_label_area_size(70)
-            .build_cartesian_2d(0.0..(n_bins as f64 * BIN_MS), 0.0..top)
+            .build_cartesian_2d((1.0..edge(n_bins)).log_scale(), (0.8..top).log_scale())
             .map_err(err)?;
         chart
             .configure_mesh()
@@ -61,16 +64,23 @@ impl phil_tools_common::plot_file::Figure for Histogram<'_> {
             .map_err(err)?;
         let blue = RGBColor(20, 90, 220);
         chart
-            .draw_series(bins.iter().enumerate().map(|(i, &c)| {
-                let x = i as f64 * BIN_MS;
-                Rectangle::new([(x, 0.0), (x + BIN_MS * 0.9, c as f64)], blue.filled())
-            }))
+            .draw_series(
+                bins.iter()
+                    .enumerate()
+                    .filter(|(_, c)| **c > 0)
+                    .map(|(k, &c)| {
+                        Rectangle::new(
+                            [(edge(k), 0.8), (edge(k + 1) * 0.97, c as f64)],
+                            blue.filled(),
+                        )
+                    }),
+            )
             .map_err(err)?;
         let red = RGBColor(220, 40, 40);
         let crit = r.criterion_s * 1e3;
         chart
             .draw_series(LineSeries::new(
-                [(crit, 0.0), (crit, top)],
+                [(crit, 0.8), (crit, top)],
                 red.stroke_width(2),
             ))
             .map_err(err)?;
