@@ -36,6 +36,8 @@ pub struct Config {
     /// The EKF's noise model (used when `fusion.estimator = "ekf"`). Its `track_width_m` and
     /// `module_positions_m` are taken from `[drive]`, whatever this section says.
     pub ekf: EkfConfig,
+    /// The IMU's calibration file (`phil-calibrate-imu`), applied to every sample fusion takes.
+    pub imu: ImuConfig,
     /// The cameras (`[[camera]]` entries, in camera-ID order); none by default. All run in one
     /// `camera` process.
     pub camera: Vec<crate::camera::config::CameraConfig>,
@@ -54,6 +56,7 @@ impl Default for Config {
             drive: DriveConfig::default(),
             fusion: FusionConfig::default(),
             ekf: EkfConfig::default(),
+            imu: ImuConfig::default(),
             camera: Vec::new(),
             nt: NtConfig::default(),
         }
@@ -123,7 +126,7 @@ impl Default for SupervisorConfig {
 
 // The filter's sections are the fusion crate's, so `phil-eval` applies a config file exactly as
 // the service does without linking the service.
-pub use phil_fusion::settings::{DriveConfig, EstimatorKind, FusionConfig};
+pub use phil_fusion::settings::{DriveConfig, EstimatorKind, FusionConfig, ImuConfig};
 
 impl Config {
     /// Reads, parses and validates a config file. Errors name the file and the offending key.
@@ -211,6 +214,7 @@ impl Config {
         if let Err(e) = self.effective_ekf().validate() {
             bail!("section `[ekf]`: {e}");
         }
+        self.imu.load_calibration().map_err(anyhow::Error::msg)?;
         if self.camera.len() > u8::MAX as usize {
             bail!("key `camera`: at most {} cameras", u8::MAX);
         }
@@ -273,6 +277,37 @@ mod tests {
     #[test]
     fn example_file_parses_to_defaults() {
         assert_eq!(Config::from_toml_str(EXAMPLE).unwrap(), Config::default());
+    }
+
+    #[test]
+    fn imu_calibration_file_is_read_and_checked() {
+        use phil_fusion::imu_calibration::ImuCalibration;
+        let dir = std::env::temp_dir().join(format!("phil-config-imu-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("imu.toml");
+        let mut cal = ImuCalibration::identity();
+        cal.gyro.scale = [1.01, 0.99, 1.02];
+        std::fs::write(&good, cal.to_toml_string()).unwrap();
+        let text = format!("[imu]\ncalibration = {:?}\n", good.display().to_string());
+        let config = Config::from_toml_str(&text).unwrap();
+        assert_eq!(config.imu.load_calibration().unwrap(), Some(cal.clone()));
+        let missing = format!("[imu]\ncalibration = {:?}\n", dir.join("none.toml"));
+        let e = format!("{:#}", Config::from_toml_str(&missing).unwrap_err());
+        assert!(
+            e.contains("imu.calibration") && e.contains("cannot read"),
+            "{e}"
+        );
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, cal.to_toml_string().replace("1.02", "7.0")).unwrap();
+        let e = format!(
+            "{:#}",
+            Config::from_toml_str(&format!("[imu]\ncalibration = {:?}\n", bad)).unwrap_err()
+        );
+        assert!(
+            e.contains("imu.calibration") && e.contains("gyro.scale"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
