@@ -2,7 +2,8 @@
 """Side-by-side peer: WPILib's AprilTag detector (PyPI `robotpy-apriltag`) on phil's frames.
 
     python peers/apriltag_compare.py FRAMES_DIR [--settings tuned|wpilib] [--decimate 1]
-                                     [--max-hamming 1] [--white-black 30] [--repeat N]
+                                     [--max-hamming 1] [--white-black 30] [--sharpening 0.25]
+                                     [--no-refine-edges] [--repeat N]
                                      [--pose --fx F --fy F --cx C --cy C --tag-size M]
 
 Reads every binary PGM (P5) in FRAMES_DIR in name order and prints one JSON object per frame:
@@ -15,7 +16,8 @@ is +0.5 px from OpenCV's pixel-centre convention; the caller decides how to comp
 
 `--settings tuned` (default) configures WPILib like phil's detector: min cluster 5 px, critical
 angle 10 deg, min white-black difference `--white-black` (30), one thread, refine edges, decode
-sharpening 0.25, `--decimate` and `--max-hamming`.
+sharpening `--sharpening` (0.25), `--decimate` and `--max-hamming`; `--no-refine-edges` turns the
+library's edge refinement off (it costs small tags some decodes).
 `--settings wpilib` keeps WPILib's defaults (min cluster 300 px, critical angle 45 deg, decimate
 2) except threads = 1, to show what those defaults drop.
 
@@ -75,8 +77,8 @@ def make_detector(args):
     if args.settings == "tuned":
         c.quadDecimate = args.decimate
         c.quadSigma = 0.0
-        c.refineEdges = True
-        c.decodeSharpening = 0.25
+        c.refineEdges = not args.no_refine_edges
+        c.decodeSharpening = args.sharpening
         q.minClusterPixels = 5
         q.criticalAngle = math.radians(10.0)
         q.maxLineFitMSE = 10.0
@@ -95,6 +97,8 @@ def main():
     ap.add_argument("--decimate", type=float, default=1.0)
     ap.add_argument("--max-hamming", type=int, default=1)
     ap.add_argument("--white-black", type=int, default=30, help="minWhiteBlackDiff when tuned")
+    ap.add_argument("--sharpening", type=float, default=0.25, help="decodeSharpening when tuned")
+    ap.add_argument("--no-refine-edges", action="store_true")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--pose", action="store_true")
     ap.add_argument("--fx", type=float)

@@ -187,6 +187,32 @@ fn main() {
     );
 
     println!();
+    println!(
+        "hard frames (ViewRanges::hard, seed 2027, 200 frames: tags mostly 12-40 px, a third motion-blurred, occluders, decoys), detection alone:"
+    );
+    println!(
+        "| detector | recall | 12-20 px | 20-40 px | blurred | sharp | corner error mean / RMS px | false IDs | ms/frame |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for r in hard_comparison(200, 2027, REPEAT) {
+        let s = &r.score;
+        let c = |b: (usize, usize)| format!("{:.3} ({}/{})", rate(b), b.1, b.0);
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {:.3} / {:.3} | {} | {:.2} |",
+            r.name,
+            c(s.overall),
+            c(s.small),
+            c(s.medium),
+            c(s.blurred),
+            c(s.sharp),
+            s.corner_mean_px(),
+            s.corner_rms_px(),
+            s.false_ids,
+            r.ms_per_frame
+        );
+    }
+
+    println!();
     println!("the real camera process (`phil-coproc camera`), 640x480:");
     let synthetic = format!(
         "instance = \"bench-syn-{pid}\"\n[[camera]]\nsource = \"synthetic\"\nfps = 60.0\n\

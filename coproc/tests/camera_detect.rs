@@ -165,7 +165,30 @@ fn recall_and_corner_error_match_or_beat_wpilib_on_250_frames() {
             x.false_ids
         );
     }
-    let best_peer_rms = raw.corner_rms_px().min(fixed.corner_rms_px());
+    // phil finds more tags, the harder ones among them: corners are compared on the tags both
+    // found.
+    let paired_rms = |x: &Score| {
+        let (mut a, mut b, mut n) = (0.0, 0.0, 0usize);
+        for (k, e) in &s.per_tag_rms {
+            if let Some((_, f)) = x.per_tag_rms.iter().find(|(kk, _)| kk == k) {
+                a += e * e;
+                b += f * f;
+                n += 1;
+            }
+        }
+        (
+            (a / n.max(1) as f64).sqrt(),
+            (b / n.max(1) as f64).sqrt(),
+            n,
+        )
+    };
+    let (ours_raw, best_raw, n_raw) = paired_rms(&raw);
+    let (ours_fixed, best_fixed, _) = paired_rms(&fixed);
+    println!(
+        "on the {n_raw} tags both found: corner RMS phil {ours_raw:.3} px, WPILib {best_raw:.3} px as reported, {best_fixed:.3} px −0.5 px"
+    );
+    let best_peer_rms = best_raw.min(best_fixed);
+    let ours_rms = ours_raw.max(ours_fixed);
     let best_peer_recall = raw.recall().max(fixed.recall());
     assert!(
         s.found >= raw.found.max(fixed.found),
@@ -174,10 +197,8 @@ fn recall_and_corner_error_match_or_beat_wpilib_on_250_frames() {
         raw.found.max(fixed.found)
     );
     assert!(
-        s.corner_rms_px() <= best_peer_rms + 1e-3,
-        "phil corner RMS {:.4} px vs WPILib {:.4} px",
-        s.corner_rms_px(),
-        best_peer_rms
+        ours_rms <= best_peer_rms + 1e-3,
+        "phil corner RMS {ours_rms:.4} px vs WPILib {best_peer_rms:.4} px on the same tags"
     );
     assert!(s.recall() >= best_peer_recall);
     assert!(
@@ -225,4 +246,45 @@ fn no_false_ids_among_tag_like_clutter() {
         "the non-field 36h11 decoys were decoded and rejected"
     );
     assert!(s.recall() > 0.6);
+}
+
+/// The hard-frame set (small tags, motion blur, occluders, clutter, decoys; `ViewRanges::hard`)
+/// on a seed the detector settings were not tuned on (tuning used seed 1901): phil's recall at
+/// least WPILib's tuned for small tags, overall and for 12–20 px and blurred tags, with no false
+/// IDs and corners at least as sharp.
+#[test]
+fn hard_frames_recall_by_category_beats_wpilib_tuned_for_small_tags() {
+    let runs = hard_comparison(160, 4242, 1);
+    for r in &runs {
+        println!("{}: {}", r.name, r.score.line());
+    }
+    let phil = &runs[0].score;
+    assert_eq!(phil.false_ids, 0);
+    assert!(
+        phil.overall.0 > 150,
+        "too few eligible tags: {:?}",
+        phil.overall
+    );
+    assert!(rate(phil.overall) > 0.75, "{}", phil.line());
+    for peer in &runs[1..] {
+        let p = &peer.score;
+        assert!(rate(phil.overall) >= rate(p.overall), "{}", peer.name);
+        assert!(rate(phil.small) >= rate(p.small), "{}: 12-20 px", peer.name);
+        assert!(
+            rate(phil.blurred) >= rate(p.blurred),
+            "{}: blurred",
+            peer.name
+        );
+        // phil finds more of the hard tags, whose corners are worse: compare on the same tags.
+        let (ours, theirs, n) = paired_corner_mean(&phil.per_tag_px, &p.per_tag_px);
+        println!(
+            "  on the {n} tags both found: corner error mean phil {ours:.3} px, {} {theirs:.3} px",
+            peer.name
+        );
+        assert!(
+            n > 100 && ours <= theirs,
+            "{}: corner error {ours:.3} vs {theirs:.3} px",
+            peer.name
+        );
+    }
 }

@@ -34,7 +34,8 @@ pub struct DetectorConfig {
     /// re-located at the half-way intensity, straight lines fitted (in undistorted coordinates
     /// when the pipeline knows the lens), corners intersected.
     pub subpixel_refine: bool,
-    /// Sharpening of the decoded bit image; helps small tags.
+    /// Sharpening of the decoded bit image; helps small tags (1.0 finds ~5 % more of the
+    /// 12–20 px tags of the hard-frame set than the library's 0.25).
     pub decode_sharpening: f64,
     /// Smallest connected edge cluster considered a quad candidate, pixels.
     pub min_cluster_pixels: u32,
@@ -47,7 +48,13 @@ pub struct DetectorConfig {
     /// turns into edge clutter that costs 5–10× the time, while any tag worth a pose spans far
     /// more than 30 DN between black and white.
     pub min_white_black_diff: u8,
-    /// Most corrected bit errors accepted (36h11 codes are 11 bits apart; 0–2 are safe).
+    /// A second quad search on an unsharp-masked copy of the image (this much of the detail
+    /// above a σ = 1 px blur added back; 0 = no second pass), keeping the tags the first pass
+    /// missed: it restores the bit contrast that motion and defocus blur take from small tags.
+    pub sharpened_pass: f64,
+    /// Most corrected bit errors accepted (36h11 codes are 11 bits apart; 0–2 are safe: a random
+    /// pattern lands within 2 bits of one of this field's codes about once in 3 million). 2, as
+    /// WPILib's default: small and blurred tags often lose a second bit.
     pub max_hamming: u8,
     /// Smallest decision margin accepted: the decoder's confidence, from the weakest bit.
     pub min_decision_margin: f32,
@@ -60,12 +67,13 @@ impl Default for DetectorConfig {
             blur_sigma_px: 0.0,
             refine_edges: false,
             subpixel_refine: true,
-            decode_sharpening: 0.25,
+            decode_sharpening: 1.0,
             min_cluster_pixels: 5,
             critical_angle_rad: 10f32.to_radians(),
             max_line_fit_mse: 10.0,
             min_white_black_diff: 30,
-            max_hamming: 1,
+            sharpened_pass: 2.0,
+            max_hamming: 2,
             min_decision_margin: 15.0,
         }
     }
@@ -79,6 +87,9 @@ impl DetectorConfig {
         }
         if !(self.blur_sigma_px.is_finite() && (0.0..=10.0).contains(&self.blur_sigma_px)) {
             bail!("blur_sigma_px must be 0..=10");
+        }
+        if !(self.sharpened_pass.is_finite() && (0.0..=8.0).contains(&self.sharpened_pass)) {
+            bail!("sharpened_pass must be 0..=8");
         }
         if !(self.decode_sharpening.is_finite() && (0.0..=10.0).contains(&self.decode_sharpening)) {
             bail!("decode_sharpening must be 0..=10");
@@ -175,7 +186,8 @@ impl Detector {
     }
 
     /// Every 36h11 decode in a packed 8-bit grayscale image (up to `max_hamming` bit errors), in
-    /// the library's order. Filtering by margin and ID is [`TagFilter`]'s job.
+    /// the library's order (then the sharpened pass's additions). Filtering by margin and ID is
+    /// [`TagFilter`]'s job.
     pub fn detect(&mut self, width: u32, height: u32, luma: &[u8]) -> Result<Vec<Detection>> {
         check_size(width, height)?;
         if luma.len() != width as usize * height as usize {
@@ -185,6 +197,45 @@ impl Detector {
                 luma.len()
             );
         }
+        let mut out = self.library_detect(width, height, luma)?;
+        if self.config.sharpened_pass > 0.0 {
+            let sharp = unsharp(
+                width as usize,
+                height as usize,
+                luma,
+                self.config.sharpened_pass,
+            );
+            // Sharpening scales edge contrast and noise alike by up to 1 + amount; so does the
+            // edge threshold here, which keeps the amplified noise from flooding the quad search.
+            let wb = (self.config.min_white_black_diff as f64 * (1.0 + self.config.sharpened_pass))
+                .round()
+                .min(255.0) as i32;
+            // SAFETY: a plain field of the detector we own, read at the next detect.
+            unsafe { (*self.td).qtp.min_white_black_diff = wb };
+            let second = self.library_detect(width, height, &sharp);
+            // SAFETY: as above.
+            unsafe {
+                (*self.td).qtp.min_white_black_diff = self.config.min_white_black_diff as i32
+            };
+            for d in second? {
+                let seen = out
+                    .iter()
+                    .any(|o| o.id == d.id && mean_corner_dist(&o.corners_px, &d.corners_px) < 3.0);
+                if !seen {
+                    out.push(d);
+                }
+            }
+        }
+        if self.config.subpixel_refine {
+            for d in &mut out {
+                refine_corners(luma, width, height, &mut d.corners_px, self.lens.as_ref());
+            }
+        }
+        Ok(out)
+    }
+
+    /// One run of the C library, corners in OpenCV's convention; sizes already checked.
+    fn library_detect(&mut self, width: u32, height: u32, luma: &[u8]) -> Result<Vec<Detection>> {
         let mut image = apriltag_sys::image_u8_t {
             width: width as i32,
             height: height as i32,
@@ -193,8 +244,8 @@ impl Detector {
             buf: luma.as_ptr() as *mut u8,
         };
         let mut out = Vec::new();
-        // SAFETY: `image` describes `luma` exactly (checked above) and outlives the call; the
-        // returned zarray holds `size` pointers to detections we own and free below.
+        // SAFETY: `image` describes `luma` exactly (checked by the caller) and outlives the call;
+        // the returned zarray holds `size` pointers to detections we own and free below.
         unsafe {
             let za = apriltag_sys::apriltag_detector_detect(self.td, &mut image);
             if za.is_null() {
@@ -227,13 +278,47 @@ impl Detector {
             }
             apriltag_sys::apriltag_detections_destroy(za);
         }
-        if self.config.subpixel_refine {
-            for d in &mut out {
-                refine_corners(luma, width, height, &mut d.corners_px, self.lens.as_ref());
-            }
-        }
         Ok(out)
     }
+}
+
+/// `src + amount · (src − G₁ ∗ src)`, G₁ a σ = 1 px Gaussian ([1 4 6 4 1]/16 separable), clamped.
+fn unsharp(w: usize, h: usize, src: &[u8], amount: f64) -> Vec<u8> {
+    const K: [u32; 5] = [1, 4, 6, 4, 1];
+    let mut tmp = vec![0u32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0;
+            for (i, k) in K.iter().enumerate() {
+                let xx = (x + i).saturating_sub(2).min(w - 1);
+                acc += k * src[y * w + xx] as u32;
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    let a = (amount * 256.0).round() as i32;
+    let mut out = vec![0u8; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = 0;
+            for (i, k) in K.iter().enumerate() {
+                let yy = (y + i).saturating_sub(2).min(h - 1);
+                acc += k * tmp[yy * w + x];
+            }
+            // acc is 256 × the blurred value.
+            let v = src[y * w + x] as i32;
+            let detail = 256 * v - acc as i32;
+            out[y * w + x] = (v + (a * detail) / 65536).clamp(0, 255) as u8;
+        }
+    }
+    out
+}
+
+fn mean_corner_dist(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> f64 {
+    (0..4)
+        .map(|k| ((a[k][0] - b[k][0]).powi(2) + (a[k][1] - b[k][1]).powi(2)).sqrt())
+        .sum::<f64>()
+        / 4.0
 }
 
 impl Drop for Detector {

@@ -265,3 +265,218 @@ pub fn pct(x: f64) -> String {
 pub fn band(b: (usize, usize)) -> String {
     format!("{}/{}", b.1, b.0)
 }
+
+/// A truth tag of the hard set the detectors are expected to find: in view, not occluded, at
+/// least 12 px on its shortest side, within 8 m and 60° of the tag's normal (beyond that the
+/// lens model's projection of far-off-axis tags is not trustworthy truth).
+pub fn hard_eligible(t: &TagTruth) -> bool {
+    t.in_view
+        && t.occluded_fraction == 0.0
+        && t.min_side_px >= 12.0
+        && t.distance_m <= 8.0
+        && t.view_angle_rad <= 60f64.to_radians()
+}
+
+/// Recall by category on the hard set: tag size (shortest side 12–20, 20–40, ≥ 40 px) and
+/// motion-blurred or not; false IDs and corner error over all matched tags.
+#[derive(Clone, Debug, Default)]
+pub struct HardScore {
+    /// (eligible, found) per category.
+    pub overall: (usize, usize),
+    pub small: (usize, usize),
+    pub medium: (usize, usize),
+    pub large: (usize, usize),
+    pub blurred: (usize, usize),
+    pub sharp: (usize, usize),
+    pub false_ids: usize,
+    /// Per matched corner, px.
+    pub corner_errors_px: Vec<f64>,
+    /// Per matched tag: (frame, id) → mean corner error, px, for comparisons on the same tags.
+    pub per_tag_px: Vec<((usize, u16), f64)>,
+}
+
+/// Mean corner error of `a` and of `b` over the tags both found, and how many those are.
+pub fn paired_corner_mean(
+    a: &[((usize, u16), f64)],
+    b: &[((usize, u16), f64)],
+) -> (f64, f64, usize) {
+    let (mut sa, mut sb, mut n) = (0.0, 0.0, 0);
+    for (k, ea) in a {
+        if let Some((_, eb)) = b.iter().find(|(kb, _)| kb == k) {
+            sa += ea;
+            sb += eb;
+            n += 1;
+        }
+    }
+    (sa / n.max(1) as f64, sb / n.max(1) as f64, n)
+}
+
+impl HardScore {
+    pub fn corner_mean_px(&self) -> f64 {
+        self.corner_errors_px.iter().sum::<f64>() / self.corner_errors_px.len().max(1) as f64
+    }
+    pub fn corner_rms_px(&self) -> f64 {
+        (self.corner_errors_px.iter().map(|e| e * e).sum::<f64>()
+            / self.corner_errors_px.len().max(1) as f64)
+            .sqrt()
+    }
+    pub fn line(&self) -> String {
+        let r =
+            |b: (usize, usize)| format!("{:.3} ({}/{})", b.1 as f64 / b.0.max(1) as f64, b.1, b.0);
+        format!(
+            "recall {} | 12-20 px {} | 20-40 px {} | >=40 px {} | blurred {} | sharp {} | corner error mean {:.3} px, RMS {:.3} px | false IDs {}",
+            r(self.overall),
+            r(self.small),
+            r(self.medium),
+            r(self.large),
+            r(self.blurred),
+            r(self.sharp),
+            self.corner_mean_px(),
+            self.corner_rms_px(),
+            self.false_ids
+        )
+    }
+}
+
+/// Recall of a category.
+pub fn rate(b: (usize, usize)) -> f64 {
+    b.1 as f64 / b.0.max(1) as f64
+}
+
+pub fn hard_score(frames: &[(View, Rendered)], dets: &[Vec<Detection>]) -> HardScore {
+    let truth: Vec<_> = frames.iter().map(|(_, r)| r.truth.clone()).collect();
+    // False IDs as the main scoring defines them.
+    let mut s = HardScore {
+        false_ids: score(&truth, dets).false_ids,
+        ..Default::default()
+    };
+    for (fi, ((v, r), dd)) in frames.iter().zip(dets).enumerate() {
+        let blurred = v.imaging.motion_blur_px[0].hypot(v.imaging.motion_blur_px[1]) > 0.5;
+        for t in r.truth.iter().filter(|t| hard_eligible(t)) {
+            let found = dd
+                .iter()
+                .find(|d| d.id == t.id && mean_dist(&t.corners_px, &d.corners_px) < MATCH_PX);
+            let f = found.is_some() as usize;
+            let size = if t.min_side_px < 20.0 {
+                &mut s.small
+            } else if t.min_side_px < 40.0 {
+                &mut s.medium
+            } else {
+                &mut s.large
+            };
+            size.0 += 1;
+            size.1 += f;
+            let b = if blurred {
+                &mut s.blurred
+            } else {
+                &mut s.sharp
+            };
+            b.0 += 1;
+            b.1 += f;
+            s.overall.0 += 1;
+            s.overall.1 += f;
+            if let Some(d) = found {
+                let mut sum = 0.0;
+                for k in 0..4 {
+                    let e = ((d.corners_px[k][0] - t.corners_px[k][0]).powi(2)
+                        + (d.corners_px[k][1] - t.corners_px[k][1]).powi(2))
+                    .sqrt();
+                    s.corner_errors_px.push(e);
+                    sum += e;
+                }
+                s.per_tag_px.push(((fi, t.id), sum / 4.0));
+            }
+        }
+    }
+    s
+}
+
+/// WPILib's detector tuned for small tags, the two ways worth comparing: phil's thresholds with
+/// 2 corrected bits and decode sharpening 1 (what helps small tags most), with its edge
+/// refinement (sharper corners) and without (more decodes).
+pub const WPILIB_SMALL_TAG_SETTINGS: [(&str, &[&str]); 2] = [
+    (
+        "WPILib tuned for small tags (refine edges)",
+        &[
+            "--settings",
+            "tuned",
+            "--max-hamming",
+            "2",
+            "--sharpening",
+            "1",
+        ],
+    ),
+    (
+        "WPILib tuned for small tags (no edge refinement)",
+        &[
+            "--settings",
+            "tuned",
+            "--max-hamming",
+            "2",
+            "--sharpening",
+            "1",
+            "--no-refine-edges",
+        ],
+    ),
+];
+
+/// One detector's result on the hard set.
+pub struct HardRun {
+    pub name: String,
+    pub score: HardScore,
+    /// Detection alone, ms per frame (fastest of `repeat`).
+    pub ms_per_frame: f64,
+}
+
+/// phil (`DetectorConfig::default()`, lens known, as phil-detect runs) and, when the peer is
+/// installed, WPILib in each small-tag tuning, on the same `n` hard frames of `seed`.
+pub fn hard_comparison(n: usize, seed: u64, repeat: usize) -> Vec<HardRun> {
+    use phil_coproc::camera::detect::Detector;
+    use phil_coproc::camera::render::scenario::ViewRanges;
+    use std::time::Instant;
+    let frames = render_set(n, seed, &ViewRanges::hard());
+    let field = field();
+    let cfg = DetectorConfig::default();
+    let mut det = Detector::new(&cfg).unwrap();
+    det.set_lens(Some(lens()));
+    let mut total_ms = 0.0;
+    let ours: Vec<_> = frames
+        .iter()
+        .map(|(_, r)| {
+            let mut best = f64::INFINITY;
+            let mut out = Vec::new();
+            for _ in 0..repeat.max(1) {
+                let t0 = Instant::now();
+                out = det.detect(r.width, r.height, &r.luma).unwrap();
+                best = best.min(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            total_ms += best;
+            accept(&cfg, &field, &out)
+        })
+        .collect();
+    let mut runs = vec![HardRun {
+        name: "phil-detect (defaults)".into(),
+        score: hard_score(&frames, &ours),
+        ms_per_frame: total_ms / n as f64,
+    }];
+    let Some(python) = peer_python() else {
+        return runs;
+    };
+    let dir = scratch(&format!("hard-{seed}"));
+    write_frames(&dir, &frames);
+    let rep = repeat.max(1).to_string();
+    for (name, args) in WPILIB_SMALL_TAG_SETTINGS {
+        let mut a = args.to_vec();
+        a.extend(["--repeat", &rep]);
+        // WPILib reports the C library's corners (+0.5 px from the pixel-centre convention).
+        let run = run_peer(&python, &dir, &a, -0.5);
+        let theirs: Vec<_> = run.frames.iter().map(|d| accept(&cfg, &field, d)).collect();
+        runs.push(HardRun {
+            name: name.into(),
+            score: hard_score(&frames, &theirs),
+            ms_per_frame: run.summary["mean_ms"].as_f64().unwrap_or(f64::NAN),
+        });
+    }
+    std::fs::remove_dir_all(&dir).ok();
+    runs
+}

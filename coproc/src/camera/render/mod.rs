@@ -27,6 +27,9 @@ pub struct Imaging {
     pub supersample: u32,
     /// Gaussian optics / defocus blur, px (0 = sharp).
     pub blur_sigma_px: f64,
+    /// Motion blur: the image path of a point during the exposure, px (a line centred on where
+    /// the point is at mid-exposure, so the truth stays the mid-exposure pose); `[0, 0]` = none.
+    pub motion_blur_px: [f64; 2],
     /// Read noise σ, digital numbers (0..255 scale).
     pub read_noise_dn: f64,
     /// Shot noise: variance added per DN of signal.
@@ -45,6 +48,7 @@ impl Default for Imaging {
         Self {
             supersample: 4,
             blur_sigma_px: 0.5,
+            motion_blur_px: [0.0, 0.0],
             read_noise_dn: 2.0,
             shot_noise_dn: 0.05,
             exposure_gain: 1.0,
@@ -525,6 +529,9 @@ fn form_image(radiance: &[f32], w: usize, h: usize, im: &Imaging) -> Vec<u8> {
             img.push(radiance[v * w + u] * gain * fall);
         }
     }
+    if im.motion_blur_px[0].hypot(im.motion_blur_px[1]) > 0.5 {
+        motion_blur(&mut img, w, h, im.motion_blur_px);
+    }
     if im.blur_sigma_px > 0.05 {
         gaussian_blur(&mut img, w, h, im.blur_sigma_px as f32);
     }
@@ -543,6 +550,40 @@ fn form_image(radiance: &[f32], w: usize, h: usize, im: &Imaging) -> Vec<u8> {
             (x + n).round().clamp(0.0, 255.0) as u8
         })
         .collect()
+}
+
+/// Linear motion blur: the mean of bilinear samples every ~0.5 px along `path_px`, centred on
+/// each pixel, edges clamped.
+fn motion_blur(img: &mut [f32], w: usize, h: usize, path_px: [f64; 2]) {
+    let len = path_px[0].hypot(path_px[1]);
+    let n = ((2.0 * len).ceil() as usize).max(2) + 1;
+    let steps: Vec<(f32, f32)> = (0..n)
+        .map(|k| {
+            let t = k as f64 / (n - 1) as f64 - 0.5;
+            ((t * path_px[0]) as f32, (t * path_px[1]) as f32)
+        })
+        .collect();
+    let src = img.to_vec();
+    let at = |x: f32, y: f32| {
+        let x = x.clamp(0.0, (w - 1) as f32);
+        let y = y.clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = ((x as usize).min(w - 2), (y as usize).min(h - 2));
+        let (fx, fy) = (x - x0 as f32, y - y0 as f32);
+        let p = |xx: usize, yy: usize| src[yy * w + xx];
+        (1.0 - fx) * (1.0 - fy) * p(x0, y0)
+            + fx * (1.0 - fy) * p(x0 + 1, y0)
+            + (1.0 - fx) * fy * p(x0, y0 + 1)
+            + fx * fy * p(x0 + 1, y0 + 1)
+    };
+    for v in 0..h {
+        for u in 0..w {
+            let acc: f32 = steps
+                .iter()
+                .map(|&(dx, dy)| at(u as f32 + dx, v as f32 + dy))
+                .sum();
+            img[v * w + u] = acc / n as f32;
+        }
+    }
 }
 
 /// Separable Gaussian, edges clamped.

@@ -28,6 +28,11 @@ pub struct ViewRanges {
     /// Tag-like decoys added in front of the camera (random-bit tags, non-field 36h11 tags,
     /// checkerboards).
     pub decoys: usize,
+    /// Further decoys with other families' layouts (tag16h5, tag25h9: random codes).
+    pub other_family_decoys: usize,
+    /// Chance that a frame is motion-blurred, and the blur path's length range, px.
+    pub motion_blur_chance: f64,
+    pub motion_blur_px: (f64, f64),
 }
 
 impl Default for ViewRanges {
@@ -42,6 +47,31 @@ impl Default for ViewRanges {
             exposure_gain: (0.7, 1.3),
             occlusion_chance: 0.0,
             decoys: 0,
+            other_family_decoys: 0,
+            motion_blur_chance: 0.0,
+            motion_blur_px: (0.0, 0.0),
+        }
+    }
+}
+
+impl ViewRanges {
+    /// Hard frames: most field tags 12–40 px on their shortest side at 640×480 (1.8–7 m), a third
+    /// of the frames motion-blurred by 2–5 px, occluders on a quarter of the target tags,
+    /// tag-like decoys (random-bit and non-field 36h11 tags, checkerboards, 16h5 / 25h9 codes)
+    /// over the cluttered background.
+    pub fn hard() -> Self {
+        Self {
+            distance_m: (1.8, 7.0),
+            max_view_angle_rad: 55f64.to_radians(),
+            max_roll_rad: 20f64.to_radians(),
+            blur_sigma_px: (0.3, 1.2),
+            read_noise_dn: (1.0, 5.0),
+            exposure_gain: (0.6, 1.3),
+            occlusion_chance: 0.25,
+            decoys: 3,
+            other_family_decoys: 2,
+            motion_blur_chance: 1.0 / 3.0,
+            motion_blur_px: (2.0, 5.0),
         }
     }
 }
@@ -127,6 +157,7 @@ pub fn random_view(
     let mut imaging = Imaging {
         supersample: 4,
         blur_sigma_px: rng.range(ranges.blur_sigma_px.0, ranges.blur_sigma_px.1),
+        motion_blur_px: [0.0, 0.0],
         read_noise_dn: rng.range(ranges.read_noise_dn.0, ranges.read_noise_dn.1),
         shot_noise_dn: 0.05,
         exposure_gain: rng.range(ranges.exposure_gain.0, ranges.exposure_gain.1),
@@ -141,6 +172,17 @@ pub fn random_view(
         scene
             .surfaces
             .push(decoy(field, &field_from_optical, tag_size_m, rng)?);
+    }
+    for _ in 0..ranges.other_family_decoys {
+        let mut s = decoy(field, &field_from_optical, tag_size_m, rng)?;
+        s.content = other_family(tag_size_m * rng.range(0.6, 1.4), rng);
+        scene.surfaces.push(s);
+    }
+    // Drawn only when asked for, so sets without motion blur keep their random sequence.
+    if ranges.motion_blur_chance > 0.0 && rng.chance(ranges.motion_blur_chance) {
+        let len = rng.range(ranges.motion_blur_px.0, ranges.motion_blur_px.1);
+        let dir = rng.range(0.0, std::f64::consts::TAU);
+        imaging.motion_blur_px = [len * dir.cos(), len * dir.sin()];
     }
     Ok(View {
         field_from_optical,
@@ -187,6 +229,25 @@ fn edge_occluder(at_px: [f64; 2], half_px: f64, rng: &mut Rng) -> Occluder {
         polygon_px,
         radiance: rng.range(0.05, 0.6) as f32,
     }
+}
+
+/// A random code in the layout of tag16h5 (4×4 data bits) or tag25h9 (5×5): quiet zone, black
+/// border, bits.
+fn other_family(size_m: f64, rng: &mut Rng) -> Content {
+    let data = if rng.chance(0.5) { 4 } else { 5 };
+    let n = data + 4;
+    let cells = (0..n * n)
+        .map(|i| {
+            let (r, c) = (i / n, i % n);
+            let ring = r.min(c).min(n - 1 - r).min(n - 1 - c);
+            match ring {
+                0 => true,
+                1 => false,
+                _ => rng.chance(0.5),
+            }
+        })
+        .collect();
+    Content::OtherFamily { cells, n, size_m }
 }
 
 /// A tag-like surface 1–4 m in front of the camera: random bits inside a proper 36h11 border, a

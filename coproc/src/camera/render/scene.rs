@@ -1,8 +1,9 @@
 //! What the synthetic camera looks at: flat rectangular surfaces in the field, each showing a
 //! tag pattern, a checkerboard or nothing but paint.
 
-use nalgebra::{Isometry3, Translation3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
+use crate::camera::aprilgrid::AprilGrid;
 use crate::camera::family::{self, BORDER_CELLS, Pattern, TOTAL_CELLS};
 use crate::camera::field::FieldLayout;
 use crate::camera::geometry::tag_from_plane;
@@ -16,6 +17,14 @@ pub enum Content {
         size_m: f64,
         black: f32,
         white: f32,
+    },
+    /// A square code of another family's layout: `n`×`n` cells row-major from the top-left
+    /// (`true` = white), of which the outer ring is the quiet zone and the next the black border
+    /// (tag16h5: n = 8, tag25h9: n = 9); the black square is `size_m` wide.
+    OtherFamily {
+        cells: Vec<bool>,
+        n: usize,
+        size_m: f64,
     },
     /// A checkerboard of `cell_m` squares (tag-like clutter without a code).
     Checker { cell_m: f64, dark: f32, light: f32 },
@@ -93,6 +102,21 @@ impl Surface {
                     self.panel
                 }
             }
+            Content::OtherFamily { cells, n, size_m } => {
+                let cell = size_m / (*n - 2) as f64;
+                let half = 0.5 * *n as f64;
+                let col = (lx / cell + half).floor();
+                let row = (half - ly / cell).floor();
+                if (0.0..*n as f64).contains(&col) && (0.0..*n as f64).contains(&row) {
+                    if cells[row as usize * n + col as usize] {
+                        0.85
+                    } else {
+                        0.06
+                    }
+                } else {
+                    self.panel
+                }
+            }
             Content::Checker {
                 cell_m,
                 dark,
@@ -121,6 +145,60 @@ impl Scene {
             let mut s = Surface::tag(t.id, &t.field_from_tag, tag_size_m, 1.6)?;
             s.truth_id = Some(t.id);
             surfaces.push(s);
+        }
+        Ok(Self { surfaces })
+    }
+}
+
+impl Scene {
+    /// A printed aprilgrid board at `field_from_board` (board frame: see [`AprilGrid`]), every
+    /// tag's truth reported under its ID: white tiles with the tags, the black squares in the
+    /// gaps, and a white margin of one tag pitch around the pattern.
+    pub fn aprilgrid(grid: &AprilGrid, field_from_board: &Isometry3<f64>) -> anyhow::Result<Self> {
+        grid.validate()?;
+        let at = |x: f64, y: f64, z: f64| {
+            field_from_board
+                * Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::identity())
+        };
+        let s = grid.tag_size_m;
+        let pitch = grid.pitch_m();
+        let ext = grid.extent_m();
+        // Stacking by a fraction of a millimetre decides what is drawn on top (nearer wins).
+        let lift = 2e-4;
+        let mut surfaces = vec![Surface {
+            field_from_plane: at(0.5 * ext[0], 0.5 * ext[1], -lift),
+            half_extent_m: [0.5 * ext[0] + pitch, 0.5 * ext[1] + pitch],
+            content: Content::Plain,
+            panel: 0.85,
+            illumination: 1.0,
+            truth_id: None,
+        }];
+        for id in grid.ids() {
+            let [x, y] = grid.tag_origin_m(id).expect("id from the grid");
+            surfaces.push(Surface {
+                field_from_plane: at(x + 0.5 * s, y + 0.5 * s, 0.0),
+                half_extent_m: [0.5 * pitch; 2],
+                content: Content::Cells {
+                    cells: family::pattern(id)?,
+                    size_m: s,
+                    black: 0.06,
+                    white: 0.85,
+                },
+                panel: 0.85,
+                illumination: 1.0,
+                truth_id: Some(id),
+            });
+        }
+        let (squares, side) = grid.corner_squares_m();
+        for [x, y] in squares {
+            surfaces.push(Surface {
+                field_from_plane: at(x, y, lift),
+                half_extent_m: [0.5 * side; 2],
+                content: Content::Plain,
+                panel: 0.06,
+                illumination: 1.0,
+                truth_id: None,
+            });
         }
         Ok(Self { surfaces })
     }
