@@ -11,6 +11,7 @@
 //! as a child process for the demo and the tests ([`coproc_process`]), and the host measurements
 //! the demo and benchmarks print beside their latency ([`host_canary`], [`priority`]).
 
+pub mod calibrate;
 pub mod coproc_process;
 pub mod demo;
 pub mod host_canary;

@@ -23,6 +23,9 @@ pub struct AprilGrid {
     pub first_id: u16,
 }
 
+/// Side of the gap squares as a share of the gap (see [`AprilGrid::corner_squares_m`]).
+const CORNER_SQUARE_SHARE: f64 = 0.8;
+
 /// Highest 36h11 ID.
 const LAST_36H11_ID: u32 = 586;
 
@@ -108,8 +111,14 @@ impl AprilGrid {
 
     /// Centres of the black squares in the gaps (Kalibr draws one at every inner and outer
     /// crossing of the gaps), board frame, and their side, m.
+    ///
+    /// phil draws them at 80 % of Kalibr's size: Kalibr's touch the tags' corners, and where
+    /// print or rounding joins them the AprilTag 3 quad search sees one dark blob and loses the
+    /// tag (5 of 36 on a sharp 150 dpi print). Only the tags' corners are measured, and their
+    /// layout is Kalibr's, so either board calibrates.
     pub fn corner_squares_m(&self) -> (Vec<[f64; 2]>, f64) {
         let gap = self.tag_size_m * self.spacing_ratio;
+        let side = CORNER_SQUARE_SHARE * gap;
         let mut out = Vec::new();
         for r in 0..=self.rows {
             for c in 0..=self.cols {
@@ -119,7 +128,7 @@ impl AprilGrid {
                 ]);
             }
         }
-        (out, gap)
+        (out, side)
     }
 }
 

@@ -15,7 +15,7 @@ pub mod config;
 // Pure camera geometry lives in its own light crate; these are its modules under their old paths.
 pub use phil_camera_model::{aprilgrid, calib, field, geometry, model, pose};
 pub mod detect;
-mod family;
+pub mod family;
 pub mod frame;
 pub mod pipeline;
 pub(crate) mod process;

@@ -15,7 +15,9 @@
 use std::collections::HashMap;
 
 use anyhow::{Result, bail};
-use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    DMatrix, DVector, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 use phil_camera_model::model::{CameraModel, Distortion};
 use tiny_solver::factors::Factor;
 use tiny_solver::loss_functions::HuberLoss;
@@ -88,15 +90,18 @@ pub struct Calibration {
 impl Calibration {
     /// Parameter names in the order of [`Self::sigma`].
     pub fn parameter_names(&self) -> &'static [&'static str] {
-        &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"]
-            [..4 + self.distortion_model.coefficients()]
+        &[
+            "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6",
+        ][..4 + self.distortion_model.coefficients()]
     }
 
     /// Parameter values in the order of [`Self::sigma`].
     pub fn parameters(&self) -> Vec<f64> {
         let m = &self.model;
         let d = &m.distortion;
-        let all = [m.fx_px, m.fy_px, m.cx_px, m.cy_px, d.k1, d.k2, d.p1, d.p2, d.k3, d.k4, d.k5, d.k6];
+        let all = [
+            m.fx_px, m.fy_px, m.cx_px, m.cy_px, d.k1, d.k2, d.p1, d.p2, d.k3, d.k4, d.k5, d.k6,
+        ];
         all[..4 + self.distortion_model.coefficients()].to_vec()
     }
 }
@@ -107,7 +112,12 @@ pub const MIN_CORNERS_PER_VIEW: usize = 8;
 pub const MIN_VIEWS: usize = 4;
 
 /// Fits a camera to the views.
-pub fn calibrate(views: &[View], width_px: u32, height_px: u32, dm: DistortionModel) -> Result<Calibration> {
+pub fn calibrate(
+    views: &[View],
+    width_px: u32,
+    height_px: u32,
+    dm: DistortionModel,
+) -> Result<Calibration> {
     let views: Vec<&View> = views
         .iter()
         .filter(|v| v.board_m.len() >= MIN_CORNERS_PER_VIEW && v.board_m.len() == v.image_px.len())
@@ -119,7 +129,12 @@ pub fn calibrate(views: &[View], width_px: u32, height_px: u32, dm: DistortionMo
         );
     }
     for v in &views {
-        if v.image_px.iter().flatten().chain(v.board_m.iter().flat_map(|p| p.coords.iter())).any(|x| !x.is_finite()) {
+        if v.image_px
+            .iter()
+            .flatten()
+            .chain(v.board_m.iter().flat_map(|p| p.coords.iter()))
+            .any(|x| !x.is_finite())
+        {
             bail!("view {}: non-finite point", v.name);
         }
     }
@@ -134,9 +149,10 @@ pub fn calibrate(views: &[View], width_px: u32, height_px: u32, dm: DistortionMo
     intr[3] = cy;
     let mut poses: Vec<DVector<f64>> = Vec::with_capacity(views.len());
     for v in &views {
-        poses.push(initial_pose(v, fx, fy, cx, cy).unwrap_or_else(|| {
-            DVector::from_vec(vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
-        }));
+        poses.push(
+            initial_pose(v, fx, fy, cx, cy)
+                .unwrap_or_else(|| DVector::from_vec(vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0])),
+        );
     }
     let mut inlier: Vec<Vec<bool>> = views.iter().map(|v| vec![true; v.board_m.len()]).collect();
     let mut view_ok = vec![true; views.len()];
@@ -196,7 +212,12 @@ pub fn calibrate(views: &[View], width_px: u32, height_px: u32, dm: DistortionMo
         let mut vn = 0usize;
         for (ci, r) in e[vi].iter().enumerate() {
             let ok = inlier[vi][ci] && view_ok[vi];
-            residuals.push(Residual { view: vi, image_px: v.image_px[ci], error_px: *r, inlier: ok });
+            residuals.push(Residual {
+                view: vi,
+                image_px: v.image_px[ci],
+                error_px: *r,
+                inlier: ok,
+            });
             if ok {
                 vs += r[0] * r[0] + r[1] * r[1];
                 vn += 1;
@@ -206,7 +227,11 @@ pub fn calibrate(views: &[View], width_px: u32, height_px: u32, dm: DistortionMo
         n_in += vn;
         out_views.push(ViewResult {
             name: v.name.clone(),
-            rms_px: if view_ok[vi] { (vs / vn.max(1) as f64).sqrt() } else { f64::NAN },
+            rms_px: if view_ok[vi] {
+                (vs / vn.max(1) as f64).sqrt()
+            } else {
+                f64::NAN
+            },
             corners: v.board_m.len(),
             rejected_corners: inlier[vi].iter().filter(|k| !**k).count(),
             rejected: !view_ok[vi],
@@ -244,7 +269,11 @@ fn rms(it: impl Iterator<Item = [f64; 2]>) -> f64 {
         s += r[0] * r[0] + r[1] * r[1];
         n += 1;
     }
-    if n == 0 { f64::NAN } else { (s / n as f64).sqrt() }
+    if n == 0 {
+        f64::NAN
+    } else {
+        (s / n as f64).sqrt()
+    }
 }
 
 /// One corner's reprojection residual for the solver.
@@ -258,7 +287,11 @@ impl<T: nalgebra::RealField> Factor<T> for CornerFactor {
         let c = |v: f64| T::from_f64(v).expect("f64 converts");
         let intr: Vec<T> = params[0].iter().cloned().collect();
         let pose: Vec<T> = params[1].iter().cloned().collect();
-        let [u, v] = project_generic(&intr, &pose, [c(self.board[0]), c(self.board[1]), c(self.board[2])]);
+        let [u, v] = project_generic(
+            &intr,
+            &pose,
+            [c(self.board[0]), c(self.board[1]), c(self.board[2])],
+        );
         DVector::from_vec(vec![u - c(self.measured[0]), v - c(self.measured[1])])
     }
 }
@@ -278,7 +311,8 @@ fn project_generic<T: nalgebra::RealField>(intr: &[T], pose: &[T], p: [T; 3]) ->
     if th2 > c(1e-14) {
         let th = th2.clone().sqrt();
         let (s, co) = (th.clone().sin(), th.clone().cos());
-        let dot = (rx.clone() * px.clone() + ry.clone() * py.clone() + rz.clone() * pz.clone()) / th2.clone();
+        let dot = (rx.clone() * px.clone() + ry.clone() * py.clone() + rz.clone() * pz.clone())
+            / th2.clone();
         let a = s / th.clone();
         let b = (c(1.0) - co.clone()) * dot;
         x = px.clone() * co.clone() + cx_ * a.clone() + rx.clone() * b.clone();
@@ -305,7 +339,9 @@ fn project_generic<T: nalgebra::RealField>(intr: &[T], pose: &[T], p: [T; 3]) ->
     let xd = xn.clone() * radial.clone()
         + two.clone() * p1.clone() * xn.clone() * yn.clone()
         + p2.clone() * (r2.clone() + two.clone() * xn.clone() * xn.clone());
-    let yd = yn.clone() * radial + p1 * (r2 + two.clone() * yn.clone() * yn.clone()) + two * p2 * xn * yn;
+    let yd = yn.clone() * radial
+        + p1 * (r2 + two.clone() * yn.clone() * yn.clone())
+        + two * p2 * xn * yn;
     [
         intr[0].clone() * xd + intr[2].clone(),
         intr[1].clone() * yd + intr[3].clone(),
@@ -345,8 +381,13 @@ fn solve(
             if !inlier[vi][ci] {
                 continue;
             }
-            let f = CornerFactor { board: [b.x, b.y, b.z], measured: *m };
-            let loss = huber_px.map(|h| Box::new(HuberLoss::new(h)) as Box<dyn tiny_solver::loss_functions::Loss + Send>);
+            let f = CornerFactor {
+                board: [b.x, b.y, b.z],
+                measured: *m,
+            };
+            let loss = huber_px.map(|h| {
+                Box::new(HuberLoss::new(h)) as Box<dyn tiny_solver::loss_functions::Loss + Send>
+            });
             problem.add_residual_block(2, &["intrinsics", &name], Box::new(f), loss);
         }
     }
@@ -356,7 +397,8 @@ fn solve(
         min_rel_error_decrease_threshold: 1e-10,
         ..Default::default()
     };
-    let Some(out) = LevenbergMarquardtOptimizer::default().optimize(&problem, &init, Some(options)) else {
+    let Some(out) = LevenbergMarquardtOptimizer::default().optimize(&problem, &init, Some(options))
+    else {
         bail!("the least-squares solve failed");
     };
     let get = |k: &str| out.get(k).filter(|v| v.iter().all(|x| x.is_finite()));
@@ -460,8 +502,16 @@ fn homography(v: &View) -> Option<Matrix3<f64>> {
             pts.iter().map(|p| p[0]).sum::<f64>() / n as f64,
             pts.iter().map(|p| p[1]).sum::<f64>() / n as f64,
         ];
-        let s = pts.iter().map(|p| (p[0] - m[0]).hypot(p[1] - m[1])).sum::<f64>() / n as f64;
-        let k = if s > 0.0 { std::f64::consts::SQRT_2 / s } else { 1.0 };
+        let s = pts
+            .iter()
+            .map(|p| (p[0] - m[0]).hypot(p[1] - m[1]))
+            .sum::<f64>()
+            / n as f64;
+        let k = if s > 0.0 {
+            std::f64::consts::SQRT_2 / s
+        } else {
+            1.0
+        };
         Matrix3::new(k, 0.0, -k * m[0], 0.0, k, -k * m[1], 0.0, 0.0, 1.0)
     };
     let tb = mean(&mut v.board_m.iter().map(|p| [p.x, p.y]));
@@ -480,7 +530,11 @@ fn homography(v: &View) -> Option<Matrix3<f64>> {
     }
     let ata = a.transpose() * a;
     let eig = ata.symmetric_eigen();
-    let (k, _) = eig.eigenvalues.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1))?;
+    let (k, _) = eig
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .min_by(|x, y| x.1.total_cmp(y.1))?;
     let h = eig.eigenvectors.column(k);
     let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
     let hm = ti.try_inverse()? * hn * tb;
@@ -538,7 +592,17 @@ fn initial_focal(views: &[&View], w: u32, h: u32) -> (f64, f64) {
 /// camera_from_board from the view's homography and the intrinsics (no distortion).
 fn initial_pose(v: &View, fx: f64, fy: f64, cx: f64, cy: f64) -> Option<DVector<f64>> {
     let hm = homography(v)?;
-    let kinv = Matrix3::new(1.0 / fx, 0.0, -cx / fx, 0.0, 1.0 / fy, -cy / fy, 0.0, 0.0, 1.0);
+    let kinv = Matrix3::new(
+        1.0 / fx,
+        0.0,
+        -cx / fx,
+        0.0,
+        1.0 / fy,
+        -cy / fy,
+        0.0,
+        0.0,
+        1.0,
+    );
     let m = kinv * hm;
     let mut lambda = 1.0 / m.column(0).norm();
     if (m[(2, 2)] * lambda) < 0.0 {
@@ -582,20 +646,42 @@ mod tests {
         let mut views = Vec::new();
         for k in 0..12 {
             let a = k as f64;
-            let rot = UnitQuaternion::from_euler_angles(0.4 * (a * 0.7).sin(), 0.4 * (a * 1.3).cos(), 0.2 * a);
+            let rot = UnitQuaternion::from_euler_angles(
+                0.4 * (a * 0.7).sin(),
+                0.4 * (a * 1.3).cos(),
+                0.2 * a,
+            );
             let centre = Vector3::new(0.175, 0.125, 0.0);
-            let t = Vector3::new(0.1 * (a * 0.9).sin(), 0.08 * (a * 1.7).cos(), 0.6 + 0.03 * a) - rot * centre;
+            let t = Vector3::new(
+                0.1 * (a * 0.9).sin(),
+                0.08 * (a * 1.7).cos(),
+                0.6 + 0.03 * a,
+            ) - rot * centre;
             let pose = Isometry3::from_parts(Translation3::from(t), rot);
-            let mut image_px: Vec<[f64; 2]> =
-                grid.iter().map(|p| truth.project(&(pose * p).coords).unwrap()).collect();
+            let mut image_px: Vec<[f64; 2]> = grid
+                .iter()
+                .map(|p| truth.project(&(pose * p).coords).unwrap())
+                .collect();
             if k == 3 {
                 image_px[5][0] += 25.0;
             }
-            views.push(View { name: format!("v{k}"), board_m: grid.clone(), image_px });
+            views.push(View {
+                name: format!("v{k}"),
+                board_m: grid.clone(),
+                image_px,
+            });
         }
         let cal = calibrate(&views, 640, 480, DistortionModel::Five).unwrap();
-        assert!((cal.model.fx_px - truth.fx_px).abs() < 1e-3, "{:?}", cal.model);
-        assert!((cal.model.cy_px - truth.cy_px).abs() < 1e-3, "{:?}", cal.model);
+        assert!(
+            (cal.model.fx_px - truth.fx_px).abs() < 1e-3,
+            "{:?}",
+            cal.model
+        );
+        assert!(
+            (cal.model.cy_px - truth.cy_px).abs() < 1e-3,
+            "{:?}",
+            cal.model
+        );
         assert!((cal.model.distortion.k1 - truth.distortion.k1).abs() < 1e-4);
         assert!(cal.rms_px < 1e-3, "{}", cal.rms_px);
         assert_eq!(cal.views[3].rejected_corners, 1);
