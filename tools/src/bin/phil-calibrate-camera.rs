@@ -125,6 +125,10 @@ struct FitArgs {
     /// Residual plot, .png or .svg.
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
+    /// A calibration in use (OpenCV YAML or PhotonVision JSON) to check against the same views:
+    /// its reprojection error beside the new fit's, and how far its parameters are from it.
+    #[arg(long, value_name = "FILE")]
+    check: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -247,6 +251,14 @@ fn finish(views: &[View], w: u32, h: u32, fit: &FitArgs, g: &AprilGrid) -> Resul
     };
     let cal = calibrate(views, w, h, dm)?;
     print!("{}", report::text(&cal));
+    if let Some(p) = &fit.check {
+        let old = calib::load(p)?.scaled_to(w, h)?;
+        let (rms, per_view) = phil_tools::calibrate::fit::check(views, &old)?;
+        print!(
+            "{}",
+            report::check_text(&cal, &old, rms, &per_view, &p.display().to_string())
+        );
+    }
     for out in &fit.out {
         output::write(&cal, g, out)?;
         // Read back with the loader the camera process uses, so a file phil writes is one it reads.

@@ -157,7 +157,15 @@ pub fn calibrate(
     let mut inlier: Vec<Vec<bool>> = views.iter().map(|v| vec![true; v.board_m.len()]).collect();
     let mut view_ok = vec![true; views.len()];
     // Robust pass, then rejection, then the plain least-squares pass.
-    solve(&views, &inlier, &view_ok, &mut intr, &mut poses, Some(1.0))?;
+    solve(
+        &views,
+        &inlier,
+        &view_ok,
+        &mut intr,
+        &mut poses,
+        Some(1.0),
+        false,
+    )?;
     let errs = |intr: &DVector<f64>, poses: &[DVector<f64>]| -> Vec<Vec<[f64; 2]>> {
         views
             .iter()
@@ -200,7 +208,9 @@ pub fn calibrate(
     if view_ok.iter().filter(|k| **k).count() < MIN_VIEWS {
         bail!("too few views left after outlier rejection");
     }
-    solve(&views, &inlier, &view_ok, &mut intr, &mut poses, None)?;
+    solve(
+        &views, &inlier, &view_ok, &mut intr, &mut poses, None, false,
+    )?;
 
     let e = errs(&intr, &poses);
     let mut residuals = Vec::new();
@@ -261,6 +271,58 @@ pub fn calibrate(
         sigma,
         residuals,
     })
+}
+
+/// How well an existing calibration explains the views: each view's board pose fitted with the
+/// camera held fixed (Huber loss, as the fit's first pass), then the RMS reprojection error over
+/// all corners and per view, px.
+pub fn check(views: &[View], model: &CameraModel) -> Result<(f64, Vec<f64>)> {
+    let views: Vec<&View> = views
+        .iter()
+        .filter(|v| v.board_m.len() >= MIN_CORNERS_PER_VIEW && v.board_m.len() == v.image_px.len())
+        .collect();
+    if views.is_empty() {
+        bail!("no usable board views");
+    }
+    let d = &model.distortion;
+    let mut intr = DVector::from_vec(vec![
+        model.fx_px,
+        model.fy_px,
+        model.cx_px,
+        model.cy_px,
+        d.k1,
+        d.k2,
+        d.p1,
+        d.p2,
+        d.k3,
+        d.k4,
+        d.k5,
+        d.k6,
+    ]);
+    let mut poses: Vec<DVector<f64>> = views
+        .iter()
+        .map(|v| {
+            initial_pose(v, model.fx_px, model.fy_px, model.cx_px, model.cy_px)
+                .unwrap_or_else(|| DVector::from_vec(vec![0.0, 0.0, 0.0, 0.0, 0.0, 1.0]))
+        })
+        .collect();
+    let inlier: Vec<Vec<bool>> = views.iter().map(|v| vec![true; v.board_m.len()]).collect();
+    let ok = vec![true; views.len()];
+    solve(&views, &inlier, &ok, &mut intr, &mut poses, Some(1.0), true)?;
+    let (mut sse, mut n) = (0.0, 0usize);
+    let mut per_view = Vec::new();
+    for (v, p) in views.iter().zip(&poses) {
+        let (mut vs, mut vn) = (0.0, 0usize);
+        for (b, m) in v.board_m.iter().zip(&v.image_px) {
+            let q = project(intr.as_slice(), p.as_slice(), [b.x, b.y, b.z]);
+            vs += (m[0] - q[0]).powi(2) + (m[1] - q[1]).powi(2);
+            vn += 1;
+        }
+        per_view.push((vs / vn as f64).sqrt());
+        sse += vs;
+        n += vn;
+    }
+    Ok(((sse / n as f64).sqrt(), per_view))
 }
 
 fn rms(it: impl Iterator<Item = [f64; 2]>) -> f64 {
@@ -367,6 +429,7 @@ fn solve(
     intr: &mut DVector<f64>,
     poses: &mut [DVector<f64>],
     huber_px: Option<f64>,
+    fix_intrinsics: bool,
 ) -> Result<()> {
     let mut problem = Problem::new();
     let mut init = HashMap::new();
@@ -389,6 +452,11 @@ fn solve(
                 Box::new(HuberLoss::new(h)) as Box<dyn tiny_solver::loss_functions::Loss + Send>
             });
             problem.add_residual_block(2, &["intrinsics", &name], Box::new(f), loss);
+        }
+    }
+    if fix_intrinsics {
+        for i in 0..intr.len() {
+            problem.fix_variable("intrinsics", i);
         }
     }
     let options = OptimizerOptions {

@@ -9,6 +9,8 @@ use anyhow::{Result, anyhow};
 use phil_tools_common::plotters::coord::Shift;
 use phil_tools_common::plotters::prelude::*;
 
+use phil_coproc::camera::model::CameraModel;
+
 use super::fit::Calibration;
 
 /// Cells of the coverage map across and down.
@@ -155,6 +157,51 @@ pub fn text(cal: &Calibration) -> String {
             missing.join(", ")
         );
     }
+    s
+}
+
+/// An existing calibration against the new fit on the same views.
+pub fn check_text(
+    cal: &Calibration,
+    old: &CameraModel,
+    old_rms_px: f64,
+    per_view: &[f64],
+    name: &str,
+) -> String {
+    let mut s = String::new();
+    let m = &cal.model;
+    let _ = writeln!(
+        s,
+        "check of {name}: reprojection RMS {old_rms_px:.3} px on these views (this fit {:.3} px); worst view {:.3} px",
+        cal.rms_px,
+        per_view.iter().copied().fold(0.0, f64::max)
+    );
+    for (n, a, b, sd) in [
+        ("fx", old.fx_px, m.fx_px, cal.sigma[0]),
+        ("fy", old.fy_px, m.fy_px, cal.sigma[1]),
+        ("cx", old.cx_px, m.cx_px, cal.sigma[2]),
+        ("cy", old.cy_px, m.cy_px, cal.sigma[3]),
+    ] {
+        let _ = writeln!(
+            s,
+            "   {n}: {a:.2} px in the file, {b:.2} ± {sd:.2} px fitted ({:+.1} %, {:.0} σ)",
+            100.0 * (a - b) / b,
+            (a - b).abs() / sd.max(1e-12)
+        );
+    }
+    // What a wrong focal length does to a tag's range: distance ∝ f.
+    let _ = writeln!(
+        s,
+        "   with the file's focal length, tag ranges come out {:+.1} % and bearings' tangents {:+.1} %",
+        100.0 * (old.fx_px / m.fx_px - 1.0),
+        100.0 * (m.fx_px / old.fx_px - 1.0)
+    );
+    let verdict = if old_rms_px > (2.0 * cal.rms_px).max(cal.rms_px + 0.3) {
+        "replace it with this calibration"
+    } else {
+        "it is consistent with these views"
+    };
+    let _ = writeln!(s, "   verdict: {verdict}");
     s
 }
 

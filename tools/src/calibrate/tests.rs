@@ -25,7 +25,7 @@ fn scratch(name: &str) -> PathBuf {
 }
 
 /// A webcam-like 640×480 lens (strong barrel distortion, off-centre principal point).
-fn webcam() -> CameraModel {
+pub(crate) fn webcam() -> CameraModel {
     let mut m = CameraModel::ideal(640, 480, 68f64.to_radians());
     m.fy_px = m.fx_px * 1.003;
     m.cx_px += 4.1;
@@ -52,7 +52,7 @@ fn field_from_board() -> Isometry3<f64> {
 
 /// `n` rendered views of the board from 0.35–0.75 m, tilted up to ~40°, its centre put all over
 /// the image (corners included, where the distortion is strongest).
-fn board_views(model: &CameraModel, grid: &AprilGrid, n: usize, seed: u64) -> Vec<View> {
+pub(crate) fn board_views(model: &CameraModel, grid: &AprilGrid, n: usize, seed: u64) -> Vec<View> {
     let renderer = Renderer::new(*model, seed);
     let fb = field_from_board();
     let scene = Scene::aprilgrid(grid, &fb).unwrap();
@@ -274,4 +274,24 @@ fn coverage_names_the_empty_parts_of_the_image() {
     assert!(missing.contains(&"top-left") && missing.contains(&"bottom-right"));
     let all = (0..48).map(|i| [40.0 + 80.0 * (i % 8) as f64, 40.0 + 80.0 * (i / 8) as f64]);
     assert!(report::missing_regions(&report::coverage(all, 640, 480)).is_empty());
+}
+
+#[test]
+fn check_tells_a_wrong_calibration_from_a_right_one() {
+    let truth = webcam();
+    let views = board_views(&truth, &AprilGrid::kalibr(0.04), 20, 21);
+    let cal = calibrate(&views, 640, 480, DistortionModel::Five).unwrap();
+    let (good, _) = super::fit::check(&views, &truth).unwrap();
+    // A calibration like the turtlebot C920's: focal length 28 % long, distortion of another lens.
+    let mut wrong = truth;
+    wrong.fx_px *= 1.28;
+    wrong.fy_px *= 1.28;
+    wrong.distortion = Distortion::from_opencv(&[0.05, -0.31, 0.0009, 0.0011, 0.34]).unwrap();
+    let (bad, per_view) = super::fit::check(&views, &wrong).unwrap();
+    let text = report::check_text(&cal, &wrong, bad, &per_view, "wrong.yaml");
+    println!("true calibration {good:.3} px, wrong one {bad:.3} px\n{text}");
+    assert!(good < 0.3, "{good}");
+    assert!(bad > 1.0, "{bad}");
+    assert!(text.contains("replace it"), "{text}");
+    assert!(report::check_text(&cal, &truth, good, &[good], "true.yaml").contains("consistent"));
 }
