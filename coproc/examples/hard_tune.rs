@@ -1,3 +1,13 @@
+//! The tuning harness behind the detector's hard-frame defaults: renders `N` (150) frames of
+//! `ViewRanges::hard` with seed `SEED` (1901, the tuning seed; the test and the benchmark report
+//! other seeds) and prints phil's recall by category with the detector settings taken from
+//! environment variables (SHARP, WB, SIGMA, MSE, MARGIN, REFINE_EDGES, SP, HAM, CLUSTER, CRIT);
+//! `PEER=1` adds WPILib (`PARGS` = extra peer arguments), `DUMP=1` lists the missed tags.
+//!
+//! ```sh
+//! SP=2 HAM=2 SHARP=1 PEER=1 cargo run --release -p phil-coproc --example hard_tune
+//! ```
+
 #[path = "../tests/camera_common/mod.rs"]
 mod camera_common;
 use camera_common::*;

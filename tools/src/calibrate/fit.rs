@@ -680,7 +680,7 @@ fn initial_pose(v: &View, fx: f64, fy: f64, cx: f64, cy: f64) -> Option<DVector<
     let r2 = m.column(1) * lambda;
     let t = m.column(2) * lambda;
     let r3 = r1.cross(&r2);
-    let r = Matrix3::from_columns(&[r1.into(), r2.into(), r3]);
+    let r = Matrix3::from_columns(&[r1, r2, r3]);
     let svd = r.svd(true, true);
     let mut rot = svd.u? * svd.v_t?;
     if rot.determinant() < 0.0 {
