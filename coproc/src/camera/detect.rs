@@ -458,7 +458,11 @@ mod tests {
 
     #[test]
     fn filter_counts_each_reason() {
-        let f = TagFilter::new(&DetectorConfig::default(), [1u16, 2, 3]);
+        let cfg = DetectorConfig {
+            max_hamming: 1,
+            ..Default::default()
+        };
+        let f = TagFilter::new(&cfg, [1u16, 2, 3]);
         let mut r = Rejections::default();
         let mut degenerate = det(3, 0, 80.0);
         degenerate.corners_px[2] = [f64::NAN, 1.0];
@@ -498,6 +502,37 @@ mod tests {
             ..Default::default()
         };
         assert!(Detector::new(&bad).is_err());
+    }
+
+    #[test]
+    fn unsharp_leaves_flat_areas_and_steepens_edges() {
+        let (w, h) = (16, 8);
+        let flat = vec![100u8; w * h];
+        assert_eq!(unsharp(w, h, &flat, 2.0), flat);
+        // A soft step 60 → 180 across x = 6..10: sharpening overshoots on both sides.
+        let img: Vec<u8> = (0..w * h)
+            .map(|i| match i % w {
+                0..=5 => 60,
+                6 => 90,
+                7 => 120,
+                8 => 150,
+                _ => 180,
+            })
+            .collect();
+        let s = unsharp(w, h, &img, 2.0);
+        assert!(
+            s[w * 4 + 5] < 60 && s[w * 4 + 9] > 180,
+            "{:?}",
+            &s[w * 4..w * 5]
+        );
+        assert_eq!(s[w * 4], 60);
+        assert!(
+            Detector::new(&DetectorConfig {
+                sharpened_pass: -1.0,
+                ..Default::default()
+            })
+            .is_err()
+        );
     }
 
     #[test]
