@@ -176,7 +176,9 @@ fn synthetic_camera_publishes_fixes_and_records_on_time() {
     assert!(fixes.len() as f64 > 0.9 * recs.len() as f64);
     let mut worst = 0.0f64;
     for f in &fixes {
-        assert_eq!(f.tags_used, 2);
+        // 25 and 26, and at times 3 / 4 on the far hub 10 m behind them (~7 px: the renderer
+        // draws no hub to hide them, and the detector now reads tags that small).
+        assert!(f.tags_used >= 2, "{}", f.tags_used);
         let (_, p) = published
             .iter()
             .find(|(t, _)| *t == f.stamp.t_us)
