@@ -112,3 +112,29 @@ fn novel(v: &View, views: &[View], width: u32) -> bool {
 pub fn default_save_dir() -> PathBuf {
     PathBuf::from("calibration-views")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    fn view(shift_px: f64) -> View {
+        View {
+            name: String::new(),
+            board_m: (0..8)
+                .map(|i| Point3::new(i as f64 * 0.01, 0.0, 0.0))
+                .collect(),
+            image_px: (0..8)
+                .map(|i| [100.0 + 10.0 * i as f64 + shift_px, 200.0])
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn only_a_moved_board_is_a_new_view() {
+        let views = vec![view(0.0)];
+        assert!(!novel(&view(5.0), &views, 640), "5 px is the same view");
+        assert!(novel(&view(80.0), &views, 640), "80 px is a new one");
+        assert!(novel(&view(0.0), &[], 640), "the first view is always new");
+    }
+}
