@@ -1,0 +1,319 @@
+//! `phil-map SOURCE --out LAYOUT.json [--fmap FILE.fmap] [--plot FILE] [--json]`
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use nalgebra::{Isometry3, Translation3};
+use phil_camera_model::field::FieldLayout;
+use phil_camera_model::geometry::rotation_from_rpy;
+use phil_map::output::{self, Comparison};
+use phil_map::{Gauge, MapOptions, build_map, dataset, plot};
+use serde_json::json;
+
+/// Builds a tag map from a robot's wheels, gyro and tag observations.
+#[derive(Parser, Debug)]
+#[command(name = "phil-map", version)]
+struct Args {
+    /// A phil-eval-v1 trial directory (meta.json, wheels.csv, imu.csv, tags.csv, truth.csv).
+    source: PathBuf,
+    /// Where to write the WPILib AprilTagFieldLayout JSON.
+    #[arg(long, value_name = "LAYOUT.json")]
+    out: PathBuf,
+    /// Also write a Limelight .fmap.
+    #[arg(long, value_name = "FILE.fmap")]
+    fmap: Option<PathBuf>,
+    /// Shift the .fmap's origin to the field centre (half the layout's length and width), as
+    /// Limelight's FRC maps have it; use when the layout's origin is a field corner.
+    #[arg(long)]
+    fmap_centre: bool,
+    /// Plot the map from above (PNG or SVG by extension).
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    json: bool,
+    /// Gauge: the robot's pose at the first wheel sample is the origin (instead of the
+    /// directory's default, the true start pose).
+    #[arg(long, conflicts_with_all = ["pin_tag", "nominal"])]
+    origin_start: bool,
+    /// Gauge: pin a tag, `ID` (at the origin, facing +x) or `ID:x,y,z,roll,pitch,yaw` (m, deg,
+    /// WPILib Rotation3d).
+    #[arg(long, value_name = "ID[:POSE]", conflicts_with = "nominal")]
+    pin_tag: Option<String>,
+    /// Gauge: start from this nominal layout (file or built-in field name) and estimate each
+    /// tag's deviation; tags that moved more than the thresholds are reported.
+    #[arg(long, value_name = "LAYOUT")]
+    nominal: Option<String>,
+    /// Nominal mode: a tag counts as moved beyond this distance (m) ...
+    #[arg(long, default_value_t = 0.03, value_name = "M")]
+    moved_m: f64,
+    /// ... or this rotation (deg).
+    #[arg(long, default_value_t = 3.0, value_name = "DEG")]
+    moved_deg: f64,
+    /// Nominal mode: how far a tag is believed to be from nominal before the data speak (1σ, m
+    /// and deg; the prior is robust, so a moved tag escapes it).
+    #[arg(long, default_value_t = 0.01, value_name = "M")]
+    nominal_sigma_m: f64,
+    #[arg(long, default_value_t = 1.0, value_name = "DEG")]
+    nominal_sigma_deg: f64,
+    /// Use only this camera (meta.json id); repeat for several.
+    #[arg(long = "camera", value_name = "ID")]
+    cameras: Vec<u32>,
+    /// One robot pose per this much time where tags are seen (s).
+    #[arg(long, default_value_t = 0.1, value_name = "S")]
+    frame_spacing_s: f64,
+    /// Compare the map with a reference layout (e.g. the trial's field.json): position and
+    /// orientation errors, raw and after the best rigid alignment.
+    #[arg(long, value_name = "LAYOUT")]
+    compare: Option<String>,
+    /// No progress lines on stderr.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+fn parse_pin(s: &str) -> Result<(u32, Isometry3<f64>)> {
+    let (id, pose) = match s.split_once(':') {
+        Some((a, b)) => (a, Some(b)),
+        None => (s, None),
+    };
+    let id: u32 = id
+        .trim()
+        .parse()
+        .with_context(|| format!("--pin-tag {s:?}: {id:?} is not a tag id"))?;
+    let iso = match pose {
+        None => Isometry3::identity(),
+        Some(p) => {
+            let v: Vec<f64> = p
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .with_context(|| format!("--pin-tag {s:?}: the pose is not 6 numbers"))?;
+            if v.len() != 6 || v.iter().any(|x| !x.is_finite()) {
+                bail!("--pin-tag {s:?}: the pose must be x,y,z,roll,pitch,yaw (6 finite numbers)");
+            }
+            Isometry3::from_parts(
+                Translation3::new(v[0], v[1], v[2]),
+                rotation_from_rpy(v[3].to_radians(), v[4].to_radians(), v[5].to_radians()),
+            )
+        }
+    };
+    Ok((id, iso))
+}
+
+fn layout_map(l: &FieldLayout) -> BTreeMap<u32, Isometry3<f64>> {
+    l.tags
+        .iter()
+        .map(|t| (t.id as u32, t.field_from_tag))
+        .collect()
+}
+
+fn run(args: &Args) -> Result<serde_json::Value> {
+    if !args.source.is_dir() {
+        bail!(
+            "{}: not a phil-eval-v1 directory (recordings are read by a phil-recording adapter, \
+             not built into this version)",
+            args.source.display()
+        );
+    }
+    let tp = dataset::load(&args.source)?;
+    let nominal = match &args.nominal {
+        Some(n) => Some(FieldLayout::resolve(n)?),
+        None => None,
+    };
+    let gauge = if args.origin_start {
+        Gauge::Start {
+            t_s: tp.problem.wheels[0].t_s,
+            pose: [0.0; 3],
+        }
+    } else if let Some(p) = &args.pin_tag {
+        let (id, field_from_tag) = parse_pin(p)?;
+        Gauge::PinTag { id, field_from_tag }
+    } else if let Some(l) = &nominal {
+        if !(args.nominal_sigma_m > 0.0 && args.nominal_sigma_deg > 0.0) {
+            bail!("--nominal-sigma-m and --nominal-sigma-deg must be positive");
+        }
+        Gauge::Nominal {
+            layout: layout_map(l),
+            sigma_m: args.nominal_sigma_m,
+            sigma_rad: args.nominal_sigma_deg.to_radians(),
+            threshold_m: args.moved_m,
+            threshold_rad: args.moved_deg.to_radians(),
+        }
+    } else {
+        let (t_s, pose) = dataset::start_pose(&tp.trial)?;
+        Gauge::Start { t_s, pose }
+    };
+    let mut opts = MapOptions::new(gauge);
+    opts.progress = !args.quiet;
+    opts.frame_spacing_s = args.frame_spacing_s;
+    if !args.cameras.is_empty() {
+        for c in &args.cameras {
+            if !tp.problem.cameras.iter().any(|m| m.id == *c) {
+                bail!("--camera {c}: not a camera of meta.json");
+            }
+        }
+        opts.cameras = Some(args.cameras.clone());
+    }
+    if opts.progress {
+        eprintln!(
+            "phil-map: {}: {} wheel rows, {} heading samples, {} tag observations ({} rows skipped)",
+            tp.trial.meta.name,
+            tp.problem.wheels.len(),
+            tp.problem.heading.len(),
+            tp.problem.observations.len(),
+            tp.skipped_rows
+        );
+    }
+    let result = build_map(&tp.problem, &opts)?;
+    let (length, width) = match &nominal {
+        Some(l) if l.length_m > 0.0 => (l.length_m, l.width_m),
+        _ => output::centred_field_size(&result.tags),
+    };
+    let layout = output::layout_json(&result.tags, length, width);
+    std::fs::write(&args.out, serde_json::to_string_pretty(&layout)? + "\n")
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    // The file must read back as a layout.
+    FieldLayout::load(&args.out)?;
+    if let Some(f) = &args.fmap {
+        let shift = if args.fmap_centre {
+            [0.5 * length, 0.5 * width]
+        } else {
+            [0.0, 0.0]
+        };
+        let fm = output::fmap_json(
+            &result.tags,
+            &tp.problem.tag_family,
+            tp.problem.tag_size_m,
+            shift,
+        );
+        std::fs::write(f, serde_json::to_string_pretty(&fm)? + "\n")
+            .with_context(|| format!("cannot write {}", f.display()))?;
+    }
+    let reference = match &args.compare {
+        Some(r) => Some(layout_map(&FieldLayout::resolve(r)?)),
+        None => None,
+    };
+    let comparison = reference.as_ref().map(|r| output::compare(&result.tags, r));
+    if let Some(p) = &args.plot {
+        plot::plot(&result, reference.as_ref(), p)?;
+    }
+
+    // Human-readable table.
+    println!(
+        "{:>4} {:>8} {:>8} {:>7} {:>7} {:>8} {:>6} {:>6} {:>6}{}",
+        "tag",
+        "x m",
+        "y m",
+        "z m",
+        "yaw°",
+        "σ mm",
+        "obs",
+        "frames",
+        "inl",
+        if comparison.is_some() { "  err cm  err°" } else { "" }
+    );
+    for t in &result.tags {
+        let p = &t.field_from_tag;
+        let facing = p.rotation * nalgebra::Vector3::x();
+        let cmp = comparison
+            .as_ref()
+            .and_then(|c| c.per_tag.iter().find(|e| e.0 == t.id))
+            .map(|e| format!("  {:6.1} {:5.1}", e.1 * 100.0, e.2.to_degrees()))
+            .unwrap_or_default();
+        let moved = match t.deviation {
+            Some((d, a, true)) => format!("  MOVED {:.1} cm {:.1}°", d * 100.0, a.to_degrees()),
+            _ => String::new(),
+        };
+        println!(
+            "{:>4} {:8.3} {:8.3} {:7.3} {:7.1} {:8.1} {:6} {:6} {:6}{cmp}{moved}",
+            t.id,
+            p.translation.x,
+            p.translation.y,
+            p.translation.z,
+            facing.y.atan2(facing.x).to_degrees(),
+            t.sigma_m * 1000.0,
+            t.observations,
+            t.frames,
+            t.inliers
+        );
+    }
+    for u in &result.unplaced {
+        println!("tag {} NOT PLACED ({} observations): {}", u.id, u.observations, u.reason);
+    }
+    for c in &result.cameras {
+        println!(
+            "camera {}: {} observations, corner noise {:.2} px, {:.0} % inliers",
+            c.id,
+            c.observations,
+            c.sigma_px,
+            100.0 * c.inlier_share
+        );
+    }
+    if let Some(c) = &comparison {
+        let s = Comparison::summary(&c.per_tag);
+        let a = Comparison::summary(&c.aligned);
+        println!(
+            "vs reference ({} tags): position median {:.1} cm, p90 {:.1} cm; orientation median \
+             {:.1}°, p90 {:.1}° (rigidly aligned: {:.1} cm, {:.1} cm; {:.1}°, {:.1}°)",
+            c.common,
+            s["median_m"].as_f64().unwrap_or(f64::NAN) * 100.0,
+            s["p90_m"].as_f64().unwrap_or(f64::NAN) * 100.0,
+            s["median_deg"].as_f64().unwrap_or(f64::NAN),
+            s["p90_deg"].as_f64().unwrap_or(f64::NAN),
+            a["median_m"].as_f64().unwrap_or(f64::NAN) * 100.0,
+            a["p90_m"].as_f64().unwrap_or(f64::NAN) * 100.0,
+            a["median_deg"].as_f64().unwrap_or(f64::NAN),
+            a["p90_deg"].as_f64().unwrap_or(f64::NAN),
+        );
+    }
+    let moved: Vec<u32> = result
+        .tags
+        .iter()
+        .filter(|t| matches!(t.deviation, Some((_, _, true))))
+        .map(|t| t.id)
+        .collect();
+    println!(
+        "{} tags placed, {} not placed, median σ {:.1} mm, wheel scale {:.4}, {:.1} s → {}",
+        result.tags.len(),
+        result.unplaced.len(),
+        result.median_sigma_m().unwrap_or(f64::NAN) * 1000.0,
+        result.wheel_scale,
+        result.seconds,
+        args.out.display()
+    );
+    Ok(json!({
+        "tags": result.tags.len(),
+        "unplaced": result.unplaced.iter().map(|u| json!({"id": u.id, "observations": u.observations, "reason": u.reason})).collect::<Vec<_>>(),
+        "median_sigma_m": result.median_sigma_m(),
+        "seconds": result.seconds,
+        "wheel_scale": result.wheel_scale,
+        "moved": if nominal.is_some() { json!(moved) } else { serde_json::Value::Null },
+        "cameras": result.cameras.iter().map(|c| json!({"id": c.id, "observations": c.observations, "sigma_px": c.sigma_px, "inlier_share": c.inlier_share})).collect::<Vec<_>>(),
+        "rejected": result.rejected,
+        "compare": comparison.as_ref().map(|c| c.to_json()),
+        "per_tag": result.tags.iter().map(|t| json!({
+            "id": t.id, "sigma_m": t.sigma_m, "sigma_rad": t.sigma_rad,
+            "observations": t.observations, "frames": t.frames, "inliers": t.inliers,
+            "deviation_m": t.deviation.map(|d| d.0), "deviation_rad": t.deviation.map(|d| d.1),
+        })).collect::<Vec<_>>(),
+    }))
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(v) => {
+            if args.json {
+                println!("{v}");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("phil-map: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

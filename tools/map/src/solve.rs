@@ -1,0 +1,785 @@
+//! The joint optimisation: robot poses at the camera frames and every tag's 6-DoF pose, from the
+//! corners, the odometry between frames and the gauge; then the per-tag covariance.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::time::Instant;
+
+use anyhow::{Result, bail};
+use nalgebra::{DVector, Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3};
+use phil_camera_model::geometry::{plane_corners, tag_corners, tag_from_plane};
+use phil_camera_model::pose::ippe;
+use tiny_solver::loss_functions::CauchyLoss;
+use tiny_solver::optimizer::Optimizer;
+use tiny_solver::sparse::SparseLinearSolver;
+use tiny_solver::{LevenbergMarquardtOptimizer, OptimizerOptions, Problem};
+
+use super::factors::{CornerFactor, OdometryFactor, PriorFactor, TagFrame};
+use super::odometry::{Odometry, Pose2, between, compose, wrap};
+use super::problem::MapProblem;
+
+/// Who fixes the map's frame (the gauge: the data alone fix it only up to a rigid motion).
+#[derive(Clone, Debug)]
+pub enum Gauge {
+    /// The robot was at `pose` (field x, y, yaw) at `t_s`.
+    Start { t_s: f64, pose: Pose2 },
+    /// Tag `id` is at `field_from_tag`.
+    PinTag {
+        id: u32,
+        field_from_tag: Isometry3<f64>,
+    },
+    /// The tags start at a nominal layout and each is held near it by a robust prior
+    /// (`sigma_m`, `sigma_rad`); tags whose estimate ends more than `threshold_m` /
+    /// `threshold_rad` from nominal are reported as moved.
+    Nominal {
+        layout: BTreeMap<u32, Isometry3<f64>>,
+        sigma_m: f64,
+        sigma_rad: f64,
+        threshold_m: f64,
+        threshold_rad: f64,
+    },
+}
+
+/// How to solve.
+#[derive(Clone, Debug)]
+pub struct MapOptions {
+    pub gauge: Gauge,
+    /// One robot pose per this much time where there are observations (s); the observations
+    /// in between are placed by the dead reckoning from it.
+    pub frame_spacing_s: f64,
+    /// Use only these camera ids; `None` = all.
+    pub cameras: Option<Vec<u32>>,
+    /// Cauchy scale of a corner residual (in σ of the whitened 8-vector's norm).
+    pub corner_cauchy: f64,
+    /// Rounds of (solve, re-estimate each camera's pixel noise from its residuals).
+    pub noise_rounds: usize,
+    pub max_iterations: usize,
+    /// Odometry noise per frame interval: σ = floor + fraction × distance (turned angle).
+    pub odometry_sigma_floor_m: f64,
+    pub odometry_sigma_per_m: f64,
+    pub gyro_sigma_floor_rad: f64,
+    pub gyro_sigma_per_rad: f64,
+    /// Prior σ of the wheel distance scale around 1.
+    pub wheel_scale_sigma: f64,
+    /// Print progress on stderr.
+    pub progress: bool,
+}
+
+impl MapOptions {
+    /// The defaults: 10 frames/s; 2 % slip on the wheel distance (plus 2 mm), gyro 1 % of the
+    /// turned angle (plus 1 mrad); wheel scale ± 5 %; Cauchy at 4σ. Sensor-class numbers, not
+    /// fitted to a dataset.
+    pub fn new(gauge: Gauge) -> Self {
+        Self {
+            gauge,
+            frame_spacing_s: 0.1,
+            cameras: None,
+            corner_cauchy: 4.0,
+            noise_rounds: 3,
+            max_iterations: 60,
+            odometry_sigma_floor_m: 0.002,
+            odometry_sigma_per_m: 0.02,
+            gyro_sigma_floor_rad: 0.001,
+            gyro_sigma_per_rad: 0.01,
+            wheel_scale_sigma: 0.05,
+            progress: false,
+        }
+    }
+}
+
+/// One placed tag.
+#[derive(Clone, Debug)]
+pub struct TagEstimate {
+    pub id: u32,
+    /// WPILib tag frame in field coordinates.
+    pub field_from_tag: Isometry3<f64>,
+    /// Covariance of (rotation vector in the tag frame [rad], position [m]).
+    pub covariance: Matrix6<f64>,
+    /// √(trace) of the position covariance (m) and of the rotation covariance (rad).
+    pub sigma_m: f64,
+    pub sigma_rad: f64,
+    pub observations: usize,
+    pub frames: usize,
+    /// Observations the robust loss kept at more than half weight.
+    pub inliers: usize,
+    /// Nominal mode: distance (m) and angle (rad) from the nominal pose, and whether that is
+    /// more than the threshold.
+    pub deviation: Option<(f64, f64, bool)>,
+}
+
+/// A tag that was seen but not placed, and why.
+#[derive(Clone, Debug)]
+pub struct Unplaced {
+    pub id: u32,
+    pub observations: usize,
+    pub reason: String,
+}
+
+/// A camera's share and its learned corner noise.
+#[derive(Clone, Debug)]
+pub struct CameraStats {
+    pub id: u32,
+    pub observations: usize,
+    /// Robust corner noise estimated from its residuals (px), and the share of its
+    /// observations the robust loss kept at more than half weight.
+    pub sigma_px: f64,
+    pub inlier_share: f64,
+}
+
+/// What the solver made.
+#[derive(Clone, Debug)]
+pub struct MapResult {
+    pub tags: Vec<TagEstimate>,
+    pub unplaced: Vec<Unplaced>,
+    /// Robot field pose at each frame (robot clock, s).
+    pub trajectory: Vec<(f64, Pose2)>,
+    pub cameras: Vec<CameraStats>,
+    pub wheel_scale: f64,
+    /// Observations not used: unknown camera, non-finite, outside the odometry, not solvable.
+    pub rejected: BTreeMap<String, usize>,
+    pub seconds: f64,
+}
+
+impl MapResult {
+    /// Median of the tags' position σ (m).
+    pub fn median_sigma_m(&self) -> Option<f64> {
+        let mut v: Vec<f64> = self.tags.iter().map(|t| t.sigma_m).collect();
+        phil_tools_common::stats::percentile(&mut v, 50.0)
+    }
+}
+
+/// An observation ready for the solver.
+struct Obs {
+    t_s: f64,
+    camera: usize,
+    tag: u32,
+    corners_px: [[f64; 2]; 4],
+    sigma_px: f64,
+    segment: usize,
+    /// The tag in the optical frame from this observation alone (IPPE, better solution).
+    optical_from_tag: Isometry3<f64>,
+    node: usize,
+}
+
+fn planar(p: &Pose2) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(p[0], p[1], 0.0),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), p[2]),
+    )
+}
+
+fn to_planar(iso: &Isometry3<f64>) -> Pose2 {
+    let m = iso.rotation.to_rotation_matrix();
+    let m = m.matrix();
+    [iso.translation.x, iso.translation.y, m[(1, 0)].atan2(m[(0, 0)])]
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    phil_tools_common::stats::percentile(v, 50.0).unwrap_or(0.0)
+}
+
+/// A robust central pose of many estimates: median position, and the rotation with the least
+/// summed angle to the others (a single flipped estimate cannot pull it).
+fn robust_mean(poses: &[Isometry3<f64>]) -> Isometry3<f64> {
+    let mut xs: Vec<f64> = poses.iter().map(|p| p.translation.x).collect();
+    let mut ys: Vec<f64> = poses.iter().map(|p| p.translation.y).collect();
+    let mut zs: Vec<f64> = poses.iter().map(|p| p.translation.z).collect();
+    let step = (poses.len() / 150).max(1);
+    let sample: Vec<&Isometry3<f64>> = poses.iter().step_by(step).collect();
+    let best = sample
+        .iter()
+        .min_by(|a, b| {
+            let cost = |p: &Isometry3<f64>| -> f64 {
+                sample
+                    .iter()
+                    .map(|q| p.rotation.angle_to(&q.rotation).min(0.5))
+                    .sum()
+            };
+            cost(a).total_cmp(&cost(b))
+        })
+        .map(|p| p.rotation)
+        .unwrap_or_else(UnitQuaternion::identity);
+    Isometry3::from_parts(
+        Translation3::new(median(&mut xs), median(&mut ys), median(&mut zs)),
+        best,
+    )
+}
+
+/// Builds the map.
+pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
+    let started = Instant::now();
+    if !(problem.tag_size_m.is_finite() && problem.tag_size_m > 0.0) {
+        bail!("tag size {} m is not a positive number", problem.tag_size_m);
+    }
+    if problem.cameras.is_empty() {
+        bail!("no cameras");
+    }
+    for cam in &problem.cameras {
+        cam.model
+            .validate()
+            .map_err(|e| anyhow::anyhow!("camera {} ({}): {e}", cam.id, cam.name))?;
+    }
+    if !(opts.frame_spacing_s.is_finite() && opts.frame_spacing_s > 0.0) {
+        bail!("frame spacing must be positive");
+    }
+    let odo = Odometry::new(problem)?;
+    let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
+    let mut reject = |why: &str| *rejected.entry(why.to_string()).or_default() += 1;
+    let plane = plane_corners(problem.tag_size_m);
+    let plane_from_tag = Isometry3::from_parts(Translation3::identity(), tag_from_plane().inverse());
+
+    // --- Observations: checked, located in the odometry, a first pose each.
+    let mut obs: Vec<Obs> = Vec::new();
+    for o in &problem.observations {
+        let Some(cam) = problem.cameras.get(o.camera) else {
+            reject("unknown camera");
+            continue;
+        };
+        if let Some(only) = &opts.cameras
+            && !only.contains(&cam.id)
+        {
+            continue;
+        }
+        let finite = o.t_s.is_finite()
+            && o.sigma_px.is_finite()
+            && o.sigma_px > 0.0
+            && o.corners_px.iter().flatten().all(|v| v.is_finite());
+        if !finite {
+            reject("non-finite values");
+            continue;
+        }
+        let Some(segment) = odo.segment(o.t_s) else {
+            reject("outside the odometry");
+            continue;
+        };
+        let mut norm = [[0.0; 2]; 4];
+        let mut ok = true;
+        for (n, px) in norm.iter_mut().zip(o.corners_px.iter()) {
+            match cam.model.undistort(*px) {
+                Some(u) => *n = u,
+                None => ok = false,
+            }
+        }
+        let Some([(best, _), _]) = ok.then(|| ippe::square_poses(&norm, &plane)).flatten() else {
+            reject("corners give no pose");
+            continue;
+        };
+        obs.push(Obs {
+            t_s: o.t_s,
+            camera: o.camera,
+            tag: o.tag_id,
+            corners_px: o.corners_px,
+            sigma_px: o.sigma_px,
+            segment,
+            optical_from_tag: best * plane_from_tag,
+            node: 0,
+        });
+    }
+    obs.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+
+    // --- Tags seen in a single frame cannot be placed (no parallax, and no second look to
+    // outvote a misread).
+    let mut unplaced: Vec<Unplaced> = Vec::new();
+    let mut frames_of: BTreeMap<u32, BTreeSet<(usize, u64)>> = BTreeMap::new();
+    for o in &obs {
+        frames_of
+            .entry(o.tag)
+            .or_default()
+            .insert((o.camera, o.t_s.to_bits()));
+    }
+    let count_of = |id: u32, obs: &[Obs]| obs.iter().filter(|o| o.tag == id).count();
+    let single: BTreeSet<u32> = frames_of
+        .iter()
+        .filter(|(_, f)| f.len() < 2)
+        .map(|(id, _)| *id)
+        .collect();
+    for &id in &single {
+        unplaced.push(Unplaced {
+            id,
+            observations: count_of(id, &obs),
+            reason: "seen in only one frame".into(),
+        });
+    }
+    obs.retain(|o| !single.contains(&o.tag));
+
+    // --- Frames: one robot pose per spacing interval with observations, plus the start.
+    let mut node_t: Vec<(f64, usize)> = Vec::new();
+    for o in &obs {
+        match node_t.last() {
+            Some(&(t, seg)) if seg == o.segment && o.t_s - t < opts.frame_spacing_s => {}
+            _ => node_t.push((o.t_s, o.segment)),
+        }
+    }
+    if let Gauge::Start { t_s, .. } = &opts.gauge {
+        let Some(seg) = odo.segment(*t_s) else {
+            bail!(
+                "the start time {t_s:.3} s is outside the wheel samples ({:.3}..{:.3} s)",
+                odo.start_s(),
+                odo.end_s()
+            );
+        };
+        node_t.push((*t_s, seg));
+    }
+    node_t.sort_by(|a, b| a.0.total_cmp(&b.0));
+    node_t.dedup_by(|a, b| a.0 == b.0);
+    for o in obs.iter_mut() {
+        // Nearest frame of the same segment.
+        let i = node_t.partition_point(|n| n.0 <= o.t_s);
+        let mut best: Option<(usize, f64)> = None;
+        for j in [i.wrapping_sub(1), i] {
+            if let Some(&(t, seg)) = node_t.get(j)
+                && seg == o.segment
+                && best.is_none_or(|b| (t - o.t_s).abs() < b.1)
+            {
+                best = Some((j, (t - o.t_s).abs()));
+            }
+        }
+        o.node = best.map(|b| b.0).unwrap_or(0);
+    }
+    let node_dr: Vec<Pose2> = node_t
+        .iter()
+        .map(|(t, _)| odo.at(*t).map(|a| a.0).unwrap_or([0.0; 3]))
+        .collect();
+    let offset_of = |o: &Obs| -> Pose2 {
+        odo.delta(node_t[o.node].0, o.t_s)
+            .map(|d| d.0)
+            .unwrap_or([0.0; 3])
+    };
+
+    // --- First guess, spreading out from the gauge: a segment's place from the tags it sees,
+    // a tag's from the segments that see it.
+    let mount = |cam: usize| problem.cameras[cam].robot_from_optical;
+    let mut seg_frame: HashMap<usize, Pose2> = HashMap::new();
+    let mut tag_init: BTreeMap<u32, Isometry3<f64>> = BTreeMap::new();
+    let mut anchored_tags: BTreeSet<u32> = BTreeSet::new();
+    match &opts.gauge {
+        Gauge::Start { t_s, pose } => {
+            let (dr, _, _) = odo.at(*t_s).expect("checked above");
+            let seg = odo.segment(*t_s).expect("checked above");
+            // node = frame ⊕ dr  ⇒  frame = pose ⊕ dr⁻¹
+            seg_frame.insert(seg, compose(pose, &between(&dr, &[0.0; 3])));
+        }
+        Gauge::PinTag { id, field_from_tag } => {
+            if !frames_of.contains_key(id) {
+                bail!("the pinned tag {id} is never seen");
+            }
+            if single.contains(id) {
+                bail!("the pinned tag {id} is seen in only one frame");
+            }
+            tag_init.insert(*id, *field_from_tag);
+            anchored_tags.insert(*id);
+        }
+        Gauge::Nominal { layout, .. } => {
+            for (id, pose) in layout {
+                if frames_of.contains_key(id) && !single.contains(id) {
+                    tag_init.insert(*id, *pose);
+                    anchored_tags.insert(*id);
+                }
+            }
+            if anchored_tags.is_empty() {
+                bail!("none of the nominal layout's tags is seen in two frames or more");
+            }
+        }
+    }
+    let segments: BTreeSet<usize> = obs.iter().map(|o| o.segment).collect();
+    let tags_seen: BTreeSet<u32> = obs.iter().map(|o| o.tag).collect();
+    loop {
+        let mut changed = false;
+        for &seg in &segments {
+            if seg_frame.contains_key(&seg) {
+                continue;
+            }
+            let mut cands: Vec<Pose2> = Vec::new();
+            for o in obs.iter().filter(|o| o.segment == seg) {
+                if let Some(tag) = tag_init.get(&o.tag) {
+                    let robot = tag * o.optical_from_tag.inverse() * mount(o.camera).inverse();
+                    let (dr, _, _) = odo.at(o.t_s).expect("located");
+                    cands.push(compose(&to_planar(&robot), &between(&dr, &[0.0; 3])));
+                }
+            }
+            if cands.len() >= 2 {
+                let mut x: Vec<f64> = cands.iter().map(|c| c[0]).collect();
+                let mut y: Vec<f64> = cands.iter().map(|c| c[1]).collect();
+                let (mut s, mut co): (Vec<f64>, Vec<f64>) =
+                    cands.iter().map(|c| c[2].sin_cos()).unzip();
+                let yaw = median(&mut s).atan2(median(&mut co));
+                seg_frame.insert(seg, [median(&mut x), median(&mut y), yaw]);
+                changed = true;
+            }
+        }
+        for &id in &tags_seen {
+            if tag_init.contains_key(&id) {
+                continue;
+            }
+            let poses: Vec<Isometry3<f64>> = obs
+                .iter()
+                .filter(|o| o.tag == id)
+                .filter_map(|o| {
+                    let frame = seg_frame.get(&o.segment)?;
+                    let (dr, _, _) = odo.at(o.t_s)?;
+                    Some(planar(&compose(frame, &dr)) * mount(o.camera) * o.optical_from_tag)
+                })
+                .collect();
+            if !poses.is_empty() {
+                tag_init.insert(id, robust_mean(&poses));
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    // What the spreading never reached is not linked to the gauge.
+    let lost: BTreeSet<u32> = tags_seen
+        .iter()
+        .filter(|id| !tag_init.contains_key(id))
+        .copied()
+        .collect();
+    if !lost.is_empty() {
+        let mut groups: BTreeMap<BTreeSet<usize>, Vec<u32>> = BTreeMap::new();
+        for &id in &lost {
+            let segs: BTreeSet<usize> = obs
+                .iter()
+                .filter(|o| o.tag == id)
+                .map(|o| o.segment)
+                .collect();
+            groups.entry(segs).or_default().push(id);
+        }
+        for (segs, ids) in &groups {
+            for &id in ids {
+                unplaced.push(Unplaced {
+                    id,
+                    observations: count_of(id, &obs),
+                    reason: format!(
+                        "not connected to the gauge: seen only in odometry segment(s) {segs:?} \
+                         (a stretch between wheel-log gaps > {:.1} s) together with tags {ids:?}, \
+                         none of which is linked to the {}",
+                        super::odometry::MAX_WHEEL_GAP_S,
+                        match opts.gauge {
+                            Gauge::Start { .. } => "start pose",
+                            Gauge::PinTag { .. } => "pinned tag",
+                            Gauge::Nominal { .. } => "nominal layout",
+                        }
+                    ),
+                });
+            }
+        }
+    }
+    obs.retain(|o| seg_frame.contains_key(&o.segment) && tag_init.contains_key(&o.tag));
+    unplaced.sort_by_key(|u| u.id);
+    if obs.is_empty() {
+        bail!(
+            "no tag can be placed ({} unplaced: {})",
+            unplaced.len(),
+            unplaced
+                .iter()
+                .map(|u| format!("{} {}", u.id, u.reason))
+                .collect::<Vec<_>>()
+                .join("; ")
+        );
+    }
+    let used_nodes: BTreeSet<usize> = obs.iter().map(|o| o.node).collect();
+    let mut node_init: Vec<Option<Pose2>> = vec![None; node_t.len()];
+    for (i, (_, seg)) in node_t.iter().enumerate() {
+        if let Some(frame) = seg_frame.get(seg) {
+            node_init[i] = Some(compose(frame, &node_dr[i]));
+        }
+    }
+    let start_node = match &opts.gauge {
+        Gauge::Start { t_s, .. } => node_t.iter().position(|n| n.0 == *t_s),
+        _ => None,
+    };
+    // The frames in the problem: those with observations, the start, and the frames between
+    // them in a segment (odometry links them in a chain).
+    let keep: Vec<bool> = (0..node_t.len())
+        .map(|i| node_init[i].is_some() && (used_nodes.contains(&i) || start_node == Some(i)))
+        .collect();
+
+    let tag_frames: BTreeMap<u32, TagFrame> =
+        tag_init.iter().map(|(id, p)| (*id, TagFrame::new(p))).collect();
+    let corners3: [Vector3<f64>; 4] = tag_corners(problem.tag_size_m).map(|p: Point3<f64>| p.coords);
+    let node_name = |i: usize| format!("n{i}");
+    let tag_name = |id: u32| format!("t{id}");
+
+    let mut values: HashMap<String, DVector<f64>> = HashMap::new();
+    for (i, k) in keep.iter().enumerate() {
+        if *k {
+            values.insert(node_name(i), DVector::from_row_slice(&node_init[i].unwrap()));
+        }
+    }
+    for id in tag_frames.keys() {
+        values.insert(tag_name(*id), DVector::zeros(6));
+    }
+    values.insert("s".into(), DVector::from_element(1, 1.0));
+    let mut sigma_scale = vec![1.0_f64; problem.cameras.len()];
+    let mut cam_stats: Vec<CameraStats> = Vec::new();
+    let rounds = opts.noise_rounds.max(1);
+    let mut final_problem = None;
+    for round in 0..rounds {
+        if opts.progress {
+            eprintln!(
+                "phil-map: round {}/{rounds}: {} frames, {} tags, {} observations{}",
+                round + 1,
+                keep.iter().filter(|k| **k).count(),
+                tag_frames.len(),
+                obs.len(),
+                if round == 0 {
+                    String::new()
+                } else {
+                    format!(
+                        ", corner noise {}",
+                        cam_stats
+                            .iter()
+                            .map(|c| format!("camera {} {:.2} px", c.id, c.sigma_px))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                }
+            );
+        }
+        let mut p = Problem::new();
+        let mut corner_factors: Vec<(usize, CornerFactor)> = Vec::new();
+        for o in &obs {
+            let cam = &problem.cameras[o.camera];
+            let m = cam.robot_from_optical;
+            let f = CornerFactor {
+                offset: offset_of(o),
+                r_robot_optical: m.rotation.to_rotation_matrix().into_inner(),
+                t_robot_optical: m.translation.vector,
+                tag: tag_frames[&o.tag],
+                corners: corners3,
+                measured_px: o.corners_px,
+                model: cam.model,
+                inv_sigma_px: 1.0 / (o.sigma_px * sigma_scale[o.camera]).max(0.05),
+            };
+            p.add_residual_block(
+                8,
+                &[&node_name(o.node), &tag_name(o.tag)],
+                Box::new(f.clone()),
+                Some(Box::new(CauchyLoss::new(opts.corner_cauchy))),
+            );
+            corner_factors.push((o.node, f));
+        }
+        let mut prev: Option<usize> = None;
+        for i in 0..node_t.len() {
+            if !keep[i] {
+                continue;
+            }
+            if let Some(j) = prev
+                && node_t[j].1 == node_t[i].1
+                && let Some((d, path, turn)) = odo.delta(node_t[j].0, node_t[i].0)
+            {
+                p.add_residual_block(
+                    3,
+                    &[&node_name(j), &node_name(i), "s"],
+                    Box::new(OdometryFactor {
+                        delta: d,
+                        sigma_xy_m: opts.odometry_sigma_floor_m + opts.odometry_sigma_per_m * path,
+                        sigma_yaw_rad: if problem.heading.len() >= 2 {
+                            opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn
+                        } else {
+                            // Wheel-difference heading: slip and track error, several times worse.
+                            5.0 * (opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn)
+                        },
+                    }),
+                    None,
+                );
+            }
+            prev = Some(i);
+        }
+        p.add_residual_block(
+            1,
+            &["s"],
+            Box::new(PriorFactor {
+                mean: vec![1.0],
+                sigma: vec![opts.wheel_scale_sigma],
+            }),
+            None,
+        );
+        match &opts.gauge {
+            Gauge::Start { .. } => {
+                let s = start_node.expect("the start is a frame");
+                for k in 0..3 {
+                    p.fix_variable(&node_name(s), k);
+                }
+            }
+            Gauge::PinTag { id, .. } => {
+                for k in 0..6 {
+                    p.fix_variable(&tag_name(*id), k);
+                }
+            }
+            Gauge::Nominal {
+                sigma_m, sigma_rad, ..
+            } => {
+                for id in &anchored_tags {
+                    p.add_residual_block(
+                        6,
+                        &[&tag_name(*id)],
+                        Box::new(PriorFactor {
+                            mean: vec![0.0; 6],
+                            sigma: vec![*sigma_rad, *sigma_rad, *sigma_rad, *sigma_m, *sigma_m, *sigma_m],
+                        }),
+                        // A moved tag must be free to leave: the prior's pull is bounded.
+                        Some(Box::new(CauchyLoss::new(1.5))),
+                    );
+                }
+            }
+        }
+        let lm = LevenbergMarquardtOptimizer::default();
+        let solved = lm
+            .optimize(
+                &p,
+                &values,
+                Some(OptimizerOptions {
+                    max_iteration: opts.max_iterations,
+                    ..Default::default()
+                }),
+            )
+            .ok_or_else(|| anyhow::anyhow!("the solver failed (no solution)"))?;
+        values = solved;
+        // Each camera's corner noise from its residuals: the median absolute pixel error is
+        // robust to the misreads and flips the loss is there for.
+        cam_stats.clear();
+        for (ci, cam) in problem.cameras.iter().enumerate() {
+            let mut errs: Vec<f64> = Vec::new();
+            let mut n = 0usize;
+            let mut inl = 0usize;
+            for ((node, f), o) in corner_factors.iter().zip(obs.iter()) {
+                if o.camera != ci {
+                    continue;
+                }
+                let e = f.pixel_errors(&values[&node_name(*node)], &values[&tag_name(o.tag)]);
+                let s2: f64 = e.iter().map(|v| (v * f.inv_sigma_px).powi(2)).sum();
+                n += 1;
+                inl += usize::from(s2 < opts.corner_cauchy.powi(2));
+                errs.extend(e.iter().map(|v| v.abs() / o.sigma_px));
+            }
+            if n == 0 {
+                continue;
+            }
+            let k = 1.4826 * median(&mut errs);
+            if k.is_finite() && k > 0.0 {
+                sigma_scale[ci] = k;
+            }
+            cam_stats.push(CameraStats {
+                id: cam.id,
+                observations: n,
+                sigma_px: k,
+                inlier_share: inl as f64 / n as f64,
+            });
+        }
+        final_problem = Some((p, corner_factors));
+    }
+    let (p, corner_factors) = final_problem.expect("at least one round");
+
+    // --- Covariance of every tag: the tag blocks of (JᵀJ)⁻¹ at the solution, with the
+    // robust weights as they ended.
+    let cov = tag_covariances(&p, &values, &tag_frames, &tag_name)?;
+    let mut tags: Vec<TagEstimate> = Vec::new();
+    for (id, frame) in &tag_frames {
+        let pose = frame.pose(&values[&tag_name(*id)]);
+        let covariance = cov.get(id).copied().unwrap_or_else(Matrix6::zeros);
+        let mut n = 0;
+        let mut inl = 0;
+        for ((node, f), o) in corner_factors.iter().zip(obs.iter()) {
+            if o.tag != *id {
+                continue;
+            }
+            n += 1;
+            let e = f.pixel_errors(&values[&node_name(*node)], &values[&tag_name(o.tag)]);
+            let s2: f64 = e.iter().map(|v| (v * f.inv_sigma_px).powi(2)).sum();
+            inl += usize::from(s2 < opts.corner_cauchy.powi(2));
+        }
+        let deviation = match &opts.gauge {
+            Gauge::Nominal {
+                layout,
+                threshold_m,
+                threshold_rad,
+                ..
+            } => layout.get(id).map(|nom| {
+                let d = (pose.translation.vector - nom.translation.vector).norm();
+                let a = pose.rotation.angle_to(&nom.rotation);
+                (d, a, d > *threshold_m || a > *threshold_rad)
+            }),
+            _ => None,
+        };
+        tags.push(TagEstimate {
+            id: *id,
+            field_from_tag: pose,
+            covariance,
+            sigma_m: (covariance[(3, 3)] + covariance[(4, 4)] + covariance[(5, 5)]).max(0.0).sqrt(),
+            sigma_rad: (covariance[(0, 0)] + covariance[(1, 1)] + covariance[(2, 2)]).max(0.0).sqrt(),
+            observations: n,
+            frames: frames_of.get(id).map(|f| f.len()).unwrap_or(0),
+            inliers: inl,
+            deviation,
+        });
+    }
+    let trajectory: Vec<(f64, Pose2)> = (0..node_t.len())
+        .filter(|i| keep[*i])
+        .map(|i| {
+            let v = &values[&node_name(i)];
+            (node_t[i].0, [v[0], v[1], wrap(v[2])])
+        })
+        .collect();
+    Ok(MapResult {
+        tags,
+        unplaced,
+        trajectory,
+        cameras: cam_stats,
+        wheel_scale: values["s"][0],
+        rejected,
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The 6×6 marginal covariance of each tag variable: columns of (JᵀJ)⁻¹ by one sparse
+/// Cholesky factorisation and a solve per tag column.
+fn tag_covariances(
+    p: &Problem,
+    values: &HashMap<String, DVector<f64>>,
+    tags: &BTreeMap<u32, TagFrame>,
+    tag_name: &dyn Fn(u32) -> String,
+) -> Result<BTreeMap<u32, Matrix6<f64>>> {
+    let blocks = p.initialize_parameter_blocks(values);
+    let cols = p.get_variable_name_to_col_idx_dict(&blocks);
+    let dim: usize = blocks
+        .iter()
+        .filter(|(k, _)| cols.contains_key(*k))
+        .map(|(_, b)| b.tangent_size() - b.fixed_variables.len())
+        .sum();
+    let sym = p.build_symbolic_structure(&blocks, dim, &cols);
+    let (_, jac) = p.compute_residual_and_jacobian(&blocks, &cols, &sym);
+    let jtj = jac
+        .as_ref()
+        .transpose()
+        .to_col_major()
+        .map_err(|e| anyhow::anyhow!("covariance: {e:?}"))?
+        * jac.as_ref();
+    let mut out = BTreeMap::new();
+    let free: Vec<(u32, usize)> = tags
+        .keys()
+        .filter_map(|id| {
+            let name = tag_name(*id);
+            let b = blocks.get(&name)?;
+            (b.fixed_variables.is_empty()).then(|| cols.get(&name).map(|c| (*id, *c)))?
+        })
+        .collect();
+    if free.is_empty() {
+        return Ok(out);
+    }
+    let mut rhs = faer::Mat::<f64>::zeros(dim, 6 * free.len());
+    for (k, (_, c)) in free.iter().enumerate() {
+        for j in 0..6 {
+            rhs[(c + j, 6 * k + j)] = 1.0;
+        }
+    }
+    let mut solver = tiny_solver::SparseCholeskySolver::new();
+    let x = solver
+        .solve_jtj(&rhs, &jtj)
+        .ok_or_else(|| anyhow::anyhow!("covariance: the information matrix is singular"))?;
+    for (k, (id, c)) in free.iter().enumerate() {
+        let m = Matrix6::from_fn(|r, q| x[(c + r, 6 * k + q)]);
+        out.insert(*id, (m + m.transpose()) * 0.5);
+    }
+    Ok(out)
+}
