@@ -1,26 +1,32 @@
 //! A phil-eval-v1 trial directory as a [`MapProblem`]: wheels, the navX heading, the camera
 //! mounts from meta.json, and `tags.csv`'s single-tag poses turned into corner observations.
 //!
-//! `tags.csv` has poses, not corners. Each pose is reprojected into the four corners a pinhole
-//! camera with that stream's focal length would have seen, and those corners are the
-//! observation. That is the pose with its right covariance: the corners' pixel noise makes the
-//! range uncertain and the bearing sharp, and a flipped pose (the single-tag ambiguity) lands on
-//! nearly the same corners, so it costs nothing instead of dragging the tag's orientation.
+//! `tags.csv` has poses, not corners, so each row is a [`Measurement::TagPose`]: range, bearing
+//! and orientation, each with its own noise, which the solver learns per camera. Reprojecting
+//! the poses into pseudo-corners was tried and is wrong for these data: corner noise makes the
+//! bearing sharp and the range loose, while these poses (computed with a calibration that does
+//! not match the video) have good ranges (±1.5 % for the PS3 Eye against the truth) and poor
+//! bearings (±1.4°); weighting them as corners made a map 10 cm off instead of 3.
 
 use std::path::Path;
 
 use anyhow::{Result, bail};
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
-use phil_camera_model::geometry::tag_corners;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use phil_camera_model::model::{CameraModel, Distortion};
 use phil_eval::dataset::Trial;
 
 use super::odometry::Pose2;
-use super::problem::{HeadingSample, MapCamera, MapProblem, Observation, WheelSample};
+use super::problem::{
+    HeadingSample, MapCamera, MapProblem, Measurement, Observation, PoseSigma, WheelSample,
+};
 
-/// Corner noise of a reprojected `tags.csv` pose before the solver learns each camera's own
-/// (px): a sub-pixel detector on a 640×480 webcam.
-pub const POSE_CORNER_SIGMA_PX: f64 = 1.0;
+/// Noise of a `tags.csv` pose before the solver learns each camera's own: generic single-tag
+/// numbers for a 640×480 webcam (range 2 %, bearing 0.5°, orientation 5°), not fitted.
+pub const POSE_SIGMA: PoseSigma = PoseSigma {
+    range_rel: 0.02,
+    bearing_rad: 0.0087,
+    rotation_rad: 0.087,
+};
 
 /// `R_aruco_wpi`: columns = the WPILib tag axes in ArUco marker coordinates (datasets/README.md).
 pub fn aruco_from_wpilib() -> Matrix3<f64> {
@@ -112,7 +118,6 @@ pub fn from_trial(trial: Trial) -> Result<TrialProblem> {
             },
         })
         .collect();
-    let corners = tag_corners(tag_size_m);
     let m = aruco_from_wpilib();
     let mut observations = Vec::with_capacity(trial.tags.len());
     let mut skipped_rows = 0;
@@ -121,19 +126,9 @@ pub fn from_trial(trial: Trial) -> Result<TrialProblem> {
             skipped_rows += 1;
             continue;
         };
-        let r_cam_aruco = Rotation3::new(Vector3::from(row.r_cam_tag)).into_inner();
-        let r_cam_wpi = r_cam_aruco * m;
+        let r_cam_wpi = Rotation3::new(Vector3::from(row.r_cam_tag)).into_inner() * m;
         let t = Vector3::from(row.t_cam_tag_m);
-        let mut px = [[0.0; 2]; 4];
-        let mut ok = true;
-        for (k, c) in corners.iter().enumerate() {
-            let p: Point3<f64> = Point3::from(r_cam_wpi * c.coords + t);
-            match cameras[ci].model.project(&p.coords) {
-                Some(uv) => px[k] = uv,
-                None => ok = false,
-            }
-        }
-        if !ok || !px.iter().flatten().all(|v| v.is_finite()) {
+        if !(t.z > 1e-3 && r_cam_wpi.iter().all(|v| v.is_finite())) {
             skipped_rows += 1;
             continue;
         }
@@ -141,8 +136,15 @@ pub fn from_trial(trial: Trial) -> Result<TrialProblem> {
             t_s: row.t_s,
             camera: ci,
             tag_id: row.id,
-            corners_px: px,
-            sigma_px: POSE_CORNER_SIGMA_PX,
+            measurement: Measurement::TagPose {
+                optical_from_tag: Isometry3::from_parts(
+                    Translation3::from(t),
+                    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                        r_cam_wpi,
+                    )),
+                ),
+                sigma: POSE_SIGMA,
+            },
         });
     }
     let problem = MapProblem {

@@ -115,8 +115,9 @@ impl TagFrame {
     }
 }
 
-/// A tag's four corners seen in one image. Variables: the frame's robot pose (x, y, yaw) and
-/// the tag (see [`TagFrame`]).
+/// A tag's four corners seen in one image. Variables: the frame's robot pose (x, y, yaw), the
+/// tag (see [`TagFrame`]) and the camera's focal-length scales (κx, κy: fx·κx, fy·κy), which
+/// let a calibration that does not match the images be corrected by the gyro and the wheels.
 #[derive(Clone, Debug)]
 pub struct CornerFactor {
     /// Dead-reckoned motion from the frame's node to the capture time.
@@ -133,12 +134,25 @@ pub struct CornerFactor {
 
 impl CornerFactor {
     /// Unwhitened pixel residuals (predicted − measured), for the noise estimates.
-    pub fn pixel_errors(&self, node: &DVector<f64>, tag: &DVector<f64>) -> [f64; 8] {
-        let r = self.eval(node, tag, 1.0);
+    pub fn pixel_errors(
+        &self,
+        node: &DVector<f64>,
+        tag: &DVector<f64>,
+        focal: &DVector<f64>,
+    ) -> [f64; 8] {
+        let r = self.eval(node, tag, focal, 1.0);
         std::array::from_fn(|i| r[i])
     }
 
-    fn eval<T: RealField>(&self, node: &DVector<T>, tag: &DVector<T>, w: f64) -> DVector<T> {
+    fn eval<T: RealField>(
+        &self,
+        node: &DVector<T>,
+        tag: &DVector<T>,
+        focal: &DVector<T>,
+        w: f64,
+    ) -> DVector<T> {
+        let fx = focal[0].clone() * c(self.model.fx_px);
+        let fy = focal[1].clone() * c(self.model.fy_px);
         let yaw = node[2].clone();
         let (s, co) = (yaw.clone().sin(), yaw.clone().cos());
         let (ox, oy) = (c::<T>(self.offset[0]), c::<T>(self.offset[1]));
@@ -161,8 +175,8 @@ impl CornerFactor {
                 p.x.clone() / z.clone(),
                 p.y.clone() / z,
             );
-            let u = xd * c(self.model.fx_px) + c(self.model.cx_px);
-            let v = yd * c(self.model.fy_px) + c(self.model.cy_px);
+            let u = xd * fx.clone() + c(self.model.cx_px);
+            let v = yd * fy.clone() + c(self.model.cy_px);
             out[2 * k] = (u - c(self.measured_px[k][0])) * c(w);
             out[2 * k + 1] = (v - c(self.measured_px[k][1])) * c(w);
         }
@@ -172,7 +186,105 @@ impl CornerFactor {
 
 impl<T: RealField> Factor<T> for CornerFactor {
     fn residual_func(&self, params: &[DVector<T>]) -> DVector<T> {
-        self.eval(&params[0], &params[1], self.inv_sigma_px)
+        self.eval(&params[0], &params[1], &params[2], self.inv_sigma_px)
+    }
+}
+
+/// Which half of a single-tag pose a [`PoseFactor`] scores: they get separate robust losses, so
+/// a flipped orientation does not throw away a good position.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PosePart {
+    /// Range (relative) and the two bearing angles of the tag centre.
+    Position,
+    /// The tag's orientation in the camera frame.
+    Rotation,
+}
+
+/// A single-tag pose (tag in the optical frame). Variables: as [`CornerFactor`]; the focal
+/// scales compress or stretch the measured bearings (x/z by κx, y/z by κy), as a calibration
+/// with the wrong focal length does to a pose; the third component scales the ranges (a pose
+/// computed for the wrong marker size or focal length has all its ranges scaled).
+#[derive(Clone, Debug)]
+pub struct PoseFactor {
+    pub offset: Pose2,
+    pub r_robot_optical: Matrix3<f64>,
+    pub t_robot_optical: Vector3<f64>,
+    pub tag: TagFrame,
+    pub part: PosePart,
+    /// Measured tag centre (optical frame, m), its unit direction's two perpendiculars, and
+    /// the measured rotation (tag → optical).
+    pub t_meas: Vector3<f64>,
+    pub e1: Vector3<f64>,
+    pub e2: Vector3<f64>,
+    pub r_meas: Matrix3<f64>,
+    /// 1σ of (relative range, bearing) or of the rotation.
+    pub sigma: [f64; 2],
+}
+
+impl PoseFactor {
+    /// Unwhitened residuals: (relative range, bearing 1, bearing 2) or the rotation vector.
+    pub fn raw(&self, node: &DVector<f64>, tag: &DVector<f64>, focal: &DVector<f64>) -> [f64; 3] {
+        let r = self.eval(node, tag, focal, [1.0, 1.0]);
+        [r[0], r[1], r[2]]
+    }
+
+    fn eval<T: RealField>(
+        &self,
+        node: &DVector<T>,
+        tag: &DVector<T>,
+        focal: &DVector<T>,
+        w: [f64; 2],
+    ) -> DVector<T> {
+        let yaw = node[2].clone();
+        let (s, co) = (yaw.clone().sin(), yaw.clone().cos());
+        let (ox, oy) = (c::<T>(self.offset[0]), c::<T>(self.offset[1]));
+        let rx = node[0].clone() + co.clone() * ox.clone() - s.clone() * oy.clone();
+        let ry = node[1].clone() + s * ox + co * oy;
+        let r_field_robot = rot_z(yaw + c(self.offset[2]));
+        let r_field_optical = r_field_robot.clone() * self.r_robot_optical.map(c::<T>);
+        let t_field_optical = r_field_robot * self.t_robot_optical.map(c::<T>)
+            + Vector3::new(rx, ry, T::zero());
+        let r_optical_field = r_field_optical.transpose();
+        let (r_tag, t_tag) = self.tag.apply(tag);
+        match self.part {
+            PosePart::Position => {
+                let p = r_optical_field * (t_tag - t_field_optical);
+                let range = p.dot(&p).sqrt();
+                let m = self.t_meas.norm();
+                let q = Vector3::new(
+                    p.x.clone() * focal[0].clone(),
+                    p.y.clone() * focal[1].clone(),
+                    p.z.clone(),
+                );
+                let u = q.clone() / q.dot(&q).sqrt();
+                DVector::from_vec(vec![
+                    (range * focal[2].clone() - c(m)) * c(w[0] / m),
+                    u.dot(&self.e1.map(c::<T>)) * c(w[1]),
+                    u.dot(&self.e2.map(c::<T>)) * c(w[1]),
+                ])
+            }
+            PosePart::Rotation => {
+                let r_pred = r_optical_field * r_tag;
+                let e = self.r_meas.transpose().map(c::<T>) * r_pred;
+                let k = c::<T>(0.5 * w[0]);
+                DVector::from_vec(vec![
+                    (e[(2, 1)].clone() - e[(1, 2)].clone()) * k.clone(),
+                    (e[(0, 2)].clone() - e[(2, 0)].clone()) * k.clone(),
+                    (e[(1, 0)].clone() - e[(0, 1)].clone()) * k,
+                ])
+            }
+        }
+    }
+}
+
+impl<T: RealField> Factor<T> for PoseFactor {
+    fn residual_func(&self, params: &[DVector<T>]) -> DVector<T> {
+        self.eval(
+            &params[0],
+            &params[1],
+            &params[2],
+            [1.0 / self.sigma[0], 1.0 / self.sigma[1]],
+        )
     }
 }
 
@@ -238,5 +350,66 @@ mod tests {
         let (a, b) = distort(&d, 0.3, -0.2);
         let (x, y) = d.apply(0.3, -0.2);
         assert!((a - x).abs() < 1e-15 && (b - y).abs() < 1e-15);
+    }
+}
+
+#[cfg(test)]
+mod corner_tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+    use phil_camera_model::geometry::{Mount, isometry_from_pose2d, tag_corners};
+    use phil_camera_model::model::CameraModel;
+
+    /// The residual is zero at the truth: the factor projects exactly as the camera model and
+    /// the mount do.
+    #[test]
+    fn corner_residual_vanishes_at_the_truth() {
+        let model = CameraModel {
+            width_px: 1280,
+            height_px: 800,
+            fx_px: 900.0,
+            fy_px: 905.0,
+            cx_px: 641.0,
+            cy_px: 398.0,
+            distortion: Distortion::from_opencv(&[-0.2, 0.05, 0.001, -0.001, 0.0]).unwrap(),
+        };
+        let mount = Mount::new([0.25, -0.1, 0.4], [0.02, -0.15, 0.3]);
+        let robot = phil_wire::Pose2d::new(1.0, 2.0, 0.7);
+        let node = [0.9, 1.95, 0.65];
+        // offset from node to the robot at capture time
+        let offset = crate::odometry::between(&node, &[robot.x_m, robot.y_m, robot.yaw_rad]);
+        let field_from_optical = mount.field_from_optical(&isometry_from_pose2d(&robot));
+        // A tag 3 m ahead of the camera, facing back at it, tilted.
+        let tag_pos = field_from_optical * nalgebra::Point3::new(0.3, 0.1, 3.0);
+        let tag = Isometry3::from_parts(
+            Translation3::from(tag_pos.coords),
+            UnitQuaternion::from_euler_angles(0.1, -0.3, 0.7 + 0.3 + std::f64::consts::PI),
+        );
+        let size = 0.165;
+        let corners = tag_corners(size);
+        let px: Vec<[f64; 2]> = corners
+            .iter()
+            .map(|c| {
+                model
+                    .project(&(field_from_optical.inverse() * (tag * c)).coords)
+                    .unwrap()
+            })
+            .collect();
+        let f = CornerFactor {
+            offset,
+            r_robot_optical: mount.robot_from_optical().rotation.to_rotation_matrix().into_inner(),
+            t_robot_optical: mount.robot_from_optical().translation.vector,
+            tag: TagFrame::new(&tag),
+            corners: corners.map(|c| c.coords),
+            measured_px: [px[0], px[1], px[2], px[3]],
+            model,
+            inv_sigma_px: 1.0,
+        };
+        let e = f.pixel_errors(
+            &DVector::from_row_slice(&node),
+            &DVector::zeros(6),
+            &DVector::from_element(2, 1.0),
+        );
+        assert!(e.iter().all(|v| v.abs() < 1e-9), "{e:?}");
     }
 }

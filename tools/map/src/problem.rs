@@ -33,9 +33,36 @@ pub struct MapCamera {
     pub model: CameraModel,
 }
 
-/// One tag seen in one image: its four corners in the raw (distorted) image, OpenCV pixel
-/// convention, order bottom-left, bottom-right, top-right, top-left seen from the tag's front
-/// ([`phil_camera_model::geometry::tag_corners`]).
+/// What a camera reported about one tag in one image.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Measurement {
+    /// The tag's four corners in the raw (distorted) image, OpenCV pixel convention, order
+    /// bottom-left, bottom-right, top-right, top-left seen from the tag's front
+    /// ([`phil_camera_model::geometry::tag_corners`]), with their noise (px, 1σ).
+    Corners {
+        corners_px: [[f64; 2]; 4],
+        sigma_px: f64,
+    },
+    /// Only a single-tag pose (a source without corners): the WPILib tag frame in the camera's
+    /// optical frame, with its noise as range (relative), bearing and orientation σ.
+    TagPose {
+        optical_from_tag: Isometry3<f64>,
+        sigma: PoseSigma,
+    },
+}
+
+/// Noise of a single-tag pose, 1σ. The solver scales each part per camera from the residuals.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoseSigma {
+    /// Range error as a fraction of the range.
+    pub range_rel: f64,
+    /// Direction of the tag centre (rad).
+    pub bearing_rad: f64,
+    /// The tag's orientation (rad).
+    pub rotation_rad: f64,
+}
+
+/// One tag seen in one image.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Observation {
     /// Image capture time on the robot clock (s).
@@ -43,9 +70,7 @@ pub struct Observation {
     /// Index into [`MapProblem::cameras`].
     pub camera: usize,
     pub tag_id: u32,
-    pub corners_px: [[f64; 2]; 4],
-    /// Corner noise of this observation (px, 1σ), before the per-camera scale the solver learns.
-    pub sigma_px: f64,
+    pub measurement: Measurement,
 }
 
 /// Everything the map is built from.

@@ -13,9 +13,9 @@ use tiny_solver::optimizer::Optimizer;
 use tiny_solver::sparse::SparseLinearSolver;
 use tiny_solver::{LevenbergMarquardtOptimizer, OptimizerOptions, Problem};
 
-use super::factors::{CornerFactor, OdometryFactor, PriorFactor, TagFrame};
+use super::factors::{CornerFactor, OdometryFactor, PoseFactor, PosePart, PriorFactor, TagFrame};
 use super::odometry::{Odometry, Pose2, between, compose, wrap};
-use super::problem::MapProblem;
+use super::problem::{MapProblem, Measurement};
 
 /// Who fixes the map's frame (the gauge: the data alone fix it only up to a rigid motion).
 #[derive(Clone, Debug)]
@@ -48,8 +48,10 @@ pub struct MapOptions {
     pub frame_spacing_s: f64,
     /// Use only these camera ids; `None` = all.
     pub cameras: Option<Vec<u32>>,
-    /// Cauchy scale of a corner residual (in σ of the whitened 8-vector's norm).
+    /// Cauchy scale of a corner residual (in σ of the whitened 8-vector's norm) and of a
+    /// single-tag pose's position or orientation (3-vectors).
     pub corner_cauchy: f64,
+    pub pose_cauchy: f64,
     /// Rounds of (solve, re-estimate each camera's pixel noise from its residuals).
     pub noise_rounds: usize,
     pub max_iterations: usize,
@@ -60,13 +62,17 @@ pub struct MapOptions {
     pub gyro_sigma_per_rad: f64,
     /// Prior σ of the wheel distance scale around 1.
     pub wheel_scale_sigma: f64,
+    /// Refine each camera's focal lengths (a scale on fx and on fy, prior 1 ± this σ); `None`
+    /// keeps the calibration as given.
+    pub focal_scale_sigma: Option<f64>,
     /// Print progress on stderr.
     pub progress: bool,
 }
 
 impl MapOptions {
     /// The defaults: 10 frames/s; 2 % slip on the wheel distance (plus 2 mm), gyro 1 % of the
-    /// turned angle (plus 1 mrad); wheel scale ± 5 %; Cauchy at 4σ. Sensor-class numbers, not
+    /// turned angle (plus 1 mrad); wheel scale ± 5 %; focal lengths refined, ± 10 %; Cauchy at
+    /// 4σ. Sensor-class numbers, not
     /// fitted to a dataset.
     pub fn new(gauge: Gauge) -> Self {
         Self {
@@ -74,13 +80,15 @@ impl MapOptions {
             frame_spacing_s: 0.1,
             cameras: None,
             corner_cauchy: 4.0,
+            pose_cauchy: 3.0,
             noise_rounds: 3,
             max_iterations: 60,
-            odometry_sigma_floor_m: 0.002,
+            odometry_sigma_floor_m: 0.0005,
             odometry_sigma_per_m: 0.02,
-            gyro_sigma_floor_rad: 0.001,
+            gyro_sigma_floor_rad: 0.0005,
             gyro_sigma_per_rad: 0.01,
             wheel_scale_sigma: 0.05,
+            focal_scale_sigma: Some(0.1),
             progress: false,
         }
     }
@@ -119,10 +127,15 @@ pub struct Unplaced {
 pub struct CameraStats {
     pub id: u32,
     pub observations: usize,
-    /// Robust corner noise estimated from its residuals (px), and the share of its
-    /// observations the robust loss kept at more than half weight.
-    pub sigma_px: f64,
+    /// Robust noise learned from its residuals: corners (px), or for single-tag poses
+    /// (relative range, bearing rad, orientation rad); and the share of its observations the
+    /// robust loss kept at more than half weight.
+    pub sigma_px: Option<f64>,
+    pub pose_sigma: Option<[f64; 3]>,
     pub inlier_share: f64,
+    /// The solved focal-length scales (fx, fy) and range scale (single-tag poses); 1 when not
+    /// refined.
+    pub focal_scale: [f64; 3],
 }
 
 /// What the solver made.
@@ -147,13 +160,37 @@ impl MapResult {
     }
 }
 
+/// The factor(s) of one observation.
+enum Built {
+    Corner(CornerFactor),
+    /// Position and orientation halves.
+    Pose(PoseFactor, PoseFactor),
+}
+
+fn noise_text(stats: &[CameraStats]) -> String {
+    stats
+        .iter()
+        .map(|c| match (c.sigma_px, c.pose_sigma) {
+            (Some(px), _) => format!("camera {} {px:.2} px", c.id),
+            (None, Some(p)) => format!(
+                "camera {} range {:.1} %, bearing {:.2}°, orientation {:.1}°",
+                c.id,
+                100.0 * p[0],
+                p[1].to_degrees(),
+                p[2].to_degrees()
+            ),
+            _ => format!("camera {}", c.id),
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 /// An observation ready for the solver.
 struct Obs {
     t_s: f64,
     camera: usize,
     tag: u32,
-    corners_px: [[f64; 2]; 4],
-    sigma_px: f64,
+    meas: Measurement,
     segment: usize,
     /// The tag in the optical frame from this observation alone (IPPE, better solution).
     optical_from_tag: Isometry3<f64>,
@@ -239,10 +276,25 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         {
             continue;
         }
+        let pos = |v: f64| v.is_finite() && v > 0.0;
         let finite = o.t_s.is_finite()
-            && o.sigma_px.is_finite()
-            && o.sigma_px > 0.0
-            && o.corners_px.iter().flatten().all(|v| v.is_finite());
+            && match &o.measurement {
+                Measurement::Corners {
+                    corners_px,
+                    sigma_px,
+                } => pos(*sigma_px) && corners_px.iter().flatten().all(|v| v.is_finite()),
+                Measurement::TagPose {
+                    optical_from_tag,
+                    sigma,
+                } => {
+                    pos(sigma.range_rel)
+                        && pos(sigma.bearing_rad)
+                        && pos(sigma.rotation_rad)
+                        && optical_from_tag.translation.vector.iter().all(|v| v.is_finite())
+                        && optical_from_tag.rotation.coords.iter().all(|v| v.is_finite())
+                        && optical_from_tag.translation.z > 1e-3
+                }
+            };
         if !finite {
             reject("non-finite values");
             continue;
@@ -251,26 +303,34 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             reject("outside the odometry");
             continue;
         };
-        let mut norm = [[0.0; 2]; 4];
-        let mut ok = true;
-        for (n, px) in norm.iter_mut().zip(o.corners_px.iter()) {
-            match cam.model.undistort(*px) {
-                Some(u) => *n = u,
-                None => ok = false,
+        let optical_from_tag = match &o.measurement {
+            Measurement::TagPose {
+                optical_from_tag, ..
+            } => *optical_from_tag,
+            Measurement::Corners { corners_px, .. } => {
+                let mut norm = [[0.0; 2]; 4];
+                let mut ok = true;
+                for (n, px) in norm.iter_mut().zip(corners_px.iter()) {
+                    match cam.model.undistort(*px) {
+                        Some(u) => *n = u,
+                        None => ok = false,
+                    }
+                }
+                let Some([(best, _), _]) = ok.then(|| ippe::square_poses(&norm, &plane)).flatten()
+                else {
+                    reject("corners give no pose");
+                    continue;
+                };
+                best * plane_from_tag
             }
-        }
-        let Some([(best, _), _]) = ok.then(|| ippe::square_poses(&norm, &plane)).flatten() else {
-            reject("corners give no pose");
-            continue;
         };
         obs.push(Obs {
             t_s: o.t_s,
             camera: o.camera,
             tag: o.tag_id,
-            corners_px: o.corners_px,
-            sigma_px: o.sigma_px,
+            meas: o.measurement,
             segment,
-            optical_from_tag: best * plane_from_tag,
+            optical_from_tag,
             node: 0,
         });
     }
@@ -500,6 +560,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let node_name = |i: usize| format!("n{i}");
     let tag_name = |id: u32| format!("t{id}");
 
+    let focal_name = |ci: usize| format!("k{ci}");
     let mut values: HashMap<String, DVector<f64>> = HashMap::new();
     for (i, k) in keep.iter().enumerate() {
         if *k {
@@ -510,10 +571,282 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         values.insert(tag_name(*id), DVector::zeros(6));
     }
     values.insert("s".into(), DVector::from_element(1, 1.0));
-    let mut sigma_scale = vec![1.0_f64; problem.cameras.len()];
+    let cams_used: BTreeSet<usize> = obs.iter().map(|o| o.camera).collect();
+    for ci in &cams_used {
+        // (fx scale, fy scale, range scale)
+        values.insert(focal_name(*ci), DVector::from_element(3, 1.0));
+    }
+    // Per camera, the learned multipliers of the stated noise: [corners, range, bearing,
+    // orientation].
+    let mut scale = vec![[1.0_f64; 4]; problem.cameras.len()];
     let mut cam_stats: Vec<CameraStats> = Vec::new();
+    // A camera's errors on one tag within one frame window are not independent (the same
+    // calibration error, nearly the same image spot, the same robot pose error): the window
+    // counts as one look, so each of its n observations gets √n times the noise.
+    let mut window: HashMap<(usize, usize, u32), usize> = HashMap::new();
+    for o in &obs {
+        *window.entry((o.node, o.camera, o.tag)).or_default() += 1;
+    }
+    let build = |o: &Obs, scale: &[[f64; 4]]| -> Built {
+        let cam = &problem.cameras[o.camera];
+        let m = cam.robot_from_optical;
+        let inflate = (window[&(o.node, o.camera, o.tag)] as f64).sqrt();
+        let k = scale[o.camera].map(|v| v * inflate);
+        let (r_robot_optical, t_robot_optical) = (
+            m.rotation.to_rotation_matrix().into_inner(),
+            m.translation.vector,
+        );
+        match &o.meas {
+            Measurement::Corners {
+                corners_px,
+                sigma_px,
+            } => Built::Corner(CornerFactor {
+                offset: offset_of(o),
+                r_robot_optical,
+                t_robot_optical,
+                tag: tag_frames[&o.tag],
+                corners: corners3,
+                measured_px: *corners_px,
+                model: cam.model,
+                inv_sigma_px: 1.0 / (sigma_px * k[0]).max(0.05),
+            }),
+            Measurement::TagPose {
+                optical_from_tag,
+                sigma,
+            } => {
+                let t = optical_from_tag.translation.vector;
+                // A single-tag pose's range and orientation errors grow with distance (the tag
+                // shrinks in the image); the stated σ are at 1 m.
+                let at = (t.norm() / 1.0).max(0.25);
+                let u = t.normalize();
+                let e1 = {
+                    let c = u.cross(&Vector3::y());
+                    if c.norm() > 1e-6 {
+                        c.normalize()
+                    } else {
+                        Vector3::x()
+                    }
+                };
+                let e2 = u.cross(&e1);
+                let base = PoseFactor {
+                    offset: offset_of(o),
+                    r_robot_optical,
+                    t_robot_optical,
+                    tag: tag_frames[&o.tag],
+                    part: PosePart::Position,
+                    t_meas: t,
+                    e1,
+                    e2,
+                    r_meas: optical_from_tag.rotation.to_rotation_matrix().into_inner(),
+                    sigma: [
+                        (sigma.range_rel * at * k[1]).max(1e-4),
+                        (sigma.bearing_rad * k[2]).max(1e-5),
+                    ],
+                };
+                let mut rot = base.clone();
+                rot.part = PosePart::Rotation;
+                rot.sigma = [(sigma.rotation_rad * at * k[3]).max(1e-4), 1.0];
+                Built::Pose(base, rot)
+            }
+        }
+    };
+    let node_name_ref = &node_name;
+    let tag_name_ref = &tag_name;
+    let focal_name_ref = &focal_name;
+    // Whether an observation is an inlier, and its residuals relative to the stated noise,
+    // by noise group.
+    let assess = |b: &Built,
+                  o: &Obs,
+                  values: &HashMap<String, DVector<f64>>|
+     -> (bool, f64, Vec<(usize, f64)>) {
+        let node = &values[&node_name_ref(o.node)];
+        let tag = &values[&tag_name_ref(o.tag)];
+        match (b, &o.meas) {
+            (Built::Corner(f), Measurement::Corners { sigma_px, .. }) => {
+                let e = f.pixel_errors(node, tag, &values[&focal_name_ref(o.camera)]);
+                let s2: f64 = e.iter().map(|v| (v * f.inv_sigma_px).powi(2)).sum();
+                (
+                    s2 < opts.corner_cauchy.powi(2),
+                    0.0,
+                    e.iter().map(|v| (0, v / sigma_px)).collect(),
+                )
+            }
+            (Built::Pose(fp, fr), Measurement::TagPose { sigma, .. }) => {
+                let focal = &values[&focal_name_ref(o.camera)];
+                let p = fp.raw(node, tag, focal);
+                let r = fr.raw(node, tag, focal);
+                let at = fp.t_meas.norm().max(0.25);
+                let s2: f64 = (p[0] / fp.sigma[0]).powi(2)
+                    + (p[1] / fp.sigma[1]).powi(2)
+                    + (p[2] / fp.sigma[1]).powi(2);
+                (
+                    s2 < opts.pose_cauchy.powi(2),
+                    fp.t_meas.norm(),
+                    vec![
+                        (1, p[0] / (sigma.range_rel * at)),
+                        (2, p[1] / sigma.bearing_rad),
+                        (2, p[2] / sigma.bearing_rad),
+                        (3, r[0] / (sigma.rotation_rad * at)),
+                        (3, r[1] / (sigma.rotation_rad * at)),
+                        (3, r[2] / (sigma.rotation_rad * at)),
+                    ],
+                )
+            }
+            _ => unreachable!("a factor is built from its own measurement"),
+        }
+    };
     let rounds = opts.noise_rounds.max(1);
     let mut final_problem = None;
+    // One solve with the given noise scales, from the given values.
+    let solve_once = |scale: &[[f64; 4]],
+                      values: &HashMap<String, DVector<f64>>,
+                      learned: bool|
+     -> Result<(Problem, Vec<Built>, HashMap<String, DVector<f64>>)> {
+    let mut p = Problem::new();
+    let mut built: Vec<Built> = Vec::with_capacity(obs.len());
+    for o in &obs {
+        let b = build(o, &scale);
+        match &b {
+            Built::Corner(f) => {
+                p.add_residual_block(
+                    8,
+                    &[&node_name(o.node), &tag_name(o.tag), &focal_name(o.camera)],
+                    Box::new(f.clone()),
+                    Some(Box::new(CauchyLoss::new(opts.corner_cauchy))),
+                );
+            }
+            Built::Pose(fp, fr) => {
+                for f in [fp, fr] {
+                    p.add_residual_block(
+                        3,
+                        &[&node_name(o.node), &tag_name(o.tag), &focal_name(o.camera)],
+                        Box::new(f.clone()),
+                        Some(Box::new(CauchyLoss::new(opts.pose_cauchy))),
+                    );
+                }
+            }
+        }
+        built.push(b);
+    }
+    let mut prev: Option<usize> = None;
+    for i in 0..node_t.len() {
+        if !keep[i] {
+            continue;
+        }
+        if let Some(j) = prev
+            && node_t[j].1 == node_t[i].1
+            && let Some((d, path, turn)) = odo.delta(node_t[j].0, node_t[i].0)
+        {
+            p.add_residual_block(
+                3,
+                &[&node_name(j), &node_name(i), "s"],
+                Box::new(OdometryFactor {
+                    delta: d,
+                    sigma_xy_m: opts.odometry_sigma_floor_m + opts.odometry_sigma_per_m * path,
+                    sigma_yaw_rad: if problem.heading.len() >= 2 {
+                        opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn
+                    } else {
+                        // Wheel-difference heading: slip and track error, several times worse.
+                        5.0 * (opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn)
+                    },
+                }),
+                None,
+            );
+        }
+        prev = Some(i);
+    }
+    p.add_residual_block(
+        1,
+        &["s"],
+        Box::new(PriorFactor {
+            mean: vec![1.0],
+            sigma: vec![opts.wheel_scale_sigma],
+        }),
+        None,
+    );
+    for ci in &cams_used {
+        match opts.focal_scale_sigma {
+            Some(sig) => {
+                // A camera's ranges share one scale error (its focal length, the marker size
+                // it assumed), as uncertain as one of its ranges: a camera with poor ranges
+                // cannot set the map's scale, a good one still does.
+                let range_sigma = {
+                    let mut v: Vec<f64> = obs
+                        .iter()
+                        .filter(|o| o.camera == *ci)
+                        .filter_map(|o| match &o.meas {
+                            Measurement::TagPose { sigma, .. } => Some(sigma.range_rel),
+                            _ => None,
+                        })
+                        .collect();
+                    if v.is_empty() {
+                        sig
+                    } else if !learned {
+                        // Until the ranges' noise is learned, they are taken at face value.
+                        1e-4
+                    } else {
+                        median(&mut v) * scale[*ci][1]
+                    }
+                };
+                p.add_residual_block(
+                    3,
+                    &[&focal_name(*ci)],
+                    Box::new(PriorFactor {
+                        mean: vec![1.0; 3],
+                        sigma: vec![sig, sig, range_sigma.clamp(1e-4, sig)],
+                    }),
+                    None,
+                );
+            }
+            None => {
+                for k in 0..3 {
+                    p.fix_variable(&focal_name(*ci), k);
+                }
+            }
+        }
+    }
+    match &opts.gauge {
+        Gauge::Start { .. } => {
+            let s = start_node.expect("the start is a frame");
+            for k in 0..3 {
+                p.fix_variable(&node_name(s), k);
+            }
+        }
+        Gauge::PinTag { id, .. } => {
+            for k in 0..6 {
+                p.fix_variable(&tag_name(*id), k);
+            }
+        }
+        Gauge::Nominal {
+            sigma_m, sigma_rad, ..
+        } => {
+            for id in &anchored_tags {
+                p.add_residual_block(
+                    6,
+                    &[&tag_name(*id)],
+                    Box::new(PriorFactor {
+                        mean: vec![0.0; 6],
+                        sigma: vec![*sigma_rad, *sigma_rad, *sigma_rad, *sigma_m, *sigma_m, *sigma_m],
+                    }),
+                    // A moved tag must be free to leave: the prior's pull is bounded.
+                    Some(Box::new(CauchyLoss::new(1.5))),
+                );
+            }
+        }
+    }
+    let lm = LevenbergMarquardtOptimizer::default();
+    let solved = lm
+        .optimize(
+            &p,
+            &values,
+            Some(OptimizerOptions {
+                max_iteration: opts.max_iterations,
+                ..Default::default()
+            }),
+        )
+        .ok_or_else(|| anyhow::anyhow!("the solver failed (no solution)"))?;
+        Ok((p, built, solved))
+    };
     for round in 0..rounds {
         if opts.progress {
             eprintln!(
@@ -525,151 +858,74 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 if round == 0 {
                     String::new()
                 } else {
-                    format!(
-                        ", corner noise {}",
-                        cam_stats
-                            .iter()
-                            .map(|c| format!("camera {} {:.2} px", c.id, c.sigma_px))
-                            .collect::<Vec<_>>()
-                            .join(", ")
-                    )
+                    format!(", noise {}", noise_text(&cam_stats))
                 }
             );
         }
-        let mut p = Problem::new();
-        let mut corner_factors: Vec<(usize, CornerFactor)> = Vec::new();
-        for o in &obs {
-            let cam = &problem.cameras[o.camera];
-            let m = cam.robot_from_optical;
-            let f = CornerFactor {
-                offset: offset_of(o),
-                r_robot_optical: m.rotation.to_rotation_matrix().into_inner(),
-                t_robot_optical: m.translation.vector,
-                tag: tag_frames[&o.tag],
-                corners: corners3,
-                measured_px: o.corners_px,
-                model: cam.model,
-                inv_sigma_px: 1.0 / (o.sigma_px * sigma_scale[o.camera]).max(0.05),
-            };
-            p.add_residual_block(
-                8,
-                &[&node_name(o.node), &tag_name(o.tag)],
-                Box::new(f.clone()),
-                Some(Box::new(CauchyLoss::new(opts.corner_cauchy))),
-            );
-            corner_factors.push((o.node, f));
-        }
-        let mut prev: Option<usize> = None;
-        for i in 0..node_t.len() {
-            if !keep[i] {
-                continue;
-            }
-            if let Some(j) = prev
-                && node_t[j].1 == node_t[i].1
-                && let Some((d, path, turn)) = odo.delta(node_t[j].0, node_t[i].0)
-            {
-                p.add_residual_block(
-                    3,
-                    &[&node_name(j), &node_name(i), "s"],
-                    Box::new(OdometryFactor {
-                        delta: d,
-                        sigma_xy_m: opts.odometry_sigma_floor_m + opts.odometry_sigma_per_m * path,
-                        sigma_yaw_rad: if problem.heading.len() >= 2 {
-                            opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn
-                        } else {
-                            // Wheel-difference heading: slip and track error, several times worse.
-                            5.0 * (opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn)
-                        },
-                    }),
-                    None,
-                );
-            }
-            prev = Some(i);
-        }
-        p.add_residual_block(
-            1,
-            &["s"],
-            Box::new(PriorFactor {
-                mean: vec![1.0],
-                sigma: vec![opts.wheel_scale_sigma],
-            }),
-            None,
-        );
-        match &opts.gauge {
-            Gauge::Start { .. } => {
-                let s = start_node.expect("the start is a frame");
-                for k in 0..3 {
-                    p.fix_variable(&node_name(s), k);
-                }
-            }
-            Gauge::PinTag { id, .. } => {
-                for k in 0..6 {
-                    p.fix_variable(&tag_name(*id), k);
-                }
-            }
-            Gauge::Nominal {
-                sigma_m, sigma_rad, ..
-            } => {
-                for id in &anchored_tags {
-                    p.add_residual_block(
-                        6,
-                        &[&tag_name(*id)],
-                        Box::new(PriorFactor {
-                            mean: vec![0.0; 6],
-                            sigma: vec![*sigma_rad, *sigma_rad, *sigma_rad, *sigma_m, *sigma_m, *sigma_m],
-                        }),
-                        // A moved tag must be free to leave: the prior's pull is bounded.
-                        Some(Box::new(CauchyLoss::new(1.5))),
-                    );
-                }
-            }
-        }
-        let lm = LevenbergMarquardtOptimizer::default();
-        let solved = lm
-            .optimize(
-                &p,
-                &values,
-                Some(OptimizerOptions {
-                    max_iteration: opts.max_iterations,
-                    ..Default::default()
-                }),
-            )
-            .ok_or_else(|| anyhow::anyhow!("the solver failed (no solution)"))?;
+        let (p, built, solved) = solve_once(&scale, &values, round > 0)?;
         values = solved;
-        // Each camera's corner noise from its residuals: the median absolute pixel error is
-        // robust to the misreads and flips the loss is there for.
+        // Each camera's noise from its residuals, per kind: the median absolute error is robust
+        // to the misreads and flips the loss is there for.
         cam_stats.clear();
         for (ci, cam) in problem.cameras.iter().enumerate() {
-            let mut errs: Vec<f64> = Vec::new();
+            // (range m, signed error relative to the stated noise) per group.
+            let mut groups: [Vec<(f64, f64)>; 4] = Default::default();
             let mut n = 0usize;
             let mut inl = 0usize;
-            for ((node, f), o) in corner_factors.iter().zip(obs.iter()) {
+            for (b, o) in built.iter().zip(obs.iter()) {
                 if o.camera != ci {
                     continue;
                 }
-                let e = f.pixel_errors(&values[&node_name(*node)], &values[&tag_name(o.tag)]);
-                let s2: f64 = e.iter().map(|v| (v * f.inv_sigma_px).powi(2)).sum();
+                let (inlier, range_m, errs) = assess(b, o, &values);
                 n += 1;
-                inl += usize::from(s2 < opts.corner_cauchy.powi(2));
-                errs.extend(e.iter().map(|v| v.abs() / o.sigma_px));
+                inl += usize::from(inlier);
+                for (g, e) in errs {
+                    groups[g].push((range_m, e));
+                }
             }
             if n == 0 {
                 continue;
             }
-            let k = 1.4826 * median(&mut errs);
-            if k.is_finite() && k > 0.0 {
-                sigma_scale[ci] = k;
+            for (g, errs) in groups.iter().enumerate() {
+                if errs.is_empty() {
+                    continue;
+                }
+                let mut v: Vec<f64> = errs.iter().map(|e| e.1.abs()).collect();
+                let k = 1.4826 * median(&mut v);
+                if k.is_finite() && k > 0.0 {
+                    scale[ci][g] = k;
+                }
             }
+            let stated = |g: usize| -> f64 {
+                let v: Vec<f64> = obs
+                    .iter()
+                    .filter(|o| o.camera == ci)
+                    .filter_map(|o| match (&o.meas, g) {
+                        (Measurement::Corners { sigma_px, .. }, 0) => Some(*sigma_px),
+                        (Measurement::TagPose { sigma, .. }, 1) => Some(sigma.range_rel),
+                        (Measurement::TagPose { sigma, .. }, 2) => Some(sigma.bearing_rad),
+                        (Measurement::TagPose { sigma, .. }, 3) => Some(sigma.rotation_rad),
+                        _ => None,
+                    })
+                    .collect();
+                let mut v = v;
+                median(&mut v) * scale[ci][g]
+            };
             cam_stats.push(CameraStats {
                 id: cam.id,
                 observations: n,
-                sigma_px: k,
+                sigma_px: (!groups[0].is_empty()).then(|| stated(0)),
+                pose_sigma: (!groups[1].is_empty()).then(|| [stated(1), stated(2), stated(3)]),
                 inlier_share: inl as f64 / n as f64,
+                focal_scale: values
+                    .get(&focal_name(ci))
+                    .map(|v| [v[0], v[1], v[2]])
+                    .unwrap_or([1.0; 3]),
             });
         }
-        final_problem = Some((p, corner_factors));
+        final_problem = Some((p, built));
     }
-    let (p, corner_factors) = final_problem.expect("at least one round");
+    let (p, built) = final_problem.expect("at least one round");
 
     // --- Covariance of every tag: the tag blocks of (JᵀJ)⁻¹ at the solution, with the
     // robust weights as they ended.
@@ -680,14 +936,12 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         let covariance = cov.get(id).copied().unwrap_or_else(Matrix6::zeros);
         let mut n = 0;
         let mut inl = 0;
-        for ((node, f), o) in corner_factors.iter().zip(obs.iter()) {
+        for (b, o) in built.iter().zip(obs.iter()) {
             if o.tag != *id {
                 continue;
             }
             n += 1;
-            let e = f.pixel_errors(&values[&node_name(*node)], &values[&tag_name(o.tag)]);
-            let s2: f64 = e.iter().map(|v| (v * f.inv_sigma_px).powi(2)).sum();
-            inl += usize::from(s2 < opts.corner_cauchy.powi(2));
+            inl += usize::from(assess(b, o, &values).0);
         }
         let deviation = match &opts.gauge {
             Gauge::Nominal {

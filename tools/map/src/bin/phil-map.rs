@@ -69,6 +69,10 @@ struct Args {
     /// orientation errors, raw and after the best rigid alignment.
     #[arg(long, value_name = "LAYOUT")]
     compare: Option<String>,
+    /// Keep the cameras' focal lengths (and single-tag range scale) as calibrated (default:
+    /// refine a scale on each per camera, prior 1 ± 10 %).
+    #[arg(long)]
+    fixed_intrinsics: bool,
     /// No progress lines on stderr.
     #[arg(long, short)]
     quiet: bool,
@@ -149,6 +153,9 @@ fn run(args: &Args) -> Result<serde_json::Value> {
     let mut opts = MapOptions::new(gauge);
     opts.progress = !args.quiet;
     opts.frame_spacing_s = args.frame_spacing_s;
+    if args.fixed_intrinsics {
+        opts.focal_scale_sigma = None;
+    }
     if !args.cameras.is_empty() {
         for c in &args.cameras {
             if !tp.problem.cameras.iter().any(|m| m.id == *c) {
@@ -245,11 +252,28 @@ fn run(args: &Args) -> Result<serde_json::Value> {
     }
     for c in &result.cameras {
         println!(
-            "camera {}: {} observations, corner noise {:.2} px, {:.0} % inliers",
+            "camera {}: {} observations, {:.0} % inliers{}{}",
             c.id,
             c.observations,
-            c.sigma_px,
-            100.0 * c.inlier_share
+            100.0 * c.inlier_share,
+            c.sigma_px
+                .map(|s| format!(
+                    ", corner noise {s:.2} px, focal scale fx {:.4} fy {:.4}",
+                    c.focal_scale[0], c.focal_scale[1]
+                ))
+                .unwrap_or_default(),
+            c.pose_sigma
+                .map(|p| format!(
+                    ", pose noise at 1 m: range {:.1} %, bearing {:.2}°, orientation {:.1}°; \
+                     bearing scale x {:.3} y {:.3}, range scale {:.3}",
+                    100.0 * p[0],
+                    p[1].to_degrees(),
+                    p[2].to_degrees(),
+                    c.focal_scale[0],
+                    c.focal_scale[1],
+                    c.focal_scale[2]
+                ))
+                .unwrap_or_default()
         );
     }
     if let Some(c) = &comparison {
@@ -268,6 +292,21 @@ fn run(args: &Args) -> Result<serde_json::Value> {
             a["median_deg"].as_f64().unwrap_or(f64::NAN),
             a["p90_deg"].as_f64().unwrap_or(f64::NAN),
         );
+    }
+    // The trial's truth is used only to score the solved path, never as input.
+    let yaw_u = phil_eval::convert::unwrap(tp.trial.truth.iter().map(|r| r.yaw_rad));
+    let mut path_err: Vec<f64> = result
+        .trajectory
+        .iter()
+        .filter_map(|(t, p)| {
+            phil_eval::convert::truth_at(&tp.trial.truth, &yaw_u, *t)
+                .map(|q| (p[0] - q[0]).hypot(p[1] - q[1]))
+        })
+        .collect();
+    let path_rms = phil_tools_common::stats::rms(&path_err);
+    let path_max = phil_tools_common::stats::percentile(&mut path_err, 100.0);
+    if let (Some(r), Some(m)) = (path_rms, path_max) {
+        println!("solved path vs truth: RMS {:.1} cm, max {:.1} cm", r * 100.0, m * 100.0);
     }
     let moved: Vec<u32> = result
         .tags
@@ -291,9 +330,10 @@ fn run(args: &Args) -> Result<serde_json::Value> {
         "seconds": result.seconds,
         "wheel_scale": result.wheel_scale,
         "moved": if nominal.is_some() { json!(moved) } else { serde_json::Value::Null },
-        "cameras": result.cameras.iter().map(|c| json!({"id": c.id, "observations": c.observations, "sigma_px": c.sigma_px, "inlier_share": c.inlier_share})).collect::<Vec<_>>(),
+        "cameras": result.cameras.iter().map(|c| json!({"id": c.id, "observations": c.observations, "sigma_px": c.sigma_px, "pose_sigma": c.pose_sigma, "inlier_share": c.inlier_share, "focal_scale": c.focal_scale})).collect::<Vec<_>>(),
         "rejected": result.rejected,
         "compare": comparison.as_ref().map(|c| c.to_json()),
+        "path_rms_m": path_rms,
         "per_tag": result.tags.iter().map(|t| json!({
             "id": t.id, "sigma_m": t.sigma_m, "sigma_rad": t.sigma_rad,
             "observations": t.observations, "frames": t.frames, "inliers": t.inliers,
