@@ -221,6 +221,17 @@ impl Trial {
     }
 }
 
+impl Trial {
+    /// Replaces the trial's tag map (field.json) with another WPILib layout file, e.g. one
+    /// phil-map built; the same checks as field.json.
+    pub fn replace_field(&mut self, path: &Path) -> Result<()> {
+        self.field = parse_field(path, &read(path)?)?;
+        self.warnings
+            .retain(|w| !w.starts_with("no field.json"));
+        Ok(())
+    }
+}
+
 fn read(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
 }

@@ -44,6 +44,8 @@ pub struct EvalOptions {
     pub no_vision: bool,
     /// Use only these cameras (meta.json ids); `None` = all.
     pub cameras: Option<Vec<u32>>,
+    /// Use this tag layout instead of the directory's field.json.
+    pub field: Option<PathBuf>,
     /// Print progress on stderr.
     pub progress: bool,
 }
@@ -57,6 +59,7 @@ impl EvalOptions {
             vision_latency_ms: 50.0,
             no_vision: false,
             cameras: None,
+            field: None,
             progress: false,
         }
     }
@@ -82,7 +85,10 @@ pub struct Report {
 /// Loads, converts and runs one trial.
 pub fn run(opts: &EvalOptions) -> Result<Report> {
     let started = Instant::now();
-    let trial = Trial::load(&opts.dir)?;
+    let mut trial = Trial::load(&opts.dir)?;
+    if let Some(f) = &opts.field {
+        trial.replace_field(f)?;
+    }
     let inputs = convert::convert(&trial, &opts.noise)?;
     let name = trial.meta.name.clone();
     if opts.progress {

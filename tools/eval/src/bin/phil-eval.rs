@@ -4,6 +4,7 @@
 //! phil-eval ../shared/datasets/phil/turtlebot_3_17_trial0 --plot trial0.png
 //! phil-eval --json DIR                  # last line: one JSON object
 //! phil-eval DIR --export-inputs in.json # the converted inputs, for peers/wpilib_estimator.py
+//! phil-eval --field built.json DIR      # another tag layout instead of DIR/field.json
 //! ```
 
 use std::path::PathBuf;
@@ -47,6 +48,10 @@ struct Args {
     /// Use only this camera (meta.json id); repeat for several.
     #[arg(long = "camera", value_name = "ID")]
     cameras: Vec<u32>,
+    /// Use this tag layout (WPILib AprilTagFieldLayout JSON, e.g. from phil-map) instead of the
+    /// directory's field.json.
+    #[arg(long, value_name = "LAYOUT.json")]
+    field: Option<PathBuf>,
     /// No progress line on stderr.
     #[arg(long, short)]
     quiet: bool,
@@ -114,6 +119,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         opts.cameras = Some(args.cameras.clone());
     }
     opts.progress = !args.quiet;
+    opts.field = args.field.clone();
     let report = eval::run(&opts)?;
     print!("{}", report.text());
     if let Some(p) = &args.plot {

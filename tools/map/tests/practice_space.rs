@@ -1,0 +1,149 @@
+//! phil-map on the synthetic practice space: exact truth, realistic sensor faults.
+
+use phil_map::output::{Comparison, compare};
+use phil_map::practice::{PracticeConfig, PracticeSpace};
+use phil_map::{Gauge, MapOptions, build_map};
+
+fn summary(space: &PracticeSpace, r: &phil_map::MapResult) -> (f64, f64) {
+    let c = compare(&r.tags, &space.tags);
+    let s = Comparison::summary(&c.per_tag);
+    (
+        s["median_m"].as_f64().unwrap(),
+        s["median_deg"].as_f64().unwrap(),
+    )
+}
+
+#[test]
+fn a_mapping_lap_recovers_the_room() {
+    let space = PracticeSpace::generate(&PracticeConfig::default());
+    assert!(space.misreads > 0, "the lap must contain misreads");
+    let (t_s, pose) = space.start();
+    let mut opts = MapOptions::new(Gauge::Start { t_s, pose });
+    opts.progress = true;
+    let r = build_map(&space.problem, &opts).unwrap();
+    let (pos, deg) = summary(&space, &r);
+    println!(
+        "practice space: {} tags, {} observations ({} misreads), median error {:.1} mm, {:.2}°, \
+         median σ {:.1} mm, wheel scale {:.4} (truth {:.4}), {:.1} s",
+        r.tags.len(),
+        space.problem.observations.len(),
+        space.misreads,
+        pos * 1000.0,
+        deg,
+        r.median_sigma_m().unwrap() * 1000.0,
+        r.wheel_scale,
+        1.0 / (1.0 + space.config.wheel_scale_error),
+        r.seconds
+    );
+    assert!(r.tags.len() >= 28, "placed {}", r.tags.len());
+    assert!(pos <= 0.02, "median position error {pos} m");
+    assert!(deg <= 1.0, "median orientation error {deg}°");
+}
+
+#[test]
+fn nominal_mode_finds_the_tag_that_moved_5_cm_and_only_it() {
+    let moved_id = 5;
+    let cfg = PracticeConfig {
+        seed: 3,
+        moved: vec![(moved_id, [0.04, -0.03, 0.0])],
+        ..Default::default()
+    };
+    let space = PracticeSpace::generate(&cfg);
+    let opts = MapOptions::new(Gauge::Nominal {
+        layout: space.nominal.clone(),
+        sigma_m: 0.01,
+        sigma_rad: 1f64.to_radians(),
+        threshold_m: 0.03,
+        threshold_rad: 3f64.to_radians(),
+    });
+    let r = build_map(&space.problem, &opts).unwrap();
+    let flagged: Vec<u32> = r
+        .tags
+        .iter()
+        .filter(|t| matches!(t.deviation, Some((_, _, true))))
+        .map(|t| t.id)
+        .collect();
+    let moved = r.tags.iter().find(|t| t.id == moved_id).expect("placed");
+    let (d, a, _) = moved.deviation.unwrap();
+    let worst_other = r
+        .tags
+        .iter()
+        .filter(|t| t.id != moved_id)
+        .map(|t| t.deviation.unwrap().0)
+        .fold(0.0, f64::max);
+    println!(
+        "nominal mode: tag {moved_id} moved 50 mm, found {:.1} mm / {:.2}°; largest deviation of \
+         an unmoved tag {:.1} mm; flagged {flagged:?}",
+        d * 1000.0,
+        a.to_degrees(),
+        worst_other * 1000.0
+    );
+    assert_eq!(flagged, vec![moved_id]);
+    assert!((d - 0.05).abs() < 0.01, "moved tag deviation {d}");
+    // Its estimate is where it went, not where the layout says.
+    let truth = space.tags[&moved_id].translation.vector;
+    assert!((moved.field_from_tag.translation.vector - truth).norm() < 0.01);
+}
+
+#[test]
+fn tags_seen_once_or_cut_off_by_a_wheel_gap_are_reported_not_placed() {
+    let mut space = PracticeSpace::generate(&PracticeConfig {
+        seed: 11,
+        duration_s: 30.0,
+        ..Default::default()
+    });
+    let p = &mut space.problem;
+    // Tag 900: one detection only.
+    let mut once = p.observations[0];
+    once.tag_id = 900;
+    p.observations.push(once);
+    // Tags 901, 902: seen only during a second stretch of driving that the wheel log does not
+    // link to the first (a 5 s hole), where no other tag is seen.
+    let t_end = p.wheels.last().unwrap().t_s;
+    let last = *p.wheels.last().unwrap();
+    let copied: Vec<_> = p
+        .wheels
+        .iter()
+        .filter(|w| w.t_s >= 5.0 && w.t_s <= 10.0)
+        .copied()
+        .collect();
+    let base = copied[0];
+    for w in &copied {
+        p.wheels.push(phil_map::WheelSample {
+            t_s: w.t_s - 5.0 + t_end + 5.0,
+            left_m: last.left_m + w.left_m - base.left_m,
+            right_m: last.right_m + w.right_m - base.right_m,
+        });
+    }
+    let extra: Vec<_> = p
+        .observations
+        .iter()
+        .filter(|o| o.t_s >= 5.0 && o.t_s <= 10.0 && o.tag_id < 2)
+        .map(|o| {
+            let mut o = *o;
+            o.t_s = o.t_s - 5.0 + t_end + 5.0;
+            o.tag_id += 901;
+            o
+        })
+        .collect();
+    assert!(!extra.is_empty());
+    p.observations.extend(extra);
+    let (t_s, pose) = space.start();
+    let r = build_map(&space.problem, &MapOptions::new(Gauge::Start { t_s, pose })).unwrap();
+    let reason = |id: u32| {
+        r.unplaced
+            .iter()
+            .find(|u| u.id == id)
+            .map(|u| u.reason.clone())
+            .unwrap_or_else(|| panic!("tag {id} should be unplaced: {:?}", r.unplaced))
+    };
+    println!("unplaced: {:?}", r.unplaced);
+    assert!(reason(900).contains("only one frame"));
+    for id in [901, 902] {
+        if space.problem.observations.iter().any(|o| o.tag_id == id) {
+            assert!(reason(id).contains("not connected"), "{}", reason(id));
+        }
+    }
+    assert!(r.tags.iter().all(|t| t.id < 900));
+    assert!(r.tags.len() >= 20);
+}
