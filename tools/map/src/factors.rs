@@ -78,6 +78,18 @@ fn distort<T: RealField>(d: &Distortion, x: T, y: T) -> (T, T) {
     (xd, yd)
 }
 
+/// The motion from a frame's node to the capture time, moved by the camera's clock error `dt`
+/// along the robot's velocity there (robot frame at capture: vx, vy m/s, yaw rate rad/s).
+fn shifted_offset<T: RealField>(offset: &Pose2, velocity: &[f64; 3], dt: T) -> (T, T, T) {
+    let (s, co) = offset[2].sin_cos();
+    let (vx, vy) = (co * velocity[0] - s * velocity[1], s * velocity[0] + co * velocity[1]);
+    (
+        c::<T>(offset[0]) + dt.clone() * c(vx),
+        c::<T>(offset[1]) + dt.clone() * c(vy),
+        c::<T>(offset[2]) + dt * c(velocity[2]),
+    )
+}
+
 /// A tag's pose as the solver holds it: a fixed reference pose composed with a 6-vector
 /// (rotation vector in the tag frame, translation in the field frame), so the variable stays
 /// small and the parametrisation has no singularity near the solution.
@@ -116,12 +128,15 @@ impl TagFrame {
 }
 
 /// A tag's four corners seen in one image. Variables: the frame's robot pose (x, y, yaw), the
-/// tag (see [`TagFrame`]) and the camera's focal-length scales (κx, κy: fx·κx, fy·κy), which
-/// let a calibration that does not match the images be corrected by the gyro and the wheels.
+/// tag (see [`TagFrame`]) and the camera's (κx, κy, ρ, dt): focal-length scales (fx·κx, fy·κy),
+/// which let a calibration that does not match the images be corrected by the gyro and the
+/// wheels; a range scale (poses only); and its clock offset (s).
 #[derive(Clone, Debug)]
 pub struct CornerFactor {
-    /// Dead-reckoned motion from the frame's node to the capture time.
+    /// Dead-reckoned motion from the frame's node to the capture time, and the robot's
+    /// velocity then (for the camera's clock offset, the fourth camera variable).
     pub offset: Pose2,
+    pub velocity: [f64; 3],
     pub r_robot_optical: Matrix3<f64>,
     pub t_robot_optical: Vector3<f64>,
     pub tag: TagFrame,
@@ -155,10 +170,10 @@ impl CornerFactor {
         let fy = focal[1].clone() * c(self.model.fy_px);
         let yaw = node[2].clone();
         let (s, co) = (yaw.clone().sin(), yaw.clone().cos());
-        let (ox, oy) = (c::<T>(self.offset[0]), c::<T>(self.offset[1]));
+        let (ox, oy, oyaw) = shifted_offset(&self.offset, &self.velocity, focal[3].clone());
         let rx = node[0].clone() + co.clone() * ox.clone() - s.clone() * oy.clone();
         let ry = node[1].clone() + s * ox + co * oy;
-        let r_field_robot = rot_z(yaw + c(self.offset[2]));
+        let r_field_robot = rot_z(yaw + oyaw);
         let r_field_optical = r_field_robot.clone() * self.r_robot_optical.map(c::<T>);
         let t_field_optical = r_field_robot * self.t_robot_optical.map(c::<T>)
             + Vector3::new(rx, ry, T::zero());
@@ -207,6 +222,7 @@ pub enum PosePart {
 #[derive(Clone, Debug)]
 pub struct PoseFactor {
     pub offset: Pose2,
+    pub velocity: [f64; 3],
     pub r_robot_optical: Matrix3<f64>,
     pub t_robot_optical: Vector3<f64>,
     pub tag: TagFrame,
@@ -237,10 +253,10 @@ impl PoseFactor {
     ) -> DVector<T> {
         let yaw = node[2].clone();
         let (s, co) = (yaw.clone().sin(), yaw.clone().cos());
-        let (ox, oy) = (c::<T>(self.offset[0]), c::<T>(self.offset[1]));
+        let (ox, oy, oyaw) = shifted_offset(&self.offset, &self.velocity, focal[3].clone());
         let rx = node[0].clone() + co.clone() * ox.clone() - s.clone() * oy.clone();
         let ry = node[1].clone() + s * ox + co * oy;
-        let r_field_robot = rot_z(yaw + c(self.offset[2]));
+        let r_field_robot = rot_z(yaw + oyaw);
         let r_field_optical = r_field_robot.clone() * self.r_robot_optical.map(c::<T>);
         let t_field_optical = r_field_robot * self.t_robot_optical.map(c::<T>)
             + Vector3::new(rx, ry, T::zero());
@@ -397,6 +413,7 @@ mod corner_tests {
             .collect();
         let f = CornerFactor {
             offset,
+            velocity: [0.3, 0.1, 0.2],
             r_robot_optical: mount.robot_from_optical().rotation.to_rotation_matrix().into_inner(),
             t_robot_optical: mount.robot_from_optical().translation.vector,
             tag: TagFrame::new(&tag),
@@ -408,7 +425,7 @@ mod corner_tests {
         let e = f.pixel_errors(
             &DVector::from_row_slice(&node),
             &DVector::zeros(6),
-            &DVector::from_element(2, 1.0),
+            &DVector::from_vec(vec![1.0, 1.0, 1.0, 0.0]),
         );
         assert!(e.iter().all(|v| v.abs() < 1e-9), "{e:?}");
     }

@@ -62,9 +62,11 @@ pub struct MapOptions {
     pub gyro_sigma_per_rad: f64,
     /// Prior σ of the wheel distance scale around 1.
     pub wheel_scale_sigma: f64,
-    /// Refine each camera's focal lengths (a scale on fx and on fy, prior 1 ± this σ); `None`
-    /// keeps the calibration as given.
+    /// Refine each camera's focal lengths (a scale on fx and on fy, prior 1 ± this σ), its
+    /// single-tag range scale (prior 1 ± its learned range noise) and its clock offset (prior
+    /// 0 ± `clock_offset_sigma_s`); `None` keeps the calibration and the timestamps as given.
     pub focal_scale_sigma: Option<f64>,
+    pub clock_offset_sigma_s: f64,
     /// Print progress on stderr.
     pub progress: bool,
 }
@@ -89,6 +91,7 @@ impl MapOptions {
             gyro_sigma_per_rad: 0.01,
             wheel_scale_sigma: 0.05,
             focal_scale_sigma: Some(0.1),
+            clock_offset_sigma_s: 0.1,
             progress: false,
         }
     }
@@ -136,6 +139,8 @@ pub struct CameraStats {
     /// The solved focal-length scales (fx, fy) and range scale (single-tag poses); 1 when not
     /// refined.
     pub focal_scale: [f64; 3],
+    /// The solved clock offset of its captures (s, added to their times).
+    pub clock_offset_s: f64,
 }
 
 /// What the solver made.
@@ -399,6 +404,17 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         .iter()
         .map(|(t, _)| odo.at(*t).map(|a| a.0).unwrap_or([0.0; 3]))
         .collect();
+    // The robot's velocity at a capture (its frame then): what a clock offset of the camera
+    // turns into a pose error.
+    let velocity_of = |o: &Obs| -> [f64; 3] {
+        let h = 0.05;
+        let twice = |(d, a, b): (Pose2, f64, f64)| ([2.0 * d[0], 2.0 * d[1], 2.0 * d[2]], a, b);
+        odo.delta(o.t_s - h, o.t_s + h)
+            .or_else(|| odo.delta(o.t_s, o.t_s + h).map(twice))
+            .or_else(|| odo.delta(o.t_s - h, o.t_s).map(twice))
+            .map(|(d, _, _)| [d[0] / (2.0 * h), d[1] / (2.0 * h), d[2] / (2.0 * h)])
+            .unwrap_or([0.0; 3])
+    };
     let offset_of = |o: &Obs| -> Pose2 {
         odo.delta(node_t[o.node].0, o.t_s)
             .map(|d| d.0)
@@ -573,8 +589,8 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     values.insert("s".into(), DVector::from_element(1, 1.0));
     let cams_used: BTreeSet<usize> = obs.iter().map(|o| o.camera).collect();
     for ci in &cams_used {
-        // (fx scale, fy scale, range scale)
-        values.insert(focal_name(*ci), DVector::from_element(3, 1.0));
+        // (fx scale, fy scale, range scale, clock offset s)
+        values.insert(focal_name(*ci), DVector::from_vec(vec![1.0, 1.0, 1.0, 0.0]));
     }
     // Per camera, the learned multipliers of the stated noise: [corners, range, bearing,
     // orientation].
@@ -602,6 +618,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 sigma_px,
             } => Built::Corner(CornerFactor {
                 offset: offset_of(o),
+                velocity: velocity_of(o),
                 r_robot_optical,
                 t_robot_optical,
                 tag: tag_frames[&o.tag],
@@ -630,6 +647,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 let e2 = u.cross(&e1);
                 let base = PoseFactor {
                     offset: offset_of(o),
+                    velocity: velocity_of(o),
                     r_robot_optical,
                     t_robot_optical,
                     tag: tag_frames[&o.tag],
@@ -789,17 +807,22 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                     }
                 };
                 p.add_residual_block(
-                    3,
+                    4,
                     &[&focal_name(*ci)],
                     Box::new(PriorFactor {
-                        mean: vec![1.0; 3],
-                        sigma: vec![sig, sig, range_sigma.clamp(1e-4, sig)],
+                        mean: vec![1.0, 1.0, 1.0, 0.0],
+                        sigma: vec![
+                            sig,
+                            sig,
+                            range_sigma.clamp(1e-4, sig),
+                            opts.clock_offset_sigma_s,
+                        ],
                     }),
                     None,
                 );
             }
             None => {
-                for k in 0..3 {
+                for k in 0..4 {
                     p.fix_variable(&focal_name(*ci), k);
                 }
             }
@@ -921,6 +944,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                     .get(&focal_name(ci))
                     .map(|v| [v[0], v[1], v[2]])
                     .unwrap_or([1.0; 3]),
+                clock_offset_s: values.get(&focal_name(ci)).map(|v| v[3]).unwrap_or(0.0),
             });
         }
         final_problem = Some((p, built));

@@ -265,13 +265,14 @@ fn run(args: &Args) -> Result<serde_json::Value> {
             c.pose_sigma
                 .map(|p| format!(
                     ", pose noise at 1 m: range {:.1} %, bearing {:.2}°, orientation {:.1}°; \
-                     bearing scale x {:.3} y {:.3}, range scale {:.3}",
+                     bearing scale x {:.3} y {:.3}, range scale {:.3}, clock {:+.0} ms",
                     100.0 * p[0],
                     p[1].to_degrees(),
                     p[2].to_degrees(),
                     c.focal_scale[0],
                     c.focal_scale[1],
-                    c.focal_scale[2]
+                    c.focal_scale[2],
+                    c.clock_offset_s * 1000.0
                 ))
                 .unwrap_or_default()
         );
@@ -330,7 +331,7 @@ fn run(args: &Args) -> Result<serde_json::Value> {
         "seconds": result.seconds,
         "wheel_scale": result.wheel_scale,
         "moved": if nominal.is_some() { json!(moved) } else { serde_json::Value::Null },
-        "cameras": result.cameras.iter().map(|c| json!({"id": c.id, "observations": c.observations, "sigma_px": c.sigma_px, "pose_sigma": c.pose_sigma, "inlier_share": c.inlier_share, "focal_scale": c.focal_scale})).collect::<Vec<_>>(),
+        "cameras": result.cameras.iter().map(|c| json!({"id": c.id, "observations": c.observations, "sigma_px": c.sigma_px, "pose_sigma": c.pose_sigma, "inlier_share": c.inlier_share, "focal_scale": c.focal_scale, "clock_offset_s": c.clock_offset_s})).collect::<Vec<_>>(),
         "rejected": result.rejected,
         "compare": comparison.as_ref().map(|c| c.to_json()),
         "path_rms_m": path_rms,
