@@ -226,8 +226,7 @@ impl Trial {
     /// phil-map built; the same checks as field.json.
     pub fn replace_field(&mut self, path: &Path) -> Result<()> {
         self.field = parse_field(path, &read(path)?)?;
-        self.warnings
-            .retain(|w| !w.starts_with("no field.json"));
+        self.warnings.retain(|w| !w.starts_with("no field.json"));
         Ok(())
     }
 }

@@ -89,7 +89,10 @@ pub fn from_trial(trial: Trial) -> Result<TrialProblem> {
                 yaw += rate * (r.t_s - t0);
             }
             prev = Some(r.t_s);
-            heading.push(HeadingSample { t_s: r.t_s, yaw_rad: yaw });
+            heading.push(HeadingSample {
+                t_s: r.t_s,
+                yaw_rad: yaw,
+            });
         }
     }
     let cameras: Vec<MapCamera> = trial

@@ -14,7 +14,8 @@ fn c<T: RealField>(v: f64) -> T {
 
 /// Rotation of a rotation vector (Rodrigues), exact derivative at zero.
 pub fn rot_exp<T: RealField>(w: [T; 3]) -> Matrix3<T> {
-    let th2 = w[0].clone() * w[0].clone() + w[1].clone() * w[1].clone() + w[2].clone() * w[2].clone();
+    let th2 =
+        w[0].clone() * w[0].clone() + w[1].clone() * w[1].clone() + w[2].clone() * w[2].clone();
     let (a, b) = if th2 < c(1e-10) {
         (
             c::<T>(1.0) - th2.clone() / c(6.0),
@@ -72,9 +73,8 @@ fn distort<T: RealField>(d: &Distortion, x: T, y: T) -> (T, T) {
     let xd = x.clone() * radial.clone()
         + xy.clone() * c(2.0 * d.p1)
         + (r2.clone() + x.clone() * x.clone() * c(2.0)) * c(d.p2);
-    let yd = y.clone() * radial
-        + (r2 + y.clone() * y.clone() * c(2.0)) * c(d.p1)
-        + xy * c(2.0 * d.p2);
+    let yd =
+        y.clone() * radial + (r2 + y.clone() * y.clone() * c(2.0)) * c(d.p1) + xy * c(2.0 * d.p2);
     (xd, yd)
 }
 
@@ -82,7 +82,10 @@ fn distort<T: RealField>(d: &Distortion, x: T, y: T) -> (T, T) {
 /// along the robot's velocity there (robot frame at capture: vx, vy m/s, yaw rate rad/s).
 fn shifted_offset<T: RealField>(offset: &Pose2, velocity: &[f64; 3], dt: T) -> (T, T, T) {
     let (s, co) = offset[2].sin_cos();
-    let (vx, vy) = (co * velocity[0] - s * velocity[1], s * velocity[0] + co * velocity[1]);
+    let (vx, vy) = (
+        co * velocity[0] - s * velocity[1],
+        s * velocity[0] + co * velocity[1],
+    );
     (
         c::<T>(offset[0]) + dt.clone() * c(vx),
         c::<T>(offset[1]) + dt.clone() * c(vy),
@@ -120,10 +123,7 @@ impl TagFrame {
     /// The pose for a variable value.
     pub fn pose(&self, d: &DVector<f64>) -> Isometry3<f64> {
         let (r, t) = self.apply(d);
-        Isometry3::from_parts(
-            t.into(),
-            nalgebra::UnitQuaternion::from_matrix(&r),
-        )
+        Isometry3::from_parts(t.into(), nalgebra::UnitQuaternion::from_matrix(&r))
     }
 }
 
@@ -175,8 +175,8 @@ impl CornerFactor {
         let ry = node[1].clone() + s * ox + co * oy;
         let r_field_robot = rot_z(yaw + oyaw);
         let r_field_optical = r_field_robot.clone() * self.r_robot_optical.map(c::<T>);
-        let t_field_optical = r_field_robot * self.t_robot_optical.map(c::<T>)
-            + Vector3::new(rx, ry, T::zero());
+        let t_field_optical =
+            r_field_robot * self.t_robot_optical.map(c::<T>) + Vector3::new(rx, ry, T::zero());
         let r_optical_field = r_field_optical.transpose();
         let (r_tag, t_tag) = self.tag.apply(tag);
         let mut out = DVector::<T>::zeros(8);
@@ -258,8 +258,8 @@ impl PoseFactor {
         let ry = node[1].clone() + s * ox + co * oy;
         let r_field_robot = rot_z(yaw + oyaw);
         let r_field_optical = r_field_robot.clone() * self.r_robot_optical.map(c::<T>);
-        let t_field_optical = r_field_robot * self.t_robot_optical.map(c::<T>)
-            + Vector3::new(rx, ry, T::zero());
+        let t_field_optical =
+            r_field_robot * self.t_robot_optical.map(c::<T>) + Vector3::new(rx, ry, T::zero());
         let r_optical_field = r_field_optical.transpose();
         let (r_tag, t_tag) = self.tag.apply(tag);
         match self.part {
@@ -414,7 +414,11 @@ mod corner_tests {
         let f = CornerFactor {
             offset,
             velocity: [0.3, 0.1, 0.2],
-            r_robot_optical: mount.robot_from_optical().rotation.to_rotation_matrix().into_inner(),
+            r_robot_optical: mount
+                .robot_from_optical()
+                .rotation
+                .to_rotation_matrix()
+                .into_inner(),
             t_robot_optical: mount.robot_from_optical().translation.vector,
             tag: TagFrame::new(&tag),
             corners: corners.map(|c| c.coords),

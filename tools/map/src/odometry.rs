@@ -74,7 +74,8 @@ impl Odometry {
             out
         };
         let use_gyro = gyro.len() >= 2;
-        if !use_gyro && !(problem.track_width_m.is_finite() && problem.track_width_m > 0.0) {
+        let track_ok = problem.track_width_m.is_finite() && problem.track_width_m > 0.0;
+        if !use_gyro && !track_ok {
             bail!("no gyro heading and no valid track width: cannot dead-reckon the heading");
         }
         let heading_at = |k: usize| -> f64 {
@@ -220,7 +221,10 @@ mod tests {
         }
         let o = Odometry::new(&p).unwrap();
         let (end, path, turn) = o.at(2.0).unwrap();
-        assert!((end[0] - 1.0).abs() < 1e-3 && (end[1] - 1.0).abs() < 1e-3, "{end:?}");
+        assert!(
+            (end[0] - 1.0).abs() < 1e-3 && (end[1] - 1.0).abs() < 1e-3,
+            "{end:?}"
+        );
         assert!((path - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
         assert!((turn - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
         let (d, _, _) = o.delta(1.0, 2.0).unwrap();

@@ -48,7 +48,10 @@ fn ellipse(cx: f64, cy: f64, cov: &Matrix2<f64>, k: f64) -> Vec<(f64, f64)> {
         .map(|i| {
             let t = std::f64::consts::TAU * i as f64 / 48.0;
             let (s, c) = t.sin_cos();
-            (cx + a * c * u[0] + b * s * v[0], cy + a * c * u[1] + b * s * v[1])
+            (
+                cx + a * c * u[0] + b * s * v[0],
+                cy + a * c * u[1] + b * s * v[1],
+            )
         })
         .collect()
 }
@@ -64,11 +67,20 @@ where
     let tags: Vec<(f64, f64)> = r
         .tags
         .iter()
-        .map(|t| (t.field_from_tag.translation.x, t.field_from_tag.translation.y))
+        .map(|t| {
+            (
+                t.field_from_tag.translation.x,
+                t.field_from_tag.translation.y,
+            )
+        })
         .collect();
     let refs: Vec<(f64, f64)> = fig
         .reference
-        .map(|m| m.values().map(|p| (p.translation.x, p.translation.y)).collect())
+        .map(|m| {
+            m.values()
+                .map(|p| (p.translation.x, p.translation.y))
+                .collect()
+        })
         .unwrap_or_default();
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for &(x, y) in path.iter().chain(tags.iter()).chain(refs.iter()) {
@@ -96,7 +108,10 @@ where
         .margin(20)
         .x_label_area_size(50)
         .y_label_area_size(70)
-        .build_cartesian_2d(cx - side / 2.0..cx + side / 2.0, cy - side / 2.0..cy + side / 2.0)
+        .build_cartesian_2d(
+            cx - side / 2.0..cx + side / 2.0,
+            cy - side / 2.0..cy + side / 2.0,
+        )
         .map_err(err)?;
     chart
         .configure_mesh()

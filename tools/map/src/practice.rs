@@ -17,9 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
 use super::odometry::Pose2;
-use super::problem::{
-    HeadingSample, MapCamera, MapProblem, Measurement, Observation, WheelSample,
-};
+use super::problem::{HeadingSample, MapCamera, MapProblem, Measurement, Observation, WheelSample};
 
 /// What to generate.
 #[derive(Clone, Debug)]
@@ -102,8 +100,7 @@ fn lap_pose(cfg: &PracticeConfig, t_s: f64) -> Pose2 {
     let (cx, cy) = (cfg.length_m / 2.0, cfg.width_m / 2.0);
     let (a, b) = (0.3 * cfg.length_m, 0.28 * cfg.width_m);
     // Arc length ≈ speed × t on an ellipse: advance the angle by the local speed.
-    let perimeter =
-        std::f64::consts::PI * (3.0 * (a + b) - ((3.0 * a + b) * (a + 3.0 * b)).sqrt());
+    let perimeter = std::f64::consts::PI * (3.0 * (a + b) - ((3.0 * a + b) * (a + 3.0 * b)).sqrt());
     let phase = std::f64::consts::TAU * cfg.speed_m_s * t_s / perimeter;
     let weave = 1.0 + 0.08 * (3.0 * phase).sin();
     let at = |p: f64| {

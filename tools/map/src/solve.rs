@@ -167,10 +167,13 @@ impl MapResult {
 
 /// The factor(s) of one observation.
 enum Built {
-    Corner(CornerFactor),
+    Corner(Box<CornerFactor>),
     /// Position and orientation halves.
-    Pose(PoseFactor, PoseFactor),
+    Pose(Box<(PoseFactor, PoseFactor)>),
 }
+
+/// One solve's problem, factors and solution.
+type Solved = (Problem, Vec<Built>, HashMap<String, DVector<f64>>);
 
 fn noise_text(stats: &[CameraStats]) -> String {
     stats
@@ -212,7 +215,11 @@ fn planar(p: &Pose2) -> Isometry3<f64> {
 fn to_planar(iso: &Isometry3<f64>) -> Pose2 {
     let m = iso.rotation.to_rotation_matrix();
     let m = m.matrix();
-    [iso.translation.x, iso.translation.y, m[(1, 0)].atan2(m[(0, 0)])]
+    [
+        iso.translation.x,
+        iso.translation.y,
+        m[(1, 0)].atan2(m[(0, 0)]),
+    ]
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -267,7 +274,8 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let mut rejected: BTreeMap<String, usize> = BTreeMap::new();
     let mut reject = |why: &str| *rejected.entry(why.to_string()).or_default() += 1;
     let plane = plane_corners(problem.tag_size_m);
-    let plane_from_tag = Isometry3::from_parts(Translation3::identity(), tag_from_plane().inverse());
+    let plane_from_tag =
+        Isometry3::from_parts(Translation3::identity(), tag_from_plane().inverse());
 
     // --- Observations: checked, located in the odometry, a first pose each.
     let mut obs: Vec<Obs> = Vec::new();
@@ -295,8 +303,16 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                     pos(sigma.range_rel)
                         && pos(sigma.bearing_rad)
                         && pos(sigma.rotation_rad)
-                        && optical_from_tag.translation.vector.iter().all(|v| v.is_finite())
-                        && optical_from_tag.rotation.coords.iter().all(|v| v.is_finite())
+                        && optical_from_tag
+                            .translation
+                            .vector
+                            .iter()
+                            .all(|v| v.is_finite())
+                        && optical_from_tag
+                            .rotation
+                            .coords
+                            .iter()
+                            .all(|v| v.is_finite())
                         && optical_from_tag.translation.z > 1e-3
                 }
             };
@@ -570,9 +586,12 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         .map(|i| node_init[i].is_some() && (used_nodes.contains(&i) || start_node == Some(i)))
         .collect();
 
-    let tag_frames: BTreeMap<u32, TagFrame> =
-        tag_init.iter().map(|(id, p)| (*id, TagFrame::new(p))).collect();
-    let corners3: [Vector3<f64>; 4] = tag_corners(problem.tag_size_m).map(|p: Point3<f64>| p.coords);
+    let tag_frames: BTreeMap<u32, TagFrame> = tag_init
+        .iter()
+        .map(|(id, p)| (*id, TagFrame::new(p)))
+        .collect();
+    let corners3: [Vector3<f64>; 4] =
+        tag_corners(problem.tag_size_m).map(|p: Point3<f64>| p.coords);
     let node_name = |i: usize| format!("n{i}");
     let tag_name = |id: u32| format!("t{id}");
 
@@ -580,7 +599,10 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let mut values: HashMap<String, DVector<f64>> = HashMap::new();
     for (i, k) in keep.iter().enumerate() {
         if *k {
-            values.insert(node_name(i), DVector::from_row_slice(&node_init[i].unwrap()));
+            values.insert(
+                node_name(i),
+                DVector::from_row_slice(&node_init[i].unwrap()),
+            );
         }
     }
     for id in tag_frames.keys() {
@@ -616,7 +638,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             Measurement::Corners {
                 corners_px,
                 sigma_px,
-            } => Built::Corner(CornerFactor {
+            } => Built::Corner(Box::new(CornerFactor {
                 offset: offset_of(o),
                 velocity: velocity_of(o),
                 r_robot_optical,
@@ -626,7 +648,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 measured_px: *corners_px,
                 model: cam.model,
                 inv_sigma_px: 1.0 / (sigma_px * k[0]).max(0.05),
-            }),
+            })),
             Measurement::TagPose {
                 optical_from_tag,
                 sigma,
@@ -664,7 +686,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 let mut rot = base.clone();
                 rot.part = PosePart::Rotation;
                 rot.sigma = [(sigma.rotation_rad * at * k[3]).max(1e-4), 1.0];
-                Built::Pose(base, rot)
+                Built::Pose(Box::new((base, rot)))
             }
         }
     };
@@ -681,6 +703,7 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         let tag = &values[&tag_name_ref(o.tag)];
         match (b, &o.meas) {
             (Built::Corner(f), Measurement::Corners { sigma_px, .. }) => {
+                let f = f.as_ref();
                 let e = f.pixel_errors(node, tag, &values[&focal_name_ref(o.camera)]);
                 let s2: f64 = e.iter().map(|v| (v * f.inv_sigma_px).powi(2)).sum();
                 (
@@ -689,7 +712,8 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                     e.iter().map(|v| (0, v / sigma_px)).collect(),
                 )
             }
-            (Built::Pose(fp, fr), Measurement::TagPose { sigma, .. }) => {
+            (Built::Pose(pair), Measurement::TagPose { sigma, .. }) => {
+                let (fp, fr) = pair.as_ref();
                 let focal = &values[&focal_name_ref(o.camera)];
                 let p = fp.raw(node, tag, focal);
                 let r = fr.raw(node, tag, focal);
@@ -719,155 +743,157 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let solve_once = |scale: &[[f64; 4]],
                       values: &HashMap<String, DVector<f64>>,
                       learned: bool|
-     -> Result<(Problem, Vec<Built>, HashMap<String, DVector<f64>>)> {
-    let mut p = Problem::new();
-    let mut built: Vec<Built> = Vec::with_capacity(obs.len());
-    for o in &obs {
-        let b = build(o, &scale);
-        match &b {
-            Built::Corner(f) => {
-                p.add_residual_block(
-                    8,
-                    &[&node_name(o.node), &tag_name(o.tag), &focal_name(o.camera)],
-                    Box::new(f.clone()),
-                    Some(Box::new(CauchyLoss::new(opts.corner_cauchy))),
-                );
-            }
-            Built::Pose(fp, fr) => {
-                for f in [fp, fr] {
+     -> Result<Solved> {
+        let mut p = Problem::new();
+        let mut built: Vec<Built> = Vec::with_capacity(obs.len());
+        for o in &obs {
+            let b = build(o, scale);
+            match &b {
+                Built::Corner(f) => {
                     p.add_residual_block(
-                        3,
+                        8,
                         &[&node_name(o.node), &tag_name(o.tag), &focal_name(o.camera)],
-                        Box::new(f.clone()),
-                        Some(Box::new(CauchyLoss::new(opts.pose_cauchy))),
+                        Box::new(f.as_ref().clone()),
+                        Some(Box::new(CauchyLoss::new(opts.corner_cauchy))),
                     );
                 }
-            }
-        }
-        built.push(b);
-    }
-    let mut prev: Option<usize> = None;
-    for i in 0..node_t.len() {
-        if !keep[i] {
-            continue;
-        }
-        if let Some(j) = prev
-            && node_t[j].1 == node_t[i].1
-            && let Some((d, path, turn)) = odo.delta(node_t[j].0, node_t[i].0)
-        {
-            p.add_residual_block(
-                3,
-                &[&node_name(j), &node_name(i), "s"],
-                Box::new(OdometryFactor {
-                    delta: d,
-                    sigma_xy_m: opts.odometry_sigma_floor_m + opts.odometry_sigma_per_m * path,
-                    sigma_yaw_rad: if problem.heading.len() >= 2 {
-                        opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn
-                    } else {
-                        // Wheel-difference heading: slip and track error, several times worse.
-                        5.0 * (opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn)
-                    },
-                }),
-                None,
-            );
-        }
-        prev = Some(i);
-    }
-    p.add_residual_block(
-        1,
-        &["s"],
-        Box::new(PriorFactor {
-            mean: vec![1.0],
-            sigma: vec![opts.wheel_scale_sigma],
-        }),
-        None,
-    );
-    for ci in &cams_used {
-        match opts.focal_scale_sigma {
-            Some(sig) => {
-                // A camera's ranges share one scale error (its focal length, the marker size
-                // it assumed), as uncertain as one of its ranges: a camera with poor ranges
-                // cannot set the map's scale, a good one still does.
-                let range_sigma = {
-                    let mut v: Vec<f64> = obs
-                        .iter()
-                        .filter(|o| o.camera == *ci)
-                        .filter_map(|o| match &o.meas {
-                            Measurement::TagPose { sigma, .. } => Some(sigma.range_rel),
-                            _ => None,
-                        })
-                        .collect();
-                    if v.is_empty() {
-                        sig
-                    } else if !learned {
-                        // Until the ranges' noise is learned, they are taken at face value.
-                        1e-4
-                    } else {
-                        median(&mut v) * scale[*ci][1]
+                Built::Pose(pair) => {
+                    for f in [&pair.0, &pair.1] {
+                        p.add_residual_block(
+                            3,
+                            &[&node_name(o.node), &tag_name(o.tag), &focal_name(o.camera)],
+                            Box::new(f.clone()),
+                            Some(Box::new(CauchyLoss::new(opts.pose_cauchy))),
+                        );
                     }
-                };
+                }
+            }
+            built.push(b);
+        }
+        let mut prev: Option<usize> = None;
+        for i in 0..node_t.len() {
+            if !keep[i] {
+                continue;
+            }
+            if let Some(j) = prev
+                && node_t[j].1 == node_t[i].1
+                && let Some((d, path, turn)) = odo.delta(node_t[j].0, node_t[i].0)
+            {
                 p.add_residual_block(
-                    4,
-                    &[&focal_name(*ci)],
-                    Box::new(PriorFactor {
-                        mean: vec![1.0, 1.0, 1.0, 0.0],
-                        sigma: vec![
-                            sig,
-                            sig,
-                            range_sigma.clamp(1e-4, sig),
-                            opts.clock_offset_sigma_s,
-                        ],
+                    3,
+                    &[&node_name(j), &node_name(i), "s"],
+                    Box::new(OdometryFactor {
+                        delta: d,
+                        sigma_xy_m: opts.odometry_sigma_floor_m + opts.odometry_sigma_per_m * path,
+                        sigma_yaw_rad: if problem.heading.len() >= 2 {
+                            opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn
+                        } else {
+                            // Wheel-difference heading: slip and track error, several times worse.
+                            5.0 * (opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn)
+                        },
                     }),
                     None,
                 );
             }
-            None => {
-                for k in 0..4 {
-                    p.fix_variable(&focal_name(*ci), k);
+            prev = Some(i);
+        }
+        p.add_residual_block(
+            1,
+            &["s"],
+            Box::new(PriorFactor {
+                mean: vec![1.0],
+                sigma: vec![opts.wheel_scale_sigma],
+            }),
+            None,
+        );
+        for ci in &cams_used {
+            match opts.focal_scale_sigma {
+                Some(sig) => {
+                    // A camera's ranges share one scale error (its focal length, the marker size
+                    // it assumed), as uncertain as one of its ranges: a camera with poor ranges
+                    // cannot set the map's scale, a good one still does.
+                    let range_sigma = {
+                        let mut v: Vec<f64> = obs
+                            .iter()
+                            .filter(|o| o.camera == *ci)
+                            .filter_map(|o| match &o.meas {
+                                Measurement::TagPose { sigma, .. } => Some(sigma.range_rel),
+                                _ => None,
+                            })
+                            .collect();
+                        if v.is_empty() {
+                            sig
+                        } else if !learned {
+                            // Until the ranges' noise is learned, they are taken at face value.
+                            1e-4
+                        } else {
+                            median(&mut v) * scale[*ci][1]
+                        }
+                    };
+                    p.add_residual_block(
+                        4,
+                        &[&focal_name(*ci)],
+                        Box::new(PriorFactor {
+                            mean: vec![1.0, 1.0, 1.0, 0.0],
+                            sigma: vec![
+                                sig,
+                                sig,
+                                range_sigma.clamp(1e-4, sig),
+                                opts.clock_offset_sigma_s,
+                            ],
+                        }),
+                        None,
+                    );
+                }
+                None => {
+                    for k in 0..4 {
+                        p.fix_variable(&focal_name(*ci), k);
+                    }
                 }
             }
         }
-    }
-    match &opts.gauge {
-        Gauge::Start { .. } => {
-            let s = start_node.expect("the start is a frame");
-            for k in 0..3 {
-                p.fix_variable(&node_name(s), k);
+        match &opts.gauge {
+            Gauge::Start { .. } => {
+                let s = start_node.expect("the start is a frame");
+                for k in 0..3 {
+                    p.fix_variable(&node_name(s), k);
+                }
+            }
+            Gauge::PinTag { id, .. } => {
+                for k in 0..6 {
+                    p.fix_variable(&tag_name(*id), k);
+                }
+            }
+            Gauge::Nominal {
+                sigma_m, sigma_rad, ..
+            } => {
+                for id in &anchored_tags {
+                    p.add_residual_block(
+                        6,
+                        &[&tag_name(*id)],
+                        Box::new(PriorFactor {
+                            mean: vec![0.0; 6],
+                            sigma: vec![
+                                *sigma_rad, *sigma_rad, *sigma_rad, *sigma_m, *sigma_m, *sigma_m,
+                            ],
+                        }),
+                        // A moved tag must be free to leave: the prior's pull is bounded.
+                        Some(Box::new(CauchyLoss::new(1.5))),
+                    );
+                }
             }
         }
-        Gauge::PinTag { id, .. } => {
-            for k in 0..6 {
-                p.fix_variable(&tag_name(*id), k);
-            }
-        }
-        Gauge::Nominal {
-            sigma_m, sigma_rad, ..
-        } => {
-            for id in &anchored_tags {
-                p.add_residual_block(
-                    6,
-                    &[&tag_name(*id)],
-                    Box::new(PriorFactor {
-                        mean: vec![0.0; 6],
-                        sigma: vec![*sigma_rad, *sigma_rad, *sigma_rad, *sigma_m, *sigma_m, *sigma_m],
-                    }),
-                    // A moved tag must be free to leave: the prior's pull is bounded.
-                    Some(Box::new(CauchyLoss::new(1.5))),
-                );
-            }
-        }
-    }
-    let lm = LevenbergMarquardtOptimizer::default();
-    let solved = lm
-        .optimize(
-            &p,
-            &values,
-            Some(OptimizerOptions {
-                max_iteration: opts.max_iterations,
-                ..Default::default()
-            }),
-        )
-        .ok_or_else(|| anyhow::anyhow!("the solver failed (no solution)"))?;
+        let lm = LevenbergMarquardtOptimizer::default();
+        let solved = lm
+            .optimize(
+                &p,
+                values,
+                Some(OptimizerOptions {
+                    max_iteration: opts.max_iterations,
+                    ..Default::default()
+                }),
+            )
+            .ok_or_else(|| anyhow::anyhow!("the solver failed (no solution)"))?;
         Ok((p, built, solved))
     };
     for round in 0..rounds {
@@ -984,8 +1010,12 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             id: *id,
             field_from_tag: pose,
             covariance,
-            sigma_m: (covariance[(3, 3)] + covariance[(4, 4)] + covariance[(5, 5)]).max(0.0).sqrt(),
-            sigma_rad: (covariance[(0, 0)] + covariance[(1, 1)] + covariance[(2, 2)]).max(0.0).sqrt(),
+            sigma_m: (covariance[(3, 3)] + covariance[(4, 4)] + covariance[(5, 5)])
+                .max(0.0)
+                .sqrt(),
+            sigma_rad: (covariance[(0, 0)] + covariance[(1, 1)] + covariance[(2, 2)])
+                .max(0.0)
+                .sqrt(),
             observations: n,
             frames: frames_of.get(id).map(|f| f.len()).unwrap_or(0),
             inliers: inl,

@@ -42,7 +42,8 @@ fn f(v: &Value, path: &[&str]) -> f64 {
     for p in path {
         x = &x[*p];
     }
-    x.as_f64().unwrap_or_else(|| panic!("{path:?} missing in {v}"))
+    x.as_f64()
+        .unwrap_or_else(|| panic!("{path:?} missing in {v}"))
 }
 
 /// Builds a map of `name` with the given extra arguments; returns the JSON summary and the

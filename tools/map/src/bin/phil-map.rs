@@ -220,7 +220,11 @@ fn run(args: &Args) -> Result<serde_json::Value> {
         "obs",
         "frames",
         "inl",
-        if comparison.is_some() { "  err cm  err°" } else { "" }
+        if comparison.is_some() {
+            "  err cm  err°"
+        } else {
+            ""
+        }
     );
     for t in &result.tags {
         let p = &t.field_from_tag;
@@ -248,7 +252,10 @@ fn run(args: &Args) -> Result<serde_json::Value> {
         );
     }
     for u in &result.unplaced {
-        println!("tag {} NOT PLACED ({} observations): {}", u.id, u.observations, u.reason);
+        println!(
+            "tag {} NOT PLACED ({} observations): {}",
+            u.id, u.observations, u.reason
+        );
     }
     for c in &result.cameras {
         println!(
@@ -307,7 +314,11 @@ fn run(args: &Args) -> Result<serde_json::Value> {
     let path_rms = phil_tools_common::stats::rms(&path_err);
     let path_max = phil_tools_common::stats::percentile(&mut path_err, 100.0);
     if let (Some(r), Some(m)) = (path_rms, path_max) {
-        println!("solved path vs truth: RMS {:.1} cm, max {:.1} cm", r * 100.0, m * 100.0);
+        println!(
+            "solved path vs truth: RMS {:.1} cm, max {:.1} cm",
+            r * 100.0,
+            m * 100.0
+        );
     }
     let moved: Vec<u32> = result
         .tags
