@@ -147,3 +147,34 @@ fn tags_seen_once_or_cut_off_by_a_wheel_gap_are_reported_not_placed() {
     assert!(r.tags.iter().all(|t| t.id < 900));
     assert!(r.tags.len() >= 20);
 }
+
+#[test]
+fn pinning_a_tag_fixes_the_gauge_as_well_as_the_start_does() {
+    let space = PracticeSpace::generate(&PracticeConfig {
+        seed: 5,
+        ..Default::default()
+    });
+    // The best-seen tag, pinned at its true pose.
+    let mut count = std::collections::BTreeMap::<u32, usize>::new();
+    for o in &space.problem.observations {
+        *count.entry(o.tag_id).or_default() += 1;
+    }
+    let id = *count.iter().max_by_key(|e| *e.1).unwrap().0;
+    let opts = MapOptions::new(Gauge::PinTag {
+        id,
+        field_from_tag: space.tags[&id],
+    });
+    let r = build_map(&space.problem, &opts).unwrap();
+    let (pos, deg) = summary(&space, &r);
+    println!(
+        "pinned tag {id}: median error {:.1} mm, {:.2}°",
+        pos * 1000.0,
+        deg
+    );
+    assert!(pos <= 0.02 && deg <= 1.0, "{pos} m {deg}°");
+    let pinned = r.tags.iter().find(|t| t.id == id).unwrap();
+    assert!(
+        (pinned.field_from_tag.translation.vector - space.tags[&id].translation.vector).norm()
+            < 1e-9
+    );
+}
