@@ -617,6 +617,9 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     // Per camera, the learned multipliers of the stated noise: [corners, range, bearing,
     // orientation].
     let mut scale = vec![[1.0_f64; 4]; problem.cameras.len()];
+    // Per camera, √((1+ρ)/(1−ρ)) for the correlation ρ of its errors from one frame window to
+    // the next on the same tag: the number of independent looks it really has.
+    let mut corr = vec![1.0_f64; problem.cameras.len()];
     let mut cam_stats: Vec<CameraStats> = Vec::new();
     // A camera's errors on one tag within one frame window are not independent (the same
     // calibration error, nearly the same image spot, the same robot pose error): the window
@@ -625,10 +628,10 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     for o in &obs {
         *window.entry((o.node, o.camera, o.tag)).or_default() += 1;
     }
-    let build = |o: &Obs, scale: &[[f64; 4]]| -> Built {
+    let build = |o: &Obs, scale: &[[f64; 4]], corr: &[f64]| -> Built {
         let cam = &problem.cameras[o.camera];
         let m = cam.robot_from_optical;
-        let inflate = (window[&(o.node, o.camera, o.tag)] as f64).sqrt();
+        let inflate = (window[&(o.node, o.camera, o.tag)] as f64).sqrt() * corr[o.camera];
         let k = scale[o.camera].map(|v| v * inflate);
         let (r_robot_optical, t_robot_optical) = (
             m.rotation.to_rotation_matrix().into_inner(),
@@ -741,13 +744,14 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let mut final_problem = None;
     // One solve with the given noise scales, from the given values.
     let solve_once = |scale: &[[f64; 4]],
+                      corr: &[f64],
                       values: &HashMap<String, DVector<f64>>,
                       learned: bool|
      -> Result<Solved> {
         let mut p = Problem::new();
         let mut built: Vec<Built> = Vec::with_capacity(obs.len());
         for o in &obs {
-            let b = build(o, scale);
+            let b = build(o, scale, corr);
             match &b {
                 Built::Corner(f) => {
                     p.add_residual_block(
@@ -911,11 +915,44 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 }
             );
         }
-        let (p, built, solved) = solve_once(&scale, &values, round > 0)?;
+        let (p, built, solved) = solve_once(&scale, &corr, &values, round > 0)?;
         values = solved;
         // Each camera's noise from its residuals, per kind: the median absolute error is robust
         // to the misreads and flips the loss is there for.
         cam_stats.clear();
+        // Error correlation between consecutive windows, per camera (normalised errors,
+        // clipped at 3σ so misreads do not decide it).
+        for (ci, c) in corr.iter_mut().enumerate() {
+            let mut last: HashMap<u32, (usize, f64, Vec<f64>)> = HashMap::new();
+            let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+            for (b, o) in built.iter().zip(obs.iter()) {
+                if o.camera != ci {
+                    continue;
+                }
+                let (_, _, errs) = assess(b, o, &values);
+                let k = scale[ci];
+                let e: Vec<f64> = errs
+                    .iter()
+                    .map(|(g, v)| (v / k[*g]).clamp(-3.0, 3.0))
+                    .collect();
+                if let Some((node, t, prev)) = last.get(&o.tag)
+                    && *node != o.node
+                    && o.t_s - t < 1.0
+                    && prev.len() == e.len()
+                {
+                    for (a, b) in prev.iter().zip(e.iter()) {
+                        sxy += a * b;
+                        sxx += a * a;
+                        syy += b * b;
+                    }
+                }
+                last.insert(o.tag, (o.node, o.t_s, e));
+            }
+            if sxx > 0.0 && syy > 0.0 {
+                let rho = (sxy / (sxx * syy).sqrt()).clamp(0.0, 0.95);
+                *c = ((1.0 + rho) / (1.0 - rho)).sqrt();
+            }
+        }
         for (ci, cam) in problem.cameras.iter().enumerate() {
             // (range m, signed error relative to the stated noise) per group.
             let mut groups: [Vec<(f64, f64)>; 4] = Default::default();

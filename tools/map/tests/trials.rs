@@ -119,7 +119,7 @@ fn trial0_ps3_eye_map_matches_the_surveyed_layout_and_serves_phil_eval() {
 }
 
 #[test]
-fn trial0_c920_is_learned_to_be_the_noisier_camera() {
+fn trial0_c920_is_learned_to_be_the_noisier_camera_and_does_not_hurt() {
     let (both, _, _) = build(
         "turtlebot_3_17_trial0",
         "t0c12",
@@ -143,9 +143,22 @@ fn trial0_c920_is_learned_to_be_the_noisier_camera() {
         r2 * 100.0,
         b2.to_degrees()
     );
-    // The C920's miscalibration shows in its learned noise, so it weighs far less.
+    // The C920's miscalibration shows in its learned noise, so it weighs far less ...
     assert!(r1 > 4.0 * r2 && b1 > 4.0 * b2, "{cams:?}");
     assert_eq!(both["tags"].as_u64(), Some(48));
+    // ... and the map with it is no worse than the map without it.
+    let (ps3, _, _) = build("turtlebot_3_17_trial0", "t0c2b", &["--camera", "2"]);
+    let m = |j: &Value, k: &str| f(j, &["compare", "raw", k]);
+    println!(
+        "trial 0: camera 2 only median {:.1} cm p90 {:.1} cm; cameras 1+2 median {:.1} cm p90 \
+         {:.1} cm",
+        m(&ps3, "median_m") * 100.0,
+        m(&ps3, "p90_m") * 100.0,
+        m(&both, "median_m") * 100.0,
+        m(&both, "p90_m") * 100.0
+    );
+    assert!(m(&both, "median_m") <= m(&ps3, "median_m"));
+    assert!(m(&both, "p90_m") <= m(&ps3, "p90_m"));
 }
 
 #[test]
