@@ -38,7 +38,7 @@ fn main() {
         o.cameras = Some(vec![2]);
         let r = build_map(&tp.problem, &o).expect("map");
         println!(
-            "trial 0 (camera 2, {} observations): {} tags in {:.2} s (solver {:.2} s), peak RSS {:.0} MB",
+            "trial 0 (camera 2; {} observations of both cameras loaded): {} tags in {:.2} s (solver {:.2} s), peak RSS {:.0} MB",
             tp.problem.observations.len(),
             r.tags.len(),
             t.elapsed().as_secs_f64(),
