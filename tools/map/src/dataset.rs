@@ -152,6 +152,7 @@ pub fn from_trial(trial: Trial) -> Result<TrialProblem> {
     }
     let problem = MapProblem {
         wheels,
+        track: Vec::new(),
         heading,
         track_width_m: trial.meta.track_width_m,
         cameras,

@@ -24,5 +24,5 @@ pub mod practice;
 pub mod problem;
 pub mod solve;
 
-pub use problem::{HeadingSample, MapCamera, MapProblem, Observation, WheelSample};
+pub use problem::{HeadingSample, MapCamera, MapProblem, Observation, TrackSample, WheelSample};
 pub use solve::{Gauge, MapOptions, MapResult, TagEstimate, Unplaced, build_map};

@@ -4,7 +4,7 @@
 
 use anyhow::{Result, bail};
 
-use super::problem::MapProblem;
+use super::problem::{MapProblem, TrackSample};
 
 /// Wheel rows further apart than this break the odometry: the robot may have moved unseen
 /// (a restart, a dropped log), so the frames on either side are not linked by it.
@@ -46,6 +46,9 @@ impl Odometry {
     /// Heading from the gyro where it has samples (unwrapped, linearly interpolated), else from
     /// the wheel difference; each step advances by the mean wheel travel along the mean heading.
     pub fn new(problem: &MapProblem) -> Result<Self> {
+        if !problem.track.is_empty() {
+            return Self::from_track(&problem.track);
+        }
         let w = &problem.wheels;
         if w.len() < 2 {
             bail!("need at least 2 wheel samples, have {}", w.len());
@@ -106,6 +109,48 @@ impl Odometry {
         }
         Ok(Self {
             t_s: w.iter().map(|r| r.t_s).collect(),
+            poses,
+            path_m,
+            turn_rad,
+            segment,
+        })
+    }
+
+    /// From a dead-reckoned path: re-expressed from (0, 0, 0) at its first sample, headings
+    /// unwrapped, gaps longer than [`MAX_WHEEL_GAP_S`] splitting it as for wheels.
+    fn from_track(track: &[TrackSample]) -> Result<Self> {
+        if track.len() < 2 {
+            bail!("need at least 2 track samples, have {}", track.len());
+        }
+        for (i, s) in track.iter().enumerate() {
+            if !(s.t_s.is_finite() && s.pose.iter().all(|v| v.is_finite())) {
+                bail!("track sample {i} has a non-finite value");
+            }
+            if i > 0 && s.t_s < track[i - 1].t_s {
+                bail!("track samples are not sorted by time (sample {i})");
+            }
+        }
+        let first = track[0].pose;
+        let mut poses: Vec<Pose2> = Vec::with_capacity(track.len());
+        let mut path_m = vec![0.0];
+        let mut turn_rad = vec![0.0];
+        let mut segment = vec![0];
+        for (k, s) in track.iter().enumerate() {
+            let mut p = between(&first, &s.pose);
+            if let Some(prev) = poses.last() {
+                p[2] = prev[2] + wrap(p[2] - prev[2]);
+                let d = between(prev, &p);
+                path_m.push(path_m[k - 1] + d[0].hypot(d[1]));
+                turn_rad.push(turn_rad[k - 1] + d[2].abs());
+                let gap = s.t_s - track[k - 1].t_s > MAX_WHEEL_GAP_S;
+                segment.push(segment[k - 1] + usize::from(gap));
+            } else {
+                p[2] = 0.0;
+            }
+            poses.push(p);
+        }
+        Ok(Self {
+            t_s: track.iter().map(|s| s.t_s).collect(),
             poses,
             path_m,
             turn_rad,
@@ -241,5 +286,25 @@ mod tests {
         assert!(o3.delta(0.5, 2.5).is_none());
         assert!(o3.delta(0.5, 1.0).is_some());
         assert!(o3.at(1.5).is_none());
+
+        // The same path as a dead-reckoned track (a swerve robot's recording), from another
+        // origin: the same relative motion.
+        let start = [2.0, -1.0, 3.0];
+        p.track = o2
+            .t_s
+            .iter()
+            .zip(&o2.poses)
+            .map(|(&t_s, q)| TrackSample {
+                t_s,
+                pose: compose(&start, q),
+            })
+            .collect();
+        let o4 = Odometry::new(&p).unwrap();
+        let (d4, path4, turn4) = o4.delta(1.0, 2.0).unwrap();
+        let (d2, path2, turn2) = o2.delta(1.0, 2.0).unwrap();
+        for (a, b) in d4.iter().zip(&d2) {
+            assert!((a - b).abs() < 1e-9, "{d4:?} vs {d2:?}");
+        }
+        assert!((path4 - path2).abs() < 1e-3 && (turn4 - turn2).abs() < 1e-9);
     }
 }

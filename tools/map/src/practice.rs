@@ -320,6 +320,7 @@ impl PracticeSpace {
             .collect();
         let problem = MapProblem {
             wheels,
+            track: Vec::new(),
             heading,
             track_width_m: track,
             cameras,

@@ -73,11 +73,24 @@ pub struct Observation {
     pub measurement: Measurement,
 }
 
+/// A dead-reckoned robot pose (any drivetrain: swerve, mecanum, differential), from an
+/// arbitrary origin: what a recording gives once its drive and gyro samples went through
+/// `phil_fusion::DeadReckoning`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackSample {
+    pub t_s: f64,
+    /// x (m), y (m), yaw (rad, unwrapped or wrapped).
+    pub pose: [f64; 3],
+}
+
 /// Everything the map is built from.
 #[derive(Clone, Debug, Default)]
 pub struct MapProblem {
-    /// Sorted by time.
+    /// Sorted by time. Ignored when [`MapProblem::track`] is given.
     pub wheels: Vec<WheelSample>,
+    /// The robot's dead-reckoned path, sorted by time: when not empty, the odometry between
+    /// frames comes from it instead of `wheels` and `heading`.
+    pub track: Vec<TrackSample>,
     /// Sorted by time; empty = heading from the wheel difference and `track_width_m`.
     pub heading: Vec<HeadingSample>,
     pub track_width_m: f64,
