@@ -503,6 +503,119 @@ impl ClientEndpoint {
     }
 }
 
+/// Longest label a [`RecordControl`] carries, bytes of UTF-8.
+pub const RECORD_LABEL_BYTES: usize = 32;
+
+/// Robot → co-processor: start or stop the service's recording (its `record` process, when
+/// `[record]` is enabled). Starting while recording starts a new file with the new label.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct RecordControl {
+    /// When robot code asked (robot clock on the wire; the gateway moves it to the co-processor
+    /// clock).
+    pub stamp: Stamp,
+    /// True: start (or restart with a new label); false: stop.
+    pub start: bool,
+    /// How many bytes of `label` are used.
+    pub label_len: u8,
+    /// A name for the recording (e.g. "auto-q12"), UTF-8; it goes into the file name, with
+    /// anything but letters, digits, `-` and `_` replaced by `_`.
+    pub label: [u8; RECORD_LABEL_BYTES],
+}
+
+impl RecordControl {
+    /// A start (`start` true) or stop request with `label` cut to [`RECORD_LABEL_BYTES`] (at a
+    /// character boundary).
+    pub fn new(stamp: Stamp, start: bool, label: &str) -> Self {
+        let mut n = label.len().min(RECORD_LABEL_BYTES);
+        while !label.is_char_boundary(n) {
+            n -= 1;
+        }
+        let mut bytes = [0u8; RECORD_LABEL_BYTES];
+        bytes[..n].copy_from_slice(&label.as_bytes()[..n]);
+        Self {
+            stamp,
+            start,
+            label_len: n as u8,
+            label: bytes,
+        }
+    }
+
+    /// The label, or "" when it is not UTF-8.
+    pub fn label(&self) -> &str {
+        let n = (self.label_len as usize).min(RECORD_LABEL_BYTES);
+        core::str::from_utf8(&self.label[..n]).unwrap_or("")
+    }
+}
+
+/// What the `record` process is doing, for health and tools (co-processor internal).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct RecordStatus {
+    /// When published, co-processor clock.
+    pub published_coproc_us: u64,
+    /// A recording file is open.
+    pub recording: bool,
+    /// Files started since the record process started.
+    pub files_started: u32,
+    /// Bytes written to disk since the record process started.
+    pub bytes_written: u64,
+    /// Writes or flushes that failed (disk full, I/O error); the records of a failed write are
+    /// lost, the pose path never waits.
+    pub write_errors: u64,
+    /// Records not written because the writer fell behind or the disk failed.
+    pub records_dropped: u64,
+    /// Older files removed to keep the directory within `[record] files_kept`.
+    pub files_rotated_out: u32,
+}
+
+/// One event of a fusion round, as fusion fed it (co-processor internal): what a recording
+/// needs to replay the filter exactly as live. Per round: the new client sessions seen, then the
+/// inputs taken into the batch, then [`FeedEvent::EndBatch`] when the batch was fed.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub enum FeedEvent {
+    /// A fusion process started with a fresh estimator (its epoch is the feed's).
+    #[default]
+    Start,
+    /// A restarted fusion resumed from this pose (`Estimator::on_resume`).
+    Resume(PoseEstimate),
+    /// A new robot client session (`Estimator::on_new_session`), applied before the round's batch.
+    NewSession {
+        /// The client's session id.
+        session_id: u32,
+    },
+    /// An input taken into the round's batch.
+    Imu(ImuSample),
+    /// An input taken into the round's batch.
+    SetPose(SetPose),
+    /// An input taken into the round's batch.
+    Vision(VisionFix),
+    /// An input taken into the round's batch.
+    Drive(DriveSample),
+    /// The batch of the preceding inputs was fed (ordered by `phil_fusion::Feeder`).
+    EndBatch {
+        /// Inputs in the batch (a check for the reader).
+        inputs: u32,
+    },
+}
+
+/// One [`FeedEvent`] of a fusion run.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "iceoryx2", derive(ZeroCopySend))]
+pub struct FusionFeed {
+    /// The fusion run ([`PoseEstimate::fusion_epoch`]).
+    pub fusion_epoch: u32,
+    /// Counts events since the fusion run started (gaps show events the recorder lost).
+    pub seq: u64,
+    /// What happened.
+    pub event: FeedEvent,
+}
+
 /// One message inside a datagram. A datagram batches several of them.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {
@@ -524,6 +637,8 @@ pub enum Message {
     Pose(PoseEstimate),
     /// Co-processor → robot.
     Health(ServiceHealth),
+    /// Robot → co-processor, in [`Kind::Samples`]: start or stop recording.
+    RecordControl(RecordControl),
 }
 
 impl Message {
@@ -534,7 +649,8 @@ impl Message {
             | Message::Drive(_)
             | Message::SetPose(_)
             | Message::Vision(_)
-            | Message::Clock(_) => Kind::Samples,
+            | Message::Clock(_)
+            | Message::RecordControl(_) => Kind::Samples,
             Message::TimeSyncRequest(_) => Kind::TimeSyncRequest,
             Message::TimeSyncReply(_) => Kind::TimeSyncReply,
             Message::Pose(_) => Kind::Pose,
