@@ -20,7 +20,7 @@ pub enum Data {
     /// A camera fix on its way to fusion (the camera process's and the robot's).
     Vision(VisionFix),
     /// One camera frame's tag detections, with corners, and its fix.
-    Detections(TagDetections),
+    Detections(Box<TagDetections>),
     /// A fused pose as fusion published it.
     Pose(PoseEstimate),
     /// The service's health as the gateway made it.
@@ -141,7 +141,9 @@ pub(crate) fn decode(name: &str, type_name: &str, payload: &[u8]) -> Data {
         t if t == DRIVE.type_name => from_postcard(payload).map(Data::Drive),
         t if t == SET_POSE.type_name => from_postcard(payload).map(Data::SetPose),
         t if t == VISION.type_name => from_postcard(payload).map(Data::Vision),
-        t if t == DETECTIONS.type_name => from_postcard(payload).map(Data::Detections),
+        t if t == DETECTIONS.type_name => {
+            from_postcard(payload).map(|d| Data::Detections(Box::new(d)))
+        }
         t if t == POSE.type_name && name == TRUTH.name => from_postcard(payload).map(Data::Truth),
         t if t == POSE.type_name => from_postcard(payload).map(Data::Pose),
         t if t == HEALTH.type_name => from_postcard(payload).map(Data::Health),
@@ -162,7 +164,7 @@ pub(crate) fn decode(name: &str, type_name: &str, payload: &[u8]) -> Data {
         "int64" => payload
             .get(..8)
             .map(|b| Data::Int64(i64::from_le_bytes(b.try_into().unwrap_or([0; 8])))),
-        "int64[]" if payload.len() % 8 == 0 => Some(Data::Int64Array(
+        "int64[]" if payload.len().is_multiple_of(8) => Some(Data::Int64Array(
             payload
                 .chunks_exact(8)
                 .map(|b| i64::from_le_bytes(b.try_into().unwrap_or([0; 8])))

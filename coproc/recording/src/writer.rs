@@ -80,7 +80,7 @@ impl RecordingWriter {
                 self.put(VISION_FIELD, t_us, &pack_pose2d(&s.pose));
             }
             Data::Detections(d) => {
-                self.message(DETECTIONS, t_us, d);
+                self.message(DETECTIONS, t_us, d.as_ref());
                 let n = (d.count as usize).min(d.ids.len());
                 let ids: Vec<u8> = d.ids[..n]
                     .iter()

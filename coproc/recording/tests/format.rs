@@ -69,7 +69,7 @@ fn all_kinds() -> Vec<Data> {
             covariance: [0.01; 9],
             ambiguity: 0.0,
         }),
-        Data::Detections(det),
+        Data::Detections(Box::new(det)),
         Data::Pose(pose(1)),
         Data::Health(ServiceHealth {
             stamp: Stamp::coproc(14),
