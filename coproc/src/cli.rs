@@ -37,6 +37,10 @@ pub struct Cli {
     /// Accept this team's datagrams only (0 = any); overrides `team` from the config.
     #[arg(long, global = true, value_name = "N")]
     pub team: Option<u16>,
+    /// Record everything to `.wpilog` files in DIR from the start; sets `record.enabled`,
+    /// `record.directory` and `record.start_on_launch`.
+    #[arg(long, global = true, value_name = "DIR")]
+    pub record: Option<PathBuf>,
 }
 
 impl Cli {
@@ -54,6 +58,11 @@ impl Cli {
         }
         if let Some(t) = self.team {
             config.team = t;
+        }
+        if let Some(dir) = &self.record {
+            config.record.enabled = true;
+            config.record.directory = dir.clone();
+            config.record.start_on_launch = true;
         }
         config.validate()?;
         Ok(config)
@@ -101,7 +110,9 @@ fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
     let signals = Signals::install(role == Role::Run)?;
     let placement = match role {
         Role::Gateway | Role::Fusion | Role::Publish => Some(Placement::PosePath),
-        Role::Camera => Some(Placement::Camera),
+        // The recorder runs where the cameras do, off the pose path's core and at their lower
+        // priority: its disk writes must never delay a pose.
+        Role::Camera | Role::Record => Some(Placement::Camera),
         Role::Run => None,
     };
     if role == Role::Run {
@@ -127,5 +138,6 @@ fn run(role: Role, config: &Config, log: &Log) -> Result<()> {
         Role::Fusion => crate::fusion::run(config, &signals, log),
         Role::Publish => crate::publish::run(config, &signals, log),
         Role::Camera => crate::camera::process::run(config, &signals, log),
+        Role::Record => crate::record::run(config, &signals, log),
     }
 }

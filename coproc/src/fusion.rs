@@ -22,7 +22,8 @@ use crate::runtime::logging::Log;
 use crate::runtime::signals::Signals;
 use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, EstimatorCounters, Feeder, Input};
 use phil_wire::{
-    ClientEndpoint, DriveSample, FusionCounters, ImuSample, PoseEstimate, SetPose, VisionFix,
+    ClientEndpoint, DriveSample, FeedEvent, FusionCounters, FusionFeed, ImuSample, PoseEstimate,
+    SetPose, VisionFix,
 };
 
 /// Even without a wake-up, look at the inputs this often: samples published while this process
@@ -54,6 +55,43 @@ struct Fusion {
     fusion_epoch: u32,
     errors: u64,
     counters_behind: bool,
+    /// With `[record] enabled`: every event of every round, for the recorder.
+    feed: Option<Feed>,
+}
+
+/// What fusion fed its estimator, published event by event ([`ipc::FUSION_FEED`]), so a
+/// recording replays the filter exactly as live. The run's `Start` (and `Resume`) go out with its
+/// first event, not at launch: the record process, started after fusion, is there by then.
+struct Feed {
+    out: Publisher<Ipc, FusionFeed, ()>,
+    epoch: u32,
+    seq: u64,
+    errors: u64,
+    started: bool,
+    resume: Option<PoseEstimate>,
+}
+
+impl Feed {
+    fn send(&mut self, event: FeedEvent) {
+        if !self.started {
+            self.started = true;
+            self.publish(FeedEvent::Start);
+            if let Some(p) = self.resume.take() {
+                self.publish(FeedEvent::Resume(p));
+            }
+        }
+        self.publish(event);
+    }
+
+    fn publish(&mut self, event: FeedEvent) {
+        let f = FusionFeed {
+            fusion_epoch: self.epoch,
+            seq: self.seq,
+            event,
+        };
+        self.seq += 1;
+        self.errors += self.out.send_copy(f).is_err() as u64;
+    }
 }
 
 /// Runs the fusion process until SIGINT/SIGTERM.
@@ -81,6 +119,18 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
             "dead reckoning",
         ),
     };
+    let fusion_epoch = rand::random::<u32>().max(1);
+    let mut feed = match config.record.enabled {
+        true => Some(Feed {
+            out: ipc::publisher(&node, inst, &ipc::FUSION_FEED)?,
+            epoch: fusion_epoch,
+            seq: 0,
+            errors: 0,
+            started: false,
+            resume: None,
+        }),
+        false => None,
+    };
     // A restarted fusion carries on from the last pose the previous run published; inputs
     // stamped before it (the topics' history hands them over again) were that run's.
     let mut resume_from_us = 0;
@@ -88,6 +138,9 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         match wait_for_last_pose(&last_pose, signals)? {
             Some(p) => {
                 estimator.on_resume(&p);
+                if let Some(f) = &mut feed {
+                    f.resume = Some(p);
+                }
                 resume_from_us = p.stamp.t_us;
                 log.say(format_args!(
                     "restarted: resuming from the last published pose ({:.3}, {:.3}, {:.1}°)",
@@ -119,9 +172,10 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         previous_run_inputs: 0,
         batch: Feeder::new(),
         seq: 0,
-        fusion_epoch: rand::random::<u32>().max(1),
+        fusion_epoch,
         errors: 0,
         counters_behind: false,
+        feed,
     };
     log.say(format_args!("ready ({name})"));
     wakeups.serve(signals, HOUSEKEEPING, || fusion.round())?;
@@ -142,6 +196,9 @@ impl Fusion {
                 // Applies to the next drive sample fed: this batch's, or a later one's.
                 self.estimator.on_new_session();
                 self.new_sessions += 1;
+                if let Some(f) = &mut self.feed {
+                    f.send(FeedEvent::NewSession { session_id: id });
+                }
             }
             self.session = Some(id);
         }
@@ -149,6 +206,14 @@ impl Fusion {
             if input.t_us() < self.resume_from_us {
                 self.previous_run_inputs += 1;
             } else {
+                if let Some(f) = &mut self.feed {
+                    f.send(match input {
+                        Input::Imu(s) => FeedEvent::Imu(s),
+                        Input::SetPose(s) => FeedEvent::SetPose(s),
+                        Input::Vision(s) => FeedEvent::Vision(s),
+                        Input::Drive(s) => FeedEvent::Drive(s),
+                    });
+                }
                 self.batch.push(input);
             }
         };
@@ -175,6 +240,11 @@ impl Fusion {
             return Ok(());
         }
         let had_vision = self.batch.has_vision();
+        if let Some(f) = &mut self.feed {
+            f.send(FeedEvent::EndBatch {
+                inputs: self.batch.len() as u32,
+            });
+        }
         let mut published = 0;
         let (seq, epoch, poses, errors) = (
             &mut self.seq,
@@ -217,7 +287,7 @@ impl Fusion {
         log.say(format_args!(
             "stopping: {} poses, {} drive samples out of order, {} rejected; vision fixes {} \
              received, {} accepted, {} rejected, {} too old; {} new client sessions; {} send \
-             errors; {} inputs of the previous run skipped",
+             errors; {} inputs of the previous run skipped; {} feed send errors",
             self.seq,
             c.drive_out_of_order,
             c.drive_rejected,
@@ -227,7 +297,8 @@ impl Fusion {
             c.vision_too_old,
             self.new_sessions,
             self.errors,
-            self.previous_run_inputs
+            self.previous_run_inputs,
+            self.feed.as_ref().map_or(0, |f| f.errors)
         ));
     }
 }

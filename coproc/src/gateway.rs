@@ -15,8 +15,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use phil_wire::{
     ClientEndpoint, DriveSample, Header, ImuSample, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION,
-    ServiceHealth, SetPose, Stamp, TeamKey, TimeSyncReply, TimeSyncRequest, VisionFix,
-    encode_one_keyed, health_flags,
+    RecordControl, ServiceHealth, SetPose, Stamp, TeamKey, TimeSyncReply, TimeSyncRequest,
+    VisionFix, encode_one_keyed, health_flags,
 };
 use socket2::{Domain, Protocol, Socket, Type};
 
@@ -58,6 +58,7 @@ struct Outputs<'a> {
     drive: Publisher<Ipc, DriveSample, ()>,
     set_pose: Publisher<Ipc, SetPose, ()>,
     vision: Publisher<Ipc, VisionFix, ()>,
+    record_control: Publisher<Ipc, RecordControl, ()>,
     /// iceoryx2 or socket failures; reported at the health period, never fatal.
     errors: u64,
 }
@@ -121,6 +122,9 @@ impl Sink for Outputs<'_> {
     fn vision(&mut self, s: VisionFix) {
         self.errors += self.vision.send_copy(s).is_err() as u64;
     }
+    fn record_control(&mut self, c: RecordControl) {
+        self.errors += self.record_control.send_copy(c).is_err() as u64;
+    }
 }
 
 /// The gateway between datagrams: [`Ingest`] and its outputs, the health period, and the CPU
@@ -173,6 +177,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         imu: ipc::publisher(&node, inst, &ipc::IMU)?,
         drive: ipc::publisher(&node, inst, &ipc::DRIVE)?,
         set_pose: ipc::publisher(&node, inst, &ipc::SET_POSE)?,
+        record_control: ipc::publisher(&node, inst, &ipc::RECORD_CONTROL)?,
         vision: ipc::publisher(&node, inst, &ipc::VISION)?,
         errors: 0,
     };

@@ -9,6 +9,8 @@
 //! - `fusion`: samples in, one pose per drive sample out, from the estimators of the
 //!   `phil-fusion` crate (pure code, shared with `phil-eval` and the tests);
 //! - `publish`: poses and health out to the robot, and onto NetworkTables (its own NT4 client);
+//! - `record` (with `[record] enabled`): everything on iceoryx2, and what fusion fed its filter,
+//!   into `.wpilog` files (`phil-recording`), off the pose path;
 //! - `camera` (one process for every `[[camera]]`, only when some are configured): frames in
 //!   (V4L2, recorded, synthetic), AprilTag detection and pose solve, camera fixes out to fusion.
 //!   Its vision code is public as [`camera`]: `phil-detect`, the benches and the tests run
@@ -22,6 +24,7 @@ mod cli;
 mod fusion;
 mod gateway;
 mod publish;
+mod record;
 mod runtime;
 mod supervisor;
 

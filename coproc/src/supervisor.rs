@@ -22,11 +22,14 @@ use crate::runtime::logging::Log;
 use crate::runtime::signals::Signals;
 
 /// The roles this config runs, in start order ([`Role::CHILDREN`], then the camera process when
-/// the config has `[[camera]]` entries).
+/// the config has `[[camera]]` entries, then the record process with `[record] enabled`).
 pub fn roles(config: &Config) -> Vec<Role> {
     let mut r = Role::CHILDREN.to_vec();
     if !config.camera.is_empty() {
         r.push(Role::Camera);
+    }
+    if config.record.enabled {
+        r.push(Role::Record);
     }
     r
 }

@@ -80,6 +80,11 @@ impl Feeder {
         self.batch.is_empty()
     }
 
+    /// Inputs in the current batch.
+    pub fn len(&self) -> usize {
+        self.batch.len()
+    }
+
     /// Whether the current batch holds a camera fix.
     pub fn has_vision(&self) -> bool {
         self.batch.iter().any(|i| matches!(i, Input::Vision(_)))

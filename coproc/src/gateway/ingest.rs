@@ -6,8 +6,9 @@
 use std::net::SocketAddr;
 
 use phil_wire::{
-    ClientEndpoint, Clock, ClockReport, Datagram, DriveSample, ImuSample, Kind, Message, Reject,
-    RejectCounters, SetPose, Stamp, TeamFilter, TeamKey, TimeSyncRequest, VisionFix, decode_keyed,
+    ClientEndpoint, Clock, ClockReport, Datagram, DriveSample, ImuSample, Kind, Message,
+    RecordControl, Reject, RejectCounters, SetPose, Stamp, TeamFilter, TeamKey, TimeSyncRequest,
+    VisionFix, decode_keyed,
 };
 
 /// Where [`Ingest`] sends what it accepted.
@@ -18,6 +19,8 @@ pub trait Sink {
     fn drive(&mut self, sample: DriveSample);
     fn set_pose(&mut self, set_pose: SetPose);
     fn vision(&mut self, fix: VisionFix);
+    /// The robot asks to start or stop recording (its stamp on the co-processor clock).
+    fn record_control(&mut self, control: RecordControl);
 }
 
 /// Counters for [`phil_wire::ServiceHealth`].
@@ -206,6 +209,11 @@ impl Ingest {
                         handled.samples += 1;
                     }
                 }
+                Message::RecordControl(mut c) => {
+                    if self.admit(header.session_id, true, &mut c.stamp) {
+                        sink.record_control(c);
+                    }
+                }
                 // decode() guarantees every message matches the datagram kind.
                 Message::TimeSyncReply(_) | Message::Pose(_) | Message::Health(_) => {}
             }
@@ -302,6 +310,7 @@ mod tests {
         drive: Vec<DriveSample>,
         set_pose: Vec<SetPose>,
         vision: Vec<VisionFix>,
+        controls: Vec<RecordControl>,
     }
 
     impl Sink for Collect {
@@ -319,6 +328,9 @@ mod tests {
         }
         fn vision(&mut self, s: VisionFix) {
             self.vision.push(s);
+        }
+        fn record_control(&mut self, c: RecordControl) {
+            self.controls.push(c);
         }
     }
 

@@ -16,6 +16,9 @@ mod nt;
 /// The `[nt]` section (the publish process's NT4 client), NT4's port, and a team's roboRIO
 /// address.
 pub use nt::{NT4_PORT, NtConfig, roborio_address};
+mod record;
+/// The `[record]` section (the record process: `.wpilog` recordings).
+pub use record::{FLUSH_INTERVAL_MS, RecordConfig};
 
 /// The whole service config. Every process of one service instance reads the same file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -41,6 +44,8 @@ pub struct Config {
     pub camera: Vec<crate::camera::config::CameraConfig>,
     /// NetworkTables 4: the pose and health for robot code and dashboards; published by the publish process.
     pub nt: NtConfig,
+    /// Recording everything to `.wpilog` files (the record process); off by default.
+    pub record: RecordConfig,
 }
 
 impl Default for Config {
@@ -56,6 +61,7 @@ impl Default for Config {
             ekf: EkfConfig::default(),
             camera: Vec::new(),
             nt: NtConfig::default(),
+            record: RecordConfig::default(),
         }
     }
 }
@@ -215,6 +221,7 @@ impl Config {
             bail!("key `camera`: at most {} cameras", u8::MAX);
         }
         self.nt.validate()?;
+        self.record.validate()?;
         for (i, c) in self.camera.iter().enumerate() {
             if let Err(e) = c.validate() {
                 bail!("key `camera[{i}]`: {e:#}");
@@ -315,6 +322,19 @@ mod tests {
         assert!(format!("{e:#}").contains("instance"));
         let e = Config::from_toml_str("team = 30000\n").unwrap_err();
         assert!(format!("{e:#}").contains("team"));
+    }
+
+    #[test]
+    fn record_errors_name_key() {
+        let e = Config::from_toml_str("[record]\nflush_interval_ms = 0\n").unwrap_err();
+        assert!(
+            format!("{e:#}").contains("record.flush_interval_ms"),
+            "{e:#}"
+        );
+        let e = Config::from_toml_str("[record]\nfiles_kept = 0\n").unwrap_err();
+        assert!(format!("{e:#}").contains("record.files_kept"), "{e:#}");
+        let e = Config::from_toml_str("[record]\nenabled = true\ndirectory = \"\"\n").unwrap_err();
+        assert!(format!("{e:#}").contains("record.directory"), "{e:#}");
     }
 
     #[test]

@@ -17,8 +17,8 @@ use iceoryx2::prelude::*;
 
 use crate::runtime::signals::Signals;
 use phil_wire::{
-    ClientEndpoint, DriveSample, FusionCounters, ImuSample, PoseEstimate, ServiceHealth, SetPose,
-    TagDetections, VisionFix,
+    ClientEndpoint, DriveSample, FusionCounters, FusionFeed, ImuSample, PoseEstimate,
+    RecordControl, RecordStatus, ServiceHealth, SetPose, TagDetections, VisionFix,
 };
 
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
@@ -79,6 +79,15 @@ pub const FUSION_COUNTERS: Topic<FusionCounters> = Topic::new("fusion/counters",
 /// Supervisor → gateway: total child restarts. A plain counter until phil-wire has a message
 /// for supervisor status.
 pub const RESTARTS: Topic<u64> = Topic::new("supervisor/restarts", 1);
+
+/// Fusion → record: every input fusion fed its filter and where each round's batch ended, so a
+/// recording replays exactly as live (published only with `[record] enabled`). ~1 s of inputs at
+/// 250 Hz IMU + drive, so the recorder's polling never loses one.
+pub const FUSION_FEED: Topic<FusionFeed> = Topic::new("fusion/feed", 2048);
+/// Gateway → record: the robot's start/stop requests.
+pub const RECORD_CONTROL: Topic<RecordControl> = Topic::new("record/control", 16);
+/// Record → tools and tests (and the log): what the recorder did so far (history 1: the newest).
+pub const RECORD_STATUS: Topic<RecordStatus> = Topic::with_history("record/status", 4, 1);
 
 /// How often fusion publishes [`FusionCounters`] while inputs arrive (besides after every batch
 /// with a camera fix).

@@ -22,6 +22,8 @@ pub enum Role {
     Publish,
     /// Child: camera frames in, tag detections and pose fixes out (every `[[camera]]`).
     Camera,
+    /// Child: everything on iceoryx2 to `.wpilog` files (`[record] enabled`).
+    Record,
 }
 
 impl Role {
@@ -39,6 +41,7 @@ impl Role {
             Role::Fusion => "fusion",
             Role::Publish => "publish",
             Role::Camera => "camera",
+            Role::Record => "record",
         }
     }
 }
@@ -75,7 +78,7 @@ mod tests {
     /// A child's name is the subcommand the supervisor starts it with.
     #[test]
     fn child_names_are_their_subcommands() {
-        for role in [Role::Camera].iter().chain(&Role::CHILDREN) {
+        for role in [Role::Camera, Role::Record].iter().chain(&Role::CHILDREN) {
             let cmd = Role::augment_subcommands(clap::Command::new("phil-coproc"));
             let m = cmd
                 .try_get_matches_from(["phil-coproc", role.name()])
