@@ -33,10 +33,64 @@ const STATUS_PERIOD: Duration = Duration::from_millis(500);
 /// Batches queued for the writer; beyond it, records are dropped and counted.
 const QUEUE_BATCHES: usize = 512;
 
-enum Command {
+/// Main thread → writer, in order on one queue: a start request must reach the writer before
+/// the records that follow it.
+enum Msg {
+    Records(Vec<(u64, Data)>),
     Start(String),
     Stop,
     Quit,
+}
+
+/// Messages waiting for room in the writer's queue; record batches beyond [`QUEUE_BATCHES`] are
+/// dropped (counted), requests never.
+struct Outbox {
+    tx: Sender<Msg>,
+    waiting: std::collections::VecDeque<Msg>,
+}
+
+impl Outbox {
+    fn push(&mut self, m: Msg, shared: &Shared) {
+        self.waiting.push_back(m);
+        self.send(shared);
+    }
+
+    /// Hands over what fits; drops the oldest record batches when too many wait.
+    fn send(&mut self, shared: &Shared) {
+        while let Some(m) = self.waiting.pop_front() {
+            match self.tx.try_send(m) {
+                Ok(()) => {}
+                Err(TrySendError::Full(m)) => {
+                    self.waiting.push_front(m);
+                    break;
+                }
+                Err(TrySendError::Disconnected(_)) => {}
+            }
+        }
+        let batches = self
+            .waiting
+            .iter()
+            .filter(|m| matches!(m, Msg::Records(_)))
+            .count();
+        let mut excess = batches.saturating_sub(QUEUE_BATCHES);
+        self.waiting.retain(|m| match m {
+            Msg::Records(b) if excess > 0 => {
+                excess -= 1;
+                shared
+                    .dropped_queue
+                    .fetch_add(b.len() as u64, Ordering::Relaxed);
+                false
+            }
+            _ => true,
+        });
+    }
+
+    fn push_records(&mut self, batch: &mut Vec<(u64, Data)>, shared: &Shared) {
+        if !batch.is_empty() {
+            let b = std::mem::replace(batch, Vec::with_capacity(1024));
+            self.push(Msg::Records(b), shared);
+        }
+    }
 }
 
 /// What the writer thread shares with the main thread.
@@ -89,18 +143,21 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     };
     let flush = Duration::from_millis(r.flush_interval_ms);
     let shared = Arc::new(Shared::default());
-    let (tx, rx) = crossbeam_channel::bounded::<Vec<(u64, Data)>>(QUEUE_BATCHES);
-    let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<Command>();
+    let (tx, rx) = crossbeam_channel::bounded::<Msg>(QUEUE_BATCHES);
     let writer = {
         let shared = shared.clone();
         let log = log.clone();
         thread::Builder::new()
             .name("record-writer".into())
-            .spawn(move || write_loop(FileSink::new(options), rx, cmd_rx, flush, &shared, &log))
+            .spawn(move || write_loop(FileSink::new(options), rx, flush, &shared, &log))
             .context("cannot start the writer thread")?
     };
+    let mut out = Outbox {
+        tx,
+        waiting: Default::default(),
+    };
     if r.start_on_launch {
-        let _ = cmd_tx.send(Command::Start("launch".into()));
+        out.push(Msg::Start("launch".into()), &shared);
     }
     log.say(format_args!(
         "ready: {} into {} (flush every {} ms, {} MB files, {} kept)",
@@ -120,10 +177,6 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     while !signals.terminate_requested() {
         while let Some(c) = control.receive().context("receiving record control")? {
             let c = *c;
-            let cmd = match c.start {
-                true => Command::Start(c.label().to_string()),
-                false => Command::Stop,
-            };
             log.say(format_args!(
                 "robot asks to {} recording{}",
                 if c.start { "start" } else { "stop" },
@@ -133,13 +186,14 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
                 }
             ));
             // The request itself goes into the file it starts (or the one it ends).
-            if !c.start {
-                batch.push((c.stamp.t_us, Data::Control(c)));
-                send(&tx, &mut batch, &shared);
-            }
-            let _ = cmd_tx.send(cmd);
             if c.start {
+                out.push_records(&mut batch, &shared);
+                out.push(Msg::Start(c.label().to_string()), &shared);
                 batch.push((c.stamp.t_us, Data::Control(c)));
+            } else {
+                batch.push((c.stamp.t_us, Data::Control(c)));
+                out.push_records(&mut batch, &shared);
+                out.push(Msg::Stop, &shared);
             }
         }
         drain(&feed, &mut batch, |f| (monotonic_us(), Data::Feed(f)))?;
@@ -153,7 +207,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         drain(&poses, &mut batch, |s| (s.stamp.t_us, Data::Pose(s)))?;
         drain(&health, &mut batch, |s| (s.stamp.t_us, Data::Health(s)))?;
         drain(&truth, &mut batch, |s| (s.stamp.t_us, Data::Truth(s)))?;
-        send(&tx, &mut batch, &shared);
+        out.push_records(&mut batch, &shared);
+        out.send(&shared);
         if Instant::now() >= next_status {
             next_status += STATUS_PERIOD;
             let mut s = *shared.status.lock().unwrap_or_else(|e| e.into_inner());
@@ -163,7 +218,11 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         }
         signals.wait(POLL);
     }
-    let _ = cmd_tx.send(Command::Quit);
+    out.push(Msg::Quit, &shared);
+    // The writer is gone or takes the rest: hand it over in order (it is quitting anyway).
+    for m in out.waiting.drain(..) {
+        let _ = out.tx.send(m);
+    }
     let _ = writer.join();
     let s = *shared.status.lock().unwrap_or_else(|e| e.into_inner());
     log.say(format_args!(
@@ -176,61 +235,36 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     Ok(())
 }
 
-/// Hands the batch to the writer, or drops and counts it when the writer is that far behind.
-fn send(tx: &Sender<Vec<(u64, Data)>>, batch: &mut Vec<(u64, Data)>, shared: &Shared) {
-    if batch.is_empty() {
-        return;
-    }
-    let b = std::mem::replace(batch, Vec::with_capacity(1024));
-    if let Err(TrySendError::Full(b) | TrySendError::Disconnected(b)) = tx.try_send(b) {
-        shared
-            .dropped_queue
-            .fetch_add(b.len() as u64, Ordering::Relaxed);
-    }
-}
-
 /// The writer thread: records into the sink, stored every `flush`.
-fn write_loop(
-    mut sink: FileSink,
-    rx: Receiver<Vec<(u64, Data)>>,
-    commands: Receiver<Command>,
-    flush: Duration,
-    shared: &Shared,
-    log: &Log,
-) {
+fn write_loop(mut sink: FileSink, rx: Receiver<Msg>, flush: Duration, shared: &Shared, log: &Log) {
     let mut next_flush = Instant::now() + flush;
     let mut reported_errors = 0;
     let mut last_report: Option<Instant> = None;
     loop {
         let mut quit = false;
-        while let Ok(c) = commands.try_recv() {
-            match c {
-                Command::Start(label) => {
-                    sink.start(&label, monotonic_us());
-                    if let Some(p) = sink.current_path() {
-                        log.say(format_args!("recording to {}", p.display()));
-                    }
-                }
-                Command::Stop => {
-                    if let Some(p) = sink.current_path() {
-                        log.say(format_args!("recording stopped: {}", p.display()));
-                    }
-                    sink.stop(monotonic_us());
-                }
-                Command::Quit => quit = true,
-            }
-        }
         match rx.recv_timeout(next_flush.saturating_duration_since(Instant::now())) {
-            Ok(batch) => {
+            Ok(Msg::Records(batch)) => {
                 for (t_us, d) in &batch {
                     sink.write(*t_us, d);
                 }
             }
+            Ok(Msg::Start(label)) => {
+                sink.start(&label, monotonic_us());
+                if let Some(p) = sink.current_path() {
+                    log.say(format_args!("recording to {}", p.display()));
+                }
+            }
+            Ok(Msg::Stop) => {
+                if let Some(p) = sink.current_path() {
+                    log.say(format_args!("recording stopped: {}", p.display()));
+                }
+                sink.stop(monotonic_us());
+            }
+            Ok(Msg::Quit) | Err(RecvTimeoutError::Disconnected) => quit = true,
             Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => quit = true,
         }
         if quit {
-            while let Ok(batch) = rx.try_recv() {
+            while let Ok(Msg::Records(batch)) = rx.try_recv() {
                 for (t_us, d) in &batch {
                     sink.write(*t_us, d);
                 }
@@ -240,6 +274,7 @@ fn write_loop(
             sink.flush();
             next_flush = Instant::now() + flush;
         } else {
+            // The status is updated at each flush.
             continue;
         }
         let st = sink.stats();

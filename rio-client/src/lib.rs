@@ -63,6 +63,7 @@ pub use reading::ImuReading;
 use crate::clock_sync::OffsetEstimate;
 use crate::io::{Receiver, Sender, Shared};
 use crate::reading::Sample;
+use phil_wire::{RecordControl, Stamp};
 
 /// The robot clock: `CLOCK_MONOTONIC` in µs. It is what every robot-side timestamp in phil is
 /// on, the same for every `Client` in the process, and never steps. One definition for the robot
@@ -269,6 +270,25 @@ impl Client {
             tally.rejected = 1;
             tally.reject_reason = Some(REJECT_VISION_CLOCK);
         }
+        self.finish(tally)
+    }
+
+    /// Asks the co-processor to start recording (its `[record]` must be enabled) into a new
+    /// file named after `label` (cut to 32 bytes; e.g. `"auto"` at `autonomousInit`). Queued in
+    /// order with the samples; never blocks, never allocates.
+    pub fn start_recording(&self, label: &str) -> FeedOutcome {
+        self.record_control(true, label)
+    }
+
+    /// Asks the co-processor to stop recording (the file is flushed and closed).
+    pub fn stop_recording(&self) -> FeedOutcome {
+        self.record_control(false, "")
+    }
+
+    fn record_control(&self, start: bool, label: &str) -> FeedOutcome {
+        let c = RecordControl::new(Stamp::robot(monotonic_us()), start, label);
+        let mut tally = Tally::default();
+        tally.offer(&self.shared, Sample::RecordControl(c), REJECT_STAMP);
         self.finish(tally)
     }
 

@@ -1,7 +1,8 @@
 //! What the robot loop hands to [`crate::Client::feed`], and the wire samples it becomes.
 
 use phil_wire::{
-    DriveReading, DriveSample, ImuSample, Message, Pose2d, SetPose, Stamp, VisionFix, imu_valid,
+    DriveReading, DriveSample, ImuSample, Message, Pose2d, RecordControl, SetPose, Stamp,
+    VisionFix, imu_valid,
 };
 
 /// One IMU read. `None` means "this IMU does not provide it" and becomes a cleared
@@ -52,6 +53,7 @@ pub(crate) enum Sample {
     Drive(DriveSample),
     SetPose(SetPose),
     Vision(VisionFix),
+    RecordControl(RecordControl),
 }
 
 impl Sample {
@@ -75,6 +77,7 @@ impl Sample {
             Sample::Drive(s) => s.is_finite(),
             Sample::SetPose(s) => s.pose.is_finite(),
             Sample::Vision(s) => s.is_finite(),
+            Sample::RecordControl(_) => true,
         }
     }
 
@@ -85,6 +88,7 @@ impl Sample {
             Sample::Drive(s) => s.stamp.t_us,
             Sample::SetPose(s) => s.stamp.t_us,
             Sample::Vision(s) => s.stamp.t_us,
+            Sample::RecordControl(s) => s.stamp.t_us,
         }
     }
 
@@ -94,6 +98,7 @@ impl Sample {
             Sample::Drive(s) => Message::Drive(s),
             Sample::SetPose(s) => Message::SetPose(s),
             Sample::Vision(s) => Message::Vision(s),
+            Sample::RecordControl(s) => Message::RecordControl(s),
         }
     }
 }

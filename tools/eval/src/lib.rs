@@ -16,6 +16,7 @@ pub mod export;
 pub mod geometry;
 pub mod metrics;
 pub mod plot;
+pub mod recording;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -4,6 +4,8 @@
 //! phil-eval ../shared/datasets/phil/turtlebot_3_17_trial0 --plot trial0.png
 //! phil-eval --json DIR                  # last line: one JSON object
 //! phil-eval DIR --export-inputs in.json # the converted inputs, for peers/wpilib_estimator.py
+//! phil-eval phil-1766000000-launch.wpilog              # replay a service recording, bit for bit
+//! phil-eval phil-1766000000-launch.wpilog --export DIR # ... and write it as a phil-eval-v1 trial
 //! ```
 
 use std::path::PathBuf;
@@ -20,8 +22,13 @@ use phil_fusion::settings::{EstimatorKind, FilterSections};
     about = "Run phil's EKF on a phil-eval-v1 trial and score it against the truth"
 )]
 struct Args {
-    /// Trial directory (meta.json, imu.csv, wheels.csv, truth.csv; optional tags.csv, field.json).
+    /// Trial directory (meta.json, imu.csv, wheels.csv, truth.csv; optional tags.csv, field.json),
+    /// or a service recording (`.wpilog`): replayed through the filter exactly as live, with the
+    /// config it recorded, and compared with its live poses bit for bit.
     dir: PathBuf,
+    /// With a recording: also write it as a phil-eval-v1 trial directory.
+    #[arg(long, value_name = "DIR")]
+    export: Option<PathBuf>,
     /// Print one JSON object as the last line.
     #[arg(long)]
     json: bool,
@@ -103,7 +110,74 @@ fn main() -> ExitCode {
     }
 }
 
+/// A recording: replayed with its own config (a `--config` file's filter sections instead, if
+/// given); fails when a replayed pose differs from the live one.
+fn run_recording(args: &Args) -> anyhow::Result<()> {
+    use phil_eval::recording;
+    let rec = phil_recording::Recording::open(&args.dir)?;
+    if rec.truncated_bytes > 0 {
+        eprintln!(
+            "phil-eval: note: {} ends in {} bytes that are not a whole record (the recorder was \
+             killed); read up to there",
+            args.dir.display(),
+            rec.truncated_bytes
+        );
+    }
+    let filter = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| anyhow::anyhow!("cannot read config file {}: {e}", path.display()))?;
+            let f: FilterSections = toml::from_str(&text)
+                .map_err(|e| anyhow::anyhow!("config file {}: {}", path.display(), e.message()))?;
+            f.validate()
+                .map_err(|e| anyhow::anyhow!("config file {}: {e}", path.display()))?;
+            f
+        }
+        None => recording::recorded_filter(&rec)?,
+    };
+    let replay = recording::replay(&rec, &filter)?;
+    print!("{}", replay.text());
+    if let Some(dir) = &args.export {
+        let name = args
+            .dir
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("recording");
+        let e = recording::export(&rec, dir, name)?;
+        println!(
+            "exported: {} ({} IMU, {} wheel, {} truth rows)",
+            dir.display(),
+            e.imu_rows,
+            e.wheel_rows,
+            e.truth_rows
+        );
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "runs": replay.runs, "partial_runs": replay.partial_runs,
+                "poses": replay.poses.len(), "live_poses": replay.live_poses,
+                "compared": replay.compared, "differing": replay.differing,
+            })
+        );
+    }
+    if args.config.is_none() && replay.differing > 0 {
+        anyhow::bail!(
+            "{} replayed poses differ from the live ones",
+            replay.differing
+        );
+    }
+    Ok(())
+}
+
 fn run(args: &Args) -> anyhow::Result<()> {
+    if args.dir.is_file() {
+        return run_recording(args);
+    }
+    if args.export.is_some() {
+        anyhow::bail!("--export takes a recording (.wpilog), not a trial directory");
+    }
     let mut opts = EvalOptions::new(&args.dir);
     if let Some(c) = &args.config {
         opts.ekf = load_config(c)?;

@@ -1,0 +1,375 @@
+//! Replaying a service recording (`.wpilog`, `phil-recording`) through the filter exactly as the
+//! live fusion process ran it: the recorded config's `[drive]`/`[fusion]`/`[ekf]` sections, and
+//! fusion's own feed (`/phil/fusion/feed`) round by round — each run's start and resume, each new
+//! client session, each batch's inputs through `phil_fusion::Feeder`. The replayed poses are
+//! compared with the recorded live ones, bit for bit.
+
+use std::collections::HashMap;
+
+use anyhow::{Context, Result, bail};
+use phil_fusion::settings::{EstimatorKind, FilterSections};
+use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, Feeder, Input};
+use phil_recording::{Data, Recording};
+use phil_wire::{FeedEvent, PoseEstimate};
+
+/// The filter fields of a pose (not the publisher's send time), as bits: what "bit for bit" means.
+pub fn pose_bits(p: &PoseEstimate) -> [u64; 19] {
+    let mut v = [0u64; 19];
+    v[0] = p.stamp.t_us;
+    v[1] = p.pose.x_m.to_bits();
+    v[2] = p.pose.y_m.to_bits();
+    v[3] = p.pose.yaw_rad.to_bits();
+    v[4] = p.vx_mps.to_bits();
+    v[5] = p.vy_mps.to_bits();
+    v[6] = p.omega_rad_s.to_bits();
+    v[7] = p.flags as u64;
+    v[8] = ((p.fusion_epoch as u64) << 32) | p.seq as u64;
+    for (k, c) in p.covariance.iter().enumerate() {
+        v[10 + k] = c.to_bits();
+    }
+    v
+}
+
+/// What a replay did.
+#[derive(Clone, Debug, Default)]
+pub struct Replay {
+    /// The replayed poses, with the live process's `seq` and `fusion_epoch`, in order.
+    pub poses: Vec<PoseEstimate>,
+    /// Fusion runs replayed from their start.
+    pub runs: usize,
+    /// Runs the recording holds only part of (it started after them, or lost feed events):
+    /// not replayable exactly, skipped.
+    pub partial_runs: usize,
+    /// Feed events of those runs.
+    pub skipped_events: u64,
+    /// Replayed poses that have a recorded live pose (same run and seq).
+    pub compared: usize,
+    /// Of those, how many differ in any bit of the filter's fields.
+    pub differing: usize,
+    /// The first difference: (replayed, live).
+    pub first_difference: Option<(PoseEstimate, PoseEstimate)>,
+    /// Recorded live poses.
+    pub live_poses: usize,
+}
+
+impl Replay {
+    pub fn text(&self) -> String {
+        let mut s = format!(
+            "replayed {} fusion run(s), {} poses; {} of {} recorded live poses compared: {}\n",
+            self.runs,
+            self.poses.len(),
+            self.compared,
+            self.live_poses,
+            if self.differing == 0 {
+                "all bit-identical".to_string()
+            } else {
+                format!("{} DIFFER", self.differing)
+            }
+        );
+        if self.partial_runs > 0 {
+            s += &format!(
+                "skipped {} run(s) recorded only in part ({} feed events): replay needs a run from \
+                 its start (record from launch)\n",
+                self.partial_runs, self.skipped_events
+            );
+        }
+        if let Some((r, l)) = &self.first_difference {
+            s += &format!("first difference: replayed {r:?}\n            live {l:?}\n");
+        }
+        s
+    }
+}
+
+/// The filter sections of the recorded config.
+pub fn recorded_filter(rec: &Recording) -> Result<FilterSections> {
+    let text = rec
+        .config()
+        .context("the recording holds no config (/phil/config)")?;
+    let sections: FilterSections =
+        toml::from_str(text).map_err(|e| anyhow::anyhow!("recorded config: {}", e.message()))?;
+    sections
+        .validate()
+        .map_err(|e| anyhow::anyhow!("recorded config: {e}"))?;
+    Ok(sections)
+}
+
+fn estimator(f: &FilterSections) -> Result<Box<dyn Estimator>> {
+    Ok(match f.fusion.estimator {
+        EstimatorKind::Ekf => Box::new(
+            EkfEstimator::new(f.effective_ekf()).map_err(|e| anyhow::anyhow!("[ekf]: {e}"))?,
+        ),
+        EstimatorKind::DeadReckoning => Box::new(DeadReckoning::new(f.dead_reckoning_params())),
+    })
+}
+
+struct Run {
+    epoch: u32,
+    next_seq: u64,
+    estimator: Box<dyn Estimator>,
+    feeder: Feeder,
+    pose_seq: u32,
+}
+
+/// Replays `rec` with the filter settings `filter` (normally [`recorded_filter`]).
+pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
+    let mut out = Replay::default();
+    let mut run: Option<Run> = None;
+    // Epochs seen only in part: their remaining events are skipped.
+    let mut broken: Vec<u32> = Vec::new();
+    for r in &rec.records {
+        let Data::Feed(f) = &r.data else { continue };
+        if broken.contains(&f.fusion_epoch) {
+            out.skipped_events += 1;
+            continue;
+        }
+        if run.as_ref().is_none_or(|run| run.epoch != f.fusion_epoch) {
+            if f.seq != 0 || f.event != FeedEvent::Start {
+                broken.push(f.fusion_epoch);
+                out.partial_runs += 1;
+                out.skipped_events += 1;
+                continue;
+            }
+            out.runs += 1;
+            run = Some(Run {
+                epoch: f.fusion_epoch,
+                next_seq: 0,
+                estimator: estimator(filter)?,
+                feeder: Feeder::new(),
+                pose_seq: 0,
+            });
+        }
+        let Some(run_ref) = run.as_mut() else {
+            continue;
+        };
+        if f.seq != run_ref.next_seq {
+            // Lost feed events: from here on this run cannot be replayed exactly.
+            broken.push(f.fusion_epoch);
+            out.partial_runs += 1;
+            out.runs -= 1;
+            out.skipped_events += 1;
+            run = None;
+            continue;
+        }
+        run_ref.next_seq += 1;
+        let run = run_ref;
+        match f.event {
+            FeedEvent::Start => {}
+            FeedEvent::Resume(p) => run.estimator.on_resume(&p),
+            FeedEvent::NewSession { .. } => run.estimator.on_new_session(),
+            FeedEvent::Imu(s) => run.feeder.push(Input::Imu(s)),
+            FeedEvent::SetPose(s) => run.feeder.push(Input::SetPose(s)),
+            FeedEvent::Vision(s) => run.feeder.push(Input::Vision(s)),
+            FeedEvent::Drive(s) => run.feeder.push(Input::Drive(s)),
+            FeedEvent::EndBatch { inputs } => {
+                if run.feeder.len() != inputs as usize {
+                    bail!(
+                        "fusion run {:08x}: a batch of {inputs} inputs holds {} in the recording",
+                        run.epoch,
+                        run.feeder.len()
+                    );
+                }
+                let (epoch, seq, poses) = (run.epoch, &mut run.pose_seq, &mut out.poses);
+                run.feeder.feed(run.estimator.as_mut(), |_, mut p| {
+                    p.seq = *seq;
+                    p.fusion_epoch = epoch;
+                    *seq = seq.wrapping_add(1);
+                    poses.push(p);
+                });
+            }
+        }
+    }
+    // A run whose events were lost part-way keeps the poses replayed before the loss.
+    let live: HashMap<(u32, u32), PoseEstimate> = rec
+        .records
+        .iter()
+        .filter_map(|r| match &r.data {
+            Data::Pose(p) => Some(((p.fusion_epoch, p.seq), *p)),
+            _ => None,
+        })
+        .collect();
+    out.live_poses = live.len();
+    for p in &out.poses {
+        if let Some(l) = live.get(&(p.fusion_epoch, p.seq)) {
+            out.compared += 1;
+            if pose_bits(p) != pose_bits(l) {
+                out.differing += 1;
+                if out.first_difference.is_none() {
+                    out.first_difference = Some((*p, *l));
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// What [`export`] wrote.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Exported {
+    pub imu_rows: usize,
+    pub wheel_rows: usize,
+    pub truth_rows: usize,
+}
+
+fn wrap(a: f64) -> f64 {
+    let w = phil_fusion::angle::wrap(a);
+    // (−π, π], as phil-eval-v1 says.
+    if w <= -std::f64::consts::PI {
+        w + 2.0 * std::f64::consts::PI
+    } else {
+        w
+    }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|v| format!("{v}")).unwrap_or_default()
+}
+
+/// Writes `rec` as a phil-eval-v1 trial directory `dir` named `name`: `meta.json`, `imu.csv`,
+/// `wheels.csv` (differential drive) and `truth.csv` when the recording has the simulator's
+/// truth (`/phil/sim/truth`, e.g. from the demo). The time base is the recording's co-processor
+/// clock, t = 0 at the first truth sample (else the first sample); IMU axes are the robot's (the
+/// client sends robot-frame readings). Camera detections are not exported (phil-eval-v1's
+/// `tags.csv` holds camera-frame tag poses, which need the field layout).
+pub fn export(rec: &Recording, dir: &std::path::Path, name: &str) -> Result<Exported> {
+    use phil_wire::{DriveReading, imu_valid};
+    let filter = recorded_filter(rec)?;
+    let imu: Vec<_> = rec
+        .records
+        .iter()
+        .filter_map(|r| match &r.data {
+            Data::Imu(s) => Some(*s),
+            _ => None,
+        })
+        .collect();
+    let mut wheels = Vec::new();
+    for r in &rec.records {
+        if let Data::Drive(d) = &r.data {
+            match d.reading {
+                DriveReading::Differential {
+                    left_m, right_m, ..
+                } => wheels.push((d.stamp.t_us, left_m, right_m)),
+                _ => bail!(
+                    "only differential drive recordings can be exported (phil-eval-v1 is \
+                     differential); this one has {:?}",
+                    d.reading
+                ),
+            }
+        }
+    }
+    let truth: Vec<_> = rec
+        .records
+        .iter()
+        .filter_map(|r| match &r.data {
+            Data::Truth(p) => Some(*p),
+            _ => None,
+        })
+        .collect();
+    if wheels.len() < 2 {
+        bail!("the recording has {} drive samples, need 2", wheels.len());
+    }
+    let t0 = truth
+        .first()
+        .map(|p| p.stamp.t_us)
+        .or(imu
+            .iter()
+            .map(|s| s.stamp.t_us)
+            .chain(wheels.iter().map(|w| w.0))
+            .min())
+        .unwrap_or(0);
+    let t = |us: u64| (us as i64 - t0 as i64) as f64 * 1e-6;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let write = |file: &str, text: String| {
+        let p = dir.join(file);
+        std::fs::write(&p, text).with_context(|| format!("cannot write {}", p.display()))
+    };
+
+    let mut s = String::from("t,yaw,gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z\n");
+    let mut imu_sorted = imu.clone();
+    imu_sorted.sort_by_key(|s| s.stamp.t_us);
+    for i in &imu_sorted {
+        let rate = i.has(imu_valid::RATE).then_some(i.rate_rad_s);
+        let accel = i.has(imu_valid::ACCEL).then_some(i.accel_m_s2);
+        s += &format!(
+            "{:.6},{},{},{},{},{},{},{}\n",
+            t(i.stamp.t_us),
+            opt(i.has(imu_valid::YAW).then(|| wrap(i.yaw_rad))),
+            opt(rate.map(|r| r[0])),
+            opt(rate.map(|r| r[1])),
+            opt(rate.map(|r| r[2])),
+            opt(accel.map(|a| a[0])),
+            opt(accel.map(|a| a[1])),
+            opt(accel.map(|a| a[2])),
+        );
+    }
+    write("imu.csv", s)?;
+
+    wheels.sort_by_key(|w| w.0);
+    let (l0, r0) = (wheels[0].1, wheels[0].2);
+    let mut s = String::from("t,left,right\n");
+    for (us, l, r) in &wheels {
+        s += &format!("{:.6},{},{}\n", t(*us), l - l0, r - r0);
+    }
+    write("wheels.csv", s)?;
+
+    if !truth.is_empty() {
+        let mut s = String::from("t,x,y,yaw\n");
+        for p in &truth {
+            s += &format!(
+                "{:.6},{},{},{}\n",
+                t(p.stamp.t_us),
+                p.pose.x_m,
+                p.pose.y_m,
+                wrap(p.pose.yaw_rad)
+            );
+        }
+        write("truth.csv", s)?;
+    }
+    let duration_s = truth
+        .last()
+        .map(|p| t(p.stamp.t_us))
+        .unwrap_or_else(|| t(wheels[wheels.len() - 1].0));
+    let has_gyro = imu.iter().any(|s| s.has(imu_valid::RATE));
+    let span_s = imu_sorted
+        .last()
+        .zip(imu_sorted.first())
+        .map(|(a, b)| (a.stamp.t_us - b.stamp.t_us) as f64 * 1e-6)
+        .unwrap_or(0.0);
+    let rate_hz = if span_s > 0.0 {
+        ((imu.len() - 1) as f64 / span_s).round()
+    } else {
+        0.0
+    };
+    let meta = serde_json::json!({
+        "format": "phil-eval-v1",
+        "source": format!("phil recording ({})", rec.extra_header),
+        "trial": {"name": name, "source_dir": null, "date": null},
+        "robot": {
+            "name": "phil client",
+            "drive": "differential",
+            "track_width_m": filter.drive.track_width_m,
+            "wheel_notes": "wheel distances as the robot sent them, less their first value",
+        },
+        "imu": {
+            "name": "phil client IMU",
+            "rate_hz": rate_hz,
+            "has_gyro": has_gyro,
+            "axes": "robot frame: +x forward, +y left, +z up",
+        },
+        "cameras": [],
+        "tags": null,
+        "duration_s": duration_s,
+        "notes": [
+            "exported by phil-eval --export from a phil-coproc recording (.wpilog)",
+            "time base: the co-processor clock, t = 0 at the first truth sample (or the first sample without truth)",
+            if truth.is_empty() { "no truth.csv: the recording holds no /phil/sim/truth" }
+            else { "truth.csv: the simulator's true pose (/phil/sim/truth)" },
+            "camera detections are not exported (no tags.csv)",
+        ],
+    });
+    write("meta.json", serde_json::to_string_pretty(&meta)?)?;
+    Ok(Exported {
+        imu_rows: imu.len(),
+        wheel_rows: wheels.len(),
+        truth_rows: truth.len(),
+    })
+}
