@@ -236,6 +236,8 @@ def _load(path: str) -> ctypes.CDLL:
         "phil_feed_fpga": (c_int32, [vp, c_double, POINTER(_Imu), POINTER(_Drive)]),
         "phil_set_pose": (c_int32, [vp, c_uint64, c_double, c_double, c_double]),
         "phil_set_pose_fpga": (c_int32, [vp, c_double, c_double, c_double, c_double]),
+        "phil_start_recording": (c_int32, [vp, c_char_p]),
+        "phil_stop_recording": (c_int32, [vp]),
         "phil_feed_vision": (c_int32, [vp, POINTER(_Vision)]),
         "phil_latest_pose": (c_int32, [vp, POINTER(_Pose)]),
         "phil_status": (c_int32, [vp, POINTER(_Status)]),
@@ -439,6 +441,19 @@ class Phil:
         if self._lib is None:
             return ERR_NO_LIBRARY
         return self._lib.phil_set_pose_fpga(self._c, fpga_s, x_m, y_m, yaw_rad)
+
+    def start_recording(self, label: str = "") -> int:
+        """Asks the co-processor to start recording (its ``[record]`` must be enabled) into a new
+        .wpilog named after ``label`` (e.g. in ``autonomousInit``). Never blocks."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
+        return self._lib.phil_start_recording(self._c, label.encode("utf-8"))
+
+    def stop_recording(self) -> int:
+        """Asks the co-processor to stop recording."""
+        if self._lib is None:
+            return ERR_NO_LIBRARY
+        return self._lib.phil_stop_recording(self._c)
 
     def get_pose(self) -> Optional[Pose]:
         """The newest fused pose, or None (none yet, not started, closed: see ``last_error()``)."""

@@ -42,7 +42,52 @@ fn main() {
     host_memory_probe();
     section("robot threads on any core", false);
     section("robot threads on the pose-path core", true);
+    recording_section();
     host_memory_probe();
+}
+
+/// The same round trip with the service recording everything (`[record] enabled`: the record
+/// process, and fusion publishing its feed) and without, back to back in this run (robot still
+/// on the pose-path core): recording must not move the p50 by more than 10 %.
+fn recording_section() {
+    let dir = std::env::temp_dir().join(format!("phil-bench-rec-{}", std::process::id()));
+    let toml = format!(
+        "[record]\nenabled = true\ndirectory = \"{}\"\n",
+        dir.display()
+    );
+    println!("-- recording (robot on the pose-path core)");
+    let mut runs = Vec::new();
+    for (name, extra) in [
+        ("phil, not recording", ""),
+        ("phil, recording", toml.as_str()),
+        ("phil, not recording (again)", ""),
+        ("phil, recording (again)", toml.as_str()),
+    ] {
+        let mut v = phil_pipeline_with(false, extra);
+        let p50 = percentile(&mut v, 50.0).unwrap();
+        let p99 = percentile(&mut v, 99.0).unwrap();
+        println!(
+            "{name:<28} p50 {p50:7.1} µs   p99 {p99:7.1} µs   (n = {})",
+            v.len()
+        );
+        runs.push(p50);
+    }
+    let off = (runs[0] + runs[2]) / 2.0;
+    let on = (runs[1] + runs[3]) / 2.0;
+    let size: u64 = std::fs::read_dir(&dir)
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| e.metadata().ok())
+                .map(|m| m.len())
+                .sum()
+        })
+        .unwrap_or(0);
+    println!(
+        "recording moves the p50 by {:+.1} % ({off:.1} → {on:.1} µs; {} KB recorded)",
+        (on / off - 1.0) * 100.0,
+        size / 1024
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The host's state during the run, without any phil code or socket: writes one byte per cache
@@ -199,7 +244,14 @@ fn bare_udp_chain() -> Vec<f64> {
 }
 
 fn phil_pipeline(pinned: bool) -> Vec<f64> {
-    let service = start_service("bench-e2e");
+    phil_pipeline_with(pinned, "")
+}
+
+/// `extra_toml`: config sections for the service (e.g. `[record]`).
+fn phil_pipeline_with(pinned: bool, extra_toml: &str) -> Vec<f64> {
+    let mut options = ServiceOptions::unique("bench-e2e", TEAM).expect("options");
+    options.extra_toml = extra_toml.into();
+    let service = CoprocService::start(&coproc_bin(), options).expect("start phil-coproc");
     if pinned {
         // After the service started with every core, before the client's threads start.
         let cores = affinity::apply(PipelineCore::Auto, affinity::Placement::PosePath)

@@ -37,7 +37,8 @@ pub fn start_dead_reckoning_service(prefix: &str) -> CoprocService {
     start_service_with(prefix, "[fusion]\nestimator = \"dead_reckoning\"\n")
 }
 
-fn start_service_with(prefix: &str, extra_toml: &str) -> CoprocService {
+/// [`start_service`] with these config sections.
+pub fn start_service_with(prefix: &str, extra_toml: &str) -> CoprocService {
     let mut options = ServiceOptions::unique(prefix, TEAM).expect("options");
     options.extra_toml = extra_toml.into();
     CoprocService::start(&coproc_bin(), options).expect("start phil-coproc")

@@ -118,6 +118,53 @@ fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// A dead-reckoning service that records only when asked (the drive programs start and stop a
+/// recording named "bindings"), and its recordings directory.
+fn recording_service(tag: &str) -> (CoprocService, PathBuf) {
+    let dir = scratch(&format!("{tag}-recordings"));
+    let service = start_service_with(
+        tag,
+        &format!(
+            "[fusion]\nestimator = \"dead_reckoning\"\n[record]\nenabled = true\n\
+             start_on_launch = false\nflush_interval_ms = 50\ndirectory = \"{}\"\n",
+            dir.display()
+        ),
+    );
+    (service, dir)
+}
+
+/// `n` drive programs each started and stopped a recording "bindings" of their drive.
+fn assert_recorded(dir: &Path, n: usize) {
+    use phil_recording::{Data, Recording};
+    let files = wait_for_some(Duration::from_secs(5), || {
+        let mut f: Vec<PathBuf> = std::fs::read_dir(dir)
+            .ok()?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.to_string_lossy().contains("-bindings."))
+            .collect();
+        f.sort();
+        (f.len() == n).then_some(f)
+    })
+    .unwrap_or_else(|| panic!("not {n} recordings named \"bindings\" in {}", dir.display()));
+    for f in files {
+        let rec = wait_for_some(Duration::from_secs(5), || {
+            let rec = Recording::open(&f).ok()?;
+            rec.records
+                .iter()
+                .any(|r| matches!(&r.data, Data::Control(c) if !c.start))
+                .then_some(rec)
+        })
+        .unwrap_or_else(|| panic!("{} never recorded the stop", f.display()));
+        let drives = rec
+            .records
+            .iter()
+            .filter(|r| matches!(r.data, Data::Drive(_)))
+            .count();
+        assert!(drives >= 100, "{}: {drives} drive samples", f.display());
+    }
+}
+
 /// The `POSE k=v ...` line a drive program printed.
 fn parse_pose(text: &str) -> PoseLine {
     let line = text
@@ -312,7 +359,7 @@ fn c_abi_shared_and_static_match_the_rust_client_and_survive_misuse() {
     cc(&drive_a, &programs().join("drive.c"), true);
     cc(&misuse, &programs().join("misuse.c"), false);
 
-    let service = start_dead_reckoning_service("bind-c");
+    let (service, recordings) = recording_service("bind-c");
     let addr = service_addr(&service);
     let reference = rust_reference(&service);
 
@@ -326,6 +373,7 @@ fn c_abi_shared_and_static_match_the_rust_client_and_survive_misuse() {
         "C drive (libphilrio.a, FPGA clock)",
     )));
     assert_matches("C, .a, FPGA clock", &got, &reference);
+    assert_recorded(&recordings, 2);
 
     let out = stdout(&run(Command::new(&misuse).arg(&addr), "C misuse"));
     println!("{out}");
@@ -362,13 +410,14 @@ fn cpp_wrapper_matches_the_rust_client() {
             .arg(format!("-Wl,-rpath,{}", lib.display())),
         "c++ drive.cpp",
     );
-    let service = start_dead_reckoning_service("bind-cpp");
+    let (service, recordings) = recording_service("bind-cpp");
     let reference = rust_reference(&service);
     let got = parse_pose(&stdout(&run(
         Command::new(&exe).arg(service_addr(&service)),
         "C++ drive",
     )));
     assert_matches("C++ (phil_rio.hpp)", &got, &reference);
+    assert_recorded(&recordings, 1);
 }
 
 #[test]
@@ -402,7 +451,7 @@ fn java_binding_matches_the_rust_client_and_survives_misuse() {
         cmd
     };
 
-    let service = start_dead_reckoning_service("bind-java");
+    let (service, recordings) = recording_service("bind-java");
     let addr = service_addr(&service);
     let reference = rust_reference(&service);
     let got = parse_pose(&stdout(&run(
@@ -410,6 +459,7 @@ fn java_binding_matches_the_rust_client_and_survives_misuse() {
         "java DriveTest",
     )));
     assert_matches("Java (JNI, FPGA clock)", &got, &reference);
+    assert_recorded(&recordings, 1);
 
     let out = stdout(&run(&mut java("MisuseTest", &addr), "java MisuseTest"));
     println!("{out}");
@@ -433,7 +483,7 @@ fn python_binding_matches_the_rust_client_and_survives_misuse() {
             .arg(addr);
         cmd
     };
-    let service = start_dead_reckoning_service("bind-py");
+    let (service, recordings) = recording_service("bind-py");
     let addr = service_addr(&service);
     let reference = rust_reference(&service);
     let got = parse_pose(&stdout(&run(
@@ -441,6 +491,7 @@ fn python_binding_matches_the_rust_client_and_survives_misuse() {
         "python drive.py",
     )));
     assert_matches("Python (ctypes, FPGA)", &got, &reference);
+    assert_recorded(&recordings, 1);
 
     let out = stdout(&run(&mut python("misuse.py", &addr), "python misuse.py"));
     println!("{out}");

@@ -173,6 +173,11 @@ int32_t phil_observe_fpga_time(phil_client *c, double fpga_now_s);
 int32_t phil_set_pose(phil_client *c, uint64_t t_us, double x_m, double y_m, double yaw_rad);
 int32_t phil_set_pose_fpga(phil_client *c, double fpga_s, double x_m, double y_m, double yaw_rad);
 int32_t phil_feed_vision(phil_client *c, const phil_vision *fix);
+/* Asks the co-processor to start recording (its [record] must be enabled) into a new .wpilog
+ * named after label (UTF-8, NUL-terminated, cut to 32 bytes; NULL = none), or to stop. Queued in
+ * order with the samples; never blocks. */
+int32_t phil_start_recording(phil_client *c, const char *label);
+int32_t phil_stop_recording(phil_client *c);
 
 int32_t phil_latest_pose(phil_client *c, phil_pose *out);
 int32_t phil_status(phil_client *c, phil_client_status *out);

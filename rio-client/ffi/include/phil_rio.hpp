@@ -59,6 +59,8 @@ struct Api {
     decltype(&phil_close) close = nullptr;
     decltype(&phil_feed_fpga) feed_fpga = nullptr;
     decltype(&phil_set_pose_fpga) set_pose_fpga = nullptr;
+    decltype(&phil_start_recording) start_recording = nullptr;
+    decltype(&phil_stop_recording) stop_recording = nullptr;
     decltype(&phil_latest_pose) latest_pose = nullptr;
     decltype(&phil_status) status = nullptr;
     decltype(&phil_error_name) error_name = nullptr;
@@ -80,6 +82,8 @@ inline const Api &api() noexcept {
         t.close = &phil_close;
         t.feed_fpga = &phil_feed_fpga;
         t.set_pose_fpga = &phil_set_pose_fpga;
+        t.start_recording = &phil_start_recording;
+        t.stop_recording = &phil_stop_recording;
         t.latest_pose = &phil_latest_pose;
         t.status = &phil_status;
         t.error_name = &phil_error_name;
@@ -130,6 +134,8 @@ inline const Api &api() noexcept {
         get(t.close, "phil_close");
         get(t.feed_fpga, "phil_feed_fpga");
         get(t.set_pose_fpga, "phil_set_pose_fpga");
+        get(t.start_recording, "phil_start_recording");
+        get(t.stop_recording, "phil_stop_recording");
         get(t.latest_pose, "phil_latest_pose");
         get(t.status, "phil_status");
         get(t.error_name, "phil_error_name");
@@ -254,6 +260,17 @@ class Client {
     int32_t SetPose(double fpga_s, double x_m, double y_m, double yaw_rad) noexcept {
         if (!Lib().ok()) return PHIL_ERR_NO_LIBRARY;
         return Lib().set_pose_fpga(c_, fpga_s, x_m, y_m, yaw_rad);
+    }
+    /// Asks the co-processor to start recording into a new .wpilog named after `label` (e.g. in
+    /// AutonomousInit); its [record] must be enabled. Never blocks.
+    int32_t StartRecording(const char *label) noexcept {
+        if (!Lib().ok()) return PHIL_ERR_NO_LIBRARY;
+        return Lib().start_recording(c_, label);
+    }
+    /// Asks the co-processor to stop recording.
+    int32_t StopRecording() noexcept {
+        if (!Lib().ok()) return PHIL_ERR_NO_LIBRARY;
+        return Lib().stop_recording(c_);
     }
 
     /// The newest fused pose, or empty (no pose yet, not started, closed: see LastError()).

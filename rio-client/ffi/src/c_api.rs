@@ -423,6 +423,32 @@ pub unsafe extern "C" fn phil_set_pose_fpga(
 }
 
 /// # Safety
+/// `c` null or live; `label` null or a NUL-terminated string.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn phil_start_recording(
+    c: *mut PhilClient,
+    label: *const std::ffi::c_char,
+) -> i32 {
+    with_handle(c, |h| {
+        let label = match label.is_null() {
+            true => "",
+            // SAFETY: NUL-terminated, per the contract.
+            false => unsafe { std::ffi::CStr::from_ptr(label) }
+                .to_str()
+                .map_err(|_| FfiError::new(PHIL_ERR_BAD_ARG, "phil: label is not UTF-8"))?,
+        };
+        h.record(Some(label))
+    })
+}
+
+/// # Safety
+/// `c` null or live.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn phil_stop_recording(c: *mut PhilClient) -> i32 {
+    with_handle(c, |h| h.record(None))
+}
+
+/// # Safety
 /// `c` null or live; `v` null or valid.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn phil_feed_vision(c: *mut PhilClient, v: *const PhilVision) -> i32 {

@@ -200,6 +200,24 @@ pub extern "system" fn Java_org_philfrc_phil_Phil_nativeSetPose(
     guard(|| handle(h)?.set_pose_fpga(fpga_s, Pose2d::new(x_m, y_m, yaw_rad)))
 }
 
+/// `label` null: stop; else start a recording named after it.
+#[unsafe(no_mangle)]
+pub extern "system" fn Java_org_philfrc_phil_Phil_nativeRecord(
+    mut env: JNIEnv,
+    _c: JClass,
+    h: jlong,
+    label: JString,
+) -> jint {
+    guard(|| {
+        let h = handle(h)?;
+        if label.is_null() {
+            return h.record(None);
+        }
+        let label: String = env.get_string(&label).map_err(jni_err)?.into();
+        h.record(Some(&label))
+    })
+}
+
 /// Fills `out` with x m, y m, yaw rad, timestamp FPGA s, std x m, std y m, std yaw rad,
 /// vx m/s, vy m/s, ω rad/s (field frame), age s, seq, flags.
 #[unsafe(no_mangle)]

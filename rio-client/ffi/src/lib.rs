@@ -347,6 +347,16 @@ impl Handle {
         })
     }
 
+    /// Asks the co-processor to start (`Some(label)`) or stop (`None`) recording.
+    pub fn record(&self, label: Option<&str>) -> Result<i32, FfiError> {
+        self.with_client(|c| {
+            outcome(match label {
+                Some(l) => c.start_recording(l),
+                None => c.stop_recording(),
+            })
+        })
+    }
+
     pub fn latest_pose(&self) -> Result<PoseOut, FfiError> {
         self.with_client(|c| {
             let fused = c.latest_pose().ok_or_else(|| {

@@ -76,6 +76,10 @@ struct Args {
     /// The service's nice value (`[supervisor] nice`); 5 on a controller running robot code.
     #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     service_nice: i32,
+    /// Have the service record the run (`phil-coproc --record DIR`): a `.wpilog` with the
+    /// simulator's truth, for AdvantageScope and `phil-eval` (replay, `--export`).
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
     /// Path to the phil-coproc binary (default: next to this one).
     #[arg(long)]
     coproc_bin: Option<PathBuf>,
@@ -186,6 +190,9 @@ fn run(args: &Args) -> anyhow::Result<()> {
     };
     let mut options = ServiceOptions::unique("demo", args.team)?;
     options.inherit_stderr = args.verbose;
+    if let Some(dir) = &args.record {
+        options.extra_args = vec!["--record".into(), dir.display().to_string()];
+    }
     if vision == Vision::Camera {
         options.extra_toml = camera_toml(args.camera_fps);
     }

@@ -73,6 +73,8 @@ int main(int argc, char **argv) {
     uint64_t now = phil_now_us();
     rc = fpga ? phil_set_pose_fpga(c, fake_fpga_s(now), 1.0, 2.0, 0.0) : phil_set_pose(c, now, 1.0, 2.0, 0.0);
     if (rc != PHIL_OK) return die("set_pose", rc);
+    rc = phil_start_recording(c, "bindings");
+    if (rc != PHIL_OK) return die("start_recording", rc);
     uint64_t t0 = phil_now_us() + 1000;
     uint64_t t_last = 0;
     for (int i = 0; i <= 100; i++) {
@@ -97,6 +99,8 @@ int main(int argc, char **argv) {
     printf(" t_robot_us=%llu t_last_us=%llu", (unsigned long long)pose.t_robot_us, (unsigned long long)t_last);
     if (fpga) printf(" t_fpga=%.17g expected_t_fpga=%.17g", pose.timestamp_fpga_s, fake_fpga_s(t_last));
     printf("\n");
+    rc = phil_stop_recording(c);
+    if (rc != PHIL_OK) return die("stop_recording", rc);
     rc = phil_close(c);
     if (rc != PHIL_OK) return die("close", rc);
     phil_client_free(c);

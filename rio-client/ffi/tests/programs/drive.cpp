@@ -38,6 +38,7 @@ int main(int argc, char **argv) {
     }
     if (int32_t rc = phil.SetPose(FakeFpga(phil_now_us()), 1.0, 2.0, 0.0); rc != PHIL_OK)
         return Die("set_pose", rc);
+    if (int32_t rc = phil.StartRecording("bindings"); rc != PHIL_OK) return Die("start_recording", rc);
     uint64_t t0 = phil_now_us() + 1000, t_last = 0;
     for (int i = 0; i <= 100; i++) {
         uint64_t t = t0 + static_cast<uint64_t>(i) * 10000u;
@@ -61,5 +62,6 @@ int main(int argc, char **argv) {
     for (int k = 0; k < 9; k++) std::printf(" cov%d=%.17g", k, pose->covariance[k]);
     std::printf(" t_robot_us=%" PRIu64 " t_last_us=%" PRIu64 " t_fpga=%.17g expected_t_fpga=%.17g\n", pose->t_robot_us,
                 t_last, pose->timestamp_fpga_s, FakeFpga(t_last));
+    if (int32_t rc = phil.StopRecording(); rc != PHIL_OK) return Die("stop_recording", rc);
     return phil.Close() == PHIL_OK ? 0 : 1;
 }

@@ -34,6 +34,10 @@ public final class DriveTest {
       if (rc != Phil.OK) {
         throw new IllegalStateException("resetPose: " + Phil.errorName(rc));
       }
+      rc = phil.startRecording("bindings");
+      if (rc != Phil.OK) {
+        throw new IllegalStateException("startRecording: " + Phil.errorName(rc));
+      }
       long t0 = Phil.nowMicros() + 1000;
       double lastFpga = 0;
       for (int i = 0; i <= 100; i++) {
@@ -63,6 +67,10 @@ public final class DriveTest {
           Double.toString(p.x), Double.toString(p.y), Double.toString(p.yaw),
           Double.toString(p.stdDevX), Double.toString(p.stdDevY), Double.toString(p.stdDevYaw),
           Double.toString(p.timestampSeconds), Double.toString(lastFpga));
+      rc = phil.stopRecording();
+      if (rc != Phil.OK) {
+        throw new IllegalStateException("stopRecording: " + Phil.errorName(rc));
+      }
     }
   }
 }

@@ -35,6 +35,8 @@ def main():
         sleep_until(now + 10_000)
     rc = phil.reset_pose(fake_fpga(phil_rio.now_us()), 1.0, 2.0, 0.0)
     assert rc == phil_rio.OK, phil_rio.error_name(rc)
+    rc = phil.start_recording("bindings")
+    assert rc == phil_rio.OK, phil_rio.error_name(rc)
     t0 = phil_rio.now_us() + 1000
     t_last = 0
     for i in range(101):
@@ -58,6 +60,7 @@ def main():
     fields += [f"t_robot_us={p.t_robot_us}", f"t_last_us={t_last}"]
     fields += [f"t_fpga={p.timestamp_s!r}", f"expected_t_fpga={fake_fpga(t_last)!r}"]
     print("POSE " + " ".join(fields))
+    assert phil.stop_recording() == phil_rio.OK
     assert phil.close() == phil_rio.OK
 
 

@@ -370,6 +370,33 @@ public final class Phil implements AutoCloseable {
     }
   }
 
+  /**
+   * Asks the co-processor to start recording (its {@code [record]} must be enabled) into a new
+   * .wpilog named after {@code label}, e.g. in {@code autonomousInit}. Never blocks.
+   */
+  public int startRecording(String label) {
+    if (LOAD_ERROR != null) {
+      return ERR_NO_LIBRARY;
+    }
+    try {
+      return nativeRecord(handle, label == null ? "" : label);
+    } finally {
+      Reference.reachabilityFence(this);
+    }
+  }
+
+  /** Asks the co-processor to stop recording. */
+  public int stopRecording() {
+    if (LOAD_ERROR != null) {
+      return ERR_NO_LIBRARY;
+    }
+    try {
+      return nativeRecord(handle, null);
+    } finally {
+      Reference.reachabilityFence(this);
+    }
+  }
+
   /** "The robot is here now" (WPILib resetPosition), at an FPGA time. */
   public int resetPose(double fpgaTimestampSeconds, double x, double y, double yaw) {
     if (LOAD_ERROR != null) {
@@ -483,6 +510,8 @@ public final class Phil implements AutoCloseable {
       double[] modules);
 
   private static native int nativeSetPose(long handle, double fpgaS, double x, double y, double yaw);
+
+  private static native int nativeRecord(long handle, String label);
 
   private static native int nativeLatestPose(long handle, double[] out);
 
