@@ -261,6 +261,12 @@ impl Sender {
                 std::thread::park_timeout(Duration::from_micros(until));
             }
         }
+        // What was queued before close goes out (e.g. a stop_recording just before it).
+        if self.shared.clock.load().synced
+            && (self.carry.is_some() || !self.shared.queue.is_empty())
+        {
+            self.drain();
+        }
     }
 
     /// Queue → datagrams, each starting with the current ClockReport.
