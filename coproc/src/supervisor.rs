@@ -21,15 +21,16 @@ use crate::runtime::launch::{PREVIOUS_STARTS_ENV, Role, STARTED_ENV};
 use crate::runtime::logging::Log;
 use crate::runtime::signals::Signals;
 
-/// The roles this config runs, in start order ([`Role::CHILDREN`], then the camera process when
-/// the config has `[[camera]]` entries, then the record process with `[record] enabled`).
+/// The roles this config runs, in start order (the record process with `[record] enabled`, then
+/// [`Role::CHILDREN`], then the camera process when the config has `[[camera]]` entries).
 pub fn roles(config: &Config) -> Vec<Role> {
     let mut r = Role::CHILDREN.to_vec();
     if !config.camera.is_empty() {
         r.push(Role::Camera);
     }
     if config.record.enabled {
-        r.push(Role::Record);
+        // First: a consumer of everything, subscribed before the others publish.
+        r.insert(0, Role::Record);
     }
     r
 }

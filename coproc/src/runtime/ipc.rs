@@ -81,9 +81,11 @@ pub const FUSION_COUNTERS: Topic<FusionCounters> = Topic::new("fusion/counters",
 pub const RESTARTS: Topic<u64> = Topic::new("supervisor/restarts", 1);
 
 /// Fusion → record: every input fusion fed its filter and where each round's batch ended, so a
-/// recording replays exactly as live (published only with `[record] enabled`). ~1 s of inputs at
-/// 250 Hz IMU + drive, so the recorder's polling never loses one.
-pub const FUSION_FEED: Topic<FusionFeed> = Topic::new("fusion/feed", 2048);
+/// recording replays exactly as live (published only with `[record] enabled`). The buffer holds
+/// ~1 s of inputs at 250 Hz IMU + drive, so the recorder's polling never loses one; the history
+/// as much, so a recorder that subscribes after fusion's first rounds (a camera feeds fusion
+/// before any robot connects) still gets the run from its `Start`.
+pub const FUSION_FEED: Topic<FusionFeed> = Topic::with_history("fusion/feed", 2048, 2048);
 /// Gateway → record: the robot's start/stop requests.
 pub const RECORD_CONTROL: Topic<RecordControl> = Topic::new("record/control", 16);
 /// Record → tools and tests (and the log): what the recorder did so far (history 1: the newest).
