@@ -529,3 +529,83 @@ fn a_full_disk_is_counted_and_the_poses_go_on() {
     let _ = std::fs::remove_file(&stderr_path);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The demo records its run (`phil-demo --record DIR`, with the simulator's truth and the
+/// synthetic camera's detections); `phil-eval` replays it bit for bit and exports it as a
+/// phil-eval-v1 trial with truth.csv, which phil-eval then scores like any dataset.
+#[test]
+fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
+    let dir = temp_dir("demo");
+    let demo = phil_tools::coproc_process::find_binary("phil-demo", "PHIL_DEMO_BIN").unwrap();
+    let eval = phil_tools::coproc_process::find_binary("phil-eval", "PHIL_EVAL_BIN").unwrap();
+    let out = Command::new(&demo)
+        .args(["--duration", "6", "--drive", "differential", "--record"])
+        .arg(&dir)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let files = recordings(&dir);
+    assert_eq!(files.len(), 1, "{files:?}");
+    let rec = Recording::open(&files[0]).unwrap();
+    let count = |f: fn(&Data) -> bool| rec.records.iter().filter(|r| f(&r.data)).count();
+    let detections = count(|d| matches!(d, Data::Detections(_)));
+    let truth = count(|d| matches!(d, Data::Truth(_)));
+    eprintln!(
+        "demo recording: {} records, {detections} camera frames, {truth} truth poses",
+        rec.records.len()
+    );
+    assert!(detections > 50 && truth > 300);
+    // The corners are there: every detection's listed tags have corners inside the image.
+    let with_tags = rec.records.iter().find_map(|r| match &r.data {
+        Data::Detections(d) if d.count > 0 => Some(d.clone()),
+        _ => None,
+    });
+    let d = with_tags.expect("some frame saw tags");
+    for c in &d.corners_px[..d.count as usize] {
+        assert!(
+            c.iter()
+                .all(|p| (0.0..640.0).contains(&p[0]) && (0.0..480.0).contains(&p[1]))
+        );
+    }
+
+    let export = dir.join("trial");
+    let out = Command::new(&eval)
+        .arg(&files[0])
+        .arg("--export")
+        .arg(&export)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    eprint!("{text}");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("replayed 1 fusion run(s)") && text.contains("all bit-identical"));
+    let trial = phil_eval::dataset::Trial::load(&export).unwrap();
+    assert!(trial.truth.len() > 300 && trial.wheels.len() > 300 && trial.imu.len() > 300);
+    // The exported truth is the simulator's: it matches the recorded truth exactly (to the
+    // CSV's precision) at its first row.
+    let Some(Data::Truth(t0)) = rec
+        .entry(entries::TRUTH.name)
+        .next()
+        .map(|r| r.data.clone())
+    else {
+        panic!()
+    };
+    assert!((trial.truth[0].x_m - t0.pose.x_m).abs() < 1e-9);
+    let out = Command::new(&eval).arg(&export).arg("-q").output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprint!("{}", String::from_utf8_lossy(&out.stdout));
+    let _ = std::fs::remove_dir_all(&dir);
+}
