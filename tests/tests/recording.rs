@@ -118,7 +118,7 @@ impl Robot {
                 right_mps: v + 0.5 * w * TRACK_M,
             };
             client.feed(None, Some(&imu), Some(&drive));
-            if self.t % 10 == 0 {
+            if self.t.is_multiple_of(10) {
                 let e = 0.02 * (self.t as f64).sin();
                 client.feed_vision(&VisionFix {
                     stamp: Stamp::robot(client.now_us().saturating_sub(30_000)),
