@@ -325,8 +325,9 @@ impl Gateway<'_> {
             samples_unsynced: c.samples_unsynced,
             process_restarts: self.restarts.min(u32::MAX as u64) as u32,
             flags,
-            // Fusion's counters: publish fills them in.
+            // Fusion's counters and the recorder's status: publish fills them in.
             fusion: Default::default(),
+            record: Default::default(),
         };
         let out = &mut self.out;
         out.errors += self.health_pub.send_copy(health).is_err() as u64;

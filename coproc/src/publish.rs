@@ -16,7 +16,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use phil_wire::{
     ClientEndpoint, FusionCounters, Header, MAX_DATAGRAM_BYTES, Message, PROTOCOL_VERSION,
-    PoseEstimate, ServiceHealth, TeamKey, encode_one_keyed,
+    PoseEstimate, RecordStatus, ServiceHealth, TeamKey, encode_one_keyed,
 };
 
 use crate::runtime::config::Config;
@@ -99,6 +99,8 @@ struct Publish {
     health: Subscriber<Ipc, ServiceHealth, ()>,
     fusion_counters: Subscriber<Ipc, FusionCounters, ()>,
     fusion_latest: FusionCounters,
+    record_status: Subscriber<Ipc, RecordStatus, ()>,
+    record_latest: RecordStatus,
     sender: Sender,
     client: Option<ClientEndpoint>,
     nt: Option<NtHandle>,
@@ -113,6 +115,7 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
     let endpoints = ipc::subscriber(&node, inst, &ipc::CLIENT_ENDPOINT)?;
     let health = ipc::subscriber(&node, inst, &ipc::HEALTH)?;
     let fusion_counters = ipc::subscriber(&node, inst, &ipc::FUSION_COUNTERS)?;
+    let record_status = ipc::subscriber(&node, inst, &ipc::RECORD_STATUS)?;
     let wakeups = ipc::Wakeups::listen(&node, inst, &ipc::PUBLISH_WAKE)?;
 
     let sender = Sender {
@@ -139,6 +142,8 @@ pub fn run(config: &Config, signals: &Signals, log: &Log) -> Result<()> {
         health,
         fusion_counters,
         fusion_latest: FusionCounters::default(),
+        record_status,
+        record_latest: RecordStatus::default(),
         sender,
         client: None,
         nt,
@@ -188,10 +193,18 @@ impl Publish {
         {
             self.fusion_latest = *c;
         }
+        while let Some(r) = self
+            .record_status
+            .receive()
+            .context("receiving record status")?
+        {
+            self.record_latest = *r;
+        }
         while let Some(h) = self.health.receive().context("receiving health")? {
             // The gateway's view, with fusion's newest totals: one health report for the robot.
             let h = ServiceHealth {
                 fusion: self.fusion_latest,
+                record: self.record_latest,
                 ..*h
             };
             self.sender.send(self.client.as_ref(), &Message::Health(h));

@@ -263,6 +263,9 @@ fn phil_pipeline_with(pinned: bool, extra_toml: &str) -> Vec<f64> {
         wait_for(Duration::from_secs(10), || client.status().clock_synced),
         "no sync"
     );
+    // The whole pipeline serves before the clock starts (fusion may still be starting when the
+    // gateway syncs the client).
+    wait_until_serving(&client, 0.0);
     client.set_pose(Pose2d::default(), None);
     let mut out = Vec::with_capacity(ROUND_TRIPS);
     let mut last_seq = None;

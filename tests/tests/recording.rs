@@ -436,7 +436,8 @@ fn robot_code_starts_and_stops_a_recording_that_wpilib_reads() {
 /// A full disk is a counted error, never a stalled pose path: the recordings directory is a
 /// 256 KiB tmpfs in a mount namespace of the service's own (`unshare -m`, gone with it). Poses
 /// keep coming at the robot's rate after the disk filled, the recorder counts its failed writes
-/// (RecordStatus, and the log), and the file on the full disk stays readable.
+/// (RecordStatus on iceoryx2, in the health robot code gets, and in the log), and the file on the
+/// full disk stays whole.
 #[test]
 fn a_full_disk_is_counted_and_the_poses_go_on() {
     let dir = temp_dir("full");
@@ -517,6 +518,28 @@ fn a_full_disk_is_counted_and_the_poses_go_on() {
     assert!(poses >= 190, "the pose path stalled: {poses} of 200 poses");
     assert!(newest.records_dropped > 0);
     assert!(newest.recording, "it keeps trying (space may come back)");
+    // Robot code sees it too, in the service's health.
+    assert!(
+        wait_for(Duration::from_secs(5), || {
+            client
+                .status()
+                .health
+                .is_some_and(|h| h.record.write_errors > 0 && h.record.records_dropped > 0)
+        }),
+        "the write errors never reached the robot's health: {:?}",
+        client.status().health.map(|h| h.record)
+    );
+
+    // The file on the full disk (seen through the service's own mount namespace) is whole:
+    // every failed write was cut back to the last whole record.
+    let inside =
+        PathBuf::from(format!("/proc/{supervisor}/root")).join(dir.strip_prefix("/").unwrap());
+    let files = recordings(&inside);
+    assert_eq!(files.len(), 1, "{inside:?}: {files:?}");
+    let rec = Recording::open(&files[0]).unwrap();
+    assert_eq!(rec.truncated_bytes, 0);
+    assert!(rec.entry(entries::POSE.name).count() > 100);
+    assert!(rec.config().is_some());
 
     kill(supervisor, libc::SIGTERM);
     let _ = unshare.wait();

@@ -381,6 +381,8 @@ pub struct ServiceHealth {
     pub flags: u8,
     /// Fusion's newest totals (all zero until fusion has published them).
     pub fusion: FusionCounters,
+    /// The record process's newest status (all zero when `[record]` is off).
+    pub record: RecordStatus,
 }
 
 /// Fusion's running totals since it (re)started: what it did with every input, so nothing the

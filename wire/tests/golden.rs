@@ -181,6 +181,15 @@ fn health() -> Message {
             recoveries: 0,
             resumed: 1,
         },
+        record: RecordStatus {
+            published_coproc_us: 12_597_435_950_000,
+            recording: true,
+            files_started: 3,
+            bytes_written: 268_435_456,
+            write_errors: 2,
+            records_dropped: 1_500,
+            files_rotated_out: 1,
+        },
     })
 }
 
@@ -267,7 +276,7 @@ fn golden() -> Vec<(&'static str, Message, &'static str)> {
             "50480305d2040df0ad8b2c010000 | \
             0880ceca8dd1ee020180b8992980d0acf30e81f085da2c64c901ae029303f803 \
             dd04c205a7068c07f10703000103e0c0c48dd1ee0280ac8f04c0843db0b63ca8 \
-            46840764020100ac021e040001 | 4a1233c7",
+            46840764020100ac021e040001b0c7c78dd1ee020103808080800102dc0b01 | c6c4bd63",
         ),
     ]
 }
