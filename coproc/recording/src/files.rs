@@ -55,7 +55,8 @@ pub struct FileSink {
     last_error: Option<String>,
 }
 
-/// File names: `phil-<unix seconds>-<label>[.<part>].wpilog`, so they sort by start time.
+/// File names: `phil-<unix seconds>-<label>[.<part>][-<n>].wpilog` (`n` when that name is
+/// taken), so they sort by start time.
 pub const FILE_PREFIX: &str = "phil-";
 /// The extension AdvantageScope and WPILib's tools know.
 pub const FILE_EXTENSION: &str = "wpilog";
@@ -136,12 +137,21 @@ impl FileSink {
             0 => String::new(),
             n => format!(".{n}"),
         };
-        let name = format!(
+        let dir = &self.options.directory;
+        // Two recordings of one label within a second must not overwrite each other.
+        let mut path = dir.join(format!(
             "{FILE_PREFIX}{unix_s}-{}{part}.{FILE_EXTENSION}",
             self.label
-        );
-        let dir = &self.options.directory;
-        let path = dir.join(name);
+        ));
+        for n in 2.. {
+            if !path.exists() {
+                break;
+            }
+            path = dir.join(format!(
+                "{FILE_PREFIX}{unix_s}-{}{part}-{n}.{FILE_EXTENSION}",
+                self.label
+            ));
+        }
         let file = std::fs::create_dir_all(dir).and_then(|_| {
             OpenOptions::new()
                 .write(true)

@@ -232,3 +232,23 @@ fn a_file_in_a_missing_place_is_a_counted_error() {
             .contains("/proc/phil-cannot-be-here")
     );
 }
+
+#[test]
+fn two_recordings_of_one_label_in_one_second_keep_both() {
+    let dir = temp_dir("same-name");
+    let mut sink = FileSink::new(FileOptions {
+        directory: dir.clone(),
+        max_file_bytes: 1 << 20,
+        files_kept: 5,
+        extra_header: String::new(),
+        config_toml: String::new(),
+    });
+    for k in 0..3 {
+        sink.start("auto", 0);
+        sink.write(k, &Data::Pose(pose(k)));
+        sink.stop(0);
+    }
+    let files = std::fs::read_dir(&dir).unwrap().count();
+    assert_eq!(files, 3);
+    let _ = std::fs::remove_dir_all(&dir);
+}
