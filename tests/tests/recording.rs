@@ -202,7 +202,7 @@ fn a_recording_replays_bit_for_bit_across_sessions_and_a_fusion_restart() {
     let replay = phil_eval::recording::replay(&rec, &filter).unwrap();
     eprint!("{}", replay.text());
     assert_eq!(replay.runs, 2);
-    assert_eq!(replay.partial_runs, 0);
+    assert_eq!((replay.approximate_runs, replay.broken_runs), (0, 0));
     assert!(replay.poses.len() > 300, "{} poses", replay.poses.len());
     assert_eq!(replay.differing, 0, "{:?}", replay.first_difference);
     // Every live pose the recorder kept is one the replay made.
@@ -371,6 +371,14 @@ fn robot_code_starts_and_stops_a_recording_that_wpilib_reads() {
         controls,
         vec![(true, "auto q12!".to_string()), (false, String::new())]
     );
+
+    // Started mid-run, the recording replays approximately: from its first recorded pose.
+    let filter = phil_eval::recording::recorded_filter(&rec).unwrap();
+    let replay = phil_eval::recording::replay(&rec, &filter).unwrap();
+    eprint!("{}", replay.text());
+    assert_eq!((replay.runs, replay.approximate_runs), (0, 1));
+    assert!(replay.approximate_compared > 50, "{replay:?}");
+    assert!(replay.approximate_max_diff_m < 0.02, "{replay:?}");
 
     let Some(python) = peer_python() else { return };
     let out = Command::new(python)

@@ -33,16 +33,27 @@ pub fn pose_bits(p: &PoseEstimate) -> [u64; 19] {
 /// What a replay did.
 #[derive(Clone, Debug, Default)]
 pub struct Replay {
-    /// The replayed poses, with the live process's `seq` and `fusion_epoch`, in order.
+    /// The poses of the runs replayed exactly (from their start), with the live process's `seq`
+    /// and `fusion_epoch`, in order.
     pub poses: Vec<PoseEstimate>,
-    /// Fusion runs replayed from their start.
+    /// Fusion runs replayed exactly, from their start.
     pub runs: usize,
-    /// Runs the recording holds only part of (it started after them, or lost feed events):
-    /// not replayable exactly, skipped.
-    pub partial_runs: usize,
-    /// Feed events of those runs.
+    /// Runs the recording holds from their middle on (robot code started the recording): replayed
+    /// from the live pose of their first whole batch (`Estimator::on_resume`, then that batch as
+    /// the wheels' baseline), so only approximately: the filter's state beyond the pose (biases,
+    /// scales, history) is not in the recording.
+    pub approximate_runs: usize,
+    /// The approximate runs' poses.
+    pub approximate_poses: Vec<PoseEstimate>,
+    /// Of those, how many have a live pose at the same stamp, and the largest position
+    /// difference to it, m.
+    pub approximate_compared: usize,
+    pub approximate_max_diff_m: f64,
+    /// Runs that lost feed events part-way (the recorder fell behind): not replayed past the loss.
+    pub broken_runs: usize,
+    /// Feed events not replayed (before an approximate run's first whole batch, after a loss).
     pub skipped_events: u64,
-    /// Replayed poses that have a recorded live pose (same run and seq).
+    /// Exactly replayed poses that have a recorded live pose (same run and seq).
     pub compared: usize,
     /// Of those, how many differ in any bit of the filter's fields.
     pub differing: usize,
@@ -66,11 +77,22 @@ impl Replay {
                 format!("{} DIFFER", self.differing)
             }
         );
-        if self.partial_runs > 0 {
+        if self.approximate_runs > 0 {
             s += &format!(
-                "skipped {} run(s) recorded only in part ({} feed events): replay needs a run from \
-                 its start (record from launch)\n",
-                self.partial_runs, self.skipped_events
+                "approximately replayed {} run(s) recorded from their middle (from the first \
+                 recorded pose; record from launch for an exact replay): {} poses, {} compared \
+                 with the live ones, largest position difference {:.4} m\n",
+                self.approximate_runs,
+                self.approximate_poses.len(),
+                self.approximate_compared,
+                self.approximate_max_diff_m
+            );
+        }
+        if self.broken_runs > 0 || self.skipped_events > 0 {
+            s += &format!(
+                "{} run(s) lost feed events part-way (not replayed past the loss); {} feed \
+                 events not replayed\n",
+                self.broken_runs, self.skipped_events
             );
         }
         if let Some((r, l)) = &self.first_difference {
@@ -108,14 +130,28 @@ struct Run {
     estimator: Box<dyn Estimator>,
     feeder: Feeder,
     pose_seq: u32,
+    /// Recorded from its start.
+    exact: bool,
+    /// An approximate run before its first whole batch and seed pose.
+    waiting: bool,
 }
 
 /// Replays `rec` with the filter settings `filter` (normally [`recorded_filter`]).
 pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
     let mut out = Replay::default();
     let mut run: Option<Run> = None;
-    // Epochs seen only in part: their remaining events are skipped.
+    // Runs that lost events: the rest of their events are skipped.
     let mut broken: Vec<u32> = Vec::new();
+    // The live poses by run and stamp: an approximate run's seed, and what it is compared with.
+    let live_by_stamp: HashMap<(u32, u64), PoseEstimate> = rec
+        .records
+        .iter()
+        .filter_map(|r| match &r.data {
+            Data::Pose(p) => Some(((p.fusion_epoch, p.stamp.t_us), *p)),
+            _ => None,
+        })
+        .collect();
+    let mut batch_drive_us: Option<u64> = None;
     for r in &rec.records {
         let Data::Feed(f) = &r.data else { continue };
         if broken.contains(&f.fusion_epoch) {
@@ -123,35 +159,65 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
             continue;
         }
         if run.as_ref().is_none_or(|run| run.epoch != f.fusion_epoch) {
-            if f.seq != 0 || f.event != FeedEvent::Start {
-                broken.push(f.fusion_epoch);
-                out.partial_runs += 1;
-                out.skipped_events += 1;
-                continue;
+            let exact = f.seq == 0 && f.event == FeedEvent::Start;
+            if exact {
+                out.runs += 1;
+            } else {
+                out.approximate_runs += 1;
             }
-            out.runs += 1;
             run = Some(Run {
                 epoch: f.fusion_epoch,
-                next_seq: 0,
+                next_seq: f.seq,
                 estimator: estimator(filter)?,
                 feeder: Feeder::new(),
                 pose_seq: 0,
+                exact,
+                waiting: !exact,
             });
         }
         let Some(run_ref) = run.as_mut() else {
             continue;
         };
         if f.seq != run_ref.next_seq {
-            // Lost feed events: from here on this run cannot be replayed exactly.
+            // Lost feed events: from here on this run cannot be replayed.
             broken.push(f.fusion_epoch);
-            out.partial_runs += 1;
-            out.runs -= 1;
+            out.broken_runs += 1;
             out.skipped_events += 1;
             run = None;
             continue;
         }
         run_ref.next_seq += 1;
         let run = run_ref;
+        if run.waiting {
+            // Start at a whole batch: resume from the live pose it made, then feed it (its
+            // drive sample is the wheels' baseline), its poses not counted.
+            out.skipped_events += 1;
+            match f.event {
+                FeedEvent::Imu(s) => run.feeder.push(Input::Imu(s)),
+                FeedEvent::SetPose(s) => run.feeder.push(Input::SetPose(s)),
+                FeedEvent::Vision(s) => run.feeder.push(Input::Vision(s)),
+                FeedEvent::Drive(s) => {
+                    run.feeder.push(Input::Drive(s));
+                    batch_drive_us = batch_drive_us.max(Some(s.stamp.t_us));
+                }
+                FeedEvent::EndBatch { inputs } => {
+                    let seed = batch_drive_us
+                        .and_then(|t| live_by_stamp.get(&(run.epoch, t)))
+                        .filter(|_| run.feeder.len() == inputs as usize);
+                    if let Some(p) = seed {
+                        run.estimator.on_resume(p);
+                        run.pose_seq = p.seq.wrapping_add(1);
+                        run.waiting = false;
+                        run.feeder.feed(run.estimator.as_mut(), |_, _| {});
+                    } else {
+                        run.feeder = Feeder::new();
+                    }
+                    batch_drive_us = None;
+                }
+                _ => {}
+            }
+            continue;
+        }
         match f.event {
             FeedEvent::Start => {}
             FeedEvent::Resume(p) => run.estimator.on_resume(&p),
@@ -168,7 +234,11 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
                         run.feeder.len()
                     );
                 }
-                let (epoch, seq, poses) = (run.epoch, &mut run.pose_seq, &mut out.poses);
+                let poses = match run.exact {
+                    true => &mut out.poses,
+                    false => &mut out.approximate_poses,
+                };
+                let (epoch, seq) = (run.epoch, &mut run.pose_seq);
                 run.feeder.feed(run.estimator.as_mut(), |_, mut p| {
                     p.seq = *seq;
                     p.fusion_epoch = epoch;
@@ -178,7 +248,6 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
             }
         }
     }
-    // A run whose events were lost part-way keeps the poses replayed before the loss.
     let live: HashMap<(u32, u32), PoseEstimate> = rec
         .records
         .iter()
@@ -197,6 +266,14 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
                     out.first_difference = Some((*p, *l));
                 }
             }
+        }
+    }
+    // Approximate runs: by stamp (their seq numbering is the live one only if no pose was lost).
+    for p in &out.approximate_poses {
+        if let Some(l) = live_by_stamp.get(&(p.fusion_epoch, p.stamp.t_us)) {
+            out.approximate_compared += 1;
+            let d = (p.pose.x_m - l.pose.x_m).hypot(p.pose.y_m - l.pose.y_m);
+            out.approximate_max_diff_m = out.approximate_max_diff_m.max(d);
         }
     }
     Ok(out)

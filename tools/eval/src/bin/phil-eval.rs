@@ -156,7 +156,9 @@ fn run_recording(args: &Args) -> anyhow::Result<()> {
         println!(
             "{}",
             serde_json::json!({
-                "runs": replay.runs, "partial_runs": replay.partial_runs,
+                "runs": replay.runs, "approximate_runs": replay.approximate_runs,
+                "approximate_max_diff_m": replay.approximate_max_diff_m,
+                "broken_runs": replay.broken_runs,
                 "poses": replay.poses.len(), "live_poses": replay.live_poses,
                 "compared": replay.compared, "differing": replay.differing,
             })
