@@ -563,7 +563,8 @@ fn a_full_disk_is_counted_and_the_poses_go_on() {
 
 /// The demo records its run (`phil-demo --record DIR`, with the simulator's truth and the
 /// synthetic camera's detections); `phil-eval` replays it bit for bit and exports it as a
-/// phil-eval-v1 trial with truth.csv, which phil-eval then scores like any dataset.
+/// phil-eval-v1 trial (truth.csv, tags.csv, field.json), which phil-eval then scores like any
+/// dataset.
 #[test]
 fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
     let dir = temp_dir("demo");
@@ -631,12 +632,31 @@ fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
         panic!()
     };
     assert!((trial.truth[0].x_m - t0.pose.x_m).abs() < 1e-9);
-    let out = Command::new(&eval).arg(&export).arg("-q").output().unwrap();
+    assert!(
+        trial.tags.len() > 50 && !trial.field.is_empty(),
+        "tags.csv, field.json"
+    );
+    // Scored like any dataset: the exported camera detections reach the filter, in the right
+    // frames (wrong conventions would be gated out or pull the pose away from the truth).
+    let out = Command::new(&eval)
+        .arg(&export)
+        .args(["-q", "--json"])
+        .output()
+        .unwrap();
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    eprint!("{}", String::from_utf8_lossy(&out.stdout));
+    let text = String::from_utf8_lossy(&out.stdout);
+    eprint!("{text}");
+    let v: Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    let filter_m = v["position_rmse_m"].as_f64().unwrap();
+    let baseline_m = v["baseline"]["position_rmse_m"].as_f64().unwrap();
+    assert!(v["counters"]["vision_accepted"].as_u64().unwrap() as usize > trial.tags.len() / 2);
+    assert!(
+        filter_m < 0.1 && filter_m < baseline_m,
+        "{filter_m} vs {baseline_m}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -285,6 +285,8 @@ pub struct Exported {
     pub imu_rows: usize,
     pub wheel_rows: usize,
     pub truth_rows: usize,
+    /// tags.csv rows (0: no cameras, no tags.csv or field.json).
+    pub tag_rows: usize,
 }
 
 fn wrap(a: f64) -> f64 {
@@ -305,8 +307,8 @@ fn opt(v: Option<f64>) -> String {
 /// `wheels.csv` (differential drive) and `truth.csv` when the recording has the simulator's
 /// truth (`/phil/sim/truth`, e.g. from the demo). The time base is the recording's co-processor
 /// clock, t = 0 at the first truth sample (else the first sample); IMU axes are the robot's (the
-/// client sends robot-frame readings). Camera detections are not exported (phil-eval-v1's
-/// `tags.csv` holds camera-frame tag poses, which need the field layout).
+/// client sends robot-frame readings). With recorded cameras, also `tags.csv` and `field.json`
+/// (see `camera_export`).
 pub fn export(rec: &Recording, dir: &std::path::Path, name: &str) -> Result<Exported> {
     use phil_wire::{DriveReading, imu_valid};
     let filter = recorded_filter(rec)?;
@@ -401,6 +403,26 @@ pub fn export(rec: &Recording, dir: &std::path::Path, name: &str) -> Result<Expo
         }
         write("truth.csv", s)?;
     }
+    let cameras = camera_export(rec)?;
+    if let Some(c) = &cameras {
+        let mut rows = c.rows.clone();
+        rows.sort_by_key(|r| r.0);
+        let mut s = String::from("t,camera,id,tx,ty,tz,rx,ry,rz\n");
+        for (us, cam, id, v) in &rows {
+            s += &format!(
+                "{:.6},{cam},{id},{},{},{},{},{},{}\n",
+                t(*us),
+                v[0],
+                v[1],
+                v[2],
+                v[3],
+                v[4],
+                v[5]
+            );
+        }
+        write("tags.csv", s)?;
+        write("field.json", serde_json::to_string_pretty(&c.field_json)?)?;
+    }
     let duration_s = truth
         .last()
         .map(|p| t(p.stamp.t_us))
@@ -432,15 +454,21 @@ pub fn export(rec: &Recording, dir: &std::path::Path, name: &str) -> Result<Expo
             "has_gyro": has_gyro,
             "axes": "robot frame: +x forward, +y left, +z up",
         },
-        "cameras": [],
-        "tags": null,
+        "cameras": cameras.as_ref().map(|c| c.meta_cameras.clone()).unwrap_or_default(),
+        "tags": cameras.as_ref().map(|c| serde_json::json!({"family": "tag36h11", "size_m": c.tag_size_m})),
         "duration_s": duration_s,
         "notes": [
             "exported by phil-eval --export from a phil-coproc recording (.wpilog)",
             "time base: the co-processor clock, t = 0 at the first truth sample (or the first sample without truth)",
             if truth.is_empty() { "no truth.csv: the recording holds no /phil/sim/truth" }
             else { "truth.csv: the simulator's true pose (/phil/sim/truth)" },
-            "camera detections are not exported (no tags.csv)",
+            if cameras.is_some() {
+                "tags.csv: each solved camera frame's tags, posed in the camera's optical frame from \
+                 the frame's solved camera pose and field.json (the recorded layout), so rows of one \
+                 frame agree with its multi-tag fix"
+            } else {
+                "no cameras recorded: no tags.csv"
+            },
         ],
     });
     write("meta.json", serde_json::to_string_pretty(&meta)?)?;
@@ -448,5 +476,155 @@ pub fn export(rec: &Recording, dir: &std::path::Path, name: &str) -> Result<Expo
         imu_rows: imu.len(),
         wheel_rows: wheels.len(),
         truth_rows: truth.len(),
+        tag_rows: cameras.map_or(0, |c| c.rows.len()),
     })
+}
+
+/// The camera part of an export: `tags.csv` (one row per tag of each solved frame: the tag's
+/// pose in the camera's optical frame, from the frame's solved camera pose and the field layout,
+/// in phil-eval-v1's marker-frame convention), `field.json` and the `meta.json` cameras, from the
+/// recorded `[[camera]]` config (mount; intrinsics of an ideal `synthetic.hfov_deg` lens, or
+/// the calibration file when it is readable here). `None` when the recording has no cameras.
+struct CameraExport {
+    meta_cameras: Vec<serde_json::Value>,
+    tag_size_m: f64,
+    field_json: serde_json::Value,
+    rows: Vec<(u64, u32, u16, [f64; 6])>,
+}
+
+fn camera_export(rec: &Recording) -> Result<Option<CameraExport>> {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    use phil_camera_model::field::FieldLayout;
+    use phil_camera_model::geometry::{Mount, camera_from_optical};
+    let Some(text) = rec.config() else {
+        return Ok(None);
+    };
+    let table: toml::Table =
+        toml::from_str(text).map_err(|e| anyhow::anyhow!("recorded config: {}", e.message()))?;
+    let Some(cams) = table.get("camera").and_then(|c| c.as_array()) else {
+        return Ok(None);
+    };
+    if cams.is_empty() {
+        return Ok(None);
+    }
+    let f64s = |v: Option<&toml::Value>| -> Option<Vec<f64>> {
+        v?.as_array()?
+            .iter()
+            .map(|x| x.as_float().or(x.as_integer().map(|i| i as f64)))
+            .collect()
+    };
+    let num =
+        |v: Option<&toml::Value>| v.and_then(|x| x.as_float().or(x.as_integer().map(|i| i as f64)));
+    let mut meta_cameras = Vec::new();
+    let mut layouts = Vec::new();
+    let mut tag_size_m = 0.0;
+    for (i, c) in cams.iter().enumerate() {
+        let field = c.get("field").and_then(|f| f.as_str()).unwrap_or("");
+        let layout = FieldLayout::resolve(field)
+            .with_context(|| format!("camera[{i}]: the field layout {field:?}"))?;
+        layouts.push(layout);
+        tag_size_m = num(c.get("tag_size_m")).unwrap_or(0.1651);
+        let (w, h) = (
+            num(c.get("width_px")).unwrap_or(640.0),
+            num(c.get("height_px")).unwrap_or(480.0),
+        );
+        let calib = c.get("calibration").and_then(|v| v.as_str()).unwrap_or("");
+        let model = (!calib.is_empty())
+            .then(|| phil_camera_model::calib::load(calib).ok())
+            .flatten();
+        let calib_ok = model.is_some();
+        let hfov = num(c.get("synthetic").and_then(|s| s.get("hfov_deg"))).unwrap_or(70.0);
+        let m = model.unwrap_or_else(|| {
+            phil_camera_model::model::CameraModel::ideal(w as u32, h as u32, hfov.to_radians())
+        });
+        let k = m.distortion;
+        let (fx, fy, cx, cy, dist) = (
+            m.fx_px,
+            m.fy_px,
+            m.cx_px,
+            m.cy_px,
+            vec![k.k1, k.k2, k.p1, k.p2, k.k3],
+        );
+        let from_file = calib_ok;
+        let t = f64s(c.get("mount_translation_m")).unwrap_or(vec![0.0, 0.0, 0.5]);
+        let r = f64s(c.get("mount_rotation_rad")).unwrap_or(vec![0.0; 3]);
+        let mount = Mount::new([t[0], t[1], t[2]], [r[0], r[1], r[2]]);
+        let ro = mount.robot_from_optical().rotation.to_rotation_matrix();
+        let m = ro.matrix();
+        meta_cameras.push(serde_json::json!({
+            "id": i + 1,
+            "name": c.get("name").and_then(|n| n.as_str()).unwrap_or(""),
+            "width": w, "height": h, "fx": fx, "fy": fy, "cx": cx, "cy": cy,
+            "distortion": dist,
+            "robot_to_camera": {
+                "x": t[0], "y": t[1], "z": t[2],
+                "R_robot_optical": [[m[(0, 0)], m[(0, 1)], m[(0, 2)]],
+                                    [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
+                                    [m[(2, 0)], m[(2, 1)], m[(2, 2)]]],
+            },
+            "notes": [if from_file { "intrinsics from the recorded calibration file" }
+                      else { "intrinsics of an ideal lens of the recorded synthetic.hfov_deg" }],
+        }));
+    }
+    // Marker frame (x right, y up, z out of the face, seen from the front) in the WPILib tag
+    // frame (x out of the face, y right, z up): phil-eval-v1's `M`ᵀ.
+    let wpi_from_marker = UnitQuaternion::from_matrix(&nalgebra::Matrix3::new(
+        0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ));
+    let mut rows = Vec::new();
+    for r in &rec.records {
+        let Data::Detections(d) = &r.data else {
+            continue;
+        };
+        let Some(layout) = layouts.get(d.camera_id as usize) else {
+            continue;
+        };
+        if !d.has_fix {
+            continue;
+        }
+        let [qw, qx, qy, qz] = d.camera_quaternion;
+        let p = d.camera_position_m;
+        let field_from_camera = Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            UnitQuaternion::from_quaternion(Quaternion::new(qw, qx, qy, qz)),
+        );
+        let field_from_optical = field_from_camera
+            * Isometry3::from_parts(Translation3::identity(), camera_from_optical());
+        for &id in &d.ids[..(d.count as usize).min(d.ids.len())] {
+            let Some(tag) = layout.tag(id) else { continue };
+            let optical_from_marker = field_from_optical.inverse()
+                * tag.field_from_tag
+                * Isometry3::from_parts(Translation3::identity(), wpi_from_marker);
+            let t = optical_from_marker.translation.vector;
+            let rv = optical_from_marker.rotation.scaled_axis();
+            rows.push((
+                d.stamp.t_us,
+                d.camera_id as u32 + 1,
+                id,
+                [t.x, t.y, t.z, rv.x, rv.y, rv.z],
+            ));
+        }
+    }
+    let layout = &layouts[0];
+    let tags: Vec<_> = layout
+        .tags
+        .iter()
+        .map(|t| {
+            let tr = t.field_from_tag.translation.vector;
+            let mut q = *t.field_from_tag.rotation.quaternion();
+            if q.w < 0.0 {
+                q = -q;
+            }
+            serde_json::json!({"ID": t.id, "pose": {
+                "translation": {"x": tr.x, "y": tr.y, "z": tr.z},
+                "rotation": {"quaternion": {"W": q.w, "X": q.i, "Y": q.j, "Z": q.k}}}})
+        })
+        .collect();
+    Ok(Some(CameraExport {
+        meta_cameras,
+        tag_size_m,
+        field_json: serde_json::json!({"tags": tags,
+            "field": {"length": layout.length_m, "width": layout.width_m}}),
+        rows,
+    }))
 }

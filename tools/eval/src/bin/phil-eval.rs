@@ -145,11 +145,12 @@ fn run_recording(args: &Args) -> anyhow::Result<()> {
             .unwrap_or("recording");
         let e = recording::export(&rec, dir, name)?;
         println!(
-            "exported: {} ({} IMU, {} wheel, {} truth rows)",
+            "exported: {} ({} IMU, {} wheel, {} truth, {} tag rows)",
             dir.display(),
             e.imu_rows,
             e.wheel_rows,
-            e.truth_rows
+            e.truth_rows,
+            e.tag_rows
         );
     }
     if args.json {
