@@ -8,7 +8,7 @@
 //! | `pose_stddevs` | `double[]` | √diag(covariance): σx_m, σy_m, σyaw_rad (what `addVisionMeasurement` takes) |
 //! | `pose_covariance` | `double[]` | row-major 3×3 covariance of (x_m, y_m, yaw_rad) |
 //! | `Field/.type`, `Field/Robot` | `string`, `double[]` | a Field2d: `"Field2d"`, [x_m, y_m, yaw_deg] |
-//! | `health/…` | numbers, boolean | sample rates, rejected counts, clock sync, CPUs held awake, restarts, NT client state |
+//! | `health/…` | numbers, boolean | sample rates, rejected counts, clock sync, CPUs held awake, restarts, NT client state, recording and its write errors |
 //!
 //! plus the struct schemas `/.schema/struct:Pose2d`, `…Translation2d`, `…Rotation2d`, and, when
 //! `nt.limelight_table` is set, `/<limelight_table>/botpose_wpiblue` in Limelight's array layout.
@@ -85,6 +85,9 @@ pub struct HealthIds {
     pub fusion_rebaselines: usize,
     pub fusion_recoveries: usize,
     pub fusion_resumed: usize,
+    pub recording: usize,
+    pub record_write_errors: usize,
+    pub record_records_dropped: usize,
 }
 
 impl Layout {
@@ -133,6 +136,9 @@ impl Layout {
             fusion_rebaselines: h("fusion_rebaselines", "int"),
             fusion_recoveries: h("fusion_recoveries", "int"),
             fusion_resumed: h("fusion_resumed", "boolean"),
+            recording: h("recording", "boolean"),
+            record_write_errors: h("record_write_errors", "int"),
+            record_records_dropped: h("record_records_dropped", "int"),
         };
         Layout {
             table: t.to_string(),
@@ -284,6 +290,9 @@ impl Rates {
             (ids.fusion_rebaselines, int(h.fusion.rebaselines)),
             (ids.fusion_recoveries, int(h.fusion.recoveries)),
             (ids.fusion_resumed, Value::Bool(h.fusion.resumed > 0)),
+            (ids.recording, Value::Bool(h.record.recording)),
+            (ids.record_write_errors, int(h.record.write_errors)),
+            (ids.record_records_dropped, int(h.record.records_dropped)),
             (ids.nt_rejected_frames, int(nt.rejected_frames)),
         ]
     }
