@@ -178,6 +178,30 @@ impl FieldLayout {
         })
     }
 
+    /// WPILib `AprilTagFieldLayout` JSON (what [`FieldLayout::from_json_str`], WPILib,
+    /// PhotonVision and WPIcal read), quaternions with W ≥ 0.
+    pub fn to_json(&self) -> serde_json::Value {
+        let tags: Vec<serde_json::Value> = self
+            .tags
+            .iter()
+            .map(|t| {
+                let p = &t.field_from_tag;
+                let mut q = *p.rotation.quaternion();
+                if q.w < 0.0 {
+                    q = -q;
+                }
+                serde_json::json!({
+                    "ID": t.id,
+                    "pose": {
+                        "translation": {"x": p.translation.x, "y": p.translation.y, "z": p.translation.z},
+                        "rotation": {"quaternion": {"W": q.w, "X": q.i, "Y": q.j, "Z": q.k}},
+                    }
+                })
+            })
+            .collect();
+        serde_json::json!({"tags": tags, "field": {"length": self.length_m, "width": self.width_m}})
+    }
+
     /// Reads a layout file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
@@ -262,6 +286,30 @@ mod tests {
         let facing = t.field_from_tag.rotation * nalgebra::Vector3::x();
         assert!((facing.x + 1.0).abs() < 1e-9);
         assert!(!f.contains(33));
+    }
+
+    #[test]
+    fn a_layout_written_as_json_reads_back_the_same() {
+        for name in ["2026-welded", "2024"] {
+            let a = FieldLayout::preset(name).unwrap();
+            let b = FieldLayout::from_json_str(&a.to_json().to_string()).unwrap();
+            assert_eq!((a.length_m, a.width_m), (b.length_m, b.width_m));
+            assert_eq!(a.tags.len(), b.tags.len());
+            for (x, y) in a.tags.iter().zip(&b.tags) {
+                assert_eq!(x.id, y.id);
+                assert!(
+                    (x.field_from_tag.translation.vector - y.field_from_tag.translation.vector)
+                        .norm()
+                        < 1e-12
+                );
+                assert!(
+                    x.field_from_tag
+                        .rotation
+                        .angle_to(&y.field_from_tag.rotation)
+                        < 1e-9
+                );
+            }
+        }
     }
 
     #[test]

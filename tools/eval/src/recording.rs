@@ -492,21 +492,32 @@ struct CameraExport {
     rows: Vec<(u64, u32, u16, [f64; 6])>,
 }
 
-fn camera_export(rec: &Recording) -> Result<Option<CameraExport>> {
-    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-    use phil_camera_model::field::FieldLayout;
-    use phil_camera_model::geometry::{Mount, camera_from_optical};
+/// One `[[camera]]` of a recording's config, as the camera process ran it.
+#[derive(Clone, Debug)]
+pub struct RecordedCamera {
+    pub name: String,
+    /// The calibration file's model when it is readable here, else an ideal lens of the
+    /// recorded `synthetic.hfov_deg` (see `model_from_file`).
+    pub model: phil_camera_model::model::CameraModel,
+    pub model_from_file: bool,
+    pub mount: phil_camera_model::geometry::Mount,
+    pub tag_size_m: f64,
+    /// The `field` it localized on: a built-in name, a layout path, or `"none"` (mapping).
+    pub field: String,
+}
+
+/// The cameras of the recorded config, in camera-ID order (empty without cameras or config).
+pub fn recorded_cameras(rec: &Recording) -> Result<Vec<RecordedCamera>> {
+    use phil_camera_model::geometry::Mount;
+    use phil_camera_model::model::CameraModel;
     let Some(text) = rec.config() else {
-        return Ok(None);
+        return Ok(Vec::new());
     };
     let table: toml::Table =
         toml::from_str(text).map_err(|e| anyhow::anyhow!("recorded config: {}", e.message()))?;
     let Some(cams) = table.get("camera").and_then(|c| c.as_array()) else {
-        return Ok(None);
+        return Ok(Vec::new());
     };
-    if cams.is_empty() {
-        return Ok(None);
-    }
     let f64s = |v: Option<&toml::Value>| -> Option<Vec<f64>> {
         v?.as_array()?
             .iter()
@@ -515,54 +526,87 @@ fn camera_export(rec: &Recording) -> Result<Option<CameraExport>> {
     };
     let num =
         |v: Option<&toml::Value>| v.and_then(|x| x.as_float().or(x.as_integer().map(|i| i as f64)));
-    let mut meta_cameras = Vec::new();
-    let mut layouts = Vec::new();
-    let mut tag_size_m = 0.0;
+    let mut out = Vec::with_capacity(cams.len());
     for (i, c) in cams.iter().enumerate() {
-        let field = c.get("field").and_then(|f| f.as_str()).unwrap_or("");
-        let layout = FieldLayout::resolve(field)
-            .with_context(|| format!("camera[{i}]: the field layout {field:?}"))?;
-        layouts.push(layout);
-        tag_size_m = num(c.get("tag_size_m")).unwrap_or(0.1651);
         let (w, h) = (
             num(c.get("width_px")).unwrap_or(640.0),
             num(c.get("height_px")).unwrap_or(480.0),
         );
         let calib = c.get("calibration").and_then(|v| v.as_str()).unwrap_or("");
-        let model = (!calib.is_empty())
-            .then(|| phil_camera_model::calib::load(calib).ok())
+        let from_file = (!calib.is_empty())
+            .then(|| {
+                phil_camera_model::calib::load(calib)
+                    .and_then(|m| m.scaled_to(w as u32, h as u32))
+                    .ok()
+            })
             .flatten();
-        let calib_ok = model.is_some();
         let hfov = num(c.get("synthetic").and_then(|s| s.get("hfov_deg"))).unwrap_or(70.0);
-        let m = model.unwrap_or_else(|| {
-            phil_camera_model::model::CameraModel::ideal(w as u32, h as u32, hfov.to_radians())
-        });
-        let k = m.distortion;
-        let (fx, fy, cx, cy, dist) = (
-            m.fx_px,
-            m.fy_px,
-            m.cx_px,
-            m.cy_px,
-            vec![k.k1, k.k2, k.p1, k.p2, k.k3],
-        );
-        let from_file = calib_ok;
         let t = f64s(c.get("mount_translation_m")).unwrap_or(vec![0.0, 0.0, 0.5]);
         let r = f64s(c.get("mount_rotation_rad")).unwrap_or(vec![0.0; 3]);
-        let mount = Mount::new([t[0], t[1], t[2]], [r[0], r[1], r[2]]);
-        let ro = mount.robot_from_optical().rotation.to_rotation_matrix();
-        let m = ro.matrix();
+        if t.len() != 3 || r.len() != 3 {
+            bail!("recorded camera[{i}]: mount_translation_m / mount_rotation_rad need 3 numbers");
+        }
+        out.push(RecordedCamera {
+            name: c
+                .get("name")
+                .and_then(|n| n.as_str())
+                .map_or_else(|| format!("camera{i}"), str::to_string),
+            model_from_file: from_file.is_some(),
+            model: from_file
+                .unwrap_or_else(|| CameraModel::ideal(w as u32, h as u32, hfov.to_radians())),
+            mount: Mount::new([t[0], t[1], t[2]], [r[0], r[1], r[2]]),
+            tag_size_m: num(c.get("tag_size_m")).unwrap_or(0.1651),
+            field: c
+                .get("field")
+                .and_then(|f| f.as_str())
+                .unwrap_or("2026-welded")
+                .to_string(),
+        });
+    }
+    Ok(out)
+}
+
+fn camera_export(rec: &Recording) -> Result<Option<CameraExport>> {
+    use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+    use phil_camera_model::field::FieldLayout;
+    use phil_camera_model::geometry::camera_from_optical;
+    let cams = recorded_cameras(rec)?;
+    if cams.is_empty() {
+        return Ok(None);
+    }
+    let mut meta_cameras = Vec::new();
+    // `None`: a camera that mapped (no layout): its frames give no tag poses.
+    let mut layouts: Vec<Option<FieldLayout>> = Vec::new();
+    let mut tag_size_m = 0.0;
+    for (i, c) in cams.iter().enumerate() {
+        let layout = if c.field == "none" {
+            None
+        } else {
+            Some(
+                FieldLayout::resolve(&c.field)
+                    .with_context(|| format!("camera[{i}]: the field layout {:?}", c.field))?,
+            )
+        };
+        layouts.push(layout);
+        tag_size_m = c.tag_size_m;
+        let m = &c.model;
+        let k = m.distortion;
+        let t = c.mount.robot_from_optical().translation.vector;
+        let ro = c.mount.robot_from_optical().rotation.to_rotation_matrix();
+        let r = ro.matrix();
         meta_cameras.push(serde_json::json!({
             "id": i + 1,
-            "name": c.get("name").and_then(|n| n.as_str()).unwrap_or(""),
-            "width": w, "height": h, "fx": fx, "fy": fy, "cx": cx, "cy": cy,
-            "distortion": dist,
+            "name": c.name,
+            "width": m.width_px, "height": m.height_px,
+            "fx": m.fx_px, "fy": m.fy_px, "cx": m.cx_px, "cy": m.cy_px,
+            "distortion": [k.k1, k.k2, k.p1, k.p2, k.k3],
             "robot_to_camera": {
-                "x": t[0], "y": t[1], "z": t[2],
-                "R_robot_optical": [[m[(0, 0)], m[(0, 1)], m[(0, 2)]],
-                                    [m[(1, 0)], m[(1, 1)], m[(1, 2)]],
-                                    [m[(2, 0)], m[(2, 1)], m[(2, 2)]]],
+                "x": t.x, "y": t.y, "z": t.z,
+                "R_robot_optical": [[r[(0, 0)], r[(0, 1)], r[(0, 2)]],
+                                    [r[(1, 0)], r[(1, 1)], r[(1, 2)]],
+                                    [r[(2, 0)], r[(2, 1)], r[(2, 2)]]],
             },
-            "notes": [if from_file { "intrinsics from the recorded calibration file" }
+            "notes": [if c.model_from_file { "intrinsics from the recorded calibration file" }
                       else { "intrinsics of an ideal lens of the recorded synthetic.hfov_deg" }],
         }));
     }
@@ -576,7 +620,7 @@ fn camera_export(rec: &Recording) -> Result<Option<CameraExport>> {
         let Data::Detections(d) = &r.data else {
             continue;
         };
-        let Some(layout) = layouts.get(d.camera_id as usize) else {
+        let Some(Some(layout)) = layouts.get(d.camera_id as usize) else {
             continue;
         };
         if !d.has_fix {
@@ -605,26 +649,14 @@ fn camera_export(rec: &Recording) -> Result<Option<CameraExport>> {
             ));
         }
     }
-    let layout = &layouts[0];
-    let tags: Vec<_> = layout
-        .tags
-        .iter()
-        .map(|t| {
-            let tr = t.field_from_tag.translation.vector;
-            let mut q = *t.field_from_tag.rotation.quaternion();
-            if q.w < 0.0 {
-                q = -q;
-            }
-            serde_json::json!({"ID": t.id, "pose": {
-                "translation": {"x": tr.x, "y": tr.y, "z": tr.z},
-                "rotation": {"quaternion": {"W": q.w, "X": q.i, "Y": q.j, "Z": q.k}}}})
-        })
-        .collect();
+    let Some(layout) = layouts.iter().flatten().next() else {
+        // Every camera mapped: there is no layout to write, nor tag poses.
+        return Ok(None);
+    };
     Ok(Some(CameraExport {
         meta_cameras,
         tag_size_m,
-        field_json: serde_json::json!({"tags": tags,
-            "field": {"length": layout.length_m, "width": layout.width_m}}),
+        field_json: layout.to_json(),
         rows,
     }))
 }

@@ -8,6 +8,7 @@
 //! gyro motion between consecutive frames, and a gauge the user picks ([`solve::Gauge`]).
 //!
 //! - [`problem`]: the input as plain data ([`MapProblem`]); every source is an adapter to it;
+//! - [`recording`]: the phil recording adapter (corners, dead-reckoned track, camera config);
 //! - [`dataset`]: the phil-eval-v1 directory adapter (`tags.csv` poses → corners);
 //! - [`odometry`]: dead reckoning between any two instants;
 //! - [`factors`]: the residuals; [`solve`]: the problem, the solver, the covariances;
@@ -22,6 +23,7 @@ pub mod output;
 pub mod plot;
 pub mod practice;
 pub mod problem;
+pub mod recording;
 pub mod solve;
 
 pub use problem::{HeadingSample, MapCamera, MapProblem, Observation, TrackSample, WheelSample};

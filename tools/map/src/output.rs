@@ -6,6 +6,8 @@ use std::collections::BTreeMap;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
+use phil_camera_model::field::{FieldLayout, FieldTag};
+
 use super::solve::TagEstimate;
 
 /// Field size for the layout: a rectangle centred on the origin holding every tag, rounded up
@@ -23,26 +25,16 @@ pub fn centred_field_size(tags: &[TagEstimate]) -> (f64, f64) {
     (up(2.0 * mx), up(2.0 * my))
 }
 
-/// WPILib `AprilTagFieldLayout` JSON (quaternion with W ≥ 0).
-pub fn layout_json(tags: &[TagEstimate], length_m: f64, width_m: f64) -> Value {
-    let tags: Vec<Value> = tags
+/// WPILib `AprilTagFieldLayout` JSON of the placed tags ([`FieldLayout::to_json`]).
+pub fn layout_json(tags: &[TagEstimate], length_m: f64, width_m: f64) -> anyhow::Result<Value> {
+    let tags = tags
         .iter()
-        .map(|t| {
-            let p = &t.field_from_tag;
-            let mut q = *p.rotation.quaternion();
-            if q.w < 0.0 {
-                q = -q;
-            }
-            json!({
-                "ID": t.id,
-                "pose": {
-                    "translation": {"x": p.translation.x, "y": p.translation.y, "z": p.translation.z},
-                    "rotation": {"quaternion": {"W": q.w, "X": q.i, "Y": q.j, "Z": q.k}},
-                }
-            })
+        .map(|t| FieldTag {
+            id: t.id as u16,
+            field_from_tag: t.field_from_tag,
         })
         .collect();
-    json!({"tags": tags, "field": {"length": length_m, "width": width_m}})
+    Ok(FieldLayout::new(length_m, width_m, tags)?.to_json())
 }
 
 /// Limelight's family name for a tag family.

@@ -19,7 +19,7 @@ use clap::Parser;
 use phil_coproc::affinity;
 use phil_rio::{Client, Config};
 use phil_tools::coproc_process::{CoprocService, ServiceOptions, find_coproc_binary};
-use phil_tools::demo::{self, DriveOptions, Results, RunInfo, Vision};
+use phil_tools::demo::{self, DriveOptions, Results, RunInfo, Vision, practice_space};
 use phil_tools::host_canary::HostCanary;
 use phil_tools::sim::{Course, Drivetrain, SimConfig};
 
@@ -80,6 +80,12 @@ struct Args {
     /// simulator's truth, for AdvantageScope and `phil-eval` (replay, `--export`).
     #[arg(long, value_name = "DIR")]
     record: Option<PathBuf>,
+    /// A practice space without a map: a room with tags on its walls and carts, unknown to
+    /// phil. Drives a 60 s mapping lap while recording, builds the map from the recording
+    /// (`phil-map`), then drives the match (`--duration`) localizing on it, and the same match
+    /// on the true map; reports the map's error and both matches' pose errors against truth.
+    #[arg(long, conflicts_with_all = ["no_vision", "simulated_fixes", "record"])]
+    practice_space: bool,
     /// Path to the phil-coproc binary (default: next to this one).
     #[arg(long)]
     coproc_bin: Option<PathBuf>,
@@ -183,19 +189,40 @@ fn run(args: &Args) -> anyhow::Result<()> {
     if !(args.camera_fps > 0.0 && args.camera_fps <= 240.0) {
         bail!("--camera-fps must be in (0, 240]");
     }
+    if args.practice_space {
+        return practice_space(args);
+    }
     let vision = vision_of(args);
-    let binary = match &args.coproc_bin {
-        Some(p) => p.clone(),
-        None => find_coproc_binary()?,
-    };
-    let mut options = ServiceOptions::unique("demo", args.team)?;
-    options.inherit_stderr = args.verbose;
+    let camera = (vision == Vision::Camera).then(|| camera_toml(args.camera_fps));
+    let mut options = service_options(args, camera.as_deref().unwrap_or(""))?;
     if let Some(dir) = &args.record {
         options.extra_args = vec!["--record".into(), dir.display().to_string()];
     }
-    if vision == Vision::Camera {
-        options.extra_toml = camera_toml(args.camera_fps);
-    }
+    let drive_options = DriveOptions {
+        sim: sim_config(args),
+        duration_s: args.duration,
+        rate_hz: args.rate_hz,
+        vision,
+        course: Course::match_loop(),
+    };
+    let s = drive_session(args, options, &drive_options)?;
+    let info = RunInfo {
+        sim: &drive_options.sim,
+        vision,
+        rate_hz: args.rate_hz,
+        status: &s.status,
+        json: args.json,
+    };
+    demo::report(&info, &s.results);
+    verdict(s.service_survived, &s.results)
+}
+
+/// The service's options for this run: a unique instance, the flags' `[supervisor]` placement,
+/// the simulated robot's `[drive]` geometry, and `camera_toml` (its `[[camera]]` tables).
+fn service_options(args: &Args, camera_toml: &str) -> anyhow::Result<ServiceOptions> {
+    let mut options = ServiceOptions::unique("demo", args.team)?;
+    options.inherit_stderr = args.verbose;
+    options.extra_toml = camera_toml.to_string();
     options.extra_toml.push_str(&drive_toml(&sim_config(args)));
     if !args.service_cores.is_empty() || args.service_nice != 0 {
         options.extra_toml.push_str(&format!(
@@ -203,6 +230,27 @@ fn run(args: &Args) -> anyhow::Result<()> {
             args.service_cores, args.service_nice
         ));
     }
+    Ok(options)
+}
+
+/// One drive against a freshly started service.
+struct Session {
+    results: Results,
+    status: phil_rio::Status,
+    service_survived: bool,
+}
+
+/// Starts the service with `options`, the roboRIO client, syncs, drives `drive_options`, and
+/// stops both.
+fn drive_session(
+    args: &Args,
+    options: ServiceOptions,
+    drive_options: &DriveOptions,
+) -> anyhow::Result<Session> {
+    let binary = match &args.coproc_bin {
+        Some(p) => p.clone(),
+        None => find_coproc_binary()?,
+    };
     eprintln!(
         "phil-demo: starting the co-processor service ({}, instance {}, udp 127.0.0.1:{})",
         binary.display(),
@@ -251,18 +299,11 @@ fn run(args: &Args) -> anyhow::Result<()> {
     eprintln!(
         "phil-demo: clock synced in {} ms; driving for {:.0} s at {:.0} Hz",
         t0.elapsed().as_millis(),
-        args.duration,
+        drive_options.duration_s,
         args.rate_hz
     );
 
-    let drive_options = DriveOptions {
-        sim: sim_config(args),
-        duration_s: args.duration,
-        rate_hz: args.rate_hz,
-        vision,
-        course: Course::match_loop(),
-    };
-    let mut results = demo::drive(&drive_options, &service.options.instance, &client)?;
+    let mut results = demo::drive(drive_options, &service.options.instance, &client)?;
     results.host = canary.finish();
     let status = client.status();
     let service_survived = service.is_running();
@@ -270,15 +311,41 @@ fn run(args: &Args) -> anyhow::Result<()> {
     service.stop(Duration::from_secs(5));
     (results.cpu_demo_s, results.cpu_service_s) = cpu_times_s();
     results.robot_cores = robot_cores;
-    let info = RunInfo {
-        sim: &drive_options.sim,
-        vision,
-        rate_hz: args.rate_hz,
-        status: &status,
-        json: args.json,
+    Ok(Session {
+        results,
+        status,
+        service_survived,
+    })
+}
+
+/// `--practice-space`: map a room nobody surveyed, then drive a match on the map (beside the
+/// same match on the true map); see `phil_tools::demo::practice_space`.
+fn practice_space(args: &Args) -> anyhow::Result<()> {
+    let space = practice_space::Space::new(args.seed)?;
+    let drive = |name: &str,
+                 camera_toml: String,
+                 course: Course,
+                 duration_s: f64,
+                 record: Option<&std::path::Path>| {
+        eprintln!("phil-demo: practice space: {name}");
+        let mut options = service_options(args, &camera_toml)?;
+        if let Some(dir) = record {
+            options.extra_args = vec!["--record".into(), dir.display().to_string()];
+        }
+        let drive_options = DriveOptions {
+            sim: space.sim_config(sim_config(args)),
+            duration_s,
+            rate_hz: args.rate_hz,
+            vision: Vision::Camera,
+            course,
+        };
+        let s = drive_session(args, options, &drive_options)?;
+        verdict(s.service_survived, &s.results)?;
+        Ok(s.results)
     };
-    demo::report(&info, &results);
-    verdict(service_survived, &results)
+    let report = practice_space::run(&space, args.camera_fps, args.duration, drive)?;
+    report.print(args.json);
+    Ok(())
 }
 
 /// The share of drive samples that must come back as poses for a run to count as healthy.

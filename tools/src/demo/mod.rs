@@ -4,11 +4,14 @@
 //!
 //! - [`drive`]: the robot loop (warm-up, one tick per loop period, camera fixes, the
 //!   dead-reckoning baseline beside it), returning [`Results`];
-//! - [`report`]: the figures, as the text report and the `--json` line.
+//! - [`report`]: the figures, as the text report and the `--json` line;
+//! - [`practice_space`]: `--practice-space`: map an unsurveyed room from a recording, then
+//!   localize on the map.
 //!
 //! Starting the service and the client is the binary's (`src/bin/phil-demo.rs`).
 
 mod drive;
+pub mod practice_space;
 mod report;
 
 pub use drive::{DriveOptions, drive};

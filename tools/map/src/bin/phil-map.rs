@@ -10,14 +10,15 @@ use nalgebra::{Isometry3, Translation3};
 use phil_camera_model::field::FieldLayout;
 use phil_camera_model::geometry::rotation_from_rpy;
 use phil_map::output::{self, Comparison};
-use phil_map::{Gauge, MapOptions, build_map, dataset, plot};
+use phil_map::{Gauge, MapOptions, build_map, dataset, plot, recording};
 use serde_json::json;
 
 /// Builds a tag map from a robot's wheels, gyro and tag observations.
 #[derive(Parser, Debug)]
 #[command(name = "phil-map", version)]
 struct Args {
-    /// A phil-eval-v1 trial directory (meta.json, wheels.csv, imu.csv, tags.csv, truth.csv).
+    /// A phil-eval-v1 trial directory (meta.json, wheels.csv, imu.csv, tags.csv, truth.csv),
+    /// or a phil recording (`.wpilog`).
     source: PathBuf,
     /// Where to write the WPILib AprilTagFieldLayout JSON.
     #[arg(long, value_name = "LAYOUT.json")]
@@ -115,21 +116,15 @@ fn layout_map(l: &FieldLayout) -> BTreeMap<u32, Isometry3<f64>> {
 }
 
 fn run(args: &Args) -> Result<serde_json::Value> {
-    if !args.source.is_dir() {
-        bail!(
-            "{}: not a phil-eval-v1 directory (recordings are read by a phil-recording adapter, \
-             not built into this version)",
-            args.source.display()
-        );
-    }
-    let tp = dataset::load(&args.source)?;
+    let source = Source::load(&args.source)?;
+    let problem = source.problem();
     let nominal = match &args.nominal {
         Some(n) => Some(FieldLayout::resolve(n)?),
         None => None,
     };
     let gauge = if args.origin_start {
         Gauge::Start {
-            t_s: tp.problem.wheels[0].t_s,
+            t_s: source.first_odometry_s(),
             pose: [0.0; 3],
         }
     } else if let Some(p) = &args.pin_tag {
@@ -147,7 +142,7 @@ fn run(args: &Args) -> Result<serde_json::Value> {
             threshold_rad: args.moved_deg.to_radians(),
         }
     } else {
-        let (t_s, pose) = dataset::start_pose(&tp.trial)?;
+        let (t_s, pose) = source.default_start()?;
         Gauge::Start { t_s, pose }
     };
     let mut opts = MapOptions::new(gauge);
@@ -158,28 +153,23 @@ fn run(args: &Args) -> Result<serde_json::Value> {
     }
     if !args.cameras.is_empty() {
         for c in &args.cameras {
-            if !tp.problem.cameras.iter().any(|m| m.id == *c) {
-                bail!("--camera {c}: not a camera of meta.json");
+            if !problem.cameras.iter().any(|m| m.id == *c) {
+                bail!(
+                    "--camera {c}: not a camera of the source (meta.json id, or recording index)"
+                );
             }
         }
         opts.cameras = Some(args.cameras.clone());
     }
     if opts.progress {
-        eprintln!(
-            "phil-map: {}: {} wheel rows, {} heading samples, {} tag observations ({} rows skipped)",
-            tp.trial.meta.name,
-            tp.problem.wheels.len(),
-            tp.problem.heading.len(),
-            tp.problem.observations.len(),
-            tp.skipped_rows
-        );
+        eprintln!("phil-map: {}", source.describe());
     }
-    let result = build_map(&tp.problem, &opts)?;
+    let result = build_map(problem, &opts)?;
     let (length, width) = match &nominal {
         Some(l) if l.length_m > 0.0 => (l.length_m, l.width_m),
         _ => output::centred_field_size(&result.tags),
     };
-    let layout = output::layout_json(&result.tags, length, width);
+    let layout = output::layout_json(&result.tags, length, width)?;
     std::fs::write(&args.out, serde_json::to_string_pretty(&layout)? + "\n")
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     // The file must read back as a layout.
@@ -190,12 +180,7 @@ fn run(args: &Args) -> Result<serde_json::Value> {
         } else {
             [0.0, 0.0]
         };
-        let fm = output::fmap_json(
-            &result.tags,
-            &tp.problem.tag_family,
-            tp.problem.tag_size_m,
-            shift,
-        );
+        let fm = output::fmap_json(&result.tags, &problem.tag_family, problem.tag_size_m, shift);
         std::fs::write(f, serde_json::to_string_pretty(&fm)? + "\n")
             .with_context(|| format!("cannot write {}", f.display()))?;
     }
@@ -301,13 +286,13 @@ fn run(args: &Args) -> Result<serde_json::Value> {
             a["p90_deg"].as_f64().unwrap_or(f64::NAN),
         );
     }
-    // The trial's truth is used only to score the solved path, never as input.
-    let yaw_u = phil_eval::convert::unwrap(tp.trial.truth.iter().map(|r| r.yaw_rad));
+    // Truth (a trial's motion capture, the simulator's) only scores the solved path.
     let mut path_err: Vec<f64> = result
         .trajectory
         .iter()
         .filter_map(|(t, p)| {
-            phil_eval::convert::truth_at(&tp.trial.truth, &yaw_u, *t)
+            source
+                .truth_at(*t)
                 .map(|q| (p[0] - q[0]).hypot(p[1] - q[1]))
         })
         .collect();
@@ -352,6 +337,98 @@ fn run(args: &Args) -> Result<serde_json::Value> {
             "deviation_m": t.deviation.map(|d| d.0), "deviation_rad": t.deviation.map(|d| d.1),
         })).collect::<Vec<_>>(),
     }))
+}
+
+/// What the map is built from: a phil-eval-v1 directory or a recording.
+enum Source {
+    Trial(dataset::TrialProblem),
+    Recording(recording::RecordingProblem),
+}
+
+impl Source {
+    fn load(path: &std::path::Path) -> Result<Self> {
+        if path.is_dir() {
+            Ok(Self::Trial(dataset::load(path)?))
+        } else if path.is_file() {
+            Ok(Self::Recording(recording::load(path)?))
+        } else {
+            bail!(
+                "{}: neither a phil-eval-v1 directory nor a recording file",
+                path.display()
+            )
+        }
+    }
+
+    fn problem(&self) -> &phil_map::MapProblem {
+        match self {
+            Self::Trial(t) => &t.problem,
+            Self::Recording(r) => &r.problem,
+        }
+    }
+
+    fn first_odometry_s(&self) -> f64 {
+        let p = self.problem();
+        p.track
+            .first()
+            .map(|s| s.t_s)
+            .or(p.wheels.first().map(|w| w.t_s))
+            .unwrap_or(0.0)
+    }
+
+    /// A directory: the true pose at the first wheel row inside the truth span (phil-eval's
+    /// convention). A recording: the robot's first SetPose, else the origin.
+    fn default_start(&self) -> Result<(f64, [f64; 3])> {
+        match self {
+            Self::Trial(t) => dataset::start_pose(&t.trial),
+            Self::Recording(r) => Ok(r.start.unwrap_or((self.first_odometry_s(), [0.0; 3]))),
+        }
+    }
+
+    fn truth_at(&self, t_s: f64) -> Option<[f64; 3]> {
+        match self {
+            Self::Trial(t) => {
+                let yaw_u = phil_eval::convert::unwrap(t.trial.truth.iter().map(|r| r.yaw_rad));
+                phil_eval::convert::truth_at(&t.trial.truth, &yaw_u, t_s)
+            }
+            Self::Recording(r) => {
+                let i = r.truth.partition_point(|(t, _)| *t < t_s);
+                [i.checked_sub(1), Some(i)]
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|j| r.truth.get(j))
+                    .min_by(|a, b| (a.0 - t_s).abs().total_cmp(&(b.0 - t_s).abs()))
+                    .filter(|(t, _)| (t - t_s).abs() < 0.02)
+                    .map(|(_, p)| *p)
+            }
+        }
+    }
+
+    fn describe(&self) -> String {
+        let p = self.problem();
+        match self {
+            Self::Trial(t) => format!(
+                "{}: {} wheel rows, {} heading samples, {} tag observations ({} rows skipped)",
+                t.trial.meta.name,
+                p.wheels.len(),
+                p.heading.len(),
+                p.observations.len(),
+                t.skipped_rows
+            ),
+            Self::Recording(r) => format!(
+                "recording: {} odometry poses, {} cameras, {} frames with tags, {} tag \
+                 observations{}",
+                p.track.len(),
+                p.cameras.len(),
+                r.frames_with_tags,
+                p.observations.len(),
+                if r.start.is_some() {
+                    ""
+                } else {
+                    "; no SetPose: the start is the origin"
+                }
+            ),
+        }
+    }
 }
 
 fn main() -> ExitCode {
