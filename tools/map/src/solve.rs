@@ -67,6 +67,10 @@ pub struct MapOptions {
     /// 0 ± `clock_offset_sigma_s`); `None` keeps the calibration and the timestamps as given.
     pub focal_scale_sigma: Option<f64>,
     pub clock_offset_sigma_s: f64,
+    /// With a start gauge and refined cameras: solve a second time with the calibration and
+    /// timestamps as given, and move the refined map rigidly onto that one (see
+    /// [`build_map`]).
+    pub frame_from_given_calibration: bool,
     /// Print progress on stderr.
     pub progress: bool,
 }
@@ -92,6 +96,7 @@ impl MapOptions {
             wheel_scale_sigma: 0.05,
             focal_scale_sigma: Some(0.1),
             clock_offset_sigma_s: 0.1,
+            frame_from_given_calibration: true,
             progress: false,
         }
     }
@@ -254,7 +259,67 @@ fn robust_mean(poses: &[Isometry3<f64>]) -> Isometry3<f64> {
 }
 
 /// Builds the map.
+///
+/// With the start gauge, the map's frame reaches the tags only through the cameras: the robot
+/// is placed by the start pose and the odometry, each tag by what a camera with its mount and
+/// calibration saw from there. A refined calibration (focal scales, range scale, clock offset)
+/// gives the map a better shape, but turns and shifts it as a whole against the mount, which was
+/// calibrated with the camera as given (trial 0: the horizontal focal scale alone turns the map
+/// 0.7° and moves it 3 cm). A localizer using that mount and calibration needs the map in the
+/// frame they define; so the map is solved twice, refined and as given, and the refined one is
+/// moved by the rigid motion that best takes its tags onto the other's. A pinned tag or a
+/// nominal layout fixes the frame on the tags themselves, so those gauges solve once.
 pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
+    let started = Instant::now();
+    let mut refined = solve_map(problem, opts)?;
+    if opts.frame_from_given_calibration
+        && opts.focal_scale_sigma.is_some()
+        && matches!(opts.gauge, Gauge::Start { .. })
+    {
+        let mut given_opts = opts.clone();
+        given_opts.focal_scale_sigma = None;
+        if opts.progress {
+            eprintln!("phil-map: the frame, from the calibration as given");
+        }
+        let given = solve_map(problem, &given_opts)?;
+        let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = refined
+            .tags
+            .iter()
+            .filter_map(|t| {
+                let g = given.tags.iter().find(|g| g.id == t.id)?;
+                Some((
+                    t.field_from_tag.translation.vector,
+                    g.field_from_tag.translation.vector,
+                ))
+            })
+            .collect();
+        if pairs.len() >= 3 {
+            move_rigidly(&mut refined, &super::output::rigid_fit(&pairs));
+        }
+    }
+    refined.seconds = started.elapsed().as_secs_f64();
+    Ok(refined)
+}
+
+/// Applies `fit` to every tag (pose and covariance) and to the trajectory (its planar part).
+fn move_rigidly(r: &mut MapResult, fit: &Isometry3<f64>) {
+    let rot = fit.rotation.to_rotation_matrix().into_inner();
+    for t in r.tags.iter_mut() {
+        t.field_from_tag = fit * t.field_from_tag;
+        // (rotation vector in the tag frame, position in the field): only the position turns.
+        let mut j = Matrix6::identity();
+        j.fixed_view_mut::<3, 3>(3, 3).copy_from(&rot);
+        t.covariance = j * t.covariance * j.transpose();
+    }
+    let planar_fit = to_planar(fit);
+    for (_, p) in r.trajectory.iter_mut() {
+        let q = compose(&planar_fit, p);
+        *p = [q[0], q[1], wrap(q[2])];
+    }
+}
+
+/// One solve of the joint problem.
+fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let started = Instant::now();
     if !(problem.tag_size_m.is_finite() && problem.tag_size_m > 0.0) {
         bail!("tag size {} m is not a positive number", problem.tag_size_m);

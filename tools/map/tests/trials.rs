@@ -114,8 +114,9 @@ fn trial0_ps3_eye_map_matches_the_surveyed_layout_and_serves_phil_eval() {
         reference * 100.0,
         built * 100.0
     );
-    // The brief's target is within 1 cm; this run measures ~1.2 cm (see README, phil-map).
-    assert!(built - reference <= 0.015, "{built} vs {reference}");
+    // Within 1 cm of field.json's: the map is in the frame the given mount and calibration
+    // define (see `build_map`).
+    assert!(built - reference <= 0.01, "{built} vs {reference}");
 }
 
 #[test]
