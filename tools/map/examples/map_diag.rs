@@ -1,5 +1,10 @@
 //! Diagnostics: where a trial map's error against field.json comes from.
 //! `cargo run --release -p phil-map --example map_diag -- TRIAL [CAMERA ...]`
+//!
+//! Prints the map's errors against field.json, the rigid motion and scale that best take it
+//! there, each camera's solved scales, the solved path's error against the truth and phil-eval's
+//! RMSE with field.json and with the map. Knobs (environment): `FIXED` (calibration as given),
+//! `REFINED_FRAME` (no frame from the given calibration), `CLOCK_SIGMA=S`, `TRAJ` (every frame).
 
 use std::collections::BTreeMap;
 
@@ -40,7 +45,7 @@ fn main() {
         o.clock_offset_sigma_s = v;
     }
     let r = build_map(&tp.problem, &o).expect("map");
-    let field = FieldLayout::load(&dir.join("field.json")).unwrap();
+    let field = FieldLayout::load(dir.join("field.json")).unwrap();
     let reference: BTreeMap<u32, Isometry3<f64>> = field
         .tags
         .iter()

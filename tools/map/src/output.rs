@@ -168,15 +168,30 @@ pub fn compare(tags: &[TagEstimate], reference: &BTreeMap<u32, Isometry3<f64>>) 
 
 /// Least-squares rigid motion taking the first points onto the second (Kabsch).
 pub fn rigid_fit(pairs: &[(Vector3<f64>, Vector3<f64>)]) -> Isometry3<f64> {
-    if pairs.len() < 3 {
+    rigid_fit_weighted(pairs, &vec![1.0; pairs.len()])
+}
+
+/// [`rigid_fit`] with a weight per pair.
+pub fn rigid_fit_weighted(pairs: &[(Vector3<f64>, Vector3<f64>)], w: &[f64]) -> Isometry3<f64> {
+    let n: f64 = w.iter().sum();
+    if pairs.len() < 3 || pairs.len() != w.len() || n.is_nan() || n <= 0.0 {
         return Isometry3::identity();
     }
-    let n = pairs.len() as f64;
-    let ca = pairs.iter().map(|p| p.0).sum::<Vector3<f64>>() / n;
-    let cb = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / n;
+    let ca = pairs
+        .iter()
+        .zip(w)
+        .map(|(p, w)| p.0 * *w)
+        .sum::<Vector3<f64>>()
+        / n;
+    let cb = pairs
+        .iter()
+        .zip(w)
+        .map(|(p, w)| p.1 * *w)
+        .sum::<Vector3<f64>>()
+        / n;
     let mut h = Matrix3::zeros();
-    for (a, b) in pairs {
-        h += (a - ca) * (b - cb).transpose();
+    for ((a, b), w) in pairs.iter().zip(w) {
+        h += (a - ca) * (b - cb).transpose() * *w;
     }
     let svd = h.svd(true, true);
     let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {

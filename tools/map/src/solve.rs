@@ -177,6 +177,9 @@ enum Built {
     Pose(Box<(PoseFactor, PoseFactor)>),
 }
 
+/// A point in one map and the same point in another.
+type PointPair = (Vector3<f64>, Vector3<f64>);
+
 /// One solve's problem, factors and solution.
 type Solved = (Problem, Vec<Built>, HashMap<String, DVector<f64>>);
 
@@ -282,19 +285,28 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             eprintln!("phil-map: the frame, from the calibration as given");
         }
         let given = solve_map(problem, &given_opts)?;
-        let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = refined
+        // Each tag weighs by how well both solves place it (a tag only the poorer camera
+        // sees says little about the frame).
+        let (pairs, weights): (Vec<PointPair>, Vec<f64>) = refined
             .tags
             .iter()
             .filter_map(|t| {
                 let g = given.tags.iter().find(|g| g.id == t.id)?;
+                let var = t.sigma_m.powi(2) + g.sigma_m.powi(2);
                 Some((
-                    t.field_from_tag.translation.vector,
-                    g.field_from_tag.translation.vector,
+                    (
+                        t.field_from_tag.translation.vector,
+                        g.field_from_tag.translation.vector,
+                    ),
+                    if var > 0.0 { 1.0 / var } else { 1.0 },
                 ))
             })
-            .collect();
+            .unzip();
         if pairs.len() >= 3 {
-            move_rigidly(&mut refined, &super::output::rigid_fit(&pairs));
+            move_rigidly(
+                &mut refined,
+                &super::output::rigid_fit_weighted(&pairs, &weights),
+            );
         }
     }
     refined.seconds = started.elapsed().as_secs_f64();

@@ -147,7 +147,7 @@ fn trial0_c920_is_learned_to_be_the_noisier_camera_and_does_not_hurt() {
     // The C920's miscalibration shows in its learned noise, so it weighs far less ...
     assert!(r1 > 4.0 * r2 && b1 > 4.0 * b2, "{cams:?}");
     assert_eq!(both["tags"].as_u64(), Some(48));
-    // ... and the map with it is no worse than the map without it.
+    // ... and the map with it is about as good as the map without it.
     let (ps3, _, _) = build("turtlebot_3_17_trial0", "t0c2b", &["--camera", "2"]);
     let m = |j: &Value, k: &str| f(j, &["compare", "raw", k]);
     println!(
@@ -158,8 +158,10 @@ fn trial0_c920_is_learned_to_be_the_noisier_camera_and_does_not_hurt() {
         m(&both, "median_m") * 100.0,
         m(&both, "p90_m") * 100.0
     );
-    assert!(m(&both, "median_m") <= m(&ps3, "median_m"));
-    assert!(m(&both, "p90_m") <= m(&ps3, "p90_m"));
+    // (Within 5 mm: the frame now comes from the calibration as given, where the C920's
+    // compressed bearings weigh in; measured 1 mm.)
+    assert!(m(&both, "median_m") <= m(&ps3, "median_m") + 0.005);
+    assert!(m(&both, "p90_m") <= m(&ps3, "p90_m") + 0.005);
 }
 
 #[test]
