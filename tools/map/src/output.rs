@@ -206,3 +206,44 @@ pub fn rigid_fit_weighted(pairs: &[(Vector3<f64>, Vector3<f64>)], w: &[f64]) -> 
     let t = cb - rot * ca;
     Isometry3::from_parts(Translation3::from(t), rot)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    /// The fit recovers a known motion, and a pair with (almost) no weight does not pull it.
+    #[test]
+    fn weighted_rigid_fit_recovers_the_motion_and_ignores_the_unweighted() {
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.03, -0.02, 0.01),
+            UnitQuaternion::from_euler_angles(0.01, -0.005, 0.012),
+        );
+        let pts = [
+            Vector3::new(1.0, 0.2, 0.1),
+            Vector3::new(-0.8, 1.5, 0.2),
+            Vector3::new(0.3, -1.1, 0.05),
+            Vector3::new(1.6, 1.2, 0.15),
+        ];
+        let moved = |v: Vector3<f64>| (truth * Point3::from(v)).coords;
+        let mut pairs: Vec<(Vector3<f64>, Vector3<f64>)> =
+            pts.iter().map(|p| (*p, moved(*p))).collect();
+        // A tag the two maps disagree on by 30 cm.
+        pairs.push((
+            Vector3::new(0.0, 0.0, 0.1),
+            moved(Vector3::new(0.3, 0.0, 0.1)),
+        ));
+        let mut w = vec![1.0; pairs.len()];
+        w[4] = 1e-9;
+        let fit = rigid_fit_weighted(&pairs, &w);
+        let p = Point3::new(0.5, 0.5, 0.1);
+        assert!((fit * p - truth * p).norm() < 1e-6, "{fit:?}");
+        assert!(fit.rotation.angle_to(&truth.rotation) < 1e-6);
+        // Unweighted, the disagreement moves it.
+        let plain = rigid_fit(&pairs);
+        assert!((plain * p - truth * p).norm() > 0.01);
+        // Bad weights: the identity, not a panic.
+        assert_eq!(rigid_fit_weighted(&pairs, &[0.0; 5]), Isometry3::identity());
+        assert_eq!(rigid_fit_weighted(&pairs, &[1.0; 2]), Isometry3::identity());
+    }
+}
