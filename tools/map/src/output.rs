@@ -160,15 +160,30 @@ pub fn compare(tags: &[TagEstimate], reference: &BTreeMap<u32, Isometry3<f64>>) 
 
 /// Least-squares rigid motion taking the first points onto the second (Kabsch).
 pub fn rigid_fit(pairs: &[(Vector3<f64>, Vector3<f64>)]) -> Isometry3<f64> {
-    if pairs.len() < 3 {
+    rigid_fit_weighted(pairs, &vec![1.0; pairs.len()])
+}
+
+/// [`rigid_fit`] with a weight per pair.
+pub fn rigid_fit_weighted(pairs: &[(Vector3<f64>, Vector3<f64>)], w: &[f64]) -> Isometry3<f64> {
+    let n: f64 = w.iter().sum();
+    if pairs.len() < 3 || pairs.len() != w.len() || n.is_nan() || n <= 0.0 {
         return Isometry3::identity();
     }
-    let n = pairs.len() as f64;
-    let ca = pairs.iter().map(|p| p.0).sum::<Vector3<f64>>() / n;
-    let cb = pairs.iter().map(|p| p.1).sum::<Vector3<f64>>() / n;
+    let ca = pairs
+        .iter()
+        .zip(w)
+        .map(|(p, w)| p.0 * *w)
+        .sum::<Vector3<f64>>()
+        / n;
+    let cb = pairs
+        .iter()
+        .zip(w)
+        .map(|(p, w)| p.1 * *w)
+        .sum::<Vector3<f64>>()
+        / n;
     let mut h = Matrix3::zeros();
-    for (a, b) in pairs {
-        h += (a - ca) * (b - cb).transpose();
+    for ((a, b), w) in pairs.iter().zip(w) {
+        h += (a - ca) * (b - cb).transpose() * *w;
     }
     let svd = h.svd(true, true);
     let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
@@ -182,4 +197,45 @@ pub fn rigid_fit(pairs: &[(Vector3<f64>, Vector3<f64>)]) -> Isometry3<f64> {
     let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
     let t = cb - rot * ca;
     Isometry3::from_parts(Translation3::from(t), rot)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Point3;
+
+    /// The fit recovers a known motion, and a pair with (almost) no weight does not pull it.
+    #[test]
+    fn weighted_rigid_fit_recovers_the_motion_and_ignores_the_unweighted() {
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.03, -0.02, 0.01),
+            UnitQuaternion::from_euler_angles(0.01, -0.005, 0.012),
+        );
+        let pts = [
+            Vector3::new(1.0, 0.2, 0.1),
+            Vector3::new(-0.8, 1.5, 0.2),
+            Vector3::new(0.3, -1.1, 0.05),
+            Vector3::new(1.6, 1.2, 0.15),
+        ];
+        let moved = |v: Vector3<f64>| (truth * Point3::from(v)).coords;
+        let mut pairs: Vec<(Vector3<f64>, Vector3<f64>)> =
+            pts.iter().map(|p| (*p, moved(*p))).collect();
+        // A tag the two maps disagree on by 30 cm.
+        pairs.push((
+            Vector3::new(0.0, 0.0, 0.1),
+            moved(Vector3::new(0.3, 0.0, 0.1)),
+        ));
+        let mut w = vec![1.0; pairs.len()];
+        w[4] = 1e-9;
+        let fit = rigid_fit_weighted(&pairs, &w);
+        let p = Point3::new(0.5, 0.5, 0.1);
+        assert!((fit * p - truth * p).norm() < 1e-6, "{fit:?}");
+        assert!(fit.rotation.angle_to(&truth.rotation) < 1e-6);
+        // Unweighted, the disagreement moves it.
+        let plain = rigid_fit(&pairs);
+        assert!((plain * p - truth * p).norm() > 0.01);
+        // Bad weights: the identity, not a panic.
+        assert_eq!(rigid_fit_weighted(&pairs, &[0.0; 5]), Isometry3::identity());
+        assert_eq!(rigid_fit_weighted(&pairs, &[1.0; 2]), Isometry3::identity());
+    }
 }
