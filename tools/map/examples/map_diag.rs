@@ -136,7 +136,11 @@ fn main() {
     println!("solved path RMS {:.2} cm", (sum2 / n as f64).sqrt());
     let out = std::env::temp_dir().join(format!("map_diag_{}.json", std::process::id()));
     let (l, w) = output::centred_field_size(&r.tags);
-    std::fs::write(&out, output::layout_json(&r.tags, l, w).to_string()).unwrap();
+    std::fs::write(
+        &out,
+        output::layout_json(&r.tags, l, w).unwrap().to_string(),
+    )
+    .unwrap();
     let eval = |field: Option<std::path::PathBuf>| {
         let mut e = phil_eval::EvalOptions::new(&dir);
         e.field = field;

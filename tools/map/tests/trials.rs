@@ -190,7 +190,15 @@ fn bad_sources_are_clear_errors() {
         "--out",
         layout.to_str().unwrap(),
     ]);
-    assert!(!ok && err.contains("not a phil-eval-v1 directory"), "{err}");
+    assert!(
+        !ok && err.contains("neither a phil-eval-v1 directory nor a recording"),
+        "{err}"
+    );
+    // A file that is not a recording.
+    let junk = out.join("junk.wpilog");
+    std::fs::write(&junk, b"not a log").unwrap();
+    let (ok, _, err) = phil_map(&[junk.to_str().unwrap(), "--out", layout.to_str().unwrap()]);
+    assert!(!ok && err.contains("junk.wpilog"), "{err}");
     let t0 = trial("turtlebot_3_17_trial0");
     let (ok, _, err) = phil_map(&[
         t0.to_str().unwrap(),
