@@ -27,7 +27,7 @@ use crate::messages::{Kind, Message};
 pub const MAGIC: [u8; 2] = *b"PH";
 /// The protocol version this build speaks; a datagram with another is rejected
 /// ([`Reject::BadVersion`]), so both sides must run builds of the same version.
-pub const PROTOCOL_VERSION: u8 = 3;
+pub const PROTOCOL_VERSION: u8 = 4;
 /// Datagrams stay under a typical path MTU, fragment-free on the robot network.
 pub const MAX_DATAGRAM_BYTES: usize = 1200;
 /// Size of the fixed header (see the module docs' layout).

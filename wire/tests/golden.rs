@@ -199,90 +199,90 @@ fn golden() -> Vec<(&'static str, Message, &'static str)> {
         (
             "imu",
             imu(),
-            "50480301d2040df0ad8b2c010000 | \
+            "50480401d2040df0ad8b2c010000 | \
             00cb89ec8ff723000ffb598c42cac0f3bffca9f1d24d62503f7b14ae47e17a94 \
             bf0000000000000c40000000000000c03f000000000000008005a3923a019d23 \
-            406666666666a64440 | e8cf52b8",
+            406666666666a64440 | 6fd8d78a",
         ),
         (
             "drive differential",
             drive_differential(),
-            "50480301d2040df0ad8b2c010000 | \
+            "50480401d2040df0ad8b2c010000 | \
             01e0d6ec8ff7230000b4e4f1b4fcb02840000000000000e8bf00000000000004 \
-            4095d626e80b2e11be | 468487c8",
+            4095d626e80b2e11be | c093fd6b",
         ),
         (
             "drive modules",
             drive_modules(),
-            "50480301d2040df0ad8b2c010000 | \
+            "50480401d2040df0ad8b2c010000 | \
             012a010103000000000000f83f000000000000d0bf9a9999999999b93f000000 \
             0000000840000000000000e0bf9a9999999999c93f0000000000001240000000 \
             000000e8bf343333333333d33f00000000000000000000000000000080000000 \
-            0000000000 | 8dd6a136",
+            0000000000 | 2cf1e483",
         ),
         (
             "drive chassis speeds",
             drive_chassis_speeds(),
-            "50480301d2040df0ad8b2c010000 | \
+            "50480401d2040df0ad8b2c010000 | \
             01ffffffffffffffffff010002cdcccccccccc1040000000000000e0bf182d44 \
-            54fb210940 | d6328961",
+            54fb210940 | 2df3e37b",
         ),
         (
             "set pose",
             set_pose(),
-            "50480301d2040df0ad8b2c010000 | \
-            027f00000000000000f83f713d0ad7a3301640182d4454fb21f9bf | 28bcfb10",
+            "50480401d2040df0ad8b2c010000 | \
+            027f00000000000000f83f713d0ad7a3301640182d4454fb21f9bf | 36883522",
         ),
         (
             "vision",
             vision(),
-            "50480301d2040df0ad8b2c010000 | \
+            "50480401d2040df0ad8b2c010000 | \
             0380010102016666666666662c403333333333330f4066666666666606407b14 \
             ae47e17a843ffca9f1d24d62503f0000000000000000fca9f1d24d62503f7b14 \
             ae47e17a943ffa7e6abc749368bf0000000000000000fa7e6abc749368bf2d43 \
-            1cebe2363a3f333333333333c33f | 2c8fe122",
+            1cebe2363a3f333333333333c33f | d4aab97e",
         ),
         (
             "clock",
             clock(),
-            "50480301d2040df0ad8b2c010000 | \
-            04b1f68f9d149e01bef5fad70c01 | db3becba",
+            "50480401d2040df0ad8b2c010000 | \
+            04b1f68f9d149e01bef5fad70c01 | fd402f62",
         ),
         (
             "time sync request",
             time_sync_request(),
-            "50480302d2040df0ad8b2c010000 | \
-            05808004eaadc0e524 | 42bc2a83",
+            "50480402d2040df0ad8b2c010000 | \
+            05808004eaadc0e524 | 1a3acdea",
         ),
         (
             "time sync reply",
             time_sync_reply(),
-            "50480303d2040df0ad8b2c010000 | \
-            06808004eaadc0e524b8b7838ed1ee02c9b7838ed1ee02bef5fad70c | e2f73678",
+            "50480403d2040df0ad8b2c010000 | \
+            06808004eaadc0e524b8b7838ed1ee02c9b7838ed1ee02bef5fad70c | b5040b82",
         ),
         (
             "pose",
             pose(),
-            "50480304d2040df0ad8b2c010000 | \
+            "50480404d2040df0ad8b2c010000 | \
             07c9b7838ed1ee02010ad7a3703d8a2040ec51b81e856b1040cdcccccccccc08 \
             c07b14ae47e17a643f2d431cebe2361a3f2d431cebe2362abf2d431cebe2361a \
             3f92cb7f48bf7d6d3f613255302aa9333f2d431cebe2362abf613255302aa933 \
             3f92cb7f48bf7d4d3f000000000000f43f000000000000b0bf000000000000e0 \
-            3fb2b9838ed1ee02f09309fe95b7f70501 | dc83fa29",
+            3fb2b9838ed1ee02f09309fe95b7f70501 | 488ccda6",
         ),
         (
             "health",
             health(),
-            "50480305d2040df0ad8b2c010000 | \
+            "50480405d2040df0ad8b2c010000 | \
             0880ceca8dd1ee020180b8992980d0acf30e81f085da2c64c901ae029303f803 \
             dd04c205a7068c07f10703000103e0c0c48dd1ee0280ac8f04c0843db0b63ca8 \
-            46840764020100ac021e040001b0c7c78dd1ee020103808080800102dc0b01 | c6c4bd63",
+            46840764020100ac021e040001b0c7c78dd1ee020103808080800102dc0b01 | 21f4836a",
         ),
     ]
 }
 
 /// One `Samples` datagram batching every robot → co-processor message, as the client sends them.
-const BATCH: &str = "50480301d2040df0ad8b2d010000 | \
+const BATCH: &str = "50480401d2040df0ad8b2d010000 | \
     04b1f68f9d149e01bef5fad70c0100cb89ec8ff723000ffb598c42cac0f3bffc \
     a9f1d24d62503f7b14ae47e17a94bf0000000000000c40000000000000c03f00 \
     0000000000008005a3923a019d23406666666666a6444001e0d6ec8ff7230000 \
@@ -295,7 +295,7 @@ const BATCH: &str = "50480301d2040df0ad8b2d010000 | \
     54fb21f9bf0380010102016666666666662c403333333333330f406666666666 \
     6606407b14ae47e17a843ffca9f1d24d62503f0000000000000000fca9f1d24d \
     62503f7b14ae47e17a943ffa7e6abc749368bf0000000000000000fa7e6abc74 \
-    9368bf2d431cebe2363a3f333333333333c33f | fca016eb";
+    9368bf2d431cebe2363a3f333333333333c33f | 462b7f7e";
 
 /// Compares an encoded datagram with its golden hex; on a mismatch, says where and shows both.
 fn check(name: &str, got: &[u8], want: &str) -> Option<String> {
