@@ -571,7 +571,7 @@ fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
     let demo = phil_tools::coproc_process::find_binary("phil-demo", "PHIL_DEMO_BIN").unwrap();
     let eval = phil_tools::coproc_process::find_binary("phil-eval", "PHIL_EVAL_BIN").unwrap();
     let out = Command::new(&demo)
-        .args(["--duration", "6", "--drive", "differential", "--record"])
+        .args(["--duration", "6", "--drive", "differential", "--json", "--record"])
         .arg(&dir)
         .stdin(Stdio::null())
         .output()
@@ -604,6 +604,36 @@ fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
                 .all(|p| (0.0..640.0).contains(&p[0]) && (0.0..480.0).contains(&p[1]))
         );
     }
+
+    // phil-stats on the recording counts the fixes the demo counted live (both from the
+    // camera's records, the demo's over iceoryx2, including the warm-up).
+    let demo_json: serde_json::Value = serde_json::from_str(
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .last()
+            .expect("the demo's JSON line"),
+    )
+    .unwrap();
+    let stats = phil_tools::coproc_process::find_binary("phil-stats", "PHIL_STATS_BIN").unwrap();
+    let s = Command::new(&stats)
+        .arg(&files[0])
+        .arg("--json")
+        .output()
+        .unwrap();
+    let stats_text = String::from_utf8_lossy(&s.stdout).to_string();
+    eprint!("{stats_text}");
+    assert!(s.status.success(), "{}", String::from_utf8_lossy(&s.stderr));
+    let stats_json: serde_json::Value =
+        serde_json::from_str(stats_text.lines().last().unwrap()).unwrap();
+    let demo_fixes = demo_json["camera_fixes_published"].as_i64().unwrap();
+    let recorded_fixes = stats_json["recording"]["fixes"].as_i64().unwrap();
+    assert!(demo_fixes > 20, "{demo_json}");
+    assert!(
+        (recorded_fixes - demo_fixes).abs() <= 2,
+        "phil-stats {recorded_fixes} fixes, the demo {demo_fixes}"
+    );
+    assert!(stats_json["fix_gaps"]["count"].as_i64().unwrap() > 20);
+    assert!(stats_json["within_criterion"].as_f64().unwrap() > 0.0);
 
     let export = dir.join("trial");
     let out = Command::new(&eval)

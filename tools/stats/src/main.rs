@@ -1,5 +1,6 @@
 //! `phil-stats DIR [--tags IDS] [--camera ID]… [--criterion-ms MS] [--json] [--histogram FILE]
-//! [--plot FILE]`: frame-rate and pose-fix timing statistics of a phil-eval-v1 directory.
+//! [--plot FILE]`: frame-rate and pose-fix timing statistics of a phil-eval-v1 directory or of
+//! a phil recording (`.wpilog`).
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -8,7 +9,7 @@ use std::process::ExitCode;
 use anyhow::{Result, bail};
 use clap::Parser;
 use phil_stats::eval_dataset::{self, Gate, GateSummary};
-use phil_stats::{GapStats, Report, StatsOptions, analyse, plot};
+use phil_stats::{GapStats, Report, StatsOptions, analyse, plot, recording};
 use serde_json::{Value, json};
 
 #[derive(Parser, Debug)]
@@ -18,7 +19,7 @@ use serde_json::{Value, json};
              and the share of the match with a global fix at least every 100 ms"
 )]
 struct Args {
-    /// A phil-eval-v1 trial directory (its tags.csv).
+    /// A phil-eval-v1 trial directory (its tags.csv), or a phil recording (.wpilog).
     dir: PathBuf,
     /// Use only these tag IDs (comma-separated), to simulate a sparser placement.
     #[arg(long, value_delimiter = ',')]
@@ -61,6 +62,9 @@ fn run(args: &Args) -> Result<()> {
             .then(|| args.cameras.iter().copied().collect::<BTreeSet<_>>()),
     };
     let gate = Gate::default();
+    if args.dir.is_file() {
+        return run_recording(args, &opts);
+    }
     let (log, summary) = eval_dataset::load(&args.dir, &gate)?;
     if log.frames.is_empty() {
         bail!(
@@ -70,16 +74,48 @@ fn run(args: &Args) -> Result<()> {
     }
     let report = analyse(&log, &opts);
     print!("{}", text(args, &report, &summary, &gate));
+    write_plots(args, &report)?;
+    if args.json {
+        println!("{}", json_line(&report, &summary));
+    }
+    Ok(())
+}
+
+/// A recording: the camera's own accepted fixes, no gate.
+fn run_recording(args: &Args, opts: &StatsOptions) -> Result<()> {
+    let (log, summary) = recording::load(&args.dir)?;
+    if log.frames.is_empty() {
+        bail!("{}: no camera frame saw a tag", args.dir.display());
+    }
+    let report = analyse(&log, opts);
+    let mut out = text_common(args, &report);
+    out += &format!(
+        "accepted fix = a fix the camera sent fusion: {} of {} frames ({} with tags); {} frames \
+         missing from the cameras' counters\n",
+        summary.fixes,
+        summary.frames,
+        log.frames.len(),
+        summary.frame_seq_gaps
+    );
+    print!("{out}");
+    write_plots(args, &report)?;
+    if args.json {
+        let mut v = json_common(&report);
+        v["recording"] = json!({"frames": summary.frames, "fixes": summary.fixes,
+            "frames_with_tags": log.frames.len(), "frame_seq_gaps": summary.frame_seq_gaps});
+        println!("{v}");
+    }
+    Ok(())
+}
+
+fn write_plots(args: &Args, report: &Report) -> Result<()> {
     if let Some(p) = &args.histogram {
-        plot::histogram(&report, p)?;
+        plot::histogram(report, p)?;
         println!("histogram: {}", p.display());
     }
     if let Some(p) = &args.plot {
-        plot::gaps_over_time(&report, p)?;
+        plot::gaps_over_time(report, p)?;
         println!("plot: {}", p.display());
-    }
-    if args.json {
-        println!("{}", json_line(&report, &summary));
     }
     Ok(())
 }
@@ -99,6 +135,29 @@ fn gap_row(name: &str, n: usize, g: &GapStats) -> String {
 }
 
 fn text(args: &Args, r: &Report, s: &GateSummary, gate: &Gate) -> String {
+    let mut out = text_common(args, r);
+    let e = |v: Option<f64>| v.map(|m| format!("{m:.3} m")).unwrap_or("-".into());
+    out += &format!(
+        "accepted fix = single-tag robot pose within {} m of the floor, tilted ≤ {}°, within \
+         {} m of the tags: {} of {} detections accepted ({} off the floor, {} tilted, {} off the \
+         field, {} unmapped); median error vs truth: accepted {}, rejected {}\n",
+        gate.max_height_m,
+        gate.max_tilt_deg,
+        gate.field_margin_m,
+        s.accepted,
+        s.detections,
+        s.rejected_height,
+        s.rejected_tilt,
+        s.rejected_outside,
+        s.unmapped,
+        e(s.accepted_median_error_m),
+        e(s.rejected_median_error_m)
+    );
+    out
+}
+
+/// The span, the cameras' frame rates, the gaps and the criterion.
+fn text_common(args: &Args, r: &Report) -> String {
     let mut out = format!(
         "{}: match {:.1}–{:.1} s{}{}\n",
         args.dir.display(),
@@ -138,23 +197,6 @@ fn text(args: &Args, r: &Report, s: &GateSummary, gate: &Gate) -> String {
         r.criterion_s * 1e3,
         100.0 * r.within_criterion
     );
-    let e = |v: Option<f64>| v.map(|m| format!("{m:.3} m")).unwrap_or("-".into());
-    out += &format!(
-        "accepted fix = single-tag robot pose within {} m of the floor, tilted ≤ {}°, within \
-         {} m of the tags: {} of {} detections accepted ({} off the floor, {} tilted, {} off the \
-         field, {} unmapped); median error vs truth: accepted {}, rejected {}\n",
-        gate.max_height_m,
-        gate.max_tilt_deg,
-        gate.field_margin_m,
-        s.accepted,
-        s.detections,
-        s.rejected_height,
-        s.rejected_tilt,
-        s.rejected_outside,
-        s.unmapped,
-        e(s.accepted_median_error_m),
-        e(s.rejected_median_error_m)
-    );
     out
 }
 
@@ -164,6 +206,16 @@ fn gaps_json(g: &GapStats) -> Value {
 }
 
 fn json_line(r: &Report, s: &GateSummary) -> Value {
+    let mut v = json_common(r);
+    v["gate"] = json!({"detections": s.detections, "accepted": s.accepted, "unmapped": s.unmapped,
+             "rejected_height": s.rejected_height, "rejected_tilt": s.rejected_tilt,
+             "rejected_outside": s.rejected_outside,
+             "accepted_median_error_m": s.accepted_median_error_m,
+             "rejected_median_error_m": s.rejected_median_error_m});
+    v
+}
+
+fn json_common(r: &Report) -> Value {
     json!({
         "span_s": [r.span_s.0, r.span_s.1],
         "cameras": r.cameras.iter().map(|c| json!({
@@ -175,10 +227,5 @@ fn json_line(r: &Report, s: &GateSummary) -> Value {
         "fix_gaps": gaps_json(&r.fix_gaps),
         "criterion_s": r.criterion_s,
         "within_criterion": r.within_criterion,
-        "gate": {"detections": s.detections, "accepted": s.accepted, "unmapped": s.unmapped,
-                 "rejected_height": s.rejected_height, "rejected_tilt": s.rejected_tilt,
-                 "rejected_outside": s.rejected_outside,
-                 "accepted_median_error_m": s.accepted_median_error_m,
-                 "rejected_median_error_m": s.rejected_median_error_m},
     })
 }
