@@ -571,7 +571,14 @@ fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
     let demo = phil_tools::coproc_process::find_binary("phil-demo", "PHIL_DEMO_BIN").unwrap();
     let eval = phil_tools::coproc_process::find_binary("phil-eval", "PHIL_EVAL_BIN").unwrap();
     let out = Command::new(&demo)
-        .args(["--duration", "6", "--drive", "differential", "--json", "--record"])
+        .args([
+            "--duration",
+            "6",
+            "--drive",
+            "differential",
+            "--json",
+            "--record",
+        ])
         .arg(&dir)
         .stdin(Stdio::null())
         .output()

@@ -12,7 +12,8 @@
 //! 3. then the gyroscope's misalignment, scale and bias, so that integrating the rates (RK4 on
 //!    a quaternion) carries each interval's gravity direction to the next one's ([`gyro`]).
 //!
-//! Input is a plain list of [`Sample`]s; [`csv`] reads the navX logs of the 2018 study. The
+//! Input is a plain list of [`Sample`]s; [`csv`] reads the navX logs of the 2018 study,
+//! [`recording`] a phil recording's IMU samples. The
 //! result is a [`phil_fusion::imu_calibration::ImuCalibration`], the file the service's
 //! `[imu]` section loads. [`synthetic`] makes logs of a known miscalibration (tests);
 //! [`guide`] is the guided mode's instructions and progress line.
@@ -25,6 +26,7 @@ pub mod guide;
 pub mod gyro;
 mod lm;
 pub mod plot;
+pub mod recording;
 mod sample;
 pub mod synthetic;
 

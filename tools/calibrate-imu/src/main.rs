@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, ValueEnum};
-use phil_calibrate_imu::{Calibration, Options, calibrate, csv, guide, plot};
+use phil_calibrate_imu::{Calibration, Options, calibrate, csv, guide, plot, recording};
 use serde_json::json;
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -80,18 +80,45 @@ fn run(args: &Args) -> Result<()> {
         FormatArg::A => csv::Format::A,
         FormatArg::B => csv::Format::B,
     });
-    let log = csv::read(file, format, args.rate_hz)?;
-    println!(
-        "{}: format {:?}, {} samples at {} Hz ({:.1} s); {} leading zero rows dropped, {} \
-         repeated rows kept",
-        file.display(),
-        log.format,
-        log.samples.len(),
-        log.rate_hz,
-        log.samples.len() as f64 / log.rate_hz,
-        log.leading_zero_rows,
-        log.repeated_rows
-    );
+    let is_recording = file.extension().is_some_and(|e| e == "wpilog");
+    let log = if is_recording {
+        let r = recording::read(file)?;
+        println!(
+            "{}: phil recording, {} IMU samples at {:.1} Hz ({:.1} s, robot axes); {} without \
+             accelerometer or rate skipped",
+            file.display(),
+            r.samples.len(),
+            r.rate_hz,
+            r.samples.last().map_or(0.0, |l| l.t_s - r.samples[0].t_s),
+            r.skipped
+        );
+        csv::CsvLog {
+            format: csv::Format::A,
+            rate_hz: r.rate_hz,
+            samples: r.samples,
+            leading_zero_rows: 0,
+            repeated_rows: 0,
+        }
+    } else {
+        let log = csv::read(file, format, args.rate_hz)?;
+        println!(
+            "{}: format {:?}, {} samples at {} Hz ({:.1} s); {} leading zero rows dropped, {} \
+             repeated rows kept",
+            file.display(),
+            log.format,
+            log.samples.len(),
+            log.rate_hz,
+            log.samples.len() as f64 / log.rate_hz,
+            log.leading_zero_rows,
+            log.repeated_rows
+        );
+        log
+    };
+    let source = if is_recording {
+        "a phil recording (robot axes: robot_from_sensor stays the identity)".to_string()
+    } else {
+        format!("format {:?}", log.format)
+    };
     if args.guide {
         let mut progress = guide::Progress::new(opts.clone(), log.rate_hz);
         for s in &log.samples {
@@ -103,11 +130,10 @@ fn run(args: &Args) -> Result<()> {
     print!("{}", text(&cal));
     if let Some(p) = &args.out {
         let body = format!(
-            "# IMU calibration by phil-calibrate-imu from {} (format {:?}).\n# Fitted in the \
-             log's sensor axes: if the robot code rotates the IMU's axes into robot axes before \
-             sending, set robot_from_sensor to that rotation (rows).\n{}",
+            "# IMU calibration by phil-calibrate-imu from {} ({source}).\n# Fitted in the \
+             log's axes: if they are the sensor's and robot code rotates them into robot axes \
+             before sending, set robot_from_sensor to that rotation (rows).\n{}",
             file.display(),
-            log.format,
             cal.imu.to_toml_string()
         );
         std::fs::write(p, body).with_context(|| format!("cannot write {}", p.display()))?;

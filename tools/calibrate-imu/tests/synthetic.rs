@@ -112,3 +112,64 @@ fn bad_samples_are_errors() {
     assert!(e.contains("time does not increase"), "{e}");
     assert!(calibrate(&samples[..3], &Options::default()).is_err());
 }
+
+/// The same log, sent by a robot and recorded by the service: read back from the `.wpilog`
+/// (m/s² and rad/s in `ImuSample`s on the co-processor clock), it calibrates to the same
+/// parameters as the samples themselves.
+#[test]
+fn a_recorded_log_calibrates_like_its_samples() {
+    use phil_fusion::imu_calibration::STANDARD_GRAVITY_M_S2;
+    use phil_recording::{Data, RecordingWriter};
+    use phil_wire::{ImuSample, Stamp, imu_valid};
+    let spec = Spec {
+        accel_noise_g: 0.001,
+        ..Spec::default()
+    };
+    let (samples, _) = generate(&spec);
+    let mut w = RecordingWriter::new("");
+    w.write(0, &Data::Config("team = 9999\n".into()));
+    let t0_us = 5_000_000_000u64;
+    for s in &samples {
+        let t_us = t0_us + (s.t_s * 1e6).round() as u64;
+        w.write(
+            t_us,
+            &Data::Imu(ImuSample {
+                stamp: Stamp::coproc(t_us),
+                valid: imu_valid::RATE | imu_valid::ACCEL,
+                yaw_rad: 0.0,
+                rate_rad_s: s.gyro_rad_s,
+                accel_m_s2: s.accel_g.map(|a| a * STANDARD_GRAVITY_M_S2),
+                temperature_c: 0.0,
+            }),
+        );
+    }
+    // A sample without an accelerometer is skipped, not an error.
+    w.write(
+        t0_us,
+        &Data::Imu(ImuSample {
+            stamp: Stamp::coproc(t0_us),
+            valid: imu_valid::YAW,
+            ..ImuSample::default()
+        }),
+    );
+    let path = std::env::temp_dir().join(format!("phil-imu-rec-{}.wpilog", std::process::id()));
+    std::fs::write(&path, w.bytes()).unwrap();
+    let r = phil_calibrate_imu::recording::read(&path).unwrap();
+    assert_eq!((r.samples.len(), r.skipped), (samples.len(), 1));
+    assert!((r.rate_hz - spec.rate_hz).abs() < 0.5, "{} Hz", r.rate_hz);
+    let direct = calibrate(&samples, &Options::default()).unwrap();
+    let recorded = calibrate(&r.samples, &Options::default()).unwrap();
+    let d = |a: &[f64], b: &[f64]| max_error(a, b);
+    let (x, y) = (&direct.imu, &recorded.imu);
+    // µs stamps and the m/s² round trip move the fit by far less than its tolerance.
+    assert!(d(&x.accel.misalignment, &y.accel.misalignment) < 1e-5);
+    assert!(d(&x.accel.scale, &y.accel.scale) < 1e-5);
+    assert!(d(&x.accel.bias_g, &y.accel.bias_g) < 1e-5);
+    assert!(d(&x.gyro.misalignment, &y.gyro.misalignment) < 1e-4);
+    assert!(d(&x.gyro.scale, &y.gyro.scale) < 1e-4);
+    assert!(d(&x.gyro.bias_rad_s, &y.gyro.bias_rad_s) < 1e-4);
+    // And to the truth, as the samples do.
+    assert!(d(&y.accel.scale, &spec.accel.scale) < 1e-4);
+    assert!(d(&y.gyro.scale, &spec.gyro.scale) < 1e-3);
+    let _ = std::fs::remove_file(&path);
+}
