@@ -341,16 +341,16 @@ fn run(args: &Args) -> Result<serde_json::Value> {
 
 /// What the map is built from: a phil-eval-v1 directory or a recording.
 enum Source {
-    Trial(dataset::TrialProblem),
-    Recording(recording::RecordingProblem),
+    Trial(Box<dataset::TrialProblem>),
+    Recording(Box<recording::RecordingProblem>),
 }
 
 impl Source {
     fn load(path: &std::path::Path) -> Result<Self> {
         if path.is_dir() {
-            Ok(Self::Trial(dataset::load(path)?))
+            Ok(Self::Trial(Box::new(dataset::load(path)?)))
         } else if path.is_file() {
-            Ok(Self::Recording(recording::load(path)?))
+            Ok(Self::Recording(Box::new(recording::load(path)?)))
         } else {
             bail!(
                 "{}: neither a phil-eval-v1 directory nor a recording file",
