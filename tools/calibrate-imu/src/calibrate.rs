@@ -196,7 +196,6 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
     if let Some(k) = samples.windows(2).position(|w| w[1].t_s <= w[0].t_s) {
         bail!("sample {}: time does not increase", k + 1);
     }
-    let rate = rate_hz(samples).unwrap_or(100.0);
     let t0 = samples[0].t_s;
     let init_end = samples.partition_point(|s| s.t_s - t0 < opts.init_s);
     let still = Still::of(&samples[..init_end]);
@@ -209,6 +208,9 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
             still.describe()
         );
     }
+    // The detector counts samples: its window is sized by the mean sample rate (a CSV log
+    // without its repeated rows has fewer samples than rows).
+    let rate = (samples.len() - 1) as f64 / duration;
     let init_variance = detector::variance_norm(&samples[..init_end]);
     let half = ((opts.window_s * rate / 2.0).round() as usize).max(1);
     let min_len = ((opts.min_interval_s * rate).round() as usize).max(2);

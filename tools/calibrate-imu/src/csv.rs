@@ -9,8 +9,12 @@
 //!   100 Hz.
 //!
 //! Leading all-zero rows (the logger's start) are dropped. Rows that repeat the previous one
-//! exactly (the logger polled faster than the sensor updated) are kept: they are the sensor's
-//! hold between updates at the nominal row rate, and dropping them would shorten time.
+//! exactly (the logger polled faster than the sensor updated, about one in three) are dropped
+//! too, and every remaining row keeps its own row time (`row index / rate`): a repeat is the
+//! old reading polled again, not a measurement at its row's time, so the rate between two real
+//! updates is better interpolated linearly than held. (On the two calibration logs this takes
+//! the gyro's uncalibrated gravity-direction error from 0.79° to 0.73° (A) and 0.77° to 0.53°
+//! (B) rms, and the fitted one from 0.61° to 0.52° and 0.71° to 0.44°.)
 
 use std::path::Path;
 
@@ -76,7 +80,7 @@ pub struct CsvLog {
     pub samples: Vec<Sample>,
     /// All-zero rows at the start, dropped.
     pub leading_zero_rows: usize,
-    /// Rows identical to the one before, kept.
+    /// Rows identical to the one before, dropped (the rest keep their row times).
     pub repeated_rows: usize,
 }
 
@@ -130,12 +134,15 @@ pub fn parse(text: &str, format: Option<Format>, rate_hz: Option<f64>) -> Result
             leading_zero_rows += 1;
             continue;
         }
+        // Row index after the leading zeros: the row's time at the nominal rate.
+        let row = samples.len() + repeated_rows;
         if previous == Some(v) {
             repeated_rows += 1;
+            continue;
         }
         previous = Some(v);
         samples.push(Sample {
-            t_s: samples.len() as f64 / rate_hz,
+            t_s: row as f64 / rate_hz,
             accel_g: [v[0], v[1], v[2]],
             gyro_rad_s: [v[3] * gyro_k, v[4] * gyro_k, v[5] * gyro_k],
         });
@@ -159,13 +166,15 @@ mod tests {
     #[test]
     fn formats_units_and_rows() {
         let a = "accl_x,accel_y,accel_z,gyro_x,gyro_y,gyro_z,time\n0,0,0,0,0,0,0\n0,0,0,0,0,0,0\n\
-                 0.1,0,1,90,0,0,0\n0.1,0,1,90,0,0,0\n";
+                 0.1,0,1,90,0,0,0\n0.1,0,1,90,0,0,0\n0.1,0,1,91,0,0,0\n";
         let log = parse(a, None, None).unwrap();
         assert_eq!(log.format, Format::A);
         assert_eq!((log.leading_zero_rows, log.repeated_rows), (2, 1));
         assert_eq!(log.samples.len(), 2);
         assert!((log.samples[0].gyro_rad_s[0] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
-        assert!((log.samples[1].t_s - 1.0 / 97.5).abs() < 1e-12);
+        // The repeat is dropped; the next reading keeps its own row time (third row).
+        assert!(log.samples[0].t_s.abs() < 1e-12);
+        assert!((log.samples[1].t_s - 2.0 / 97.5).abs() < 1e-12);
         let b = "accelx,accely,accelz,gyrox,gyroy,gyroz,time\n0,0,1,-250,0,0,6.6e+06\n";
         let log = parse(b, None, None).unwrap();
         assert_eq!(log.format, Format::B);

@@ -102,13 +102,15 @@ fn run(args: &Args) -> Result<()> {
     } else {
         let log = csv::read(file, format, args.rate_hz)?;
         println!(
-            "{}: format {:?}, {} samples at {} Hz ({:.1} s); {} leading zero rows dropped, {} \
-             repeated rows kept",
+            "{}: format {:?}, {} samples, rows at {} Hz ({:.1} s); {} leading zero rows dropped, \
+             {} repeated rows dropped (held readings; the rest keep their row times)",
             file.display(),
             log.format,
             log.samples.len(),
             log.rate_hz,
-            log.samples.len() as f64 / log.rate_hz,
+            log.samples
+                .last()
+                .map_or(0.0, |l| l.t_s - log.samples[0].t_s),
             log.leading_zero_rows,
             log.repeated_rows
         );
@@ -120,7 +122,17 @@ fn run(args: &Args) -> Result<()> {
         format!("format {:?}", log.format)
     };
     if args.guide {
-        let mut progress = guide::Progress::new(opts.clone(), log.rate_hz);
+        // Samples per second (a CSV log's repeated rows are dropped).
+        let span_s = log
+            .samples
+            .last()
+            .map_or(0.0, |l| l.t_s - log.samples[0].t_s);
+        let rate = if span_s > 0.0 {
+            (log.samples.len() - 1) as f64 / span_s
+        } else {
+            log.rate_hz
+        };
+        let mut progress = guide::Progress::new(opts.clone(), rate);
         for s in &log.samples {
             progress.push(s);
         }
@@ -198,6 +210,23 @@ fn text(c: &Calibration) -> String {
         c.gyro_fit.evaluations
     );
     out += &format!(
+        "accelerometer 1σ: misalignment [{}] rad, scale [{}], bias [{}] g\n",
+        v(&c.accel_fit.sigma[0..3]),
+        v(&c.accel_fit.sigma[3..6]),
+        v(&c.accel_fit.sigma[6..9])
+    );
+    out += &format!(
+        "gyroscope 1σ: misalignment [{}] rad, scale [{}], bias [{}] rad/s (residual rms {:.2e})\n",
+        v(&c.gyro_fit.sigma[0..6]),
+        v(&c.gyro_fit.sigma[6..9]),
+        v(&c.gyro_fit.sigma[9..12]),
+        c.gyro_fit.residual_rms
+    );
+    out += &format!(
+        "gyroscope correlations above 0.5: {}\n",
+        strong(&c.gyro_fit.correlation, &GYRO_NAMES)
+    );
+    out += &format!(
         "residuals: static |a| spread σ {:.5} → {:.5} g, |1 − |a|| rms {:.5} → {:.5} g; gravity \
          direction carried by the gyro, rms error {:.3}° → {:.3}°\n",
         c.magnitude_std_g.before,
@@ -208,6 +237,27 @@ fn text(c: &Calibration) -> String {
         c.gravity_direction_rms_deg.after
     );
     out
+}
+
+const GYRO_NAMES: [&str; 12] = [
+    "γ_yz", "γ_zy", "γ_xz", "γ_xy", "γ_zx", "γ_yx", "s_x", "s_y", "s_z", "b_x", "b_y", "b_z",
+];
+
+/// The pairs of parameters whose fitted values are strongly correlated.
+fn strong(corr: &[Vec<f64>], names: &[&str]) -> String {
+    let mut out = Vec::new();
+    for i in 0..corr.len() {
+        for k in i + 1..corr.len() {
+            if corr[i][k].abs() > 0.5 {
+                out.push(format!("{}/{} {:+.2}", names[i], names[k], corr[i][k]));
+            }
+        }
+    }
+    if out.is_empty() {
+        "none".into()
+    } else {
+        out.join(", ")
+    }
 }
 
 /// One row per static interval: where it is, its magnitude and its gravity direction error.
@@ -242,5 +292,10 @@ fn json_line(c: &Calibration) -> serde_json::Value {
         "gravity_direction_rms_deg": {"before": c.gravity_direction_rms_deg.before,
                                       "after": c.gravity_direction_rms_deg.after},
         "threshold_multiplier": c.multiplier,
+        "gyro_sigma": {"misalignment": &c.gyro_fit.sigma[0..6], "scale": &c.gyro_fit.sigma[6..9],
+                       "bias": &c.gyro_fit.sigma[9..12]},
+        "gyro_correlation": &c.gyro_fit.correlation,
+        "accel_sigma": {"misalignment": &c.accel_fit.sigma[0..3], "scale": &c.accel_fit.sigma[3..6],
+                        "bias": &c.accel_fit.sigma[6..9]},
     })
 }

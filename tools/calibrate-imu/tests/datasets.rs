@@ -84,6 +84,20 @@ fn calibrate(name: &str, format: &str) {
         "{g}"
     );
     assert!(nums(&g["bias"]).iter().all(|b| b.abs() < 0.005), "{g}");
+    // Every parameter's 1σ is reported: the gyro's misalignments are determined to ≈ 3–12 mrad
+    // by these logs, its scales to < 1 %.
+    let s = &j["gyro_sigma"];
+    assert!(
+        nums(&s["misalignment"])
+            .iter()
+            .all(|v| *v > 0.0 && *v < 0.02),
+        "{s}"
+    );
+    assert!(
+        nums(&s["scale"]).iter().all(|v| *v > 0.0 && *v < 0.01),
+        "{s}"
+    );
+    assert_eq!(j["gyro_correlation"].as_array().map(Vec::len), Some(12));
     assert!(j["static_intervals"].as_u64().unwrap() >= 30);
     let m = &j["magnitude_std_g"];
     let (before, after) = (m["before"].as_f64().unwrap(), m["after"].as_f64().unwrap());

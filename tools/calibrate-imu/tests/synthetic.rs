@@ -45,6 +45,26 @@ fn recovery(spec: &Spec) -> ([f64; 3], [f64; 3]) {
     );
     assert_eq!(cal.intervals.len(), spec.orientations + 1);
     assert!(cal.magnitude_std_g.after < cal.magnitude_std_g.before / 10.0);
+    // The reported 1σ describe the errors: every gyro parameter's error in σ.
+    let truth: Vec<f64> = [
+        &spec.gyro.misalignment[..],
+        &spec.gyro.scale,
+        &spec.gyro.bias_rad_s,
+    ]
+    .concat();
+    let z: Vec<f64> = (0..12)
+        .map(|i| (cal.gyro_fit.params[i] - truth[i]).abs() / cal.gyro_fit.sigma[i])
+        .collect();
+    let sigma: Vec<String> = cal
+        .gyro_fit
+        .sigma
+        .iter()
+        .map(|s| format!("{s:.1e}"))
+        .collect();
+    println!("gyro errors in σ: {z:.2?}; σ {sigma:?}");
+    // Misalignment and scale within 5σ; the bias's σ is optimistic (its static-interval
+    // residuals share one pooled variance with the transitions'), so it is only printed.
+    assert!(z[..9].iter().all(|z| z.is_finite() && *z < 5.0), "{z:?}");
     (acc, gyr)
 }
 
