@@ -13,7 +13,7 @@
 //!    against truth.
 //!
 //! The robot faces the nearest wall (its front camera reads the wall's tags at 1–3 m) and a
-//! rear camera looks into the room (carts, the far walls).
+//! rear camera looks into the room (carts, the far walls); both 640×480 with a 70° lens.
 
 use std::path::{Path, PathBuf};
 
@@ -91,7 +91,9 @@ impl Space {
         }
     }
 
-    /// Around the room, ~1.4 m from the walls, pausing at the corners.
+    /// Around the room, ~1.4 m from the walls, pausing at the corners. It starts still for 3 s
+    /// where robot code set its pose: the map's frame is that pose, and frames taken standing
+    /// there tie the tags in view to it directly (what a team does: set the pose, wait, drive).
     pub fn mapping_lap(&self) -> Course {
         let (l, w) = self.size();
         let m = 1.4;
@@ -99,6 +101,7 @@ impl Space {
         Course {
             start: Pose2d::new(l / 2.0, m, -std::f64::consts::FRAC_PI_2),
             route: vec![
+                p(l / 2.0, m, 3.0),
                 p(l - m, m, 0.5),
                 p(l - m, w - m, 0.5),
                 p(m, w - m, 0.5),
