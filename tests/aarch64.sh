@@ -225,11 +225,13 @@ print(('ok: ' if ok else 'FAILED: ') + 'poses back %d of %d drive samples, e2e p
   poses_back="d['poses_received'] >= 0.95 * d['drive_samples_sent'] > 0"
   demo phil-demo "$poses_back and d['vision_source'] == 'off'" --no-vision --duration 10 --json
   # The camera chain on aarch64: the camera process renders, detects (the AprilTag C library as
-  # cross-compiled) and solves fixes, and fusion's gate rejects none of them. How many fusion
+  # cross-compiled) and solves fixes, and fusion's gate rejects almost none of them (a
+  # cross-compilation fault would make them all wrong; since the detector reads the far hub's
+  # ~7 px tags, one fix in ~60 can fail the gate natively too, so ≤ 5 % are allowed). How many fusion
   # applies depends on the emulated speed: fixes over 1.5 s late ([fusion] history_s) are too
   # old, and on a busy machine most are, so that figure is reported, not asserted.
   demo "phil-demo (camera)" "$poses_back and d['vision_source'] == 'camera' and \
-d['camera_fixes_published'] > 0 and d['fusion_vision_rejected'] == 0" --duration 15 --json
+d['camera_fixes_published'] > 0 and d['fusion_vision_rejected'] <= 0.05 * d['camera_fixes_published']" --duration 15 --json
 else
   summary+=("$(printf '%-22s %s' "bindings, pipeline" "NOT RUN: $binfmt_note")")
   summary+=("$(printf '%-22s %s' "phil-demo" "NOT RUN: $binfmt_note")")
