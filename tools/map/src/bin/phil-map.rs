@@ -287,14 +287,11 @@ fn run(args: &Args) -> Result<serde_json::Value> {
         );
     }
     // Truth (a trial's motion capture, the simulator's) only scores the solved path.
+    let truth_at = source.truth();
     let mut path_err: Vec<f64> = result
         .trajectory
         .iter()
-        .filter_map(|(t, p)| {
-            source
-                .truth_at(*t)
-                .map(|q| (p[0] - q[0]).hypot(p[1] - q[1]))
-        })
+        .filter_map(|(t, p)| truth_at(*t).map(|q| (p[0] - q[0]).hypot(p[1] - q[1])))
         .collect();
     let path_rms = phil_tools_common::stats::rms(&path_err);
     let path_max = phil_tools_common::stats::percentile(&mut path_err, 100.0);
@@ -384,13 +381,14 @@ impl Source {
         }
     }
 
-    fn truth_at(&self, t_s: f64) -> Option<[f64; 3]> {
+    /// The truth at any instant (for scoring only); the trial's yaw is unwrapped once.
+    fn truth(&self) -> Box<dyn Fn(f64) -> Option<[f64; 3]> + '_> {
         match self {
             Self::Trial(t) => {
                 let yaw_u = phil_eval::convert::unwrap(t.trial.truth.iter().map(|r| r.yaw_rad));
-                phil_eval::convert::truth_at(&t.trial.truth, &yaw_u, t_s)
+                Box::new(move |t_s| phil_eval::convert::truth_at(&t.trial.truth, &yaw_u, t_s))
             }
-            Self::Recording(r) => {
+            Self::Recording(r) => Box::new(move |t_s| {
                 let i = r.truth.partition_point(|(t, _)| *t < t_s);
                 [i.checked_sub(1), Some(i)]
                     .into_iter()
@@ -399,7 +397,7 @@ impl Source {
                     .min_by(|a, b| (a.0 - t_s).abs().total_cmp(&(b.0 - t_s).abs()))
                     .filter(|(t, _)| (t - t_s).abs() < 0.02)
                     .map(|(_, p)| *p)
-            }
+            }),
         }
     }
 
