@@ -7,9 +7,9 @@ use anyhow::{Result, bail};
 use nalgebra::Vector3;
 use phil_fusion::imu_calibration::{AccelCalibration, ImuCalibration};
 
-use crate::gyro::Pose;
+use crate::gyro::{self, Pose};
 use crate::lm::Fit;
-use crate::{Sample, accel, detector, gyro};
+use crate::{Sample, accel, detector};
 
 /// Neighbouring static intervals closer than this in gravity direction are one orientation.
 const MIN_ROTATION_RAD: f64 = 5.0 * std::f64::consts::PI / 180.0;
@@ -150,7 +150,9 @@ pub struct Calibration {
     /// Per static interval, in time order.
     pub residuals: Vec<IntervalResidual>,
     pub accel_fit: Fit,
+    /// The gyro fit, its residuals weighted by `gyro_weights` (so its `residual_rms` is ≈ 1).
     pub gyro_fit: Fit,
+    pub gyro_weights: gyro::Weights,
 }
 
 fn mean_accel(samples: &[Sample], r: &Range<usize>) -> Vector3<f64> {
@@ -286,7 +288,7 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
         })
         .collect();
     let initial = gyro::initial(samples, &poses);
-    let (gyro_cal, gyro_fit) = gyro::fit(samples, &poses);
+    let (gyro_cal, gyro_fit, gyro_weights) = gyro::fit(samples, &poses);
     if !gyro_fit.converged {
         bail!(
             "the gyroscope fit did not converge ({})",
@@ -339,5 +341,6 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
         intervals,
         accel_fit,
         gyro_fit,
+        gyro_weights,
     })
 }

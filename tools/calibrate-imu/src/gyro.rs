@@ -69,18 +69,43 @@ pub struct Pose {
     pub gravity: Vector3<f64>,
 }
 
+/// How much each residual kind counts: `1/σ` of its own noise, so the two kinds share one
+/// unit and the fit's covariance describes both (one pooled variance made the bias's σ,
+/// set by the static residuals, ≈ 3× optimistic).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Weights {
+    pub transition: f64,
+    pub static_interval: f64,
+}
+
+impl Weights {
+    pub const EQUAL: Weights = Weights {
+        transition: 1.0,
+        static_interval: 1.0,
+    };
+}
+
 /// Per transition, `u_next − R_prevᵀ·u_prev` (3 components, ≈ rad); then per static interval,
-/// the rotation vector of integrating over it (3 components, rad).
-pub fn residuals(cal: &GyroCalibration, samples: &[Sample], poses: &[Pose]) -> DVector<f64> {
+/// the rotation vector of integrating over it (3 components, rad); each kind times its weight.
+pub fn residuals(
+    cal: &GyroCalibration,
+    samples: &[Sample],
+    poses: &[Pose],
+    weights: Weights,
+) -> DVector<f64> {
     let mut r = Vec::with_capacity(6 * poses.len());
     for w in poses.windows(2) {
         let q = integrate(cal, samples, w[0].range.end - 1, w[1].range.start);
         let predicted = q.inverse_transform_vector(&w[0].gravity);
-        r.extend((w[1].gravity - predicted).iter());
+        r.extend(
+            (w[1].gravity - predicted)
+                .iter()
+                .map(|v| v * weights.transition),
+        );
     }
     for p in poses {
         let q = integrate(cal, samples, p.range.start, p.range.end - 1);
-        r.extend(q.scaled_axis().iter());
+        r.extend(q.scaled_axis().iter().map(|v| v * weights.static_interval));
     }
     DVector::from_vec(r)
 }
@@ -102,11 +127,30 @@ pub fn transition_errors_deg(
 }
 
 /// Fits from identity misalignment and scale, the bias started at the static intervals' mean
-/// rate (where the true rate is zero).
-pub fn fit(samples: &[Sample], poses: &[Pose]) -> (GyroCalibration, Fit) {
+/// rate (where the true rate is zero); then again with each residual kind weighted by its own
+/// RMS from the first fit, which is the fit returned (with its weights).
+pub fn fit(samples: &[Sample], poses: &[Pose]) -> (GyroCalibration, Fit, Weights) {
     let x0 = to_params(&initial(samples, poses));
-    let fit = lm::minimize(|p| residuals(&from_params(p), samples, poses), x0);
-    (from_params(&fit.params), fit)
+    let first = lm::minimize(
+        |p| residuals(&from_params(p), samples, poses, Weights::EQUAL),
+        x0,
+    );
+    let r = residuals(&from_params(&first.params), samples, poses, Weights::EQUAL);
+    let split = 3 * poses.len().saturating_sub(1);
+    let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
+    let (t, s) = (rms(&r.as_slice()[..split]), rms(&r.as_slice()[split..]));
+    if !(first.converged && t > 0.0 && s > 0.0) {
+        return (from_params(&first.params), first, Weights::EQUAL);
+    }
+    let weights = Weights {
+        transition: 1.0 / t,
+        static_interval: 1.0 / s,
+    };
+    let fit = lm::minimize(
+        |p| residuals(&from_params(p), samples, poses, weights),
+        first.params.clone(),
+    );
+    (from_params(&fit.params), fit, weights)
 }
 
 /// Identity misalignment and scale, bias = the mean raw rate over every static interval.

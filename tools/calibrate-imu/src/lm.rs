@@ -16,9 +16,8 @@ pub struct Fit {
     pub converged: bool,
     /// Each parameter's 1σ: `√diag(s²·(JᵀJ)⁻¹)` at the solution, `s² = ‖r‖²/(m − n)` (the
     /// residual variance). NaN where `JᵀJ` is singular (a parameter the data do not determine).
-    /// One pooled variance for every residual: where residuals of different kinds mix (the gyro
-    /// fit's transitions and static intervals) a parameter set mostly by the smaller kind gets
-    /// an optimistic σ (the gyro bias's, by ≈ 3× on the synthetic tests).
+    /// One pooled variance for every residual, so residuals of different kinds must be weighted
+    /// to one unit first (the gyro fit does).
     pub sigma: Vec<f64>,
     /// The parameters' correlation matrix (rows), from the same covariance.
     pub correlation: Vec<Vec<f64>>,

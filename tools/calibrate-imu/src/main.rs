@@ -16,6 +16,12 @@ enum FormatArg {
     B,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum TimingArg {
+    Sensor,
+    Rows,
+}
+
 #[derive(Parser, Debug)]
 #[command(
     name = "phil-calibrate-imu",
@@ -34,6 +40,10 @@ struct Args {
     /// A 97.5, B 100).
     #[arg(long)]
     rate_hz: Option<f64>,
+    /// When each reading was taken: on the sensor's fixed update period fitted to the rows
+    /// (`sensor`), or at the row it first appears in (`rows`).
+    #[arg(long, value_enum, default_value_t = TimingArg::Sensor)]
+    timing: TimingArg,
     /// Length of the initial still period, seconds.
     #[arg(long, default_value_t = 30.0)]
     init_s: f64,
@@ -98,12 +108,26 @@ fn run(args: &Args) -> Result<()> {
             samples: r.samples,
             leading_zero_rows: 0,
             repeated_rows: 0,
+            timing: csv::Timing::Sensor,
+            sensor_period_s: None,
         }
     } else {
-        let log = csv::read(file, format, args.rate_hz)?;
+        let timing = match args.timing {
+            TimingArg::Sensor => csv::Timing::Sensor,
+            TimingArg::Rows => csv::Timing::Rows,
+        };
+        let log = csv::read(file, format, args.rate_hz, timing)?;
+        let timed = match log.sensor_period_s {
+            Some(p) => format!(
+                "readings on the sensor's period, {:.2} ms ({:.2} Hz)",
+                p * 1e3,
+                1.0 / p
+            ),
+            None => "readings at their row times".to_string(),
+        };
         println!(
             "{}: format {:?}, {} samples, rows at {} Hz ({:.1} s); {} leading zero rows dropped, \
-             {} repeated rows dropped (held readings; the rest keep their row times)",
+             {} repeated rows dropped (held readings); {timed}",
             file.display(),
             log.format,
             log.samples.len(),
@@ -216,11 +240,13 @@ fn text(c: &Calibration) -> String {
         v(&c.accel_fit.sigma[6..9])
     );
     out += &format!(
-        "gyroscope 1σ: misalignment [{}] rad, scale [{}], bias [{}] rad/s (residual rms {:.2e})\n",
+        "gyroscope 1σ: misalignment [{}] rad, scale [{}], bias [{}] rad/s (residual noise: \
+         transitions {:.2e} rad, static intervals {:.2e} rad)\n",
         v(&c.gyro_fit.sigma[0..6]),
         v(&c.gyro_fit.sigma[6..9]),
         v(&c.gyro_fit.sigma[9..12]),
-        c.gyro_fit.residual_rms
+        1.0 / c.gyro_weights.transition,
+        1.0 / c.gyro_weights.static_interval,
     );
     out += &format!(
         "gyroscope correlations above 0.5: {}\n",

@@ -74,9 +74,11 @@ fn calibrate(name: &str, format: &str) {
         "{a}"
     );
     assert!(nums(&a["bias"]).iter().all(|b| b.abs() < 0.03), "{a}");
-    // The gyro's misalignment is limited by the logs' nominal row times (no real timestamps).
+    // On the sensor's clock the gyro misalignments are ≤ 0.0123 rad (A) and ≤ 0.0074 rad (B),
+    // each within 3.1σ of zero: what hand rotations at 66.7 Hz determine (at row times A's
+    // γ_zy was 0.024).
     assert!(
-        nums(&g["misalignment"]).iter().all(|m| m.abs() < 0.03),
+        nums(&g["misalignment"]).iter().all(|m| m.abs() < 0.015),
         "{g}"
     );
     assert!(
@@ -84,15 +86,21 @@ fn calibrate(name: &str, format: &str) {
         "{g}"
     );
     assert!(nums(&g["bias"]).iter().all(|b| b.abs() < 0.005), "{g}");
-    // Every parameter's 1σ is reported: the gyro's misalignments are determined to ≈ 3–12 mrad
+    // Every parameter's 1σ is reported: the gyro's misalignments are determined to ≈ 1.4–6 mrad
     // by these logs, its scales to < 1 %.
     let s = &j["gyro_sigma"];
     assert!(
         nums(&s["misalignment"])
             .iter()
-            .all(|v| *v > 0.0 && *v < 0.02),
+            .all(|v| *v > 0.0 && *v < 0.01),
         "{s}"
     );
+    for (m, sigma) in nums(&g["misalignment"])
+        .iter()
+        .zip(nums(&s["misalignment"]))
+    {
+        assert!(m.abs() < 3.5 * sigma, "{g} {s}");
+    }
     assert!(
         nums(&s["scale"]).iter().all(|v| *v > 0.0 && *v < 0.01),
         "{s}"

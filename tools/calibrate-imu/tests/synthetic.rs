@@ -12,8 +12,12 @@ fn max_error(a: &[f64], b: &[f64]) -> f64 {
 
 /// Calibrates a synthetic log; the largest error of (misalignment, scale, bias) per triad.
 fn recovery(spec: &Spec) -> ([f64; 3], [f64; 3]) {
-    let (samples, _) = generate(spec);
-    let cal = calibrate(&samples, &Options::default()).unwrap();
+    recovery_of(spec, &generate(spec).0)
+}
+
+/// Calibrates `samples`, a log of `spec`'s sensor; the largest errors as [`recovery`].
+fn recovery_of(spec: &Spec, samples: &[phil_calibrate_imu::Sample]) -> ([f64; 3], [f64; 3]) {
+    let cal = calibrate(samples, &Options::default()).unwrap();
     assert!(cal.accel_fit.converged && cal.gyro_fit.converged);
     let (a, g) = (&cal.imu.accel, &cal.imu.gyro);
     let acc = [
@@ -93,6 +97,64 @@ fn recovers_a_navx_like_miscalibration() {
         "accel errors {acc:?}"
     );
     assert!(gyr.iter().all(|e| *e < 1e-3), "gyro errors {gyr:?}");
+}
+
+/// The navX logs' own artefact: the sensor updates at 200/3 Hz and a logger polls it at
+/// 97.5 Hz, writing a row per poll (a repeat when nothing new arrived), with no timestamps.
+/// Read back through the CSV reader, the readings on the sensor's fitted clock calibrate as
+/// well as the sensor's own samples; at their row times (late by up to one row) the gyro
+/// fit is worse.
+#[test]
+fn a_polled_navx_log_calibrates_on_the_sensor_clock() {
+    use phil_calibrate_imu::csv::{Format, Timing, parse};
+    let spec = Spec {
+        rate_hz: 200.0 / 3.0,
+        accel_noise_g: 0.001,
+        seed: 5,
+        ..Spec::default()
+    };
+    let (samples, _) = generate(&spec);
+    let (row_hz, phase_s) = (97.5, 0.0037);
+    let mut text = String::from("accl_x,accel_y,accel_z,gyro_x,gyro_y,gyro_z,time\n");
+    let (mut next, mut row) = (0, 0usize);
+    let end_s = samples.last().unwrap().t_s;
+    while phase_s + row as f64 / row_hz <= end_s {
+        let t = phase_s + row as f64 / row_hz;
+        while next < samples.len() && samples[next].t_s <= t {
+            next += 1;
+        }
+        let s = &samples[next - 1];
+        let d = s.gyro_rad_s.map(f64::to_degrees);
+        text += &format!(
+            "{:.7},{:.7},{:.7},{:.6},{:.6},{:.6},0\n",
+            s.accel_g[0], s.accel_g[1], s.accel_g[2], d[0], d[1], d[2]
+        );
+        row += 1;
+    }
+    let sensor = parse(&text, None, None, Timing::Sensor).unwrap();
+    let rows = parse(&text, None, None, Timing::Rows).unwrap();
+    assert_eq!(sensor.format, Format::A);
+    // Every reading but possibly the last (after the last poll).
+    assert!(samples.len() - sensor.samples.len() <= 1);
+    let period_s = sensor.sensor_period_s.unwrap();
+    println!(
+        "{} rows, {} repeats; fitted sensor period {:.4} ms (true {:.4} ms)",
+        row,
+        sensor.repeated_rows,
+        period_s * 1e3,
+        1e3 / spec.rate_hz
+    );
+    assert!((period_s * spec.rate_hz - 1.0).abs() < 1e-4);
+    println!("sensor clock:");
+    let (acc, on_sensor) = recovery_of(&spec, &sensor.samples);
+    println!("row times:");
+    let (_, on_rows) = recovery_of(&spec, &rows.samples);
+    assert!(acc.iter().all(|e| *e < 1e-4), "accel errors {acc:?}");
+    assert!(
+        on_sensor.iter().all(|e| *e < 1e-3),
+        "gyro errors {on_sensor:?}"
+    );
+    assert!(on_sensor[0] < on_rows[0], "{on_sensor:?} vs {on_rows:?}");
 }
 
 #[test]
