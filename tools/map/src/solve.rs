@@ -146,7 +146,21 @@ pub struct CameraStats {
     pub focal_scale: [f64; 3],
     /// The solved clock offset of its captures (s, added to their times).
     pub clock_offset_s: f64,
+    /// Its learned angular noise (corner σ over focal length, or single-tag bearing σ; rad),
+    /// the worse of the refined and as-given solves, over the least of all cameras'; `None`
+    /// when it is the only camera (see [`build_map`]).
+    pub noise_ratio: Option<f64>,
+    /// Whether it placed every tag it saw; `false`: the gate kept it only for the tags no
+    /// trusted camera sees, and `why` says so.
+    pub used: bool,
+    pub why: Option<String>,
 }
+
+/// A camera whose learned angular noise is more than this many times the best camera's adds
+/// under 1/9 of the information per look, and that learned noise is mostly its calibration
+/// error, a bias more looks do not average away: it is kept out of the tags better cameras
+/// place (see [`build_map`]).
+pub const GATE_NOISE_RATIO: f64 = 3.0;
 
 /// What the solver made.
 #[derive(Clone, Debug)]
@@ -272,7 +286,120 @@ fn robust_mean(poses: &[Isometry3<f64>]) -> Isometry3<f64> {
 /// frame they define; so the map is solved twice, refined and as given, and the refined one is
 /// moved by the rigid motion that best takes its tags onto the other's. A pinned tag or a
 /// nominal layout fixes the frame on the tags themselves, so those gauges solve once.
+///
+/// With several cameras, a badly calibrated one must not make the map worse than the others
+/// make it alone. Its learned noise down-weights it, but that noise is mostly its calibration
+/// error, a bias that many observations do not average away and that still reaches the path,
+/// the other cameras' refined calibration and the frame. So after the first build, a camera
+/// whose learned angular noise is more than [`GATE_NOISE_RATIO`] times the best camera's
+/// ([`CameraStats::noise_ratio`], the worse of the refined and as-given solves) keeps only the
+/// tags no trusted camera sees (`used: false`, with `why`), and the map is built again. A
+/// camera alone is never gated.
 pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
+    let started = Instant::now();
+    let first = build_framed(problem, opts)?;
+    // The gate: the camera with the least learned angular noise is trusted, and so is any
+    // within GATE_NOISE_RATIO of it; the others place only the tags no trusted camera sees.
+    let judged: Vec<(u32, f64)> = first
+        .cameras
+        .iter()
+        .filter_map(|c| c.noise_ratio.map(|z| (c.id, z)))
+        .collect();
+    let excluded: BTreeSet<u32> = judged
+        .iter()
+        .filter(|(_, z)| *z > GATE_NOISE_RATIO)
+        .map(|c| c.0)
+        .collect();
+    if opts.progress && !judged.is_empty() {
+        eprintln!(
+            "phil-map: learned angular noise over the best camera's (limit {GATE_NOISE_RATIO}): {}",
+            judged
+                .iter()
+                .map(|(id, z)| format!("camera {id} {z:.2}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    if excluded.is_empty() {
+        let mut r = first;
+        r.seconds = started.elapsed().as_secs_f64();
+        return Ok(r);
+    }
+    let id_of = |o: &super::problem::Observation| problem.cameras.get(o.camera).map(|c| c.id);
+    let wanted = |id: u32| opts.cameras.as_ref().is_none_or(|only| only.contains(&id));
+    // Tags a trusted camera sees in two frames or more.
+    let mut trusted_frames: BTreeMap<u32, BTreeSet<u64>> = BTreeMap::new();
+    for o in &problem.observations {
+        if let Some(id) = id_of(o)
+            && wanted(id)
+            && !excluded.contains(&id)
+        {
+            trusted_frames
+                .entry(o.tag_id)
+                .or_default()
+                .insert(o.t_s.to_bits());
+        }
+    }
+    let covered = |tag: u32| trusted_frames.get(&tag).is_some_and(|f| f.len() >= 2);
+    let mut own: BTreeMap<u32, BTreeSet<u32>> = BTreeMap::new();
+    let mut filtered = problem.clone();
+    filtered.observations.retain(|o| match id_of(o) {
+        Some(id) if excluded.contains(&id) => {
+            if covered(o.tag_id) {
+                false
+            } else {
+                own.entry(id).or_default().insert(o.tag_id);
+                true
+            }
+        }
+        _ => true,
+    });
+    let mut why: BTreeMap<u32, String> = BTreeMap::new();
+    for (id, z) in &judged {
+        if excluded.contains(id) {
+            let tags = match own.get(id) {
+                Some(t) if !t.is_empty() => format!("{t:?}"),
+                _ => "none".to_string(),
+            };
+            why.insert(
+                *id,
+                format!(
+                    "its learned angular noise is {z:.1}× the best camera's (limit \
+                     {GATE_NOISE_RATIO}): it places only the tags no other camera sees: {tags}"
+                ),
+            );
+        }
+    }
+    if opts.progress {
+        for (id, w) in &why {
+            eprintln!("phil-map: camera {id} {w}");
+        }
+    }
+    let mut r = build_framed(&filtered, opts)?;
+    let mut cams: Vec<CameraStats> = Vec::new();
+    for c in &first.cameras {
+        let mut s = r
+            .cameras
+            .iter()
+            .find(|s| s.id == c.id)
+            .cloned()
+            .unwrap_or_else(|| CameraStats {
+                observations: 0,
+                ..c.clone()
+            });
+        s.noise_ratio = c.noise_ratio;
+        s.used = !excluded.contains(&c.id);
+        s.why = why.get(&c.id).cloned();
+        cams.push(s);
+    }
+    r.cameras = cams;
+    r.seconds = started.elapsed().as_secs_f64();
+    Ok(r)
+}
+
+/// [`build_map`] without the camera gate: the refined solve, moved into the frame of the
+/// calibration as given; each camera's noise ratio is the worse of the two solves'.
+fn build_framed(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let started = Instant::now();
     let mut refined = solve_map(problem, opts)?;
     if opts.frame_from_given_calibration
@@ -285,6 +412,14 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             eprintln!("phil-map: the frame, from the calibration as given");
         }
         let given = solve_map(problem, &given_opts)?;
+        for c in refined.cameras.iter_mut() {
+            if let Some(g) = given.cameras.iter().find(|g| g.id == c.id) {
+                c.noise_ratio = match (c.noise_ratio, g.noise_ratio) {
+                    (Some(a), Some(b)) => Some(a.max(b)),
+                    (a, b) => a.or(b),
+                };
+            }
+        }
         // Each tag weighs by how well both solves place it (a tag only the poorer camera
         // sees says little about the frame).
         let (pairs, weights): (Vec<PointPair>, Vec<f64>) = refined
@@ -1085,11 +1220,34 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                     .map(|v| [v[0], v[1], v[2]])
                     .unwrap_or([1.0; 3]),
                 clock_offset_s: values.get(&focal_name(ci)).map(|v| v[3]).unwrap_or(0.0),
+                noise_ratio: None,
+                used: true,
+                why: None,
             });
         }
         final_problem = Some((p, built));
     }
     let (p, built) = final_problem.expect("at least one round");
+    // Each camera's learned angular noise against the best camera's.
+    let angular: Vec<Option<f64>> = cam_stats
+        .iter()
+        .map(|c| {
+            let cam = problem.cameras.iter().find(|m| m.id == c.id)?;
+            c.sigma_px
+                .map(|px| px / cam.model.fx_px)
+                .or(c.pose_sigma.map(|p| p[1]))
+        })
+        .collect();
+    let least = angular
+        .iter()
+        .flatten()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    if cam_stats.len() >= 2 && least > 0.0 && least.is_finite() {
+        for (c, a) in cam_stats.iter_mut().zip(&angular) {
+            c.noise_ratio = a.map(|a| a / least);
+        }
+    }
 
     // --- Covariance of every tag: the tag blocks of (JᵀJ)⁻¹ at the solution, with the
     // robust weights as they ended.

@@ -244,10 +244,13 @@ fn run(args: &Args) -> Result<serde_json::Value> {
     }
     for c in &result.cameras {
         println!(
-            "camera {}: {} observations, {:.0} % inliers{}{}",
+            "camera {}: {} observations, {:.0} % inliers{}{}{}",
             c.id,
             c.observations,
             100.0 * c.inlier_share,
+            c.noise_ratio
+                .map(|z| format!(", angular noise {z:.1}× the best camera's"))
+                .unwrap_or_default(),
             c.sigma_px
                 .map(|s| format!(
                     ", corner noise {s:.2} px, focal scale fx {:.4} fy {:.4}",
@@ -268,6 +271,9 @@ fn run(args: &Args) -> Result<serde_json::Value> {
                 ))
                 .unwrap_or_default()
         );
+        if let Some(w) = &c.why {
+            println!("camera {}: NOT USED for shared tags: {w}", c.id);
+        }
     }
     if let Some(c) = &comparison {
         let s = Comparison::summary(&c.per_tag);
@@ -324,7 +330,7 @@ fn run(args: &Args) -> Result<serde_json::Value> {
         "seconds": result.seconds,
         "wheel_scale": result.wheel_scale,
         "moved": if nominal.is_some() { json!(moved) } else { serde_json::Value::Null },
-        "cameras": result.cameras.iter().map(|c| json!({"id": c.id, "observations": c.observations, "sigma_px": c.sigma_px, "pose_sigma": c.pose_sigma, "inlier_share": c.inlier_share, "focal_scale": c.focal_scale, "clock_offset_s": c.clock_offset_s})).collect::<Vec<_>>(),
+        "cameras": result.cameras.iter().map(|c| json!({"id": c.id, "observations": c.observations, "sigma_px": c.sigma_px, "pose_sigma": c.pose_sigma, "inlier_share": c.inlier_share, "focal_scale": c.focal_scale, "clock_offset_s": c.clock_offset_s, "noise_ratio": c.noise_ratio, "used": c.used, "why": c.why})).collect::<Vec<_>>(),
         "rejected": result.rejected,
         "compare": comparison.as_ref().map(|c| c.to_json()),
         "path_rms_m": path_rms,
