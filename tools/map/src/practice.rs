@@ -48,6 +48,18 @@ pub struct PracticeConfig {
     /// coordinates, m). The observations see the moved tags; [`PracticeSpace::nominal`] is the
     /// layout before.
     pub moved: Vec<(u32, [f64; 3])>,
+    /// One camera whose images do not match its calibration, as a badly calibrated camera's.
+    pub bad_camera: Option<BadCamera>,
+}
+
+/// A camera (index into the mounts) that sees through focal lengths `focal_factor` times the
+/// calibration it reports, with its own pixel noise and misread share.
+#[derive(Clone, Copy, Debug)]
+pub struct BadCamera {
+    pub index: usize,
+    pub focal_factor: f64,
+    pub pixel_sigma_px: f64,
+    pub misread_share: f64,
 }
 
 impl Default for PracticeConfig {
@@ -73,6 +85,7 @@ impl Default for PracticeConfig {
             gyro_bias_rad_s: 0.05_f64.to_radians(),
             gyro_noise_rad: 0.0003,
             moved: Vec::new(),
+            bad_camera: None,
         }
     }
 }
@@ -234,7 +247,23 @@ impl PracticeSpace {
         }
 
         // Cameras.
-        let pix = Normal::new(0.0, cfg.pixel_sigma_px).expect("σ ≥ 0");
+        let good_pix = Normal::new(0.0, cfg.pixel_sigma_px).expect("σ ≥ 0");
+        // Per camera: the lens it really sees through, its pixel noise and misread share.
+        let seen: Vec<(CameraModel, Normal<f64>, f64)> = (0..mounts.len())
+            .map(|ci| match cfg.bad_camera {
+                Some(b) if b.index == ci => {
+                    let mut m = camera_model;
+                    m.fx_px *= b.focal_factor;
+                    m.fy_px *= b.focal_factor;
+                    (
+                        m,
+                        Normal::new(0.0, b.pixel_sigma_px).expect("σ ≥ 0"),
+                        b.misread_share,
+                    )
+                }
+                _ => (camera_model, good_pix, cfg.misread_share),
+            })
+            .collect();
         let corners = tag_corners(cfg.tag_size_m);
         let mut observations = Vec::new();
         let mut misreads = 0;
@@ -242,6 +271,7 @@ impl PracticeSpace {
         let ids: Vec<u32> = tags.keys().copied().collect();
         for f in 0..frames {
             for (ci, mount) in mounts.iter().enumerate() {
+                let (lens, pix, misread_share) = seen[ci];
                 // The cameras are not synchronised: the second is half a frame later.
                 let t = (f as f64 + 0.5 * ci as f64) / cfg.camera_fps;
                 if t > cfg.duration_s {
@@ -267,11 +297,10 @@ impl PracticeSpace {
                     let mut ok = true;
                     for (k, c) in corners.iter().enumerate() {
                         let pc = from_field * (tag * c);
-                        match camera_model.project(&pc.coords) {
+                        match lens.project(&pc.coords) {
                             Some(uv)
-                                if (8.0..camera_model.width_px as f64 - 8.0).contains(&uv[0])
-                                    && (8.0..camera_model.height_px as f64 - 8.0)
-                                        .contains(&uv[1]) =>
+                                if (8.0..lens.width_px as f64 - 8.0).contains(&uv[0])
+                                    && (8.0..lens.height_px as f64 - 8.0).contains(&uv[1]) =>
                             {
                                 px[k] = [uv[0] + pix.sample(&mut rng), uv[1] + pix.sample(&mut rng)]
                             }
@@ -286,7 +315,7 @@ impl PracticeSpace {
                         continue;
                     }
                     let mut tag_id = *tid;
-                    if rng.random_bool(cfg.misread_share) {
+                    if rng.random_bool(misread_share) {
                         misreads += 1;
                         if rng.random_bool(0.5) {
                             tag_id = ids[rng.random_range(0..ids.len())];

@@ -150,8 +150,7 @@ pub struct CameraStats {
     /// the worse of the refined and as-given solves, over the least of all cameras'; `None`
     /// when it is the only camera (see [`build_map`]).
     pub noise_ratio: Option<f64>,
-    /// Whether it placed every tag it saw; `false`: the gate kept it only for the tags no
-    /// trusted camera sees, and `why` says so.
+    /// Whether the map uses it; `false`: the gate left it out, and `why` says so.
     pub used: bool,
     pub why: Option<String>,
 }
@@ -292,14 +291,15 @@ fn robust_mean(poses: &[Isometry3<f64>]) -> Isometry3<f64> {
 /// error, a bias that many observations do not average away and that still reaches the path,
 /// the other cameras' refined calibration and the frame. So after the first build, a camera
 /// whose learned angular noise is more than [`GATE_NOISE_RATIO`] times the best camera's
-/// ([`CameraStats::noise_ratio`], the worse of the refined and as-given solves) keeps only the
-/// tags no trusted camera sees (`used: false`, with `why`), and the map is built again. A
-/// camera alone is never gated.
+/// ([`CameraStats::noise_ratio`], the worse of the refined and as-given solves) is left out
+/// (`used: false`, with `why`) and the map is built again from the others; the tags only it
+/// saw are reported unplaced (its observations of them would still bend the path). A camera
+/// alone is never gated.
 pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let started = Instant::now();
     let first = build_framed(problem, opts)?;
     // The gate: the camera with the least learned angular noise is trusted, and so is any
-    // within GATE_NOISE_RATIO of it; the others place only the tags no trusted camera sees.
+    // within GATE_NOISE_RATIO of it; the others are left out.
     let judged: Vec<(u32, f64)> = first
         .cameras
         .iter()
@@ -341,16 +341,16 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         }
     }
     let covered = |tag: u32| trusted_frames.get(&tag).is_some_and(|f| f.len() >= 2);
-    let mut own: BTreeMap<u32, BTreeSet<u32>> = BTreeMap::new();
+    // A gated camera's observations leave the problem: even of a tag only it sees, they would
+    // bend the path between the frames that see it. Such tags are reported, not placed.
+    let mut own: BTreeMap<u32, BTreeMap<u32, usize>> = BTreeMap::new();
     let mut filtered = problem.clone();
     filtered.observations.retain(|o| match id_of(o) {
         Some(id) if excluded.contains(&id) => {
-            if covered(o.tag_id) {
-                false
-            } else {
-                own.entry(id).or_default().insert(o.tag_id);
-                true
+            if !covered(o.tag_id) {
+                *own.entry(id).or_default().entry(o.tag_id).or_default() += 1;
             }
+            false
         }
         _ => true,
     });
@@ -358,14 +358,14 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     for (id, z) in &judged {
         if excluded.contains(id) {
             let tags = match own.get(id) {
-                Some(t) if !t.is_empty() => format!("{t:?}"),
+                Some(t) if !t.is_empty() => format!("{:?}", t.keys().collect::<Vec<_>>()),
                 _ => "none".to_string(),
             };
             why.insert(
                 *id,
                 format!(
                     "its learned angular noise is {z:.1}× the best camera's (limit \
-                     {GATE_NOISE_RATIO}): it places only the tags no other camera sees: {tags}"
+                     {GATE_NOISE_RATIO}): not used; tags only it sees, not placed: {tags}"
                 ),
             );
         }
@@ -376,6 +376,22 @@ pub fn build_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         }
     }
     let mut r = build_framed(&filtered, opts)?;
+    for (id, tags) in &own {
+        for (tag, n) in tags {
+            if r.tags.iter().any(|t| t.id == *tag) || r.unplaced.iter().any(|u| u.id == *tag) {
+                continue;
+            }
+            r.unplaced.push(Unplaced {
+                id: *tag,
+                observations: *n,
+                reason: format!(
+                    "seen only by camera {id}, which is not used (its learned angular noise \
+                     is over {GATE_NOISE_RATIO}× the best camera's)"
+                ),
+            });
+        }
+    }
+    r.unplaced.sort_by_key(|u| u.id);
     let mut cams: Vec<CameraStats> = Vec::new();
     for c in &first.cameras {
         let mut s = r

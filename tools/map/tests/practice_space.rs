@@ -1,7 +1,7 @@
 //! phil-map on the synthetic practice space: exact truth, realistic sensor faults.
 
 use phil_map::output::{Comparison, compare};
-use phil_map::practice::{PracticeConfig, PracticeSpace};
+use phil_map::practice::{BadCamera, PracticeConfig, PracticeSpace};
 use phil_map::{Gauge, MapOptions, build_map};
 
 fn summary(space: &PracticeSpace, r: &phil_map::MapResult) -> (f64, f64) {
@@ -177,4 +177,113 @@ fn pinning_a_tag_fixes_the_gauge_as_well_as_the_start_does() {
         (pinned.field_from_tag.translation.vector - space.tags[&id].translation.vector).norm()
             < 1e-9
     );
+}
+
+/// Position (median, p90, m) and orientation (median, p90, deg) errors of `r` on `tags` only.
+fn errors_on(space: &PracticeSpace, r: &phil_map::MapResult, tags: &[u32]) -> [f64; 4] {
+    let placed: Vec<phil_map::TagEstimate> = r
+        .tags
+        .iter()
+        .filter(|t| tags.contains(&t.id))
+        .cloned()
+        .collect();
+    let c = compare(&placed, &space.tags);
+    let s = Comparison::summary(&c.per_tag);
+    ["median_m", "p90_m", "median_deg", "p90_deg"].map(|k| s[k].as_f64().unwrap())
+}
+
+/// Builds the map of `space` with `cameras` (ids); the result.
+fn map_with(space: &PracticeSpace, cameras: &[u32]) -> phil_map::MapResult {
+    let (t_s, pose) = space.start();
+    let mut opts = MapOptions::new(Gauge::Start { t_s, pose });
+    opts.cameras = Some(cameras.to_vec());
+    build_map(&space.problem, &opts).unwrap()
+}
+
+/// (both cameras, camera 1 alone), scored on the tags camera 1 alone places.
+fn both_and_alone(space: &PracticeSpace) -> (phil_map::MapResult, [f64; 4], [f64; 4], usize) {
+    let alone = map_with(space, &[1]);
+    let both = map_with(space, &[1, 2]);
+    let ids: Vec<u32> = alone.tags.iter().map(|t| t.id).collect();
+    (
+        both.clone(),
+        errors_on(space, &both, &ids),
+        errors_on(space, &alone, &ids),
+        ids.len(),
+    )
+}
+
+fn text(e: &[f64; 4]) -> String {
+    format!(
+        "position median {:.1} mm p90 {:.1} mm, orientation median {:.2}° p90 {:.2}°",
+        e[0] * 1000.0,
+        e[1] * 1000.0,
+        e[2],
+        e[3]
+    )
+}
+
+#[test]
+fn a_badly_calibrated_second_camera_does_not_make_the_map_worse_and_a_good_one_helps() {
+    let cfg = PracticeConfig {
+        seed: 4,
+        duration_s: 40.0,
+        ..Default::default()
+    };
+    // Two good cameras: both are used, and the map is no worse than camera 1's alone.
+    let space = PracticeSpace::generate(&cfg);
+    let (both, e2, e1, n) = both_and_alone(&space);
+    println!(
+        "two good cameras: both {} ({} tags); camera 1 alone {} ({n} tags); noise ratios {:?}",
+        text(&e2),
+        both.tags.len(),
+        text(&e1),
+        both.cameras
+            .iter()
+            .map(|c| (c.id, c.noise_ratio))
+            .collect::<Vec<_>>()
+    );
+    assert!(both.cameras.iter().all(|c| c.used), "{:?}", both.cameras);
+    assert!(both.tags.len() >= n);
+    for k in 0..4 {
+        assert!(e2[k] <= e1[k], "two good cameras: {e2:?} vs one {e1:?}");
+    }
+
+    // Camera 2 sees through focal lengths 1.28× its calibration, with twice the pixel noise and
+    // five times the misreads.
+    let space = PracticeSpace::generate(&PracticeConfig {
+        bad_camera: Some(BadCamera {
+            index: 1,
+            focal_factor: 1.28,
+            pixel_sigma_px: 2.0 * cfg.pixel_sigma_px,
+            misread_share: 5.0 * cfg.misread_share,
+        }),
+        ..cfg.clone()
+    });
+    let (both, e2, e1, n) = both_and_alone(&space);
+    let bad = both.cameras.iter().find(|c| c.id == 2).unwrap();
+    println!(
+        "camera 2 badly calibrated: both {} ({} tags); camera 1 alone {} ({n} tags); camera 2 \
+         noise ratio {:?}, used {}: {:?}",
+        text(&e2),
+        both.tags.len(),
+        text(&e1),
+        bad.noise_ratio,
+        bad.used,
+        bad.why
+    );
+    assert!(!bad.used && bad.why.is_some(), "{bad:?}");
+    // The tags only camera 2 saw are reported, not placed from its observations.
+    assert!(both.tags.len() >= n);
+    assert!(
+        both.unplaced.iter().any(|u| u.reason.contains("camera 2")),
+        "{:?}",
+        both.unplaced
+    );
+    for k in 0..4 {
+        assert!(
+            e2[k] <= e1[k],
+            "with the bad camera: {e2:?} vs without {e1:?}"
+        );
+    }
 }

@@ -147,21 +147,37 @@ fn trial0_c920_is_learned_to_be_the_noisier_camera_and_does_not_hurt() {
     // The C920's miscalibration shows in its learned noise, so it weighs far less ...
     assert!(r1 > 4.0 * r2 && b1 > 4.0 * b2, "{cams:?}");
     assert_eq!(both["tags"].as_u64(), Some(48));
-    // ... and the map with it is about as good as the map without it.
+    // ... and so much noisier than the PS3 Eye that the gate leaves it out ...
+    let c920 = cams.iter().find(|c| c["id"].as_u64() == Some(1)).unwrap();
+    println!(
+        "trial 0: C920 noise ratio {:.1}, used {}: {}",
+        c920["noise_ratio"].as_f64().unwrap(),
+        c920["used"],
+        c920["why"]
+    );
+    assert_eq!(c920["used"], Value::Bool(false), "{c920}");
+    // ... so the map with it is no worse than the map without it.
     let (ps3, _, _) = build("turtlebot_3_17_trial0", "t0c2b", &["--camera", "2"]);
     let m = |j: &Value, k: &str| f(j, &["compare", "raw", k]);
     println!(
-        "trial 0: camera 2 only median {:.1} cm p90 {:.1} cm; cameras 1+2 median {:.1} cm p90 \
-         {:.1} cm",
+        "trial 0: camera 2 only position median {:.2} cm p90 {:.2} cm, orientation median \
+         {:.2}° p90 {:.2}°; cameras 1+2 position median {:.2} cm p90 {:.2} cm, orientation \
+         median {:.2}° p90 {:.2}°",
         m(&ps3, "median_m") * 100.0,
         m(&ps3, "p90_m") * 100.0,
+        m(&ps3, "median_deg"),
+        m(&ps3, "p90_deg"),
         m(&both, "median_m") * 100.0,
-        m(&both, "p90_m") * 100.0
+        m(&both, "p90_m") * 100.0,
+        m(&both, "median_deg"),
+        m(&both, "p90_deg")
     );
-    // (Within 5 mm: the frame now comes from the calibration as given, where the C920's
-    // compressed bearings weigh in; measured 1 mm.)
-    assert!(m(&both, "median_m") <= m(&ps3, "median_m") + 0.005);
-    assert!(m(&both, "p90_m") <= m(&ps3, "p90_m") + 0.005);
+    for k in ["median_m", "p90_m"] {
+        assert!(m(&both, k) <= m(&ps3, k) + 0.001, "{k}: {both} vs {ps3}");
+    }
+    for k in ["median_deg", "p90_deg"] {
+        assert!(m(&both, k) <= m(&ps3, k) + 0.01, "{k}: {both} vs {ps3}");
+    }
 }
 
 #[test]
@@ -177,6 +193,10 @@ fn trial2_c920_only() {
         f(&j, &["median_sigma_m"]) * 1000.0
     );
     assert!(j["tags"].as_u64().unwrap() >= 30, "{j}");
+    // The only camera is never gated out, however noisy.
+    let cams = j["cameras"].as_array().unwrap();
+    assert_eq!(cams.len(), 1, "{j}");
+    assert_eq!(cams[0]["used"], Value::Bool(true), "{j}");
     // A poor camera gives a poor map, and the map says so: its σ are centimetres.
     assert!(f(&j, &["median_sigma_m"]) > 0.01);
 }

@@ -272,7 +272,7 @@ fn run(args: &Args) -> Result<serde_json::Value> {
                 .unwrap_or_default()
         );
         if let Some(w) = &c.why {
-            println!("camera {}: NOT USED for shared tags: {w}", c.id);
+            println!("camera {}: NOT USED: {w}", c.id);
         }
     }
     if let Some(c) = &comparison {
