@@ -156,10 +156,11 @@ pub struct CameraStats {
 }
 
 /// A camera whose learned angular noise is more than this many times the best camera's adds
-/// under 1/9 of the information per look, and that learned noise is mostly its calibration
+/// under 1/25 of the information per look, and that learned noise is mostly its calibration
 /// error, a bias more looks do not average away: it is kept out of the tags better cameras
-/// place (see [`build_map`]).
-pub const GATE_NOISE_RATIO: f64 = 3.0;
+/// place (see [`build_map`]). Good cameras differ by less: the practice-space demo's rear
+/// camera, reading the far walls, learns 2.4× its front camera's noise; trial 0's C920 10.3×.
+pub const GATE_NOISE_RATIO: f64 = 5.0;
 
 /// What the solver made.
 #[derive(Clone, Debug)]
