@@ -8,6 +8,8 @@
 //! next to it (see `fit_edge`), and with a lens model the lines are fitted in undistorted
 //! coordinates, where tag edges really are straight.
 
+#[cfg(test)]
+use super::family::{BORDER_CELLS, Pattern, TOTAL_CELLS};
 use super::model::CameraModel;
 
 /// Corners move at most this much (px), or by 10 % of the shorter side, before a refinement is
@@ -320,6 +322,129 @@ mod tests {
             errs.iter().all(|e| *e < 0.08),
             "{c:?} vs {truth:?}: {errs:?}"
         );
+    }
+
+    /// A 36h11 tag (its real cells) of `side_px` black square, axis-aligned at `origin`, on a
+    /// white panel: 8×8 supersampled, then a Gaussian blur of `sigma_px`. Returns the image and
+    /// the true corners (canonical order on screen: BL, BR, TR, TL with y down).
+    fn tag_image(
+        w: usize,
+        side_px: f64,
+        origin: [f64; 2],
+        sigma_px: f64,
+        pattern: &Pattern,
+    ) -> (Vec<u8>, [[f64; 2]; 4]) {
+        let cell = side_px / BORDER_CELLS as f64;
+        let x0 = origin[0] - cell; // left edge of the 10×10 image
+        let y0 = origin[1] - cell;
+        let radiance = |x: f64, y: f64| {
+            let (c, r) = (((x - x0) / cell).floor(), ((y - y0) / cell).floor());
+            if c < 0.0 || r < 0.0 || c >= TOTAL_CELLS as f64 || r >= TOTAL_CELLS as f64 {
+                return 0.85;
+            }
+            if pattern[r as usize][c as usize] {
+                0.85
+            } else {
+                0.06
+            }
+        };
+        let mut sharp = vec![0f64; w * w];
+        for y in 0..w {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..8 {
+                    for sx in 0..8 {
+                        acc += radiance(
+                            x as f64 - 0.5 + (sx as f64 + 0.5) / 8.0,
+                            y as f64 - 0.5 + (sy as f64 + 0.5) / 8.0,
+                        );
+                    }
+                }
+                sharp[y * w + x] = acc / 64.0;
+            }
+        }
+        let rad = (3.0 * sigma_px).ceil() as i64;
+        let k: Vec<f64> = (-rad..=rad)
+            .map(|i| (-(i as f64).powi(2) / (2.0 * sigma_px * sigma_px)).exp())
+            .collect();
+        let ks: f64 = k.iter().sum();
+        let blur = |src: &[f64], dx: i64, dy: i64| -> Vec<f64> {
+            let mut out = vec![0.0; w * w];
+            for y in 0..w as i64 {
+                for x in 0..w as i64 {
+                    let mut acc = 0.0;
+                    for (i, kv) in k.iter().enumerate() {
+                        let o = i as i64 - rad;
+                        let (xx, yy) = (
+                            (x + o * dx).clamp(0, w as i64 - 1),
+                            (y + o * dy).clamp(0, w as i64 - 1),
+                        );
+                        acc += kv * src[(yy * w as i64 + xx) as usize];
+                    }
+                    out[(y * w as i64 + x) as usize] = acc / ks;
+                }
+            }
+            out
+        };
+        let img = blur(&blur(&sharp, 1, 0), 0, 1);
+        let (l, t, r, b) = (
+            origin[0],
+            origin[1],
+            origin[0] + side_px,
+            origin[1] + side_px,
+        );
+        (
+            img.iter().map(|v| (v * 255.0).round() as u8).collect(),
+            [[l, b], [r, b], [r, t], [l, t]],
+        )
+    }
+
+    fn size_error(c: &[[f64; 2]; 4], truth: &[[f64; 2]; 4]) -> f64 {
+        let centre = |p: &[[f64; 2]; 4]| {
+            [
+                p.iter().map(|q| q[0]).sum::<f64>() / 4.0,
+                p.iter().map(|q| q[1]).sum::<f64>() / 4.0,
+            ]
+        };
+        let ct = centre(truth);
+        (0..4)
+            .map(|k| dist(c[k], ct) / dist(truth[k], ct) - 1.0)
+            .sum::<f64>()
+            / 4.0
+    }
+
+    /// The edge estimator's known limit, on exact renders of real tag cells (no simulator):
+    /// a half-way threshold between the profile's own ends sits outside the edge when blur
+    /// keeps a one-cell border from reaching black, so tags of 12–16 px come out 0.35–0.8 %
+    /// too large (a range 0.35–0.8 % short; the reference library's corners, WPILib's, are
+    /// worse). From 30 px the size is right to 0.12 %. This pins both, so a change that makes
+    /// it worse fails, and one that fixes it shows here.
+    #[test]
+    fn small_tags_are_slightly_too_large() {
+        for id in [0u16, 3, 17] {
+            let pattern = crate::camera::family::pattern(id).unwrap();
+            for (side, sigma) in [
+                (12.0, 0.6),
+                (12.0, 1.0),
+                (16.0, 0.8),
+                (30.0, 0.8),
+                (60.0, 1.0),
+            ] {
+                let (img, truth) = tag_image(96, side, [30.3, 31.7], sigma, &pattern);
+                let mut c = truth.map(|p| [p[0] + 0.3, p[1] - 0.2]);
+                assert!(refine_corners(&img, 96, 96, &mut c, None));
+                let e = size_error(&c, &truth);
+                println!(
+                    "id {id} side {side} px σ {sigma}: size error {:+.3} %",
+                    100.0 * e
+                );
+                if side < 20.0 {
+                    assert!(e > 0.0 && e < 0.01, "{e}");
+                } else {
+                    assert!(e.abs() < 0.0015, "{e}");
+                }
+            }
+        }
     }
 
     #[test]
