@@ -1,7 +1,8 @@
 //! The tuning harness behind the detector's hard-frame defaults: renders `N` (150) frames of
 //! `ViewRanges::hard` with seed `SEED` (1901, the tuning seed; the test and the benchmark report
 //! other seeds) and prints phil's recall by category with the detector settings taken from
-//! environment variables (SHARP, WB, SIGMA, MSE, MARGIN, REFINE_EDGES, SP, HAM, CLUSTER, CRIT);
+//! environment variables (SHARP, WB, SIGMA, MSE, MARGIN, REFINE_EDGES, SP, HAM, CLUSTER, CRIT,
+//! CELL);
 //! `PEER=1` adds WPILib (`PARGS` = extra peer arguments), `DUMP=1` lists the missed tags.
 //!
 //! ```sh
@@ -39,6 +40,7 @@ fn main() {
         max_hamming: env("HAM", d.max_hamming),
         min_cluster_pixels: env("CLUSTER", d.min_cluster_pixels),
         critical_angle_rad: env("CRIT", d.critical_angle_rad),
+        cell_model_below_px: env("CELL", d.cell_model_below_px),
         ..d
     };
     println!("{cfg:?}");

@@ -1,7 +1,8 @@
 //! The detectors' signed size bias on rendered tags: how much bigger (outward) the detected
 //! quad is than the true one, as a share of the tag's size, by the tag's size in pixels —
-//! phil's detector and WPILib's (robotpy-apriltag tuned like phil) on the same frames. A size
-//! bias is a range bias, and in a map built from corners, a scale error.
+//! phil's detector (by default, and `phil+cm` with the small-tag cell model,
+//! `cell_model_below_px = 24`) and WPILib's (robotpy-apriltag tuned like phil) on the same
+//! frames. A size bias is a range bias, and in a map built from corners, a scale error.
 //!
 //! ```sh
 //! N=150 SEED=77 cargo run --release -p phil-coproc --example size_bias
@@ -85,21 +86,21 @@ fn main() {
     let frames = render_set(n, seed, &ViewRanges::default());
     let cfg = DetectorConfig::default();
     let field = field();
-    let mut det = Detector::new(&cfg).unwrap();
-    det.set_lens(Some(lens()));
-    let ours: Vec<_> = frames
-        .iter()
-        .map(|(_, r)| {
-            accept(
-                &cfg,
-                &field,
-                &det.detect(r.width, r.height, &r.luma).unwrap(),
-            )
-        })
-        .collect();
     let rendered: Vec<Rendered> = frames.iter().map(|(_, r)| r.clone()).collect();
     println!("size bias (detected quad vs true, outward +), {n} frames, seed {seed}:");
-    print("phil", &size_bias(&rendered, &ours));
+    for (name, cell_px) in [("phil", 0.0), ("phil+cm", 24.0)] {
+        let c = DetectorConfig {
+            cell_model_below_px: cell_px,
+            ..cfg.clone()
+        };
+        let mut det = Detector::new(&c).unwrap();
+        det.set_lens(Some(lens()));
+        let ours: Vec<_> = frames
+            .iter()
+            .map(|(_, r)| accept(&c, &field, &det.detect(r.width, r.height, &r.luma).unwrap()))
+            .collect();
+        print(name, &size_bias(&rendered, &ours));
+    }
     if let Some(py) = peer_python() {
         let dir = scratch("size-bias");
         write_frames(&dir, &frames);

@@ -8,9 +8,10 @@
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
+use super::family::Pattern;
 use super::frame::check_size;
 use super::model::CameraModel;
-use super::refine::refine_corners;
+use super::refine::refine_tag_corners;
 
 /// The C library's corner convention minus OpenCV's, px.
 pub const C_LIBRARY_CORNER_OFFSET_PX: f64 = 0.5;
@@ -34,6 +35,15 @@ pub struct DetectorConfig {
     /// re-located at the half-way intensity, straight lines fitted (in undistorted coordinates
     /// when the pipeline knows the lens), corners intersected.
     pub subpixel_refine: bool,
+    /// Tags whose shortest side is under this (px) then get each edge from a model of their
+    /// decoded cells blurred by a fitted Gaussian (0 = never, the default). The threshold
+    /// refinement reads small tags 0.3–0.8 % large, their ranges short; at 24 the model takes
+    /// that to ~0.1 % (`cargo run --release -p phil-coproc --example size_bias`: +0.53 % →
+    /// +0.085 % under 20 px; WPILib +1.34 %) and the hard-frame corner error from 0.187 to
+    /// 0.106 px mean, for ~40 % more detection time. Not yet the default: the pose covariance's
+    /// corner-noise floor (`min_corner_sigma_px`, 0.2) was set for the threshold's corners and
+    /// would need lowering with it.
+    pub cell_model_below_px: f64,
     /// Sharpening of the decoded bit image; helps small tags (1.0 finds ~5 % more of the
     /// 12–20 px tags of the hard-frame set than the library's 0.25).
     pub decode_sharpening: f64,
@@ -67,6 +77,7 @@ impl Default for DetectorConfig {
             blur_sigma_px: 0.0,
             refine_edges: false,
             subpixel_refine: true,
+            cell_model_below_px: 0.0,
             decode_sharpening: 1.0,
             min_cluster_pixels: 5,
             critical_angle_rad: 10f32.to_radians(),
@@ -87,6 +98,11 @@ impl DetectorConfig {
         }
         if !(self.blur_sigma_px.is_finite() && (0.0..=10.0).contains(&self.blur_sigma_px)) {
             bail!("blur_sigma_px must be 0..=10");
+        }
+        if !(self.cell_model_below_px.is_finite()
+            && (0.0..=200.0).contains(&self.cell_model_below_px))
+        {
+            bail!("cell_model_below_px must be 0..=200");
         }
         if !(self.sharpened_pass.is_finite() && (0.0..=8.0).contains(&self.sharpened_pass)) {
             bail!("sharpened_pass must be 0..=8");
@@ -133,6 +149,8 @@ pub struct Detector {
     config: DetectorConfig,
     /// Lens for the corner refinement (edges are straight only once undistorted).
     lens: Option<CameraModel>,
+    /// The cells of every tag decoded so far (the small-tag edge model draws them).
+    patterns: std::collections::HashMap<u16, Pattern>,
 }
 
 // SAFETY: the detector and family are owned exclusively by this value and only touched through
@@ -171,6 +189,7 @@ impl Detector {
                 family,
                 config: config.clone(),
                 lens: None,
+                patterns: std::collections::HashMap::new(),
             })
         }
     }
@@ -183,6 +202,16 @@ impl Detector {
     /// really are straight; `None` fits them in raw pixels.
     pub fn set_lens(&mut self, lens: Option<CameraModel>) {
         self.lens = lens.filter(|m| !m.distortion.is_zero());
+    }
+
+    /// Tag `id`'s cells, from the family table once per ID.
+    fn pattern(&mut self, id: u16) -> Option<Pattern> {
+        if let Some(p) = self.patterns.get(&id) {
+            return Some(*p);
+        }
+        let p = super::family::pattern(id).ok()?;
+        self.patterns.insert(id, p);
+        Some(p)
     }
 
     /// Every 36h11 decode in a packed 8-bit grayscale image (up to `max_hamming` bit errors), in
@@ -228,7 +257,16 @@ impl Detector {
         }
         if self.config.subpixel_refine {
             for d in &mut out {
-                refine_corners(luma, width, height, &mut d.corners_px, self.lens.as_ref());
+                let pattern = self.pattern(d.id);
+                refine_tag_corners(
+                    luma,
+                    width,
+                    height,
+                    &mut d.corners_px,
+                    self.lens.as_ref(),
+                    pattern.as_ref(),
+                    self.config.cell_model_below_px,
+                );
             }
         }
         Ok(out)
@@ -502,6 +540,14 @@ mod tests {
             ..Default::default()
         };
         assert!(Detector::new(&bad).is_err());
+        for cell_model_below_px in [-1.0, f64::NAN, 1e6] {
+            let bad = DetectorConfig {
+                cell_model_below_px,
+                ..Default::default()
+            };
+            let e = Detector::new(&bad).err().unwrap().to_string();
+            assert!(e.contains("cell_model_below_px"), "{e}");
+        }
     }
 
     #[test]

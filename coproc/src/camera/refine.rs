@@ -8,7 +8,6 @@
 //! next to it (see `fit_edge`), and with a lens model the lines are fitted in undistorted
 //! coordinates, where tag edges really are straight.
 
-#[cfg(test)]
 use super::family::{BORDER_CELLS, Pattern, TOTAL_CELLS};
 use super::model::CameraModel;
 
@@ -17,6 +16,90 @@ use super::model::CameraModel;
 const MAX_SHIFT_PX: f64 = 1.5;
 /// Least black-to-white step (DN) for an edge sample to count.
 const MIN_CONTRAST_DN: f64 = 12.0;
+
+/// [`refine_corners`], then for a tag whose shortest side is under `model_below_px` and whose
+/// cells are known, each edge again from the blurred-cell model ([`small_tag_edge`]): on small
+/// tags the one-cell black border never reaches black and a half-way threshold reads the tag
+/// 0.3–0.8 % large. Returns whether the corners changed.
+pub fn refine_tag_corners(
+    luma: &[u8],
+    width: u32,
+    height: u32,
+    corners: &mut [[f64; 2]; 4],
+    lens: Option<&CameraModel>,
+    pattern: Option<&Pattern>,
+    model_below_px: f64,
+) -> bool {
+    if !refine_corners(luma, width, height, corners, lens) {
+        return false;
+    }
+    let side = (0..4)
+        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
+        .fold(f64::INFINITY, f64::min);
+    if let Some(pattern) = pattern
+        && side < model_below_px
+    {
+        let img = Image {
+            data: luma,
+            w: width as usize,
+            h: height as usize,
+        };
+        // The cells' places along each edge come from the corners, so a second round, from
+        // the first's corners, refits with them in place.
+        for _ in 0..2 {
+            let mut lines = [Line::default(); 4];
+            for (e, line) in lines.iter_mut().enumerate() {
+                match small_tag_edge(&img, corners, e, lens, pattern) {
+                    Some(l) => *line = l,
+                    None => return true,
+                }
+            }
+            let before = *corners;
+            if !corners_from_lines(&lines, corners, lens) {
+                break;
+            }
+            // Settled: the cells were already where the first round put them.
+            if (0..4).all(|k| dist(before[k], corners[k]) < 0.03) {
+                break;
+            }
+        }
+    }
+    true
+}
+
+/// Intersects the four lines into corners (in place) if each moves less than a tenth of the
+/// shortest side; `false` leaves them.
+fn corners_from_lines(
+    lines: &[Line; 4],
+    corners: &mut [[f64; 2]; 4],
+    lens: Option<&CameraModel>,
+) -> bool {
+    let side = (0..4)
+        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
+        .fold(f64::INFINITY, f64::min);
+    let mut out = *corners;
+    for k in 0..4 {
+        let Some(p) = intersect(&lines[(k + 3) % 4], &lines[k]) else {
+            return false;
+        };
+        let p = match lens {
+            Some(m) => {
+                let n = [(p[0] - m.cx_px) / m.fx_px, (p[1] - m.cy_px) / m.fy_px];
+                match m.project(&nalgebra::Vector3::new(n[0], n[1], 1.0)) {
+                    Some(px) => px,
+                    None => return false,
+                }
+            }
+            None => p,
+        };
+        if !(p[0].is_finite() && p[1].is_finite()) || dist(p, corners[k]) > 0.1 * side {
+            return false;
+        }
+        out[k] = p;
+    }
+    *corners = out;
+    true
+}
 
 /// Refines four corners (canonical order, OpenCV pixel convention) in place; returns whether they
 /// were changed. `lens`, when given, straightens the edges before fitting.
@@ -178,6 +261,247 @@ fn fit_edge(
         return None;
     }
     tls_rejecting_outliers(&pts)
+}
+
+/// Standard normal CDF, through Abramowitz & Stegun 7.1.26's erf (error < 1.5e-7, a few times
+/// faster than a full-precision erf; the model evaluates it ~10⁴ times per edge).
+fn phi_cdf(z: f64) -> f64 {
+    let x = (z * std::f64::consts::FRAC_1_SQRT_2).abs();
+    let t = 1.0 / (1.0 + 0.327_591_1 * x);
+    let poly = t
+        * (0.254_829_592
+            + t * (-0.284_496_736
+                + t * (1.421_413_741 + t * (-1.453_152_027 + t * 1.061_405_429))));
+    let erf = 1.0 - poly * (-x * x).exp();
+    0.5 * (1.0 + erf.copysign(z))
+}
+
+fn phi_pdf(z: f64) -> f64 {
+    (-0.5 * z * z).exp() * 0.398_942_280_401_432_7
+}
+
+/// Depths (cells in from the edge: 0 = the border) the model of a small tag's edge draws.
+const MODEL_DEPTHS: usize = 5;
+
+/// Whether grid cell `g` along edge `e` (grid index 0..=9 from the quiet-zone cell before corner
+/// e; 1 is the corner's border cell), `depth` cells in from the border, is white. Outside the
+/// tag image: white (the quiet zone's panel).
+fn cell_white(pattern: &Pattern, e: usize, g: usize, depth: usize) -> bool {
+    let last = TOTAL_CELLS - 2; // 8, the far border
+    if g == 0 || g > last || depth > last - 1 {
+        return true;
+    }
+    let (r, c) = match e {
+        0 => (last - depth, g),                   // bottom edge, BL → BR
+        1 => (TOTAL_CELLS - 1 - g, last - depth), // right edge, BR → TR
+        2 => (1 + depth, TOTAL_CELLS - 1 - g),    // top edge, TR → TL
+        _ => (g, 1 + depth),                      // left edge, TL → BL
+    };
+    pattern[r][c]
+}
+
+/// Edge `e` of a small tag from a model of the image around it: the decoded cells (every cell's
+/// colour is known, the quiet zone outside is white), blurred by an isotropic Gaussian of σ,
+/// between the tag's black and white. Profiles across the edge at 12 points along it are fitted
+/// (Gauss–Newton with Levenberg damping) for the edge line's offset and slope, σ, black and
+/// white; the cells' places along the edge come from the current corners. No part of a cell
+/// has to reach full black, which is what biases a threshold on tags of 1–3 px cells. `None`
+/// (keep the threshold's edge) when the model does not fit: motion blur, occlusion, glare.
+fn small_tag_edge(
+    img: &Image,
+    corners: &[[f64; 2]; 4],
+    e: usize,
+    lens: Option<&CameraModel>,
+    pattern: &Pattern,
+) -> Option<Line> {
+    let (a, b) = (corners[e], corners[(e + 1) % 4]);
+    let len = dist(a, b);
+    let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+    let centre = [
+        corners.iter().map(|c| c[0]).sum::<f64>() / 4.0,
+        corners.iter().map(|c| c[1]).sum::<f64>() / 4.0,
+    ];
+    let mut n = [-u[1], u[0]];
+    let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+    if n[0] * (mid[0] - centre[0]) + n[1] * (mid[1] - centre[1]) < 0.0 {
+        n = [-n[0], -n[1]];
+    }
+    let (c, d) = (corners[(e + 2) % 4], corners[(e + 3) % 4]);
+    let opposite = [(c[0] + d[0]) / 2.0, (c[1] + d[1]) / 2.0];
+    let across = ((mid[0] - opposite[0]) * n[0] + (mid[1] - opposite[1]) * n[1]).abs();
+    // Cell sizes across (depth) and along the edge.
+    let (w, wa) = (across / BORDER_CELLS as f64, len / BORDER_CELLS as f64);
+    if !(len >= 4.0 && w > 0.5) {
+        return None;
+    }
+    let (inner, outer, step) = (3.0 * w, 1.5 * w, 0.5);
+    let nsteps = ((inner + outer) / step).floor() as usize;
+    struct Profile {
+        /// Position along the edge from corner e, px.
+        along: f64,
+        values: Vec<f64>,
+    }
+    let mut profiles = Vec::new();
+    for k in 1..=6 {
+        for frac in [0.33, 0.67] {
+            let along = (k as f64 + frac) * wa;
+            let q = [a[0] + along * u[0], a[1] + along * u[1]];
+            let values = (0..=nsteps)
+                .map(|j| {
+                    let s = -inner + j as f64 * step;
+                    img.sample(q[0] + s * n[0], q[1] + s * n[1])
+                })
+                .collect::<Option<Vec<f64>>>()?;
+            profiles.push(Profile { along, values });
+        }
+    }
+    // Each profile's darkness per depth: Σ over the cells along the edge of black × the blur's
+    // weight on that cell at the profile's place.
+    let darkness = |pr: &Profile, sigma: f64| -> [f64; MODEL_DEPTHS] {
+        let mut weight = [0.0; TOTAL_CELLS];
+        for (g, wgt) in weight.iter_mut().enumerate() {
+            let lo = (g as f64 - 1.0) * wa;
+            *wgt = phi_cdf((lo + wa - pr.along) / sigma) - phi_cdf((lo - pr.along) / sigma);
+        }
+        std::array::from_fn(|depth| {
+            (0..TOTAL_CELLS)
+                .filter(|&g| !cell_white(pattern, e, g, depth))
+                .map(|g| weight[g])
+                .sum()
+        })
+    };
+    // p = [offset (px, outward of the current edge), slope, σ (px), black, white]
+    let levels = {
+        let mut all: Vec<f64> = profiles
+            .iter()
+            .flat_map(|p| p.values.iter().copied())
+            .collect();
+        all.sort_by(f64::total_cmp);
+        [all[all.len() / 50], all[all.len() - 1 - all.len() / 50]]
+    };
+    if levels[1] - levels[0] < MIN_CONTRAST_DN {
+        return None;
+    }
+    // Residuals and (optionally) their Jacobian rows for offset, slope, black, white; σ's
+    // column by a difference.
+    let eval = |p: &[f64; 5], rows: Option<&mut Vec<[f64; 4]>>| -> Vec<f64> {
+        let sigma = p[2];
+        let contrast = p[4] - p[3];
+        let mut res = Vec::with_capacity(profiles.len() * (nsteps + 1));
+        let mut rows = rows;
+        for pr in &profiles {
+            let dk = darkness(pr, sigma);
+            let shift = p[0] + p[1] * (pr.along - 0.5 * len);
+            for (j, v) in pr.values.iter().enumerate() {
+                let dd = -inner + j as f64 * step - shift;
+                let (mut sum, mut d_dd) = (0.0, 0.0);
+                let want_rows = rows.is_some();
+                // Boundaries at each depth: the edge itself, then a cell further in each.
+                let upper = (-dd) / sigma;
+                let (mut cu, mut pu) =
+                    (phi_cdf(upper), if want_rows { phi_pdf(upper) } else { 0.0 });
+                for (depth, &dark) in dk.iter().enumerate() {
+                    let lower = (-((depth + 1) as f64) * w - dd) / sigma;
+                    let cl = phi_cdf(lower);
+                    sum += dark * (cu - cl);
+                    if want_rows {
+                        let pl = phi_pdf(lower);
+                        d_dd += dark * (-pu + pl) / sigma;
+                        pu = pl;
+                    }
+                    cu = cl;
+                }
+                res.push(p[4] - contrast * sum - v);
+                if let Some(r) = rows.as_deref_mut() {
+                    // ∂/∂offset = contrast·d_dd (dd = s − offset − slope·x).
+                    let along = pr.along - 0.5 * len;
+                    r.push([contrast * d_dd, contrast * d_dd * along, sum, 1.0 - sum]);
+                }
+            }
+        }
+        res
+    };
+    let mut p = [0.0, 0.0, 0.8, levels[0], levels[1]];
+    let cost = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
+    let mut r0 = eval(&p, None);
+    let mut current = cost(&r0);
+    let mut lambda = 1e-3;
+    for _ in 0..10 {
+        let mut rows = Vec::with_capacity(r0.len());
+        let r = eval(&p, Some(&mut rows));
+        let h = 1e-3;
+        let mut ps = p;
+        ps[2] += h;
+        let rs = eval(&ps, None);
+        let mut jtj = nalgebra::Matrix5::<f64>::zeros();
+        let mut jtr = nalgebra::Vector5::<f64>::zeros();
+        for (i, row) in rows.iter().enumerate() {
+            let g = nalgebra::Vector5::new(row[0], row[1], (rs[i] - r[i]) / h, row[2], row[3]);
+            jtj += g * g.transpose();
+            jtr += g * r[i];
+        }
+        let mut accepted = false;
+        for _ in 0..6 {
+            let mut damped = jtj;
+            for i in 0..5 {
+                damped[(i, i)] += lambda * jtj[(i, i)].max(1e-9);
+            }
+            let Some(delta) = damped.lu().solve(&(-jtr)) else {
+                break;
+            };
+            let mut t = p;
+            for i in 0..5 {
+                t[i] += delta[i];
+            }
+            t[2] = t[2].clamp(0.25, 3.0);
+            let rt = eval(&t, None);
+            let c = cost(&rt);
+            if c.is_finite() && c < current {
+                let settled = (t[0] - p[0]).abs() + (t[1] - p[1]).abs() * len < 2e-3;
+                (p, r0, current) = (t, rt, c);
+                lambda = (lambda * 0.3).max(1e-7);
+                accepted = !settled;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !accepted {
+            break;
+        }
+    }
+    // A model that fits: residual within 12 % of the contrast (sensor noise and perspective
+    // across the cells leave 2–6 %; motion blur, occlusion or glare far more), the edge within
+    // half a cell.
+    let rms = (current / r0.len() as f64).sqrt();
+    let contrast = p[4] - p[3];
+    if !(contrast >= MIN_CONTRAST_DN
+        && rms < 0.12 * contrast
+        && p[0].abs() < 0.5 * w
+        && (p[1] * len).abs() < w)
+    {
+        return None;
+    }
+    let pts: Vec<([f64; 2], f64)> = (0..=8)
+        .filter_map(|i| {
+            let along = len * (0.1 + 0.8 * i as f64 / 8.0);
+            let off = p[0] + p[1] * (along - 0.5 * len);
+            let q = [
+                a[0] + along * u[0] + off * n[0],
+                a[1] + along * u[1] + off * n[1],
+            ];
+            match lens {
+                Some(mdl) => {
+                    let x = mdl.undistort(q)?;
+                    Some((
+                        [x[0] * mdl.fx_px + mdl.cx_px, x[1] * mdl.fy_px + mdl.cy_px],
+                        1.0,
+                    ))
+                }
+                None => Some((q, 1.0)),
+            }
+        })
+        .collect();
+    (pts.len() >= 5).then(|| tls(&pts)).flatten()
 }
 
 /// Where the profile (dark inside first, sampled every `step` px over ±`half`) crosses half-way
@@ -413,14 +737,12 @@ mod tests {
             / 4.0
     }
 
-    /// The edge estimator's known limit, on exact renders of real tag cells (no simulator):
-    /// a half-way threshold between the profile's own ends sits outside the edge when blur
-    /// keeps a one-cell border from reaching black, so tags of 12–16 px come out 0.35–0.8 %
-    /// too large (a range 0.35–0.8 % short; the reference library's corners, WPILib's, are
-    /// worse). From 30 px the size is right to 0.12 %. This pins both, so a change that makes
-    /// it worse fails, and one that fixes it shows here.
+    /// On exact renders of real tag cells (no simulator): the threshold estimator alone reads
+    /// tags of 12–16 px 0.35–0.8 % large (blur keeps the one-cell black border from reaching
+    /// black, so a half-way threshold sits outside the edge), right from 30 px; the blurred-cell
+    /// model takes small tags to within 0.15 % and their corners to within 0.15 px.
     #[test]
-    fn small_tags_are_slightly_too_large() {
+    fn small_tags_keep_their_size_with_the_cell_model() {
         for id in [0u16, 3, 17] {
             let pattern = crate::camera::family::pattern(id).unwrap();
             for (side, sigma) in [
@@ -431,17 +753,34 @@ mod tests {
                 (60.0, 1.0),
             ] {
                 let (img, truth) = tag_image(96, side, [30.3, 31.7], sigma, &pattern);
-                let mut c = truth.map(|p| [p[0] + 0.3, p[1] - 0.2]);
+                let start = truth.map(|p| [p[0] + 0.3, p[1] - 0.2]);
+                let (mut c, mut m) = (start, start);
                 assert!(refine_corners(&img, 96, 96, &mut c, None));
-                let e = size_error(&c, &truth);
+                assert!(refine_tag_corners(
+                    &img,
+                    96,
+                    96,
+                    &mut m,
+                    None,
+                    Some(&pattern),
+                    24.0
+                ));
+                let (e, em) = (size_error(&c, &truth), size_error(&m, &truth));
+                let worst =
+                    |q: &[[f64; 2]; 4]| (0..4).map(|k| dist(q[k], truth[k])).fold(0.0, f64::max);
                 println!(
-                    "id {id} side {side} px σ {sigma}: size error {:+.3} %",
-                    100.0 * e
+                    "id {id} side {side} px σ {sigma}: threshold {:+.3} % (corners ≤ {:.3} px), cell model {:+.3} % (≤ {:.3} px)",
+                    100.0 * e,
+                    worst(&c),
+                    100.0 * em,
+                    worst(&m)
                 );
                 if side < 20.0 {
-                    assert!(e > 0.0 && e < 0.01, "{e}");
+                    assert!(e > 0.003 && e < 0.01, "{e}");
+                    assert!(em.abs() < 0.0015 && worst(&m) < 0.15, "{em} {m:?}");
                 } else {
                     assert!(e.abs() < 0.0015, "{e}");
+                    assert!(em.abs() < 0.0015, "{em}");
                 }
             }
         }
