@@ -33,9 +33,7 @@ pub fn refine_tag_corners(
     if !refine_corners(luma, width, height, corners, lens) {
         return false;
     }
-    let side = (0..4)
-        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
-        .fold(f64::INFINITY, f64::min);
+    let side = shortest_side(corners);
     if let Some(pattern) = pattern
         && side < model_below_px
     {
@@ -55,7 +53,7 @@ pub fn refine_tag_corners(
                 }
             }
             let before = *corners;
-            if !corners_from_lines(&lines, corners, lens) {
+            if !corners_from_lines(&lines, corners, lens, 0.1 * side) {
                 break;
             }
             // Settled: the cells were already where the first round put them.
@@ -67,18 +65,17 @@ pub fn refine_tag_corners(
     true
 }
 
-/// Intersects the four lines into corners (in place) if each moves less than a tenth of the
-/// shortest side; `false` leaves them.
+/// Intersects the four lines (in the fitting coordinates: undistorted with a lens) into corners,
+/// in place, if none moves more than `limit_px`; `false` leaves them.
 fn corners_from_lines(
     lines: &[Line; 4],
     corners: &mut [[f64; 2]; 4],
     lens: Option<&CameraModel>,
+    limit_px: f64,
 ) -> bool {
-    let side = (0..4)
-        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
-        .fold(f64::INFINITY, f64::min);
     let mut out = *corners;
     for k in 0..4 {
+        // Corner k joins edge k−1 (from corner k−1 to k) and edge k (from k to k+1).
         let Some(p) = intersect(&lines[(k + 3) % 4], &lines[k]) else {
             return false;
         };
@@ -92,13 +89,19 @@ fn corners_from_lines(
             }
             None => p,
         };
-        if !(p[0].is_finite() && p[1].is_finite()) || dist(p, corners[k]) > 0.1 * side {
+        if !(p[0].is_finite() && p[1].is_finite()) || dist(p, corners[k]) > limit_px {
             return false;
         }
         out[k] = p;
     }
     *corners = out;
     true
+}
+
+fn shortest_side(corners: &[[f64; 2]; 4]) -> f64 {
+    (0..4)
+        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Refines four corners (canonical order, OpenCV pixel convention) in place; returns whether they
@@ -115,10 +118,7 @@ pub fn refine_corners(
         w: width as usize,
         h: height as usize,
     };
-    let centre = [
-        corners.iter().map(|c| c[0]).sum::<f64>() / 4.0,
-        corners.iter().map(|c| c[1]).sum::<f64>() / 4.0,
-    ];
+    let centre = centre_of(corners);
     let mut lines = [Line::default(); 4];
     for (e, line) in lines.iter_mut().enumerate() {
         let Some(l) = fit_edge(&img, corners, e, centre, lens) else {
@@ -126,33 +126,13 @@ pub fn refine_corners(
         };
         *line = l;
     }
-    let mut out = *corners;
-    let side = (0..4)
-        .map(|i| dist(corners[i], corners[(i + 1) % 4]))
-        .fold(f64::INFINITY, f64::min);
-    let limit = MAX_SHIFT_PX.max(0.1 * side).min(0.25 * side);
-    for k in 0..4 {
-        // Corner k joins edge k−1 (from corner k−1 to k) and edge k (from k to k+1).
-        let Some(p) = intersect(&lines[(k + 3) % 4], &lines[k]) else {
-            return false;
-        };
-        let p = match lens {
-            Some(m) => {
-                let n = [(p[0] - m.cx_px) / m.fx_px, (p[1] - m.cy_px) / m.fy_px];
-                match m.project(&nalgebra::Vector3::new(n[0], n[1], 1.0)) {
-                    Some(px) => px,
-                    None => return false,
-                }
-            }
-            None => p,
-        };
-        if !(p[0].is_finite() && p[1].is_finite()) || dist(p, corners[k]) > limit {
-            return false;
-        }
-        out[k] = p;
-    }
-    *corners = out;
-    true
+    let side = shortest_side(corners);
+    corners_from_lines(
+        &lines,
+        corners,
+        lens,
+        MAX_SHIFT_PX.max(0.1 * side).min(0.25 * side),
+    )
 }
 
 struct Image<'a> {
@@ -191,6 +171,50 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
 
+/// Where edge `e` (corner e to e+1) is: its start, length, direction, outward normal (away
+/// from the tag's centre) and the tag's extent across it (to the opposite edge's middle, so
+/// foreshortening counts). `None` for an edge under 4 px.
+struct EdgeFrame {
+    a: [f64; 2],
+    len: f64,
+    u: [f64; 2],
+    n: [f64; 2],
+    across: f64,
+}
+
+impl EdgeFrame {
+    fn of(corners: &[[f64; 2]; 4], e: usize, centre: [f64; 2]) -> Option<Self> {
+        let (a, b) = (corners[e], corners[(e + 1) % 4]);
+        let len = dist(a, b);
+        if len < 4.0 {
+            return None;
+        }
+        let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+        let mut n = [-u[1], u[0]];
+        let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+        if n[0] * (mid[0] - centre[0]) + n[1] * (mid[1] - centre[1]) < 0.0 {
+            n = [-n[0], -n[1]];
+        }
+        let (c, d) = (corners[(e + 2) % 4], corners[(e + 3) % 4]);
+        let opposite = [(c[0] + d[0]) / 2.0, (c[1] + d[1]) / 2.0];
+        let across = ((mid[0] - opposite[0]) * n[0] + (mid[1] - opposite[1]) * n[1]).abs();
+        Some(Self {
+            a,
+            len,
+            u,
+            n,
+            across,
+        })
+    }
+}
+
+fn centre_of(corners: &[[f64; 2]; 4]) -> [f64; 2] {
+    [
+        corners.iter().map(|c| c[0]).sum::<f64>() / 4.0,
+        corners.iter().map(|c| c[1]).sum::<f64>() / 4.0,
+    ]
+}
+
 /// Edge points along edge `e` (corner e to e+1), then a weighted total-least-squares line
 /// through them (one round of outlier rejection).
 fn fit_edge(
@@ -200,24 +224,16 @@ fn fit_edge(
     centre: [f64; 2],
     lens: Option<&CameraModel>,
 ) -> Option<Line> {
-    let (a, b) = (corners[e], corners[(e + 1) % 4]);
-    let len = dist(a, b);
-    if len < 4.0 {
-        return None;
-    }
-    let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
-    // Outward normal: away from the tag's centre.
-    let mut n = [-u[1], u[0]];
-    let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-    if n[0] * (mid[0] - centre[0]) + n[1] * (mid[1] - centre[1]) < 0.0 {
-        n = [-n[0], -n[1]];
-    }
+    let EdgeFrame {
+        a,
+        len,
+        u,
+        n,
+        across,
+    } = EdgeFrame::of(corners, e, centre)?;
     // Half a cell of the 8-cell black square, measured across this edge (to the opposite edge,
     // so foreshortening counts): the profile stays within the black border on the inside and the
     // white quiet zone on the outside.
-    let (c, d) = (corners[(e + 2) % 4], corners[(e + 3) % 4]);
-    let opposite = [(c[0] + d[0]) / 2.0, (c[1] + d[1]) / 2.0];
-    let across = ((mid[0] - opposite[0]) * n[0] + (mid[1] - opposite[1]) * n[1]).abs();
     let half = (0.5 * across / 8.0).clamp(0.75, 3.0);
     let step = 0.25;
     let nsteps = (2.0 * half / step).round() as usize;
@@ -314,24 +330,16 @@ fn small_tag_edge(
     lens: Option<&CameraModel>,
     pattern: &Pattern,
 ) -> Option<Line> {
-    let (a, b) = (corners[e], corners[(e + 1) % 4]);
-    let len = dist(a, b);
-    let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
-    let centre = [
-        corners.iter().map(|c| c[0]).sum::<f64>() / 4.0,
-        corners.iter().map(|c| c[1]).sum::<f64>() / 4.0,
-    ];
-    let mut n = [-u[1], u[0]];
-    let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
-    if n[0] * (mid[0] - centre[0]) + n[1] * (mid[1] - centre[1]) < 0.0 {
-        n = [-n[0], -n[1]];
-    }
-    let (c, d) = (corners[(e + 2) % 4], corners[(e + 3) % 4]);
-    let opposite = [(c[0] + d[0]) / 2.0, (c[1] + d[1]) / 2.0];
-    let across = ((mid[0] - opposite[0]) * n[0] + (mid[1] - opposite[1]) * n[1]).abs();
+    let EdgeFrame {
+        a,
+        len,
+        u,
+        n,
+        across,
+    } = EdgeFrame::of(corners, e, centre_of(corners))?;
     // Cell sizes across (depth) and along the edge.
     let (w, wa) = (across / BORDER_CELLS as f64, len / BORDER_CELLS as f64);
-    if !(len >= 4.0 && w > 0.5) {
+    if w <= 0.5 {
         return None;
     }
     let (inner, outer, step) = (3.0 * w, 1.5 * w, 0.5);
