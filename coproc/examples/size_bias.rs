@@ -95,11 +95,14 @@ fn main() {
         };
         let mut det = Detector::new(&c).unwrap();
         det.set_lens(Some(lens()));
+        let started = std::time::Instant::now();
         let ours: Vec<_> = frames
             .iter()
             .map(|(_, r)| accept(&c, &field, &det.detect(r.width, r.height, &r.luma).unwrap()))
             .collect();
+        let ms = started.elapsed().as_secs_f64() * 1e3 / n as f64;
         print(name, &size_bias(&rendered, &ours));
+        println!("  {name}: {ms:.2} ms per frame");
     }
     if let Some(py) = peer_python() {
         let dir = scratch("size-bias");

@@ -93,6 +93,57 @@ fn shifted_offset<T: RealField>(offset: &Pose2, velocity: &[f64; 3], dt: T) -> (
     )
 }
 
+/// The other frame an observation between two frames is also placed from, and how much.
+///
+/// The dead reckoning from one frame to a capture a few tens of ms away has errors of its own
+/// (direction-dependent wheel scale, slip), the same sign capture after capture. Placed from
+/// its nearest frame alone, every capture inherits them; placed as the time-weighted blend of
+/// the poses the two frames around it predict, the error the odometry makes between the two
+/// frames (which the frames themselves, fixed by the cameras, expose) is shared out linearly.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Blend {
+    /// Dead-reckoned motion from the other frame to the capture time.
+    pub offset: Pose2,
+    /// The other frame's weight in the blend, in (0, 1): the capture's time between the two
+    /// frames, from the nearest.
+    pub weight: f64,
+}
+
+/// The robot's pose at a capture (field x, y, yaw), from its frame's node, or blended with the
+/// other frame around it, both moved by the camera's clock offset `dt`.
+fn robot_at_capture<T: RealField>(
+    node: &DVector<T>,
+    offset: &Pose2,
+    velocity: &[f64; 3],
+    dt: T,
+    other: Option<(&DVector<T>, &Blend)>,
+) -> (T, T, T) {
+    let from = |node: &DVector<T>, offset: &Pose2| {
+        let yaw = node[2].clone();
+        let (s, co) = (yaw.clone().sin(), yaw.clone().cos());
+        let (ox, oy, oyaw) = shifted_offset(offset, velocity, dt.clone());
+        (
+            node[0].clone() + co.clone() * ox.clone() - s.clone() * oy.clone(),
+            node[1].clone() + s * ox + co * oy,
+            yaw + oyaw,
+        )
+    };
+    let a = from(node, offset);
+    match other {
+        None => a,
+        Some((other, blend)) => {
+            let b = from(other, &blend.offset);
+            let w = c::<T>(blend.weight);
+            let keep = c::<T>(1.0 - blend.weight);
+            (
+                a.0 * keep.clone() + b.0 * w.clone(),
+                a.1 * keep + b.1 * w.clone(),
+                a.2.clone() + wrap(b.2 - a.2) * w,
+            )
+        }
+    }
+}
+
 /// A tag's pose as the solver holds it: a fixed reference pose composed with a 6-vector
 /// (rotation vector in the tag frame, translation in the field frame), so the variable stays
 /// small and the parametrisation has no singularity near the solution.
@@ -137,6 +188,9 @@ pub struct CornerFactor {
     /// velocity then (for the camera's clock offset, the fourth camera variable).
     pub offset: Pose2,
     pub velocity: [f64; 3],
+    /// The other frame around the capture, when there is one (its node is the factor's
+    /// fourth variable).
+    pub blend: Option<Blend>,
     pub r_robot_optical: Matrix3<f64>,
     pub t_robot_optical: Vector3<f64>,
     pub tag: TagFrame,
@@ -154,8 +208,9 @@ impl CornerFactor {
         node: &DVector<f64>,
         tag: &DVector<f64>,
         focal: &DVector<f64>,
+        other: Option<&DVector<f64>>,
     ) -> [f64; 8] {
-        let r = self.eval(node, tag, focal, 1.0);
+        let r = self.eval(node, tag, focal, other, 1.0);
         std::array::from_fn(|i| r[i])
     }
 
@@ -164,16 +219,19 @@ impl CornerFactor {
         node: &DVector<T>,
         tag: &DVector<T>,
         focal: &DVector<T>,
+        other: Option<&DVector<T>>,
         w: f64,
     ) -> DVector<T> {
         let fx = focal[0].clone() * c(self.model.fx_px);
         let fy = focal[1].clone() * c(self.model.fy_px);
-        let yaw = node[2].clone();
-        let (s, co) = (yaw.clone().sin(), yaw.clone().cos());
-        let (ox, oy, oyaw) = shifted_offset(&self.offset, &self.velocity, focal[3].clone());
-        let rx = node[0].clone() + co.clone() * ox.clone() - s.clone() * oy.clone();
-        let ry = node[1].clone() + s * ox + co * oy;
-        let r_field_robot = rot_z(yaw + oyaw);
+        let (rx, ry, yaw) = robot_at_capture(
+            node,
+            &self.offset,
+            &self.velocity,
+            focal[3].clone(),
+            other.zip(self.blend.as_ref()),
+        );
+        let r_field_robot = rot_z(yaw);
         let r_field_optical = r_field_robot.clone() * self.r_robot_optical.map(c::<T>);
         let t_field_optical =
             r_field_robot * self.t_robot_optical.map(c::<T>) + Vector3::new(rx, ry, T::zero());
@@ -201,7 +259,13 @@ impl CornerFactor {
 
 impl<T: RealField> Factor<T> for CornerFactor {
     fn residual_func(&self, params: &[DVector<T>]) -> DVector<T> {
-        self.eval(&params[0], &params[1], &params[2], self.inv_sigma_px)
+        self.eval(
+            &params[0],
+            &params[1],
+            &params[2],
+            params.get(3),
+            self.inv_sigma_px,
+        )
     }
 }
 
@@ -223,6 +287,7 @@ pub enum PosePart {
 pub struct PoseFactor {
     pub offset: Pose2,
     pub velocity: [f64; 3],
+    pub blend: Option<Blend>,
     pub r_robot_optical: Matrix3<f64>,
     pub t_robot_optical: Vector3<f64>,
     pub tag: TagFrame,
@@ -239,8 +304,14 @@ pub struct PoseFactor {
 
 impl PoseFactor {
     /// Unwhitened residuals: (relative range, bearing 1, bearing 2) or the rotation vector.
-    pub fn raw(&self, node: &DVector<f64>, tag: &DVector<f64>, focal: &DVector<f64>) -> [f64; 3] {
-        let r = self.eval(node, tag, focal, [1.0, 1.0]);
+    pub fn raw(
+        &self,
+        node: &DVector<f64>,
+        tag: &DVector<f64>,
+        focal: &DVector<f64>,
+        other: Option<&DVector<f64>>,
+    ) -> [f64; 3] {
+        let r = self.eval(node, tag, focal, other, [1.0, 1.0]);
         [r[0], r[1], r[2]]
     }
 
@@ -249,14 +320,17 @@ impl PoseFactor {
         node: &DVector<T>,
         tag: &DVector<T>,
         focal: &DVector<T>,
+        other: Option<&DVector<T>>,
         w: [f64; 2],
     ) -> DVector<T> {
-        let yaw = node[2].clone();
-        let (s, co) = (yaw.clone().sin(), yaw.clone().cos());
-        let (ox, oy, oyaw) = shifted_offset(&self.offset, &self.velocity, focal[3].clone());
-        let rx = node[0].clone() + co.clone() * ox.clone() - s.clone() * oy.clone();
-        let ry = node[1].clone() + s * ox + co * oy;
-        let r_field_robot = rot_z(yaw + oyaw);
+        let (rx, ry, yaw) = robot_at_capture(
+            node,
+            &self.offset,
+            &self.velocity,
+            focal[3].clone(),
+            other.zip(self.blend.as_ref()),
+        );
+        let r_field_robot = rot_z(yaw);
         let r_field_optical = r_field_robot.clone() * self.r_robot_optical.map(c::<T>);
         let t_field_optical =
             r_field_robot * self.t_robot_optical.map(c::<T>) + Vector3::new(rx, ry, T::zero());
@@ -299,17 +373,22 @@ impl<T: RealField> Factor<T> for PoseFactor {
             &params[0],
             &params[1],
             &params[2],
+            params.get(3),
             [1.0 / self.sigma[0], 1.0 / self.sigma[1]],
         )
     }
 }
 
-/// Wheels + gyro between two consecutive frames. Variables: both robot poses and the wheel
-/// distance scale (one for the whole run: nominal wheel constants are a few % off).
+/// Wheels + gyro between two consecutive frames. Variables: both robot poses, the wheel
+/// distance scale (one for the whole run: nominal wheel constants are a few % off) and the
+/// gyro's bias (rad/s, one for the whole run: a gyro's heading drifts steadily, even while the
+/// robot stands still, and uncorrected that drift turns the whole map about the start).
 #[derive(Clone, Copy, Debug)]
 pub struct OdometryFactor {
     /// Dead-reckoned motion, in the first frame's robot frame.
     pub delta: Pose2,
+    /// Time between the two frames (s): the bias's share of the turn.
+    pub dt_s: f64,
     pub sigma_xy_m: f64,
     pub sigma_yaw_rad: f64,
 }
@@ -317,15 +396,17 @@ pub struct OdometryFactor {
 impl<T: RealField> Factor<T> for OdometryFactor {
     fn residual_func(&self, params: &[DVector<T>]) -> DVector<T> {
         let (a, b, scale) = (&params[0], &params[1], params[2][0].clone());
+        let gyro_bias = params[3][0].clone();
         let (s, co) = (a[2].clone().sin(), a[2].clone().cos());
         let (dx, dy) = (b[0].clone() - a[0].clone(), b[1].clone() - a[1].clone());
         let lx = co.clone() * dx.clone() + s.clone() * dy.clone();
         let ly = co * dy - s * dx;
         let wxy = c::<T>(1.0 / self.sigma_xy_m);
+        let turn = c::<T>(self.delta[2]) - gyro_bias * c(self.dt_s);
         DVector::from_vec(vec![
             (lx - scale.clone() * c(self.delta[0])) * wxy.clone(),
             (ly - scale * c(self.delta[1])) * wxy,
-            wrap(b[2].clone() - a[2].clone() - c(self.delta[2])) * c(1.0 / self.sigma_yaw_rad),
+            wrap(b[2].clone() - a[2].clone() - turn) * c(1.0 / self.sigma_yaw_rad),
         ])
     }
 }
@@ -414,6 +495,7 @@ mod corner_tests {
         let f = CornerFactor {
             offset,
             velocity: [0.3, 0.1, 0.2],
+            blend: None,
             r_robot_optical: mount
                 .robot_from_optical()
                 .rotation
@@ -430,7 +512,102 @@ mod corner_tests {
             &DVector::from_row_slice(&node),
             &DVector::zeros(6),
             &DVector::from_vec(vec![1.0, 1.0, 1.0, 0.0]),
+            None,
         );
         assert!(e.iter().all(|v| v.abs() < 1e-9), "{e:?}");
+    }
+
+    /// A capture between two frames, with dead reckoning that reads 3 % long: from its nearest
+    /// frame alone the predicted corners are off; blended with the other frame they are exact
+    /// (the error is linear in the travel, and the blend shares it out linearly).
+    #[test]
+    fn a_capture_between_two_frames_is_placed_from_both() {
+        let model = CameraModel::ideal(640, 480, 70f64.to_radians());
+        let mount = Mount::new([0.25, 0.0, 0.45], [0.0, -0.17, 0.0]);
+        // The robot strafes 0.4 m to its left at yaw 0.3 between the frames (across the
+        // camera's view, where an error shows most); the capture is 30 % of the way.
+        let at = |u: f64| {
+            [
+                1.0 - 0.4 * u * 0.3f64.sin(),
+                2.0 + 0.4 * u * 0.3f64.cos(),
+                0.3,
+            ]
+        };
+        let (a, b, capture) = (at(0.0), at(1.0), at(0.3));
+        let robot = phil_wire::Pose2d::new(capture[0], capture[1], capture[2]);
+        let field_from_optical = mount.field_from_optical(&isometry_from_pose2d(&robot));
+        let tag_pos = field_from_optical * nalgebra::Point3::new(0.2, -0.1, 2.5);
+        let tag = Isometry3::from_parts(
+            Translation3::from(tag_pos.coords),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3 + std::f64::consts::PI),
+        );
+        let corners = tag_corners(0.1651);
+        let px: Vec<[f64; 2]> = corners
+            .iter()
+            .map(|c| {
+                model
+                    .project(&(field_from_optical.inverse() * (tag * c)).coords)
+                    .unwrap()
+            })
+            .collect();
+        let long = |from: &Pose2| {
+            let d = crate::odometry::between(from, &capture);
+            [1.03 * d[0], 1.03 * d[1], d[2]]
+        };
+        let mut f = CornerFactor {
+            offset: long(&a),
+            velocity: [0.0; 3],
+            blend: None,
+            r_robot_optical: mount
+                .robot_from_optical()
+                .rotation
+                .to_rotation_matrix()
+                .into_inner(),
+            t_robot_optical: mount.robot_from_optical().translation.vector,
+            tag: TagFrame::new(&tag),
+            corners: corners.map(|c| c.coords),
+            measured_px: [px[0], px[1], px[2], px[3]],
+            model,
+            inv_sigma_px: 1.0,
+        };
+        let (node_a, node_b) = (DVector::from_row_slice(&a), DVector::from_row_slice(&b));
+        let focal = DVector::from_vec(vec![1.0, 1.0, 1.0, 0.0]);
+        let worst = |e: [f64; 8]| e.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let alone = worst(f.pixel_errors(&node_a, &DVector::zeros(6), &focal, None));
+        f.blend = Some(Blend {
+            offset: long(&b),
+            weight: 0.3,
+        });
+        let blended = worst(f.pixel_errors(&node_a, &DVector::zeros(6), &focal, Some(&node_b)));
+        assert!(alone > 0.4, "the 3.6 mm error shows: {alone} px");
+        assert!(blended < 1e-6, "blended: {blended} px");
+    }
+
+    /// The gyro's bias is the turn the odometry adds per second: at the true bias the turn
+    /// residual vanishes.
+    #[test]
+    fn the_gyro_bias_is_taken_out_of_the_turn() {
+        let f = OdometryFactor {
+            // 0.1 rad really, read with 2 mrad/s of bias over 0.1 s.
+            delta: [0.1, 0.0, 0.1 + 0.0002],
+            dt_s: 0.1,
+            sigma_xy_m: 0.001,
+            sigma_yaw_rad: 0.0001,
+        };
+        let (a, b) = (
+            DVector::from_row_slice(&[0.0, 0.0, 0.0]),
+            DVector::from_row_slice(&[0.1, 0.0, 0.1]),
+        );
+        let r = |bias: f64| -> f64 {
+            let e: DVector<f64> = f.residual_func(&[
+                a.clone(),
+                b.clone(),
+                DVector::from_element(1, 1.0),
+                DVector::from_element(1, bias),
+            ]);
+            e[2]
+        };
+        assert!(r(0.002).abs() < 1e-9, "{}", r(0.002));
+        assert!((r(0.0) + 2.0).abs() < 1e-6, "{}", r(0.0));
     }
 }

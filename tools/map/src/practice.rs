@@ -29,6 +29,9 @@ pub struct PracticeConfig {
     pub wall_tags: usize,
     pub cart_tags: usize,
     pub tag_size_m: f64,
+    /// Least distance between two tags' centres (m): 0 lets tags overlap, which the synthetic
+    /// observations here ignore but a rendered room turns into tags hidden behind others.
+    pub min_tag_gap_m: f64,
     pub duration_s: f64,
     pub speed_m_s: f64,
     pub camera_fps: f64,
@@ -74,6 +77,7 @@ impl Default for PracticeConfig {
             wall_tags: 24,
             cart_tags: 8,
             tag_size_m: 0.1651,
+            min_tag_gap_m: 0.0,
             duration_s: 60.0,
             speed_m_s: 0.6,
             camera_fps: 20.0,
@@ -126,53 +130,72 @@ fn lap_pose(cfg: &PracticeConfig, t_s: f64) -> Pose2 {
 }
 
 impl PracticeSpace {
+    /// A wall tag: on one of the four walls, facing into the room, yawed ±25°, tilted ±10°.
+    fn wall_tag(rng: &mut StdRng, l: f64, w: f64) -> Isometry3<f64> {
+        let wall = rng.random_range(0..4);
+        let along = rng.random_range(0.1..0.9);
+        let (x, y, face) = match wall {
+            0 => (along * l, 0.0, std::f64::consts::FRAC_PI_2),
+            1 => (l, along * w, std::f64::consts::PI),
+            2 => (along * l, w, -std::f64::consts::FRAC_PI_2),
+            _ => (0.0, along * w, 0.0),
+        };
+        let yaw = face + rng.random_range(-25.0_f64..25.0).to_radians();
+        let pitch = rng.random_range(-10.0_f64..10.0).to_radians();
+        let z = rng.random_range(0.3..1.8);
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(0.0, pitch, yaw),
+        )
+    }
+
+    /// A cart tag: near the room centre, inside the lap, any yaw.
+    fn cart_tag(rng: &mut StdRng, l: f64, w: f64) -> Isometry3<f64> {
+        let r = rng.random_range(0.0..0.45);
+        let ang = rng.random_range(0.0..std::f64::consts::TAU);
+        let (x, y) = (
+            l / 2.0 + r * 0.3 * l * ang.cos(),
+            w / 2.0 + r * 0.28 * w * ang.sin(),
+        );
+        let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        let z = rng.random_range(0.4..1.2);
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        )
+    }
+
     /// Generates the room, the lap and the recordings.
     pub fn generate(config: &PracticeConfig) -> Self {
         let cfg = config.clone();
         let mut rng = StdRng::seed_from_u64(cfg.seed);
         let mut nominal = BTreeMap::new();
-        let mut id = 0u32;
         let (l, w) = (cfg.length_m, cfg.width_m);
-        // Wall tags: on one of the four walls, facing into the room, yawed ±25°, tilted ±10°.
-        for _ in 0..cfg.wall_tags {
-            let wall = rng.random_range(0..4);
-            let along = rng.random_range(0.1..0.9);
-            let (x, y, face) = match wall {
-                0 => (along * l, 0.0, std::f64::consts::FRAC_PI_2),
-                1 => (l, along * w, std::f64::consts::PI),
-                2 => (along * l, w, -std::f64::consts::FRAC_PI_2),
-                _ => (0.0, along * w, 0.0),
+        // Wall tags, then cart tags, each taped at least `min_tag_gap_m` from the others (a
+        // crowded config gives up after a few hundred tries rather than looping).
+        let min_gap_m = cfg.min_tag_gap_m;
+        let kinds = std::iter::repeat_n(false, cfg.wall_tags)
+            .chain(std::iter::repeat_n(true, cfg.cart_tags));
+        for (id, cart) in (0u32..).zip(kinds) {
+            let draw = |rng: &mut StdRng| {
+                if cart {
+                    Self::cart_tag(rng, l, w)
+                } else {
+                    Self::wall_tag(rng, l, w)
+                }
             };
-            let yaw = face + rng.random_range(-25.0_f64..25.0).to_radians();
-            let pitch = rng.random_range(-10.0_f64..10.0).to_radians();
-            let z = rng.random_range(0.3..1.8);
-            nominal.insert(
-                id,
-                Isometry3::from_parts(
-                    Translation3::new(x, y, z),
-                    UnitQuaternion::from_euler_angles(0.0, pitch, yaw),
-                ),
-            );
-            id += 1;
-        }
-        // Cart tags: near the room centre, inside the lap, any yaw.
-        for _ in 0..cfg.cart_tags {
-            let r = rng.random_range(0.0..0.45);
-            let ang = rng.random_range(0.0..std::f64::consts::TAU);
-            let (x, y) = (
-                l / 2.0 + r * 0.3 * l * ang.cos(),
-                w / 2.0 + r * 0.28 * w * ang.sin(),
-            );
-            let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-            let z = rng.random_range(0.4..1.2);
-            nominal.insert(
-                id,
-                Isometry3::from_parts(
-                    Translation3::new(x, y, z),
-                    UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
-                ),
-            );
-            id += 1;
+            let mut pose = draw(&mut rng);
+            for _ in 0..500 {
+                let p = pose.translation.vector;
+                if nominal
+                    .values()
+                    .all(|t: &Isometry3<f64>| (t.translation.vector - p).norm() >= min_gap_m)
+                {
+                    break;
+                }
+                pose = draw(&mut rng);
+            }
+            nominal.insert(id, pose);
         }
         let mut tags = nominal.clone();
         for (mid, shift) in &cfg.moved {

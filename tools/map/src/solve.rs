@@ -13,7 +13,9 @@ use tiny_solver::optimizer::Optimizer;
 use tiny_solver::sparse::SparseLinearSolver;
 use tiny_solver::{LevenbergMarquardtOptimizer, OptimizerOptions, Problem};
 
-use super::factors::{CornerFactor, OdometryFactor, PoseFactor, PosePart, PriorFactor, TagFrame};
+use super::factors::{
+    Blend, CornerFactor, OdometryFactor, PoseFactor, PosePart, PriorFactor, TagFrame,
+};
 use super::odometry::{Odometry, Pose2, between, compose, wrap};
 use super::problem::{MapProblem, Measurement};
 
@@ -62,6 +64,9 @@ pub struct MapOptions {
     pub gyro_sigma_per_rad: f64,
     /// Prior σ of the wheel distance scale around 1.
     pub wheel_scale_sigma: f64,
+    /// Prior σ of the gyro's bias around 0 (rad/s), solved for the whole run. Without a gyro
+    /// (heading from the wheel difference) the bias is held at 0.
+    pub gyro_bias_sigma_rad_s: f64,
     /// Refine each camera's focal lengths (a scale on fx and on fy, prior 1 ± this σ), its
     /// single-tag range scale (prior 1 ± its learned range noise) and its clock offset (prior
     /// 0 ± `clock_offset_sigma_s`); `None` keeps the calibration and the timestamps as given.
@@ -76,10 +81,10 @@ pub struct MapOptions {
 }
 
 impl MapOptions {
-    /// The defaults: 10 frames/s; 2 % slip on the wheel distance (plus 2 mm), gyro 1 % of the
-    /// turned angle (plus 1 mrad); wheel scale ± 5 %; focal lengths refined, ± 10 %; Cauchy at
-    /// 4σ. Sensor-class numbers, not
-    /// fitted to a dataset.
+    /// The defaults: 10 frames/s; 2 % slip on the wheel distance (plus 0.5 mm), gyro 1 % of the
+    /// turned angle (plus 0.5 mrad); wheel scale ± 5 %; gyro bias ± 0.02 rad/s (≈ 1°/s, an
+    /// uncalibrated MEMS gyro); focal lengths refined, ± 10 %; Cauchy at 4σ. Sensor-class
+    /// numbers, not fitted to a dataset.
     pub fn new(gauge: Gauge) -> Self {
         Self {
             gauge,
@@ -94,6 +99,7 @@ impl MapOptions {
             gyro_sigma_floor_rad: 0.0005,
             gyro_sigma_per_rad: 0.01,
             wheel_scale_sigma: 0.05,
+            gyro_bias_sigma_rad_s: 0.02,
             focal_scale_sigma: Some(0.1),
             clock_offset_sigma_s: 0.1,
             frame_from_given_calibration: true,
@@ -171,6 +177,8 @@ pub struct MapResult {
     pub trajectory: Vec<(f64, Pose2)>,
     pub cameras: Vec<CameraStats>,
     pub wheel_scale: f64,
+    /// The gyro's solved bias (rad/s; 0 without a gyro).
+    pub gyro_bias_rad_s: f64,
     /// Observations not used: unknown camera, non-finite, outside the odometry, not solvable.
     pub rejected: BTreeMap<String, usize>,
     pub seconds: f64,
@@ -224,7 +232,10 @@ struct Obs {
     segment: usize,
     /// The tag in the optical frame from this observation alone (IPPE, better solution).
     optical_from_tag: Isometry3<f64>,
+    /// The nearest frame.
     node: usize,
+    /// The frame on the other side of the capture and its weight (see [`Blend`]).
+    blend: Option<(usize, f64)>,
 }
 
 fn planar(p: &Pose2) -> Isometry3<f64> {
@@ -582,6 +593,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             segment,
             optical_from_tag,
             node: 0,
+            blend: None,
         });
     }
     obs.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
@@ -814,6 +826,34 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let keep: Vec<bool> = (0..node_t.len())
         .map(|i| node_init[i].is_some() && (used_nodes.contains(&i) || start_node == Some(i)))
         .collect();
+    // A capture between two frames of its segment is placed from both, weighted by time.
+    for o in obs.iter_mut() {
+        let b = node_t.partition_point(|n| n.0 <= o.t_s);
+        let Some(a) = b.checked_sub(1) else { continue };
+        if b >= node_t.len() || !(keep[a] && keep[b]) {
+            continue;
+        }
+        if node_t[a].1 != o.segment || node_t[b].1 != o.segment {
+            continue;
+        }
+        let toward_b = (o.t_s - node_t[a].0) / (node_t[b].0 - node_t[a].0);
+        let (other, weight) = if o.node == a {
+            (b, toward_b)
+        } else {
+            (a, 1.0 - toward_b)
+        };
+        if weight > 1e-6 && odo.delta(node_t[other].0, o.t_s).is_some() {
+            o.blend = Some((other, weight));
+        }
+    }
+    let blend_of = |o: &Obs| {
+        o.blend.and_then(|(j, weight)| {
+            odo.delta(node_t[j].0, o.t_s).map(|d| Blend {
+                offset: d.0,
+                weight,
+            })
+        })
+    };
 
     let tag_frames: BTreeMap<u32, TagFrame> = tag_init
         .iter()
@@ -834,10 +874,38 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             );
         }
     }
+    // The robot stands where it was told it starts until it first moves: every frame of that
+    // stretch is at the start pose. (Pinning the start instant alone, the map's heading would
+    // hang on one gyro reading, with that reading's noise.) Standing: the wheels have not
+    // moved and the gyro's net turn is under 10 mrad (its drift and noise over a few seconds;
+    // the turn summed over every reading grows with the reading noise, so not that).
+    let standing: Vec<usize> = match (&opts.gauge, start_node) {
+        (Gauge::Start { t_s, pose }, Some(s)) => {
+            let still = |i: &usize| {
+                node_t[*i].1 == node_t[s].1
+                    && odo
+                        .delta(*t_s, node_t[*i].0)
+                        .is_some_and(|(d, path, _)| path < 1e-3 && d[2].abs() < 0.01)
+            };
+            let v: Vec<usize> = (s..node_t.len())
+                .take_while(still)
+                .filter(|i| keep[*i])
+                .collect();
+            for i in &v {
+                values.insert(node_name(*i), DVector::from_row_slice(pose));
+            }
+            v
+        }
+        _ => Vec::new(),
+    };
     for id in tag_frames.keys() {
         values.insert(tag_name(*id), DVector::zeros(6));
     }
     values.insert("s".into(), DVector::from_element(1, 1.0));
+    values.insert("g".into(), DVector::from_element(1, 0.0));
+    // A heading from a gyro (a recording's dead reckoning, or a heading stream) drifts with the
+    // gyro's bias; one from the wheel difference does not.
+    let has_gyro = !problem.track.is_empty() || problem.heading.len() >= 2;
     let cams_used: BTreeSet<usize> = obs.iter().map(|o| o.camera).collect();
     for ci in &cams_used {
         // (fx scale, fy scale, range scale, clock offset s)
@@ -873,6 +941,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             } => Built::Corner(Box::new(CornerFactor {
                 offset: offset_of(o),
                 velocity: velocity_of(o),
+                blend: blend_of(o),
                 r_robot_optical,
                 t_robot_optical,
                 tag: tag_frames[&o.tag],
@@ -902,6 +971,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 let base = PoseFactor {
                     offset: offset_of(o),
                     velocity: velocity_of(o),
+                    blend: blend_of(o),
                     r_robot_optical,
                     t_robot_optical,
                     tag: tag_frames[&o.tag],
@@ -932,11 +1002,12 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                   values: &HashMap<String, DVector<f64>>|
      -> (bool, f64, Vec<(usize, f64)>) {
         let node = &values[&node_name_ref(o.node)];
+        let other = o.blend.map(|(j, _)| &values[&node_name_ref(j)]);
         let tag = &values[&tag_name_ref(o.tag)];
         match (b, &o.meas) {
             (Built::Corner(f), Measurement::Corners { sigma_px, .. }) => {
                 let f = f.as_ref();
-                let e = f.pixel_errors(node, tag, &values[&focal_name_ref(o.camera)]);
+                let e = f.pixel_errors(node, tag, &values[&focal_name_ref(o.camera)], other);
                 let s2: f64 = e.iter().map(|v| (v * f.inv_sigma_px).powi(2)).sum();
                 (
                     s2 < opts.corner_cauchy.powi(2),
@@ -947,8 +1018,8 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             (Built::Pose(pair), Measurement::TagPose { sigma, .. }) => {
                 let (fp, fr) = pair.as_ref();
                 let focal = &values[&focal_name_ref(o.camera)];
-                let p = fp.raw(node, tag, focal);
-                let r = fr.raw(node, tag, focal);
+                let p = fp.raw(node, tag, focal, other);
+                let r = fr.raw(node, tag, focal, other);
                 let at = fp.t_meas.norm().max(0.25);
                 let s2: f64 = (p[0] / fp.sigma[0]).powi(2)
                     + (p[1] / fp.sigma[1]).powi(2)
@@ -981,11 +1052,16 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         let mut built: Vec<Built> = Vec::with_capacity(obs.len());
         for o in &obs {
             let b = build(o, scale, corr);
+            let mut names = vec![node_name(o.node), tag_name(o.tag), focal_name(o.camera)];
+            if let Some((j, _)) = o.blend {
+                names.push(node_name(j));
+            }
+            let names: Vec<&str> = names.iter().map(String::as_str).collect();
             match &b {
                 Built::Corner(f) => {
                     p.add_residual_block(
                         8,
-                        &[&node_name(o.node), &tag_name(o.tag), &focal_name(o.camera)],
+                        &names,
                         Box::new(f.as_ref().clone()),
                         Some(Box::new(CauchyLoss::new(opts.corner_cauchy))),
                     );
@@ -994,7 +1070,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                     for f in [&pair.0, &pair.1] {
                         p.add_residual_block(
                             3,
-                            &[&node_name(o.node), &tag_name(o.tag), &focal_name(o.camera)],
+                            &names,
                             Box::new(f.clone()),
                             Some(Box::new(CauchyLoss::new(opts.pose_cauchy))),
                         );
@@ -1014,9 +1090,10 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             {
                 p.add_residual_block(
                     3,
-                    &[&node_name(j), &node_name(i), "s"],
+                    &[&node_name(j), &node_name(i), "s", "g"],
                     Box::new(OdometryFactor {
                         delta: d,
+                        dt_s: node_t[i].0 - node_t[j].0,
                         sigma_xy_m: opts.odometry_sigma_floor_m + opts.odometry_sigma_per_m * path,
                         sigma_yaw_rad: if problem.heading.len() >= 2 {
                             opts.gyro_sigma_floor_rad + opts.gyro_sigma_per_rad * turn
@@ -1039,6 +1116,18 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             }),
             None,
         );
+        p.add_residual_block(
+            1,
+            &["g"],
+            Box::new(PriorFactor {
+                mean: vec![0.0],
+                sigma: vec![opts.gyro_bias_sigma_rad_s],
+            }),
+            None,
+        );
+        if !has_gyro {
+            p.fix_variable("g", 0);
+        }
         for ci in &cams_used {
             match opts.focal_scale_sigma {
                 Some(sig) => {
@@ -1087,9 +1176,10 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         }
         match &opts.gauge {
             Gauge::Start { .. } => {
-                let s = start_node.expect("the start is a frame");
-                for k in 0..3 {
-                    p.fix_variable(&node_name(s), k);
+                for s in &standing {
+                    for k in 0..3 {
+                        p.fix_variable(&node_name(*s), k);
+                    }
                 }
             }
             Gauge::PinTag { id, .. } => {
@@ -1324,6 +1414,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         trajectory,
         cameras: cam_stats,
         wheel_scale: values["s"][0],
+        gyro_bias_rad_s: values["g"][0],
         rejected,
         seconds: started.elapsed().as_secs_f64(),
     })
@@ -1371,9 +1462,30 @@ fn tag_covariances(
         }
     }
     let mut solver = tiny_solver::SparseCholeskySolver::new();
-    let x = solver
-        .solve_jtj(&rhs, &jtj)
-        .ok_or_else(|| anyhow::anyhow!("covariance: the information matrix is singular"))?;
+    let x = match solver.solve_jtj(&rhs, &jtj) {
+        Some(x) => x,
+        None => {
+            // A direction no measurement and no prior fixes (a tag whose every look the robust
+            // loss set aside, a clock offset of a camera that only saw tags standing still):
+            // a ridge of 1e-9 of the mean information gives it a finite, huge σ instead of
+            // failing the whole map; determined variables do not notice.
+            let n = jtj.nrows();
+            let mean_diag = (0..n)
+                .map(|i| jtj.as_ref().get(i, i).copied().unwrap_or(0.0).abs())
+                .sum::<f64>()
+                / n.max(1) as f64;
+            let ridge_entries: Vec<faer::sparse::Triplet<usize, usize, f64>> = (0..n)
+                .map(|i| faer::sparse::Triplet::new(i, i, 1e-9 * mean_diag.max(1e-12)))
+                .collect();
+            let ridge = faer::sparse::SparseColMat::try_new_from_triplets(n, n, &ridge_entries)
+                .map_err(|e| anyhow::anyhow!("covariance: {e:?}"))?;
+            let regularised = faer::sparse::ops::add(jtj.as_ref(), ridge.as_ref())
+                .map_err(|e| anyhow::anyhow!("covariance: {e:?}"))?;
+            tiny_solver::SparseCholeskySolver::new()
+                .solve_jtj(&rhs, &regularised)
+                .ok_or_else(|| anyhow::anyhow!("covariance: the information matrix is singular"))?
+        }
+    };
     for (k, (id, c)) in free.iter().enumerate() {
         let m = Matrix6::from_fn(|r, q| x[(c + r, 6 * k + q)]);
         out.insert(*id, (m + m.transpose()) * 0.5);

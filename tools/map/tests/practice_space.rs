@@ -24,7 +24,8 @@ fn a_mapping_lap_recovers_the_room() {
     let (pos, deg) = summary(&space, &r);
     println!(
         "practice space: {} tags, {} observations ({} misreads), median error {:.1} mm, {:.2}°, \
-         median σ {:.1} mm, wheel scale {:.4} (truth {:.4}), {:.1} s",
+         median σ {:.1} mm, wheel scale {:.4} (truth {:.4}), gyro bias {:.3} mrad/s (truth \
+         {:.3}), {:.1} s",
         r.tags.len(),
         space.problem.observations.len(),
         space.misreads,
@@ -33,9 +34,25 @@ fn a_mapping_lap_recovers_the_room() {
         r.median_sigma_m().unwrap() * 1000.0,
         r.wheel_scale,
         1.0 / (1.0 + space.config.wheel_scale_error),
+        r.gyro_bias_rad_s * 1e3,
+        space.config.gyro_bias_rad_s * 1e3,
         r.seconds
     );
     assert!(r.tags.len() >= 28, "placed {}", r.tags.len());
+    // The gyro's drift is solved: its bias, plus what its scale error adds on a lap that
+    // always turns the same way (the two are one drift there), within a quarter of that.
+    let turned: f64 = space
+        .truth
+        .windows(2)
+        .map(|w| phil_map::odometry::wrap(w[1].1[2] - w[0].1[2]))
+        .sum();
+    let drift = space.config.gyro_bias_rad_s
+        + space.config.gyro_scale_error * turned / space.config.duration_s;
+    assert!(
+        (r.gyro_bias_rad_s - drift).abs() < 0.25 * drift.abs(),
+        "gyro bias {} rad/s, the gyro's drift {drift}",
+        r.gyro_bias_rad_s
+    );
     assert!(pos <= 0.02, "median position error {pos} m");
     assert!(deg <= 1.0, "median orientation error {deg}°");
 }

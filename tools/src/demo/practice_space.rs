@@ -43,8 +43,12 @@ pub struct Space {
 impl Space {
     /// The room of `seed`, written to a fresh scratch directory.
     pub fn new(seed: u64) -> Result<Self> {
+        // Rendered, a tag taped over another hides it: no lap could map it, but a match would
+        // glimpse it on the true map. Taped 1.5 tag sizes apart, as a team would.
+        let tag_size_m = PracticeConfig::default().tag_size_m;
         let room = PracticeSpace::generate(&PracticeConfig {
             seed,
+            min_tag_gap_m: 1.5 * tag_size_m,
             ..PracticeConfig::default()
         });
         let dir =
