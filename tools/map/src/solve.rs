@@ -236,6 +236,29 @@ struct Obs {
     node: usize,
     /// The frame on the other side of the capture and its weight (see [`Blend`]).
     blend: Option<(usize, f64)>,
+    /// Corner noise class by the tag's shortest side in the image (see [`SIZE_CLASSES_PX`]).
+    size_class: usize,
+}
+
+/// Upper bounds of the corner-noise classes, shortest side in px: a camera's corners on tags
+/// under 20 px are several times noisier (and biased: a threshold edge on 1–2 px cells) than
+/// on large ones, so each class learns its own noise, relative to the camera's.
+const SIZE_CLASSES_PX: [f64; 2] = [20.0, 40.0];
+
+/// The noise class of a measurement.
+fn size_class(m: &Measurement) -> usize {
+    match m {
+        Measurement::Corners { corners_px, .. } => {
+            let side = (0..4)
+                .map(|k| {
+                    let (a, b) = (corners_px[k], corners_px[(k + 1) % 4]);
+                    (a[0] - b[0]).hypot(a[1] - b[1])
+                })
+                .fold(f64::INFINITY, f64::min);
+            SIZE_CLASSES_PX.iter().filter(|&&b| side >= b).count()
+        }
+        Measurement::TagPose { .. } => SIZE_CLASSES_PX.len(),
+    }
 }
 
 fn planar(p: &Pose2) -> Isometry3<f64> {
@@ -594,6 +617,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             optical_from_tag,
             node: 0,
             blend: None,
+            size_class: size_class(&o.measurement),
         });
     }
     obs.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
@@ -913,7 +937,9 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     }
     // Per camera, the learned multipliers of the stated noise: [corners, range, bearing,
     // orientation].
-    let mut scale = vec![[1.0_f64; 4]; problem.cameras.len()];
+    // Per camera, the learned multipliers of the stated noise: [corners, range, bearing,
+    // orientation], then the corners' by size class relative to the camera's.
+    let mut scale = vec![[1.0_f64; 7]; problem.cameras.len()];
     // Per camera, √((1+ρ)/(1−ρ)) for the correlation ρ of its errors from one frame window to
     // the next on the same tag: the number of independent looks it really has.
     let mut corr = vec![1.0_f64; problem.cameras.len()];
@@ -921,15 +947,28 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     // A camera's errors on one tag within one frame window are not independent (the same
     // calibration error, nearly the same image spot, the same robot pose error): the window
     // counts as one look, so each of its n observations gets √n times the noise.
+    // The frames of the start stand see the same image again and again (its detection errors
+    // repeat): one window, one look.
+    let window_of = |node: usize| {
+        if standing.contains(&node) {
+            standing[0]
+        } else {
+            node
+        }
+    };
     let mut window: HashMap<(usize, usize, u32), usize> = HashMap::new();
     for o in &obs {
-        *window.entry((o.node, o.camera, o.tag)).or_default() += 1;
+        *window
+            .entry((window_of(o.node), o.camera, o.tag))
+            .or_default() += 1;
     }
-    let build = |o: &Obs, scale: &[[f64; 4]], corr: &[f64]| -> Built {
+    let build = |o: &Obs, scale: &[[f64; 7]], corr: &[f64]| -> Built {
         let cam = &problem.cameras[o.camera];
         let m = cam.robot_from_optical;
-        let inflate = (window[&(o.node, o.camera, o.tag)] as f64).sqrt() * corr[o.camera];
-        let k = scale[o.camera].map(|v| v * inflate);
+        let inflate =
+            (window[&(window_of(o.node), o.camera, o.tag)] as f64).sqrt() * corr[o.camera];
+        let mut k = scale[o.camera].map(|v| v * inflate);
+        k[0] *= scale[o.camera][4 + o.size_class];
         let (r_robot_optical, t_robot_optical) = (
             m.rotation.to_rotation_matrix().into_inner(),
             m.translation.vector,
@@ -1043,7 +1082,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
     let rounds = opts.noise_rounds.max(1);
     let mut final_problem = None;
     // One solve with the given noise scales, from the given values.
-    let solve_once = |scale: &[[f64; 4]],
+    let solve_once = |scale: &[[f64; 7]],
                       corr: &[f64],
                       values: &HashMap<String, DVector<f64>>,
                       learned: bool|
@@ -1275,6 +1314,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         for (ci, cam) in problem.cameras.iter().enumerate() {
             // (range m, signed error relative to the stated noise) per group.
             let mut groups: [Vec<(f64, f64)>; 4] = Default::default();
+            let mut by_class: [Vec<f64>; 3] = Default::default();
             let mut n = 0usize;
             let mut inl = 0usize;
             for (b, o) in built.iter().zip(obs.iter()) {
@@ -1285,6 +1325,9 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 n += 1;
                 inl += usize::from(inlier);
                 for (g, e) in errs {
+                    if g == 0 {
+                        by_class[o.size_class].push(e.abs());
+                    }
                     groups[g].push((range_m, e));
                 }
             }
@@ -1300,6 +1343,15 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 if k.is_finite() && k > 0.0 {
                     scale[ci][g] = k;
                 }
+            }
+            // A class with too few corners to say keeps the camera's noise.
+            for (c, v) in by_class.iter_mut().enumerate() {
+                let k = 1.4826 * median(v) / scale[ci][0];
+                scale[ci][4 + c] = if v.len() >= 8 * 50 && k.is_finite() && k > 0.0 {
+                    k
+                } else {
+                    1.0
+                };
             }
             let stated = |g: usize| -> f64 {
                 let v: Vec<f64> = obs
