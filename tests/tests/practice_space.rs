@@ -30,9 +30,11 @@ fn a_practice_space_is_mapped_from_one_lap_and_localized_on() {
     assert!(f("map_median_m") <= 0.02, "{last}");
     assert!(f("map_median_deg") <= 1.0, "{last}");
     // Localizing on it, against the same match on the true map in the same run. Issue 18 asks
-    // for ≤ 1.5×; with 3 mm on the true map that is within the runs' scatter (measured 1.27,
-    // 1.44, 1.54 over 30 s matches on the development VM), so the test holds a bound it cannot
-    // pass by luck with a wrong map (a map 1 cm off doubles it) and the demo reports the ratio.
+    // for ≤ 1.5×; with 3 mm on the true map that is within the runs' scatter (the two matches
+    // are separate live drives: on the true map alone 2.5–4.1 mm from run to run; ratios
+    // measured 0.78–1.75 over 30 s matches on the development VM, 2026-12-24), so the test
+    // holds a bound it cannot pass by luck with a wrong map (a map 1 cm off doubles it) and the
+    // demo reports the ratio.
     assert!(f("rmse_ratio") <= 2.0, "{last}");
     // And the cameras did work on the built map (far better than wheels and gyro alone).
     assert!(f("built_map_rmse_m") <= 0.01, "{last}");
