@@ -936,8 +936,6 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         values.insert(focal_name(*ci), DVector::from_vec(vec![1.0, 1.0, 1.0, 0.0]));
     }
     // Per camera, the learned multipliers of the stated noise: [corners, range, bearing,
-    // orientation].
-    // Per camera, the learned multipliers of the stated noise: [corners, range, bearing,
     // orientation], then the corners' by size class relative to the camera's.
     let mut scale = vec![[1.0_f64; 7]; problem.cameras.len()];
     // Per camera, √((1+ρ)/(1−ρ)) for the correlation ρ of its errors from one frame window to
