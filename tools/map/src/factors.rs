@@ -457,6 +457,45 @@ mod corner_tests {
     use phil_camera_model::geometry::{Mount, isometry_from_pose2d, tag_corners};
     use phil_camera_model::model::CameraModel;
 
+    /// A corner factor for `tag` (size 0.165 m or as given) seen exactly, from the camera on
+    /// `mount` with the robot at `robot`: the measured corners are the true projections.
+    fn seen_exactly(
+        model: CameraModel,
+        mount: &Mount,
+        robot: &phil_wire::Pose2d,
+        tag: &Isometry3<f64>,
+        size_m: f64,
+        offset: Pose2,
+        velocity: [f64; 3],
+    ) -> CornerFactor {
+        let field_from_optical = mount.field_from_optical(&isometry_from_pose2d(robot));
+        let corners = tag_corners(size_m);
+        let px: Vec<[f64; 2]> = corners
+            .iter()
+            .map(|c| {
+                model
+                    .project(&(field_from_optical.inverse() * (tag * c)).coords)
+                    .unwrap()
+            })
+            .collect();
+        CornerFactor {
+            offset,
+            velocity,
+            blend: None,
+            r_robot_optical: mount
+                .robot_from_optical()
+                .rotation
+                .to_rotation_matrix()
+                .into_inner(),
+            t_robot_optical: mount.robot_from_optical().translation.vector,
+            tag: TagFrame::new(tag),
+            corners: corners.map(|c| c.coords),
+            measured_px: [px[0], px[1], px[2], px[3]],
+            model,
+            inv_sigma_px: 1.0,
+        }
+    }
+
     /// The residual is zero at the truth: the factor projects exactly as the camera model and
     /// the mount do.
     #[test]
@@ -482,32 +521,7 @@ mod corner_tests {
             Translation3::from(tag_pos.coords),
             UnitQuaternion::from_euler_angles(0.1, -0.3, 0.7 + 0.3 + std::f64::consts::PI),
         );
-        let size = 0.165;
-        let corners = tag_corners(size);
-        let px: Vec<[f64; 2]> = corners
-            .iter()
-            .map(|c| {
-                model
-                    .project(&(field_from_optical.inverse() * (tag * c)).coords)
-                    .unwrap()
-            })
-            .collect();
-        let f = CornerFactor {
-            offset,
-            velocity: [0.3, 0.1, 0.2],
-            blend: None,
-            r_robot_optical: mount
-                .robot_from_optical()
-                .rotation
-                .to_rotation_matrix()
-                .into_inner(),
-            t_robot_optical: mount.robot_from_optical().translation.vector,
-            tag: TagFrame::new(&tag),
-            corners: corners.map(|c| c.coords),
-            measured_px: [px[0], px[1], px[2], px[3]],
-            model,
-            inv_sigma_px: 1.0,
-        };
+        let f = seen_exactly(model, &mount, &robot, &tag, 0.165, offset, [0.3, 0.1, 0.2]);
         let e = f.pixel_errors(
             &DVector::from_row_slice(&node),
             &DVector::zeros(6),
@@ -541,35 +555,11 @@ mod corner_tests {
             Translation3::from(tag_pos.coords),
             UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3 + std::f64::consts::PI),
         );
-        let corners = tag_corners(0.1651);
-        let px: Vec<[f64; 2]> = corners
-            .iter()
-            .map(|c| {
-                model
-                    .project(&(field_from_optical.inverse() * (tag * c)).coords)
-                    .unwrap()
-            })
-            .collect();
         let long = |from: &Pose2| {
             let d = crate::odometry::between(from, &capture);
             [1.03 * d[0], 1.03 * d[1], d[2]]
         };
-        let mut f = CornerFactor {
-            offset: long(&a),
-            velocity: [0.0; 3],
-            blend: None,
-            r_robot_optical: mount
-                .robot_from_optical()
-                .rotation
-                .to_rotation_matrix()
-                .into_inner(),
-            t_robot_optical: mount.robot_from_optical().translation.vector,
-            tag: TagFrame::new(&tag),
-            corners: corners.map(|c| c.coords),
-            measured_px: [px[0], px[1], px[2], px[3]],
-            model,
-            inv_sigma_px: 1.0,
-        };
+        let mut f = seen_exactly(model, &mount, &robot, &tag, 0.1651, long(&a), [0.0; 3]);
         let (node_a, node_b) = (DVector::from_row_slice(&a), DVector::from_row_slice(&b));
         let focal = DVector::from_vec(vec![1.0, 1.0, 1.0, 0.0]);
         let worst = |e: [f64; 8]| e.iter().fold(0.0_f64, |m, v| m.max(v.abs()));

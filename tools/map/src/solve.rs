@@ -234,8 +234,8 @@ struct Obs {
     optical_from_tag: Isometry3<f64>,
     /// The nearest frame.
     node: usize,
-    /// The frame on the other side of the capture and its weight (see [`Blend`]).
-    blend: Option<(usize, f64)>,
+    /// The frame on the other side of the capture, and the capture's place from it.
+    blend: Option<(usize, Blend)>,
     /// Corner noise class by the tag's shortest side in the image (see [`SIZE_CLASSES_PX`]).
     size_class: usize,
 }
@@ -866,18 +866,12 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
         } else {
             (a, 1.0 - toward_b)
         };
-        if weight > 1e-6 && odo.delta(node_t[other].0, o.t_s).is_some() {
-            o.blend = Some((other, weight));
+        if weight > 1e-6
+            && let Some((offset, _, _)) = odo.delta(node_t[other].0, o.t_s)
+        {
+            o.blend = Some((other, Blend { offset, weight }));
         }
     }
-    let blend_of = |o: &Obs| {
-        o.blend.and_then(|(j, weight)| {
-            odo.delta(node_t[j].0, o.t_s).map(|d| Blend {
-                offset: d.0,
-                weight,
-            })
-        })
-    };
 
     let tag_frames: BTreeMap<u32, TagFrame> = tag_init
         .iter()
@@ -978,7 +972,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
             } => Built::Corner(Box::new(CornerFactor {
                 offset: offset_of(o),
                 velocity: velocity_of(o),
-                blend: blend_of(o),
+                blend: o.blend.map(|b| b.1),
                 r_robot_optical,
                 t_robot_optical,
                 tag: tag_frames[&o.tag],
@@ -1008,7 +1002,7 @@ fn solve_map(problem: &MapProblem, opts: &MapOptions) -> Result<MapResult> {
                 let base = PoseFactor {
                     offset: offset_of(o),
                     velocity: velocity_of(o),
-                    blend: blend_of(o),
+                    blend: o.blend.map(|b| b.1),
                     r_robot_optical,
                     t_robot_optical,
                     tag: tag_frames[&o.tag],
