@@ -471,10 +471,15 @@ fn simulated_drift_is_fitted_and_a_clock_step_is_detected_and_counted() {
             .unwrap();
         (p, a)
     };
-    let (j, _) = latency(addr, &["--count", "1000", "--rate", "200"]);
+    // 10 s of probes: the fit rests on the fastest exchanges near each end of the run, and on
+    // a loaded CI runner those floors wander by a few µs (a 6.5 µs wander over 5 s once read
+    // 38.7 ppm). Over 10 s the drift builds up 400 µs, so ±2 ppm (±20 µs) still fails a
+    // missing, halved or sign-flipped fit.
+    let (j, _) = latency(addr, &["--count", "2000", "--rate", "200"]);
     let drift = f(&j, "drift_ppm");
     eprintln!("simulated +40 ppm: fitted {drift:+.3} ppm");
-    assert!((drift - 40.0).abs() < 1.0, "{j}");
+    assert!(f(&j, "fit_span_s") > 9.0, "{j}");
+    assert!((drift - 40.0).abs() < 2.0, "{j}");
 
     let (_stepping, addr) = {
         let args = [
