@@ -1,7 +1,8 @@
 //! `phil-demo --practice-space` end to end: a room whose tags phil is not told about, mapped
 //! from a recording of a 60 s lap (real service, synthetic cameras rendering the room, the
 //! recorder, `phil-map`'s solver), then a match localized on the built map beside the same match
-//! on the true map. Issue 18's synthetic practice-space criteria, checked on the real path.
+//! on the true map, and that match's recording replayed on both maps. Issue 18's synthetic
+//! practice-space criteria, checked on the real path.
 
 #[test]
 fn a_practice_space_is_mapped_from_one_lap_and_localized_on() {
@@ -29,13 +30,24 @@ fn a_practice_space_is_mapped_from_one_lap_and_localized_on() {
     // The map, against the room's truth in the robot's start gauge: ≤ 2 cm and ≤ 1° median.
     assert!(f("map_median_m") <= 0.02, "{last}");
     assert!(f("map_median_deg") <= 1.0, "{last}");
-    // Localizing on it, against the same match on the true map in the same run. Issue 18 asks
-    // for ≤ 1.5×; with 3 mm on the true map that is within the runs' scatter (the two matches
-    // are separate live drives: on the true map alone 2.5–4.1 mm from run to run; ratios
-    // measured 0.78–1.75 over 30 s matches on the development VM, 2026-12-24), so the test
-    // holds a bound it cannot pass by luck with a wrong map (a map 1 cm off doubles it) and the
-    // demo reports the ratio.
+    // Localizing on it, against the true map, in the same run: issue 18 asks for ≤ 1.5×. Two
+    // live drives differ in every frame's timing as well as in the map (on the true map alone
+    // 2.5–4.1 mm from run to run, so their ratio scattered 0.78–1.75 on the development VM),
+    // so the bound is held on the paired replay: the true-map match's recording replayed with
+    // its frames solved against each map, every other input shared. The live ratio keeps a
+    // bound a wrong map fails (a map 1 cm off doubles it).
+    assert!(f("paired_rmse_ratio") <= 1.5, "{last}");
     assert!(f("rmse_ratio") <= 2.0, "{last}");
+    // The paired replay is the live path: on the true map it re-solves the live fixes (all
+    // but the gyro-aided single-tag ones bit for bit) and drops hardly any (a frame the
+    // recorder missed, a single-tag solve the replayed heading tips over a check).
+    let fixes = p["paired_fixes"][1].as_f64().unwrap();
+    assert!(fixes > 100.0, "{last}");
+    assert!(f("paired_identical_fixes") >= 0.5 * fixes, "{last}");
+    assert!(
+        p["paired_dropped"][1].as_f64().unwrap() <= 0.01 * fixes,
+        "{last}"
+    );
     // And the cameras did work on the built map (far better than wheels and gyro alone).
     assert!(f("built_map_rmse_m") <= 0.01, "{last}");
     assert!(

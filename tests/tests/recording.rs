@@ -695,5 +695,80 @@ fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
         filter_m < 0.1 && filter_m < baseline_m,
         "{filter_m} vs {baseline_m}"
     );
+
+    paired_replays_solve_the_recorded_frames_against_the_map_given(&rec, &dir);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The paired replay (`phil_tools::paired`): the recorded frames solved again against the
+/// recorded map reproduce the live fixes; against a map with every tag moved by (+5, −3) cm,
+/// they move the fused pose by exactly that (the map is all that places it on the field).
+fn paired_replays_solve_the_recorded_frames_against_the_map_given(rec: &Recording, dir: &Path) {
+    use phil_coproc::camera::field::{FieldLayout, FieldTag};
+    use phil_eval::recording::{recorded_cameras, recorded_filter, replay_refixed};
+    use phil_tools::paired::{MapRefix, recorded_truth, truth_at};
+    let field = recorded_cameras(rec).unwrap()[0].field.clone();
+    let filter = recorded_filter(rec).unwrap();
+    let truth = recorded_truth(rec);
+    // Mean (x, y) of replayed − true over the last half of the replay's poses.
+    let offset = |poses: &[phil_wire::PoseEstimate]| {
+        let late = &poses[poses.len() / 2..];
+        let d: Vec<[f64; 2]> = late
+            .iter()
+            .filter_map(|p| {
+                let t = truth_at(&truth, p.stamp.t_us)?;
+                Some([p.pose.x_m - t.x_m, p.pose.y_m - t.y_m])
+            })
+            .collect();
+        let n = d.len().max(1) as f64;
+        [
+            d.iter().map(|v| v[0]).sum::<f64>() / n,
+            d.iter().map(|v| v[1]).sum::<f64>() / n,
+        ]
+    };
+
+    let mut same = MapRefix::new(rec, &field).unwrap();
+    let replay = replay_refixed(rec, &filter, &mut same).unwrap();
+    eprintln!(
+        "paired replay on the recorded map {field}: {} fixes, {} identical to live (the others \
+         moved {:.2} mm at most), {} dropped; offset {:?}",
+        replay.refixed,
+        same.identical,
+        1e3 * same.max_change_m,
+        replay.refix_dropped,
+        offset(&replay.poses)
+    );
+    assert!(replay.refixed > 20, "{replay:?}");
+    // Only gyro-aided single-tag fixes can differ (the heading's history is the replay's), and
+    // by a fraction of a millimetre.
+    assert!(same.identical * 2 >= replay.refixed, "{}", same.identical);
+    assert!(same.max_change_m < 0.001, "{}", same.max_change_m);
+    assert!(replay.refix_dropped * 50 <= replay.refixed, "{replay:?}");
+    let o = offset(&replay.poses);
+    assert!(o[0].hypot(o[1]) < 0.01, "{o:?}");
+
+    let mut moved = FieldLayout::resolve(&field).unwrap();
+    let shift = nalgebra::Translation3::new(0.05, -0.03, 0.0);
+    moved.tags = moved
+        .tags
+        .iter()
+        .map(|t| FieldTag {
+            id: t.id,
+            field_from_tag: shift * t.field_from_tag,
+        })
+        .collect();
+    let moved_path = dir.join("moved.json");
+    std::fs::write(&moved_path, moved.to_json().to_string()).unwrap();
+    let mut refix = MapRefix::new(rec, &moved_path.display().to_string()).unwrap();
+    let shifted = replay_refixed(rec, &filter, &mut refix).unwrap();
+    let o = offset(&shifted.poses);
+    eprintln!(
+        "paired replay on the map moved by (+5, −3) cm: {} fixes, {} dropped; offset {o:?}",
+        shifted.refixed, shifted.refix_dropped
+    );
+    assert_eq!(shifted.poses.len(), replay.poses.len());
+    assert!(
+        (o[0] - 0.05).abs() < 0.01 && (o[1] + 0.03).abs() < 0.01,
+        "{o:?}"
+    );
 }

@@ -15,6 +15,7 @@ pub mod calibrate;
 pub mod coproc_process;
 pub mod demo;
 pub mod host_canary;
+pub mod paired;
 pub mod priority;
 pub mod scenarios;
 pub mod sim;

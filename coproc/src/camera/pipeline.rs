@@ -342,7 +342,7 @@ impl Pipeline {
     pub fn process(
         &mut self,
         frame: &Frame,
-        mut heading: Option<&mut GyroHeading>,
+        heading: Option<&mut GyroHeading>,
     ) -> Result<FrameResult> {
         let t0 = Instant::now();
         let raw = self
@@ -363,10 +363,24 @@ impl Pipeline {
             return Ok(out);
         }
         let t1 = Instant::now();
-        let (solve, result) = self.solve(frame, &out.accepted, heading.as_deref_mut());
+        let (solve, result) = self.solve_accepted(frame.exposure, &out.accepted, heading);
         out.solve_us = t1.elapsed().as_micros() as u64;
         out.solve = solve;
-        match result {
+        out.fix = result.ok();
+        Ok(out)
+    }
+
+    /// The solve of a frame's accepted detections (exposed at `exposure`), counted, and a
+    /// multi-tag fix taught to `heading`: [`Pipeline::process`] after detection. Public so a
+    /// replay can solve recorded detections against another map exactly as live.
+    pub fn solve_accepted(
+        &mut self,
+        exposure: Stamp,
+        accepted: &[Detection],
+        mut heading: Option<&mut GyroHeading>,
+    ) -> (Option<CameraSolve>, Result<Fix, Reject>) {
+        let (solve, result) = self.solve(exposure, accepted, heading.as_deref_mut());
+        match &result {
             Ok(fix) => {
                 self.counters.fixes += 1;
                 self.counters.multi_tag_fixes += (fix.vision.tags_used >= 2) as u64;
@@ -376,21 +390,20 @@ impl Pipeline {
                 {
                     let yaw_sigma = fix.vision.covariance[8].sqrt();
                     if yaw_sigma <= self.cfg.learn_offset_max_sigma_rad {
-                        h.on_fix(frame.exposure.t_us, fix.vision.pose.yaw_rad, yaw_sigma);
+                        h.on_fix(exposure.t_us, fix.vision.pose.yaw_rad, yaw_sigma);
                     }
                 }
-                out.fix = Some(fix);
             }
-            Err(reason) => self.counters.fixes_rejected.count(reason),
+            Err(reason) => self.counters.fixes_rejected.count(*reason),
         }
-        Ok(out)
+        (solve, result)
     }
 
     /// The 6-DoF solve (when one ran) and the fix, or why there is none: one of three strategies
     /// (the module's decision rules), then one plausibility check ([`Pipeline::check`]).
     fn solve(
         &self,
-        frame: &Frame,
+        stamp: Stamp,
         accepted: &[Detection],
         heading: Option<&mut GyroHeading>,
     ) -> (Option<CameraSolve>, Result<Fix, Reject>) {
@@ -406,7 +419,6 @@ impl Pipeline {
         ) else {
             return (None, Err(Reject::Solve));
         };
-        let stamp = frame.exposure;
         let gyro = match heading {
             Some(h) if solve.tags_used == 1 && self.cfg.use_gyro => h.field_yaw_at(stamp.t_us),
             _ => None,

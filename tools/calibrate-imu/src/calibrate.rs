@@ -5,7 +5,7 @@ use std::ops::Range;
 
 use anyhow::{Result, bail};
 use nalgebra::Vector3;
-use phil_fusion::imu_calibration::{AccelCalibration, ImuCalibration};
+use phil_fusion::imu_calibration::{AccelCalibration, GyroCalibration, ImuCalibration};
 
 use crate::gyro::{self, Pose};
 use crate::lm::Fit;
@@ -150,9 +150,16 @@ pub struct Calibration {
     /// Per static interval, in time order.
     pub residuals: Vec<IntervalResidual>,
     pub accel_fit: Fit,
-    /// The gyro fit, its residuals weighted by `gyro_weights` (so its `residual_rms` is ≈ 1).
+    /// The full gyro model's fit, its residuals weighted by `gyro_weights` (so its
+    /// `residual_rms` is ≈ 1): every parameter's σ and correlations, whichever model is applied.
     pub gyro_fit: Fit,
     pub gyro_weights: gyro::Weights,
+    /// The full gyro model's parameters (`imu.gyro` when it is the model selected).
+    pub gyro_full: GyroCalibration,
+    /// The gyro model applied (`imu.gyro`): the one that predicts held-out poses best.
+    pub gyro_model: gyro::Model,
+    /// Each gyro model's held-out transition error, degrees (`None`: too few poses to split).
+    pub gyro_held_out_deg: Option<Vec<(gyro::Model, f64)>>,
 }
 
 fn mean_accel(samples: &[Sample], r: &Range<usize>) -> Vector3<f64> {
@@ -282,19 +289,31 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
     let poses: Vec<Pose> = intervals
         .iter()
         .zip(&means)
-        .map(|(r, m)| Pose {
-            range: r.clone(),
-            gravity: accel_cal.correct(m).normalize(),
-        })
+        .map(|(r, m)| Pose::new(r.clone(), accel_cal.correct(m).normalize()))
         .collect();
     let initial = gyro::initial(samples, &poses);
-    let (gyro_cal, gyro_fit, gyro_weights) = gyro::fit(samples, &poses);
+    let (gyro_full, gyro_fit, gyro_weights) = gyro::fit(samples, &poses);
     if !gyro_fit.converged {
         bail!(
             "the gyroscope fit did not converge ({})",
             gyro_fit.termination
         );
     }
+    let gyro_held_out_deg = gyro::cross_validate(samples, &poses);
+    let gyro_model = gyro::select(gyro_held_out_deg.as_deref());
+    let gyro_cal = if gyro_model == gyro::Model::Full {
+        gyro_full.clone()
+    } else {
+        let (cal, fit, _) = gyro::fit_model(samples, &poses, gyro_model);
+        if !fit.converged {
+            bail!(
+                "the gyroscope fit ({}) did not converge ({})",
+                gyro_model.name(),
+                fit.termination
+            );
+        }
+        cal
+    };
     let (dir_before, dir_after) = (
         gyro::transition_errors_deg(&initial, samples, &poses),
         gyro::transition_errors_deg(&gyro_cal, samples, &poses),
@@ -342,5 +361,8 @@ pub fn calibrate(samples: &[Sample], opts: &Options) -> Result<Calibration> {
         accel_fit,
         gyro_fit,
         gyro_weights,
+        gyro_full,
+        gyro_model,
+        gyro_held_out_deg,
     })
 }

@@ -5,6 +5,12 @@
 //!
 //! Integration is RK4 on the unit quaternion, `q̇ = ½ q ⊗ (0, ω)`, with the rate interpolated
 //! linearly between samples (each sample's own time step, so uneven spacing is fine).
+//!
+//! Which parameters a log determines is decided by cross-validation ([`select`]): each
+//! [`Model`] (bias; scale and bias; the paper's full model) is fitted without one block of
+//! static poses and scored on that block's transitions. Hand rotations can leave the
+//! misalignments undetermined: on the 2018 study's navX logs the full model fits its own poses
+//! best and predicts held-out ones worst.
 
 use std::ops::Range;
 
@@ -67,6 +73,59 @@ pub fn integrate(
 pub struct Pose {
     pub range: Range<usize>,
     pub gravity: Vector3<f64>,
+    /// No transition from the previous pose in the list (poses left out between them).
+    pub after_gap: bool,
+}
+
+impl Pose {
+    pub fn new(range: Range<usize>, gravity: Vector3<f64>) -> Self {
+        Self {
+            range,
+            gravity,
+            after_gap: false,
+        }
+    }
+}
+
+/// The transitions of a pose list: each pose and the next, but across no gap.
+fn transitions(poses: &[Pose]) -> impl Iterator<Item = (&Pose, &Pose)> {
+    poses
+        .windows(2)
+        .filter(|w| !w[1].after_gap)
+        .map(|w| (&w[0], &w[1]))
+}
+
+/// Which gyroscope parameters a fit frees; the others stay at identity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Model {
+    /// Bias only (3).
+    Bias,
+    /// Scale and bias (6).
+    ScaleBias,
+    /// Misalignment, scale and bias (12): Tedaldi et al.'s model.
+    Full,
+}
+
+impl Model {
+    /// Simplest first.
+    pub const ALL: [Model; 3] = [Model::Bias, Model::ScaleBias, Model::Full];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Model::Bias => "bias",
+            Model::ScaleBias => "scale+bias",
+            Model::Full => "full",
+        }
+    }
+
+    /// The freed entries of the parameter vector (see [`from_params`]).
+    fn free(self) -> Range<usize> {
+        match self {
+            Model::Bias => 9..12,
+            Model::ScaleBias => 6..12,
+            Model::Full => 0..12,
+        }
+    }
 }
 
 /// How much each residual kind counts: `1/σ` of its own noise, so the two kinds share one
@@ -94,11 +153,11 @@ pub fn residuals(
     weights: Weights,
 ) -> DVector<f64> {
     let mut r = Vec::with_capacity(6 * poses.len());
-    for w in poses.windows(2) {
-        let q = integrate(cal, samples, w[0].range.end - 1, w[1].range.start);
-        let predicted = q.inverse_transform_vector(&w[0].gravity);
+    for (a, b) in transitions(poses) {
+        let q = integrate(cal, samples, a.range.end - 1, b.range.start);
+        let predicted = q.inverse_transform_vector(&a.gravity);
         r.extend(
-            (w[1].gravity - predicted)
+            (b.gravity - predicted)
                 .iter()
                 .map(|v| v * weights.transition),
         );
@@ -116,41 +175,109 @@ pub fn transition_errors_deg(
     samples: &[Sample],
     poses: &[Pose],
 ) -> Vec<f64> {
-    poses
-        .windows(2)
-        .map(|w| {
-            let q = integrate(cal, samples, w[0].range.end - 1, w[1].range.start);
-            let predicted = q.inverse_transform_vector(&w[0].gravity);
-            predicted.angle(&w[1].gravity).to_degrees()
+    transitions(poses)
+        .map(|(a, b)| {
+            let q = integrate(cal, samples, a.range.end - 1, b.range.start);
+            let predicted = q.inverse_transform_vector(&a.gravity);
+            predicted.angle(&b.gravity).to_degrees()
         })
         .collect()
 }
 
-/// Fits from identity misalignment and scale, the bias started at the static intervals' mean
-/// rate (where the true rate is zero); then again with each residual kind weighted by its own
-/// RMS from the first fit, which is the fit returned (with its weights).
+/// Fits the full model from identity misalignment and scale, the bias started at the static
+/// intervals' mean rate (where the true rate is zero); then again with each residual kind
+/// weighted by its own RMS from the first fit, which is the fit returned (with its weights).
 pub fn fit(samples: &[Sample], poses: &[Pose]) -> (GyroCalibration, Fit, Weights) {
-    let x0 = to_params(&initial(samples, poses));
+    fit_model(samples, poses, Model::Full)
+}
+
+/// [`fit`] with only `model`'s parameters free (its `Fit` holds those alone).
+pub fn fit_model(
+    samples: &[Sample],
+    poses: &[Pose],
+    model: Model,
+) -> (GyroCalibration, Fit, Weights) {
+    let start = to_params(&initial(samples, poses));
+    let free = model.free();
+    let expand = |p: &DVector<f64>| {
+        let mut full = start.clone();
+        full.rows_mut(free.start, free.len()).copy_from(p);
+        from_params(&full)
+    };
+    let x0 = start.rows(free.start, free.len()).into_owned();
     let first = lm::minimize(
-        |p| residuals(&from_params(p), samples, poses, Weights::EQUAL),
+        |p| residuals(&expand(p), samples, poses, Weights::EQUAL),
         x0,
     );
-    let r = residuals(&from_params(&first.params), samples, poses, Weights::EQUAL);
-    let split = 3 * poses.len().saturating_sub(1);
+    let r = residuals(&expand(&first.params), samples, poses, Weights::EQUAL);
+    let split = 3 * transitions(poses).count();
     let rms = |v: &[f64]| (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt();
     let (t, s) = (rms(&r.as_slice()[..split]), rms(&r.as_slice()[split..]));
     if !(first.converged && t > 0.0 && s > 0.0) {
-        return (from_params(&first.params), first, Weights::EQUAL);
+        return (expand(&first.params), first, Weights::EQUAL);
     }
     let weights = Weights {
         transition: 1.0 / t,
         static_interval: 1.0 / s,
     };
     let fit = lm::minimize(
-        |p| residuals(&from_params(p), samples, poses, weights),
+        |p| residuals(&expand(p), samples, poses, weights),
         first.params.clone(),
     );
-    (from_params(&fit.params), fit, weights)
+    (expand(&fit.params), fit, weights)
+}
+
+/// Blocks of static poses held out in turn by [`select`].
+pub const FOLDS: usize = 4;
+
+/// Each model's held-out error: the RMS gravity-direction error (degrees) of every transition
+/// inside each of [`FOLDS`] consecutive blocks of poses, fitted on the poses outside it. `None`
+/// with too few poses to split.
+pub fn cross_validate(samples: &[Sample], poses: &[Pose]) -> Option<Vec<(Model, f64)>> {
+    let n = poses.len();
+    if n < 4 * FOLDS {
+        return None;
+    }
+    let mut squares = [0.0f64; 3];
+    let mut count = 0usize;
+    for k in 0..FOLDS {
+        let held = (k * n / FOLDS)..((k + 1) * n / FOLDS);
+        let mut train: Vec<Pose> = poses[..held.start].to_vec();
+        let mut after: Vec<Pose> = poses[held.end..].to_vec();
+        if let Some(first) = after.first_mut() {
+            first.after_gap = !train.is_empty();
+        }
+        train.append(&mut after);
+        let test = &poses[held];
+        for (i, model) in Model::ALL.into_iter().enumerate() {
+            let (cal, _, _) = fit_model(samples, &train, model);
+            let e = transition_errors_deg(&cal, samples, test);
+            squares[i] += e.iter().map(|v| v * v).sum::<f64>();
+            if i == 0 {
+                count += e.len();
+            }
+        }
+    }
+    Some(
+        Model::ALL
+            .into_iter()
+            .zip(squares)
+            .map(|(m, s)| (m, (s / count.max(1) as f64).sqrt()))
+            .collect(),
+    )
+}
+
+/// The model the log determines: the one with the smallest held-out error ([`cross_validate`]);
+/// the full model when there are too few poses to tell.
+pub fn select(held_out: Option<&[(Model, f64)]>) -> Model {
+    held_out
+        .and_then(|h| {
+            h.iter()
+                .filter(|(_, e)| e.is_finite())
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(m, _)| *m)
+        })
+        .unwrap_or(Model::Full)
 }
 
 /// Identity misalignment and scale, bias = the mean raw rate over every static interval.

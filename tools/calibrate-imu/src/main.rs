@@ -226,10 +226,30 @@ fn text(c: &Calibration) -> String {
         c.accel_fit.evaluations
     );
     out += &format!(
-        "gyroscope: misalignment [{}] rad, scale [{}], bias [{}] rad/s ({}, {} evaluations)\n",
+        "gyroscope (applied): misalignment [{}] rad, scale [{}], bias [{}] rad/s\n",
         v(&g.misalignment),
         v(&g.scale),
         v(&g.bias_rad_s),
+    );
+    let f = &c.gyro_full;
+    out += &format!(
+        "gyroscope model applied: {} ({}); the full model: misalignment [{}] rad, scale [{}], \
+         bias [{}] rad/s ({}, {} evaluations)\n",
+        c.gyro_model.name(),
+        match &c.gyro_held_out_deg {
+            Some(h) => format!(
+                "the smallest error on held-out poses, fitted without them, {} blocks in turn: {}",
+                phil_calibrate_imu::gyro::FOLDS,
+                h.iter()
+                    .map(|(m, e)| format!("{} {e:.3}°", m.name()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            None => "too few poses to hold some out".to_string(),
+        },
+        v(&f.misalignment),
+        v(&f.scale),
+        v(&f.bias_rad_s),
         c.gyro_fit.termination,
         c.gyro_fit.evaluations
     );
@@ -240,8 +260,8 @@ fn text(c: &Calibration) -> String {
         v(&c.accel_fit.sigma[6..9])
     );
     out += &format!(
-        "gyroscope 1σ: misalignment [{}] rad, scale [{}], bias [{}] rad/s (residual noise: \
-         transitions {:.2e} rad, static intervals {:.2e} rad)\n",
+        "gyroscope 1σ (full model): misalignment [{}] rad, scale [{}], bias [{}] rad/s \
+         (residual noise: transitions {:.2e} rad, static intervals {:.2e} rad)\n",
         v(&c.gyro_fit.sigma[0..6]),
         v(&c.gyro_fit.sigma[6..9]),
         v(&c.gyro_fit.sigma[9..12]),
@@ -318,6 +338,13 @@ fn json_line(c: &Calibration) -> serde_json::Value {
         "gravity_direction_rms_deg": {"before": c.gravity_direction_rms_deg.before,
                                       "after": c.gravity_direction_rms_deg.after},
         "threshold_multiplier": c.multiplier,
+        "gyro_model": c.gyro_model.name(),
+        "gyro_held_out_deg": c.gyro_held_out_deg.as_ref().map(|h| h
+            .iter()
+            .map(|(m, e)| (m.name().to_string(), json!(e)))
+            .collect::<serde_json::Map<_, _>>()),
+        "gyro_full": {"misalignment": c.gyro_full.misalignment, "scale": c.gyro_full.scale,
+                      "bias": c.gyro_full.bias_rad_s},
         "gyro_sigma": {"misalignment": &c.gyro_fit.sigma[0..6], "scale": &c.gyro_fit.sigma[6..9],
                        "bias": &c.gyro_fit.sigma[9..12]},
         "gyro_correlation": &c.gyro_fit.correlation,

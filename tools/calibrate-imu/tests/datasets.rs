@@ -74,11 +74,31 @@ fn calibrate(name: &str, format: &str) {
         "{a}"
     );
     assert!(nums(&a["bias"]).iter().all(|b| b.abs() < 0.03), "{a}");
-    // On the sensor's clock the gyro misalignments are ≤ 0.0123 rad (A) and ≤ 0.0074 rad (B),
-    // each within 3.1σ of zero: what hand rotations at 66.7 Hz determine (at row times A's
-    // γ_zy was 0.024).
+    // On the sensor's clock the full model's gyro misalignments are ≤ 0.0123 rad (A) and
+    // ≤ 0.0074 rad (B), each within 3.1σ of zero: what hand rotations at 66.7 Hz determine (at
+    // row times A's γ_zy was 0.024). Held out, they predict worse than none, so the applied
+    // calibration (`gyro`) is the model cross-validation picks, here the bias alone.
+    let full = &j["gyro_full"];
     assert!(
-        nums(&g["misalignment"]).iter().all(|m| m.abs() < 0.015),
+        nums(&full["misalignment"]).iter().all(|m| m.abs() < 0.015),
+        "{full}"
+    );
+    assert!(
+        nums(&full["scale"]).iter().all(|s| (s - 1.0).abs() < 0.02),
+        "{full}"
+    );
+    let held = &j["gyro_held_out_deg"];
+    let model = j["gyro_model"].as_str().unwrap();
+    let error = |m: &str| held[m].as_f64().unwrap_or_else(|| panic!("{m} in {held}"));
+    for m in ["bias", "scale+bias", "full"] {
+        assert!(
+            error(model) <= error(m) && error(m) < 2.0,
+            "{model}: {held}"
+        );
+    }
+    assert_eq!(model, "bias", "{held}");
+    assert!(
+        nums(&g["misalignment"]).iter().all(|m| m.abs() < 0.005),
         "{g}"
     );
     assert!(
@@ -86,8 +106,8 @@ fn calibrate(name: &str, format: &str) {
         "{g}"
     );
     assert!(nums(&g["bias"]).iter().all(|b| b.abs() < 0.005), "{g}");
-    // Every parameter's 1σ is reported: the gyro's misalignments are determined to ≈ 1.4–6 mrad
-    // by these logs, its scales to < 1 %.
+    // Every parameter's 1σ is reported (the full model's): the gyro's misalignments are
+    // determined to ≈ 1.4–6 mrad by these logs, its scales to < 1 %.
     let s = &j["gyro_sigma"];
     assert!(
         nums(&s["misalignment"])
@@ -95,11 +115,11 @@ fn calibrate(name: &str, format: &str) {
             .all(|v| *v > 0.0 && *v < 0.01),
         "{s}"
     );
-    for (m, sigma) in nums(&g["misalignment"])
+    for (m, sigma) in nums(&full["misalignment"])
         .iter()
         .zip(nums(&s["misalignment"]))
     {
-        assert!(m.abs() < 3.5 * sigma, "{g} {s}");
+        assert!(m.abs() < 3.5 * sigma, "{full} {s}");
     }
     assert!(
         nums(&s["scale"]).iter().all(|v| *v > 0.0 && *v < 0.01),

@@ -69,6 +69,10 @@ fn recovery_of(spec: &Spec, samples: &[phil_calibrate_imu::Sample]) -> ([f64; 3]
     // Misalignment and scale within 5σ; the bias's σ is optimistic (its static-interval
     // residuals share one pooled variance with the transitions'), so it is only printed.
     assert!(z[..9].iter().all(|z| z.is_finite() && *z < 5.0), "{z:?}");
+    // A log that determines the misalignment has it applied: the full model predicts held-out
+    // poses best (the simpler models leave the true misalignment in every rotation).
+    println!("gyro held-out errors: {:?}", cal.gyro_held_out_deg);
+    assert_eq!(cal.gyro_model, phil_calibrate_imu::gyro::Model::Full);
     (acc, gyr)
 }
 

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use phil_fusion::settings::{EstimatorKind, FilterSections};
 use phil_fusion::{DeadReckoning, EkfEstimator, Estimator, Feeder, Input};
 use phil_recording::{Data, Recording};
-use phil_wire::{FeedEvent, PoseEstimate};
+use phil_wire::{FeedEvent, ImuSample, PoseEstimate, VisionFix};
 
 /// The filter fields of a pose (not the publisher's send time), as bits: what "bit for bit" means.
 pub fn pose_bits(p: &PoseEstimate) -> [u64; 19] {
@@ -61,6 +61,22 @@ pub struct Replay {
     pub first_difference: Option<(PoseEstimate, PoseEstimate)>,
     /// Recorded live poses.
     pub live_poses: usize,
+    /// With a [`Refix`]: recorded fixes it replaced, and those it dropped.
+    pub refixed: usize,
+    pub refix_dropped: usize,
+}
+
+/// A replay's stand-in for the cameras ([`replay_refixed`]): it sees what a camera process
+/// sees (the IMU samples and the fused poses, in the order fusion had them) and makes its own
+/// fix of each recorded one, e.g. by solving the same frame's recorded corners against another
+/// tag map. Both maps' replays then share every input but the map: a paired comparison.
+pub trait Refix {
+    /// Each IMU sample fusion was fed.
+    fn imu(&mut self, _s: &ImuSample) {}
+    /// Each pose the replay produced.
+    fn pose(&mut self, _p: &PoseEstimate) {}
+    /// What to feed in place of `recorded`; `None` drops it.
+    fn fix(&mut self, recorded: &VisionFix) -> Option<VisionFix>;
 }
 
 impl Replay {
@@ -138,6 +154,24 @@ struct Run {
 
 /// Replays `rec` with the filter settings `filter` (normally [`recorded_filter`]).
 pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
+    replay_with(rec, filter, None)
+}
+
+/// [`replay`] with every recorded fix passed through `refix` (its poses then differ from the
+/// live ones wherever its fixes do).
+pub fn replay_refixed(
+    rec: &Recording,
+    filter: &FilterSections,
+    refix: &mut dyn Refix,
+) -> Result<Replay> {
+    replay_with(rec, filter, Some(refix))
+}
+
+fn replay_with(
+    rec: &Recording,
+    filter: &FilterSections,
+    mut refix: Option<&mut dyn Refix>,
+) -> Result<Replay> {
     let mut out = Replay::default();
     let mut run: Option<Run> = None;
     // Runs that lost events: the rest of their events are skipped.
@@ -152,6 +186,8 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
         })
         .collect();
     let mut batch_drive_us: Option<u64> = None;
+    // Fixes the refix dropped from the batch being assembled.
+    let mut dropped_in_batch = 0u32;
     for r in &rec.records {
         let Data::Feed(f) = &r.data else { continue };
         if broken.contains(&f.fusion_epoch) {
@@ -188,11 +224,30 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
         }
         run_ref.next_seq += 1;
         let run = run_ref;
+        // What the cameras would have seen, and their fix in place of the recorded one.
+        let event = match (f.event, refix.as_deref_mut()) {
+            (FeedEvent::Imu(s), Some(rf)) => {
+                rf.imu(&s);
+                f.event
+            }
+            (FeedEvent::Vision(v), Some(rf)) => match rf.fix(&v) {
+                Some(fix) => {
+                    out.refixed += 1;
+                    FeedEvent::Vision(fix)
+                }
+                None => {
+                    out.refix_dropped += 1;
+                    dropped_in_batch += 1;
+                    continue;
+                }
+            },
+            (e, _) => e,
+        };
         if run.waiting {
             // Start at a whole batch: resume from the live pose it made, then feed it (its
             // drive sample is the wheels' baseline), its poses not counted.
             out.skipped_events += 1;
-            match f.event {
+            match event {
                 FeedEvent::Imu(s) => run.feeder.push(Input::Imu(s)),
                 FeedEvent::SetPose(s) => run.feeder.push(Input::SetPose(s)),
                 FeedEvent::Vision(s) => run.feeder.push(Input::Vision(s)),
@@ -201,9 +256,11 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
                     batch_drive_us = batch_drive_us.max(Some(s.stamp.t_us));
                 }
                 FeedEvent::EndBatch { inputs } => {
+                    let whole = run.feeder.len() + dropped_in_batch as usize == inputs as usize;
+                    dropped_in_batch = 0;
                     let seed = batch_drive_us
                         .and_then(|t| live_by_stamp.get(&(run.epoch, t)))
-                        .filter(|_| run.feeder.len() == inputs as usize);
+                        .filter(|_| whole);
                     if let Some(p) = seed {
                         run.estimator.on_resume(p);
                         run.pose_seq = p.seq.wrapping_add(1);
@@ -218,7 +275,7 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
             }
             continue;
         }
-        match f.event {
+        match event {
             FeedEvent::Start => {}
             FeedEvent::Resume(p) => run.estimator.on_resume(&p),
             FeedEvent::NewSession { .. } => run.estimator.on_new_session(),
@@ -227,11 +284,12 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
             FeedEvent::Vision(s) => run.feeder.push(Input::Vision(s)),
             FeedEvent::Drive(s) => run.feeder.push(Input::Drive(s)),
             FeedEvent::EndBatch { inputs } => {
-                if run.feeder.len() != inputs as usize {
+                let held = run.feeder.len() + dropped_in_batch as usize;
+                dropped_in_batch = 0;
+                if held != inputs as usize {
                     bail!(
-                        "fusion run {:08x}: a batch of {inputs} inputs holds {} in the recording",
+                        "fusion run {:08x}: a batch of {inputs} inputs holds {held} in the recording",
                         run.epoch,
-                        run.feeder.len()
                     );
                 }
                 let poses = match run.exact {
@@ -239,10 +297,14 @@ pub fn replay(rec: &Recording, filter: &FilterSections) -> Result<Replay> {
                     false => &mut out.approximate_poses,
                 };
                 let (epoch, seq) = (run.epoch, &mut run.pose_seq);
+                let mut rf = refix.as_deref_mut();
                 run.feeder.feed(run.estimator.as_mut(), |_, mut p| {
                     p.seq = *seq;
                     p.fusion_epoch = epoch;
                     *seq = seq.wrapping_add(1);
+                    if let Some(rf) = rf.as_deref_mut() {
+                        rf.pose(&p);
+                    }
                     poses.push(p);
                 });
             }

@@ -10,7 +10,10 @@
 //!    gives it: its `SetPose` at the start;
 //! 3. drives the **match** localizing on the built map, and the same match (same seed and
 //!    course) on the true map, and reports the map's error and both matches' pose errors
-//!    against truth.
+//!    against truth;
+//! 4. replays the true-map match's recording with its frames solved against each map
+//!    ([`crate::paired`]): the **paired** comparison, where only the map differs (two live
+//!    drives also differ in every frame's timing, which alone moves the RMSE by ±30 %).
 //!
 //! The robot faces the nearest wall (its front camera reads the wall's tags at 1–3 m) and a
 //! rear camera looks into the room (carts, the far walls); both 640×480 with a 70° lens.
@@ -26,6 +29,7 @@ use phil_wire::Pose2d;
 use serde_json::json;
 
 use super::Results;
+use crate::paired::Paired;
 use crate::sim::{Course, SimConfig, Waypoint};
 
 /// How long the mapping lap is.
@@ -186,6 +190,8 @@ pub struct Report {
     pub mapping: Results,
     pub on_built_map: Results,
     pub on_true_map: Results,
+    /// The true-map match's recording, replayed on each map.
+    pub paired: Paired,
 }
 
 /// Runs the three drives. `drive(name, camera_toml, course, duration_s, record_dir)` runs one
@@ -228,13 +234,20 @@ pub fn run(
         None,
     )?;
     let field = space.room_path.display().to_string();
+    let match_record_dir = space.dir.join("match-recording");
     let on_true_map = drive(
-        "the same match on the true map",
+        "the same match on the true map (recording)",
         space.cameras_toml(&field, camera_fps),
         space.match_course(),
         match_s,
-        None,
+        Some(&match_record_dir),
     )?;
+    let match_recording = newest_recording(&match_record_dir)?;
+    eprintln!(
+        "phil-demo: replaying {} on both maps",
+        match_recording.display()
+    );
+    let paired = Paired::replay(&match_recording, &built_map, &space.room_path)?;
     Ok(Report {
         tags_in_room: space.room.tags.len(),
         map,
@@ -245,6 +258,7 @@ pub fn run(
         mapping,
         on_built_map,
         on_true_map,
+        paired,
     })
 }
 
@@ -336,6 +350,21 @@ impl Report {
             self.rmse_ratio(),
             1e3 * dr
         );
+        let pr = &self.paired;
+        eprintln!(
+            "  paired replay of the true-map match, frames solved against each map: built map \
+             RMSE {:.1} mm, true map {:.1} mm: ratio {:.2} ({} and {} fixes, {} and {} dropped; \
+             {} of the true map's {} bit-identical to live)",
+            1e3 * pr.built.rmse_m(),
+            1e3 * pr.truth.rmse_m(),
+            pr.rmse_ratio(),
+            pr.built.fixes,
+            pr.truth.fixes,
+            pr.built.dropped,
+            pr.truth.dropped,
+            pr.truth.identical,
+            pr.truth.fixes,
+        );
         eprintln!(
             "  files: {} (map), {} (plot)",
             self.built_map.display(),
@@ -357,6 +386,12 @@ impl Report {
                         "built_map_rmse_m": built,
                         "true_map_rmse_m": truth,
                         "rmse_ratio": self.rmse_ratio(),
+                        "paired_built_map_rmse_m": pr.built.rmse_m(),
+                        "paired_true_map_rmse_m": pr.truth.rmse_m(),
+                        "paired_rmse_ratio": pr.rmse_ratio(),
+                        "paired_fixes": [pr.built.fixes, pr.truth.fixes],
+                        "paired_dropped": [pr.built.dropped, pr.truth.dropped],
+                        "paired_identical_fixes": pr.truth.identical,
                         "dead_reckoning_rmse_m": dr,
                         "mapping_frames": self.mapping.camera.frames,
                         "built_map": self.built_map,
