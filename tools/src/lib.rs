@@ -8,7 +8,8 @@
 //! - `phil-detect`: AprilTag detections and the camera pose on image files (`src/detect/`).
 //!
 //! Also the demo's robot loop and report ([`demo`]), the simulator ([`sim`]), the scenario suite with exact truth ([`scenarios`]), the service
-//! as a child process for the demo and the tests ([`coproc_process`]), and the host measurements
+//! as a child process for the demo and the tests ([`coproc_process`]), paired replays of a
+//! recording against two tag maps ([`paired`]), and the host measurements
 //! the demo and benchmarks print beside their latency ([`host_canary`], [`priority`]).
 
 pub mod calibrate;

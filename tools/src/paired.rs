@@ -220,12 +220,24 @@ pub fn recorded_truth(rec: &Recording) -> Vec<(u64, Pose2d)> {
     truth
 }
 
-/// Each pose's position error against the truth at its stamp, m (poses the truth does not
-/// cover are left out).
+/// How often a pose is scored: one per robot loop of the demo (10 ms).
+pub const SCORE_PERIOD_US: u64 = 10_000;
+
+/// Position errors against the truth at the pose's stamp, m: the newest pose of each
+/// [`SCORE_PERIOD_US`] of stamps, so every stretch of the match counts alike (a robot loop
+/// catching up after a stall feeds a burst of samples microseconds apart, and each of their
+/// poses would otherwise weigh as much as a whole loop of driving). Poses the truth does not
+/// cover are left out.
 pub fn score(poses: &[PoseEstimate], truth: &[(u64, Pose2d)]) -> Vec<f64> {
-    poses
-        .iter()
-        .filter_map(|p| {
+    let mut sorted: Vec<&PoseEstimate> = poses.iter().collect();
+    sorted.sort_by_key(|p| p.stamp.t_us);
+    let newest_of_each_period = sorted.iter().enumerate().filter(|(i, p)| {
+        sorted
+            .get(i + 1)
+            .is_none_or(|next| next.stamp.t_us / SCORE_PERIOD_US != p.stamp.t_us / SCORE_PERIOD_US)
+    });
+    newest_of_each_period
+        .filter_map(|(_, p)| {
             let t = truth_at(truth, p.stamp.t_us)?;
             Some((p.pose.x_m - t.x_m).hypot(p.pose.y_m - t.y_m))
         })

@@ -10,7 +10,9 @@
 //!    accelerometer's misalignment, scale and bias so that every interval's magnitude is 1 g
 //!    ([`accel`]); the multiplier is the one whose intervals fit best;
 //! 3. then the gyroscope's misalignment, scale and bias, so that integrating the rates (RK4 on
-//!    a quaternion) carries each interval's gravity direction to the next one's ([`gyro`]).
+//!    a quaternion) carries each interval's gravity direction to the next one's ([`gyro`]);
+//!    the gyro model applied (bias; scale and bias; full) is the one that best predicts static
+//!    poses held out of its fit ([`gyro::cross_validate`]).
 //!
 //! Input is a plain list of [`Sample`]s; [`csv`] reads the navX logs of the 2018 study,
 //! [`recording`] a phil recording's IMU samples. The
