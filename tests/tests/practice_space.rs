@@ -34,10 +34,10 @@ fn a_practice_space_is_mapped_from_one_lap_and_localized_on() {
     // live drives differ in every frame's timing as well as in the map (on the true map alone
     // 2.5–4.1 mm from run to run, so their ratio scattered 0.78–1.75 on the development VM),
     // so the bound is held on the paired replay: the true-map match's recording replayed with
-    // its frames solved against each map, every other input shared. The live ratio keeps a
-    // bound a wrong map fails (a map 1 cm off doubles it).
+    // its frames solved against each map, every other input shared (paired 1.09–1.19 where the
+    // live ratio read 0.74–1.36, and 1.01–1.03 on a loaded machine where it read 0.15 and
+    // 5.18). The live ratio is printed, not bounded: it measures the scheduler as much as the map.
     assert!(f("paired_rmse_ratio") <= 1.5, "{last}");
-    assert!(f("rmse_ratio") <= 2.0, "{last}");
     // The paired replay is the live path: on the true map it re-solves the live fixes (all
     // but the gyro-aided single-tag ones bit for bit) and drops hardly any (a frame the
     // recorder missed, a single-tag solve the replayed heading tips over a check).
