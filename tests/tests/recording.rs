@@ -701,51 +701,54 @@ fn the_demo_recording_replays_and_exports_as_a_phil_eval_trial() {
 }
 
 /// The paired replay (`phil_tools::paired`): the recorded frames solved again against the
-/// recorded map reproduce the live fixes; against a map with every tag moved by (+5, −3) cm,
+/// recorded map reproduce the live poses; against a map with every tag moved by (+5, −3) cm,
 /// they move the fused pose by exactly that (the map is all that places it on the field).
+/// Replays are compared with the live poses and with each other, not with the truth, so a
+/// stall of the loaded machine during the drive (in both of them alike) cannot move the figures.
 fn paired_replays_solve_the_recorded_frames_against_the_map_given(rec: &Recording, dir: &Path) {
     use phil_coproc::camera::field::{FieldLayout, FieldTag};
     use phil_eval::recording::{recorded_cameras, recorded_filter, replay_refixed};
-    use phil_tools::paired::{MapRefix, recorded_truth, truth_at};
+    use phil_tools::paired::MapRefix;
     let field = recorded_cameras(rec).unwrap()[0].field.clone();
     let filter = recorded_filter(rec).unwrap();
-    let truth = recorded_truth(rec);
-    // Mean (x, y) of replayed − true over the last half of the replay's poses.
-    let offset = |poses: &[phil_wire::PoseEstimate]| {
-        let late = &poses[poses.len() / 2..];
-        let d: Vec<[f64; 2]> = late
-            .iter()
-            .filter_map(|p| {
-                let t = truth_at(&truth, p.stamp.t_us)?;
-                Some([p.pose.x_m - t.x_m, p.pose.y_m - t.y_m])
-            })
-            .collect();
-        let n = d.len().max(1) as f64;
-        [
-            d.iter().map(|v| v[0]).sum::<f64>() / n,
-            d.iter().map(|v| v[1]).sum::<f64>() / n,
-        ]
-    };
+    let live: std::collections::HashMap<(u32, u32), Pose2d> = rec
+        .records
+        .iter()
+        .filter_map(|r| match &r.data {
+            Data::Pose(p) => Some(((p.fusion_epoch, p.seq), p.pose)),
+            _ => None,
+        })
+        .collect();
 
     let mut same = MapRefix::new(rec, &field).unwrap();
     let replay = replay_refixed(rec, &filter, &mut same).unwrap();
+    let to_live: Vec<f64> = replay
+        .poses
+        .iter()
+        .filter_map(|p| {
+            let l = live.get(&(p.fusion_epoch, p.seq))?;
+            Some((p.pose.x_m - l.x_m).hypot(p.pose.y_m - l.y_m))
+        })
+        .collect();
+    let worst_m = to_live.iter().copied().fold(0.0, f64::max);
     eprintln!(
         "paired replay on the recorded map {field}: {} fixes, {} identical to live (the others \
-         moved {:.2} mm at most), {} dropped; offset {:?}",
+         moved {:.2} mm at most), {} dropped; {} poses, at most {:.2} mm from the live ones",
         replay.refixed,
         same.identical,
         1e3 * same.max_change_m,
         replay.refix_dropped,
-        offset(&replay.poses)
+        to_live.len(),
+        1e3 * worst_m
     );
     assert!(replay.refixed > 20, "{replay:?}");
     // Only gyro-aided single-tag fixes can differ (the heading's history is the replay's), and
-    // by a fraction of a millimetre.
+    // by a fraction of a millimetre; so do the poses.
     assert!(same.identical * 2 >= replay.refixed, "{}", same.identical);
     assert!(same.max_change_m < 0.001, "{}", same.max_change_m);
     assert!(replay.refix_dropped * 50 <= replay.refixed, "{replay:?}");
-    let o = offset(&replay.poses);
-    assert!(o[0].hypot(o[1]) < 0.01, "{o:?}");
+    assert!(to_live.len() * 100 >= replay.poses.len() * 99 && to_live.len() > 300);
+    assert!(worst_m < 0.002, "{worst_m}");
 
     let mut moved = FieldLayout::resolve(&field).unwrap();
     let shift = nalgebra::Translation3::new(0.05, -0.03, 0.0);
@@ -761,14 +764,27 @@ fn paired_replays_solve_the_recorded_frames_against_the_map_given(rec: &Recordin
     std::fs::write(&moved_path, moved.to_json().to_string()).unwrap();
     let mut refix = MapRefix::new(rec, &moved_path.display().to_string()).unwrap();
     let shifted = replay_refixed(rec, &filter, &mut refix).unwrap();
-    let o = offset(&shifted.poses);
-    eprintln!(
-        "paired replay on the map moved by (+5, −3) cm: {} fixes, {} dropped; offset {o:?}",
-        shifted.refixed, shifted.refix_dropped
-    );
     assert_eq!(shifted.poses.len(), replay.poses.len());
+    // Mean (x, y) of moved − recorded map over the second half of the drive: once the fixes
+    // have pulled the pose over from the start pose robot code set.
+    let half = replay.poses.len() / 2;
+    let n = (replay.poses.len() - half) as f64;
+    let (mut dx, mut dy) = (0.0, 0.0);
+    for (a, b) in shifted.poses[half..].iter().zip(&replay.poses[half..]) {
+        assert_eq!(a.stamp, b.stamp);
+        dx += (a.pose.x_m - b.pose.x_m) / n;
+        dy += (a.pose.y_m - b.pose.y_m) / n;
+    }
+    eprintln!(
+        "paired replay on the map moved by (+5, −3) cm: {} fixes, {} dropped; the poses moved \
+         ({:+.2}, {:+.2}) cm",
+        shifted.refixed,
+        shifted.refix_dropped,
+        1e2 * dx,
+        1e2 * dy
+    );
     assert!(
-        (o[0] - 0.05).abs() < 0.01 && (o[1] + 0.03).abs() < 0.01,
-        "{o:?}"
+        (dx - 0.05).abs() < 0.005 && (dy + 0.03).abs() < 0.005,
+        "{dx} {dy}"
     );
 }
