@@ -13,9 +13,8 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use phil_coproc::camera::detect::Detection;
 use phil_coproc::camera::pipeline::Pipeline;
-use phil_coproc::camera::yaw::{GyroHeading, ImuYawHistory};
+use phil_coproc::camera::yaw::GyroHeading;
 use phil_coproc::config::Config;
 use phil_eval::recording::Refix;
 use phil_recording::{Data, Recording};
@@ -58,15 +57,9 @@ impl MapRefix {
         for (i, cam) in config.camera.iter_mut().enumerate() {
             cam.field = field.to_string();
             let loaded = cam.load(i).with_context(|| format!("camera[{i}]"))?;
-            let window_us = (cam.pose.gyro_offset_window_s * 1e6) as u64;
             cameras.push(Camera {
                 pipeline: cam.pipeline(i, &loaded)?,
-                // As the camera process builds it (`camera::process`).
-                heading: GyroHeading::new(
-                    ImuYawHistory::new(2048, 100_000, 50_000),
-                    window_us,
-                    cam.pose.gyro_sigma_rad,
-                ),
+                heading: GyroHeading::for_camera(&cam.pose),
                 use_gyro: cam.pose.use_gyro,
             });
         }
@@ -108,14 +101,7 @@ impl Refix for MapRefix {
             return None;
         };
         let camera = self.cameras.get_mut(recorded.camera_id as usize)?;
-        let accepted: Vec<Detection> = (0..frame.count as usize)
-            .map(|i| Detection {
-                id: frame.ids[i],
-                hamming: frame.hamming[i],
-                decision_margin: frame.margin[i],
-                corners_px: frame.corners_px[i],
-            })
-            .collect();
+        let accepted = Pipeline::detections_of(frame);
         let heading = camera.use_gyro.then_some(&mut camera.heading);
         match camera
             .pipeline
@@ -139,7 +125,7 @@ impl Refix for MapRefix {
 /// One map's replay of the match recording.
 #[derive(Clone, Debug, Default)]
 pub struct Replayed {
-    /// Position error of every replayed pose against the recorded truth at its stamp, m.
+    /// Position errors against the recorded truth, one pose per [`SCORE_PERIOD_US`], m.
     pub pos_err_m: Vec<f64>,
     /// Fixes fed, and those dropped (the map gave none, or the frame was not recorded).
     pub fixes: usize,

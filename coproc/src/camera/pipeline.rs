@@ -631,6 +631,18 @@ impl Pipeline {
     }
 
     /// The per-frame record for iceoryx2.
+    /// The accepted detections a [`Pipeline::message`] lists (its inverse, for replays).
+    pub fn detections_of(m: &TagDetections) -> Vec<Detection> {
+        (0..(m.count as usize).min(MAX_FRAME_TAGS))
+            .map(|i| Detection {
+                id: m.ids[i],
+                hamming: m.hamming[i],
+                decision_margin: m.margin[i],
+                corners_px: m.corners_px[i],
+            })
+            .collect()
+    }
+
     pub fn message(
         &self,
         frame: &Frame,

@@ -29,7 +29,7 @@ use super::config::{CameraConfig, Loaded};
 use super::frame::Frame;
 use super::pipeline::Pipeline;
 use super::source::{Opener, SourceError, SourceEvent};
-use super::yaw::{GyroHeading, ImuYawHistory};
+use super::yaw::GyroHeading;
 use crate::runtime::clock::monotonic_us;
 use crate::runtime::config::Config;
 use crate::runtime::ipc::{self, Ipc};
@@ -146,12 +146,7 @@ fn detection_thread(
     let wake_fusion = ipc::notifier(&node, instance, &ipc::FUSION_WAKE)?;
     let imu = ipc::subscriber(&node, instance, &ipc::IMU)?;
     let poses = ipc::subscriber(&node, instance, &ipc::POSE)?;
-    let window_us = (cfg.pose.gyro_offset_window_s * 1e6) as u64;
-    let heading = GyroHeading::new(
-        ImuYawHistory::new(2048, 100_000, 50_000),
-        window_us,
-        cfg.pose.gyro_sigma_rad,
-    );
+    let heading = GyroHeading::for_camera(&cfg.pose);
 
     // Capture → detection: a one-slot hand-over where the newest frame wins.
     let (tx, rx) = crossbeam_channel::bounded::<Frame>(1);

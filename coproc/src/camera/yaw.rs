@@ -102,6 +102,17 @@ pub struct GyroHeading {
 }
 
 impl GyroHeading {
+    /// A camera's heading as its pose settings ask: 2048 gyro samples (20 s at 100 Hz),
+    /// interpolated across gaps up to 100 ms and held 50 ms past the newest. The camera process
+    /// and every replay of its solves build it here.
+    pub fn for_camera(pose: &super::pipeline::PoseConfig) -> Self {
+        Self::new(
+            ImuYawHistory::new(2048, 100_000, 50_000),
+            (pose.gyro_offset_window_s * 1e6) as u64,
+            pose.gyro_sigma_rad,
+        )
+    }
+
     pub fn new(imu: ImuYawHistory, window_us: u64, extra_sigma_rad: f64) -> Self {
         Self {
             imu,
